@@ -1,0 +1,465 @@
+"""The plugin contract: the one module a plugin author reads.
+
+An *env plugin* turns typed ``Params`` into a ``gymnasium.Env`` (one agent) or a
+``pettingzoo.ParallelEnv`` (several agents).  An *algo plugin* trains on environments it
+gets from a :class:`RunContext` and reports TD errors, rule firings, metrics and events
+through it.  Episodes (returns, lengths, success) are recorded by rltool around the
+environment, so a plugin never writes to the store itself.
+
+Environments talk to rltool through their ``info`` dicts (this crosses process
+boundaries and needs no import of rltool):
+
+* ``info[INFO_CHANGE] = {"m": 0.5}`` in the *reset* info: the dynamics changed for the
+  episode that starts now (ground truth for change-point analysis).
+* ``info[INFO_RULES] = {"wall_hit": 1.0}`` in a step info: scripted rules that fired on
+  this step, with their strengths.
+* ``info[INFO_SUCCESS] = True`` in the final step info: the episode was a success.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import types
+import typing
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
+
+from rltool.errors import ParamError
+
+INFO_CHANGE = "rltool.change"
+INFO_RULES = "rltool.rules"
+INFO_SUCCESS = "is_success"
+
+#: Event kinds the analysis layer understands.
+EVENT_CHANGE = "change"  # data: the env parameters that took new values
+EVENT_SWITCH = "switch"  # data: {"learning": bool, ...}
+EVENT_CHECKPOINT = "checkpoint"
+
+#: The agent name used for single-agent (gymnasium) environments.
+SINGLE_AGENT = "agent"
+
+Mode = Literal["train", "deterministic", "stochastic"]
+
+
+# ---------------------------------------------------------------------------------------
+# Params
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Params:
+    """Base of every plugin's parameters: a dataclass whose fields are typed and defaulted.
+
+    Document a field with ``field(default=..., metadata={"doc": "...", "range": (lo, hi)})``
+    or ``metadata={"choices": (...)}``; both are checked by :meth:`from_dict`.
+    """
+
+    @classmethod
+    def describe(cls) -> list[dict[str, Any]]:
+        """One dict per field: name, type, default, doc (for ``rltool plugins show``)."""
+        hints = typing.get_type_hints(cls)
+        out = []
+        for f in dataclasses.fields(cls):
+            out.append(
+                {
+                    "name": f.name,
+                    "type": _type_name(hints.get(f.name, Any)),
+                    "default": _default_of(f),
+                    "doc": f.metadata.get("doc", ""),
+                    "choices": f.metadata.get("choices"),
+                    "range": f.metadata.get("range"),
+                }
+            )
+        return out
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        """Names of all fields, in declaration order."""
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, owner: str = "") -> Params:
+        """Build from user values (strings from ``--set`` or typed values from TOML/JSON).
+
+        Raises :class:`ParamError` naming the field, the value and what is allowed.
+        """
+        names = cls.field_names()
+        hints = typing.get_type_hints(cls)
+        kwargs: dict[str, Any] = {}
+        for key, raw in values.items():
+            if key not in names:
+                close = difflib.get_close_matches(key, names, n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise ParamError(
+                    f"unknown parameter '{key}'{' for ' + owner if owner else ''}{hint} "
+                    f"valid keys: {', '.join(names)}"
+                )
+            kwargs[key] = coerce(raw, hints.get(key, Any), key=key, owner=owner)
+        obj = cls(**kwargs)
+        obj.check()
+        return obj
+
+    def check(self) -> None:
+        """Check ranges and choices declared in field metadata; subclasses may add checks."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            choices = f.metadata.get("choices")
+            if choices is not None and value not in choices:
+                raise ParamError(
+                    f"{f.name}={value!r} is not allowed; choose one of {', '.join(map(str, choices))}"
+                )
+            rng = f.metadata.get("range")
+            if rng is not None and value is not None:
+                lo, hi = rng
+                if (lo is not None and value < lo) or (hi is not None and value > hi):
+                    raise ParamError(f"{f.name}={value!r} is out of range [{lo}, {hi}]")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field (defaults included) as JSON-ready values."""
+        return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def coerce(raw: Any, tp: Any, *, key: str, owner: str = "") -> Any:
+    """Convert ``raw`` to type ``tp``; strings are parsed (``--set`` values arrive as text)."""
+    where = f" for {owner}" if owner else ""
+
+    def fail(expected: str) -> ParamError:
+        return ParamError(f"{key}={raw!r}{where}: expected {expected}")
+
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return _parse_literal(raw) if isinstance(raw, str) else raw
+    if origin in (typing.Union, types.UnionType):
+        if raw is None or (isinstance(raw, str) and raw.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        errors = []
+        rank = {bool: 0, int: 1, float: 2, str: 9}
+        for a in sorted(args, key=lambda a: rank.get(a, 5)):
+            if a is type(None):
+                continue
+            try:
+                return coerce(raw, a, key=key, owner=owner)
+            except ParamError as exc:
+                errors.append(exc)
+        raise fail(" or ".join(_type_name(a) for a in args))
+    if origin is Literal:
+        for a in args:
+            if raw == a or (isinstance(raw, str) and str(a) == raw):
+                return a
+        raise fail("one of " + ", ".join(map(str, args)))
+    if tp is bool:
+        if isinstance(raw, bool):
+            return raw
+        if isinstance(raw, str) and raw.lower() in ("true", "1", "yes", "on"):
+            return True
+        if isinstance(raw, str) and raw.lower() in ("false", "0", "no", "off"):
+            return False
+        raise fail("a boolean (true/false)")
+    if tp is int:
+        if isinstance(raw, bool):
+            raise fail("an integer")
+        if isinstance(raw, int):
+            return raw
+        if isinstance(raw, float) and raw.is_integer():
+            return int(raw)
+        if isinstance(raw, str):
+            try:
+                value = float(raw.replace("_", ""))
+            except ValueError:
+                raise fail("an integer") from None
+            if value.is_integer():
+                return int(value)
+        raise fail("an integer")
+    if tp is float:
+        if isinstance(raw, bool):
+            raise fail("a number")
+        if isinstance(raw, int | float):
+            return float(raw)
+        if isinstance(raw, str):
+            try:
+                return float(raw)
+            except ValueError:
+                raise fail("a number (e.g. 3e-4)") from None
+        raise fail("a number")
+    if tp is str:
+        return str(raw)
+    if origin in (dict, Mapping) or tp is dict:
+        if isinstance(raw, Mapping):
+            return dict(raw)
+        if isinstance(raw, str):
+            try:
+                value = json.loads(raw)
+            except json.JSONDecodeError:
+                raise fail("a JSON object, e.g. '{\"a\": 1}'") from None
+            if isinstance(value, dict):
+                return value
+        raise fail("a JSON object")
+    if origin in (list, tuple, Sequence) or tp in (list, tuple):
+        if isinstance(raw, str):
+            try:
+                raw = json.loads(raw)
+            except json.JSONDecodeError:
+                raw = [p.strip() for p in raw.split(",") if p.strip()]
+        if isinstance(raw, list | tuple):
+            inner = args[0] if args else Any
+            items = [coerce(x, inner, key=key, owner=owner) for x in raw]
+            return tuple(items) if origin is tuple or tp is tuple else items
+        raise fail("a list")
+    return raw
+
+
+def _parse_literal(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _type_name(tp: Any) -> str:
+    if tp is Any:
+        return "any"
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is Literal:
+        return " | ".join(repr(a) for a in typing.get_args(tp))
+    if tp is type(None):
+        return "None"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _default_of(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return _jsonable(f.default)
+    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return _jsonable(f.default_factory())  # type: ignore[misc]
+    return None
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, list):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if hasattr(value, "item") and callable(value.item):  # numpy scalar
+        return value.item()
+    return value
+
+
+def param(default: Any, doc: str, **metadata: Any) -> Any:
+    """Shorthand for a documented dataclass field: ``lr: float = param(3e-4, "learning rate")``."""
+    meta = {"doc": doc, **metadata}
+    if isinstance(default, list | dict | set):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class NoParams(Params):
+    """Params of a plugin that has none."""
+
+
+# ---------------------------------------------------------------------------------------
+# Records and budget
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Budget:
+    """How long to train: a number of episodes, of environment steps, or both (first reached)."""
+
+    episodes: int | None = None
+    steps: int | None = None
+
+
+@dataclass(frozen=True)
+class Supports:
+    """What an algorithm can train on, so that bad pairings fail before anything runs."""
+
+    action_spaces: tuple[str, ...] = ("Discrete", "Box")
+    single_agent: bool = True
+    multi_agent: bool = False
+    pixels: bool = True
+
+
+# ---------------------------------------------------------------------------------------
+# The run context (implemented by rltool; plugins only call it)
+# ---------------------------------------------------------------------------------------
+@runtime_checkable
+class RunContext(Protocol):
+    """What an algorithm sees of the run: its envs, budget, seed and the reporting calls."""
+
+    run_id: int
+    seed: int
+    budget: Budget
+    mode: Mode
+    env_params: Params
+    artifacts_dir: str
+
+    def make_env(self, *, slot: int = 0) -> Any:
+        """A new recorded env instance (gymnasium.Env or pettingzoo.ParallelEnv); ``slot`` tells copies apart."""
+
+    def td(self, deltas: Iterable[float] | float, *, agent: str = SINGLE_AGENT, slot: int = 0) -> None:
+        """Report TD errors of the current episode of ``agent`` in env copy ``slot``."""
+
+    def rules(
+        self,
+        ids: Sequence[int | str],
+        strengths: Sequence[float],
+        *,
+        agent: str = SINGLE_AGENT,
+        slot: int = 0,
+    ) -> None:
+        """Report one step's fired rules (fuzzy rule indices or scripted rule names) and strengths."""
+
+    def end_episode(self, *, agent: str = SINGLE_AGENT, slot: int = 0, **extra: Any) -> None:
+        """Close the algorithm's side of the current episode: TD, rules and ``extra`` columns are attached.
+
+        Only needed when the algorithm declares ``reports_td = True``; the row is written when both
+        the env has ended the episode and the algorithm has closed it, in either order.
+        """
+
+    def rule_totals(
+        self,
+        ids: Sequence[int | str],
+        n_fired: Sequence[int],
+        strength_sum: Sequence[float],
+        *,
+        agent: str = SINGLE_AGENT,
+        slot: int = 0,
+    ) -> None:
+        """Report a whole episode's rule firings at once (steps fired, strength sum per rule)."""
+
+    def record_episode(
+        self,
+        *,
+        agent: str = SINGLE_AGENT,
+        ret: float,
+        length: int,
+        success: bool | None = None,
+        terminated: bool | None = None,
+        learning: bool | None = None,
+        td: Any = None,
+        rules: tuple[Sequence[int | str], Sequence[int], Sequence[float]] | None = None,
+        **extra: Any,
+    ) -> None:
+        """Record an episode played outside a recorded env (e.g. a compiled simulation kernel).
+
+        ``td`` is the episode's array of TD errors; ``rules`` is ``(ids, n_fired, strength_sum)``.
+        Episode numbers are 1-based and counted per (mode, agent).
+        """
+
+    def metric(self, key: str, value: float, step: int) -> None:
+        """A scalar per update (namespaced keys: ``losses/value_loss``)."""
+
+    def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
+        """An event at the current episode (``switch``, ``checkpoint``, ...)."""
+
+    def save_artifact(self, kind: str, path: str, *, step: int | None = None) -> None:
+        """Register a file written under :attr:`artifacts_dir` (checkpoint, snapshot)."""
+
+    def artifact_path(self, name: str) -> str:
+        """Where to write an artifact file called ``name`` for this run."""
+
+    def should_stop(self) -> bool:
+        """True when the budget is spent or the user asked to stop (Ctrl-C): return soon."""
+
+    @property
+    def episodes_done(self) -> int:
+        """Training episodes finished so far (all agents count once per game)."""
+
+    @property
+    def steps_done(self) -> int:
+        """Environment steps taken so far."""
+
+
+# ---------------------------------------------------------------------------------------
+# Plugins
+# ---------------------------------------------------------------------------------------
+class EnvPlugin:
+    """Base of env plugins: set ``Params`` and ``description``, implement :meth:`make`."""
+
+    Params: ClassVar[type[Params]] = NoParams
+    description: ClassVar[str] = ""
+    #: Names of the agents, for multi-agent envs (informational).
+    multi_agent: ClassVar[bool] = False
+
+    def make(self, params: Params, *, seed: int | None = None, render_mode: str | None = None) -> Any:
+        """Build a ``gymnasium.Env`` or ``pettingzoo.ParallelEnv`` from ``params``."""
+        raise NotImplementedError
+
+
+class AlgoPlugin:
+    """Base of algo plugins: set ``Params``, ``description``, ``supports``; implement :meth:`train`."""
+
+    Params: ClassVar[type[Params]] = NoParams
+    description: ClassVar[str] = ""
+    supports: ClassVar[Supports] = Supports()
+    #: True when the algorithm calls ``ctx.td``/``ctx.end_episode`` for every episode it plays.
+    reports_td: ClassVar[bool] = False
+
+    def train(self, ctx: RunContext, params: Params) -> Any:
+        """Train within ``ctx.budget``; return the trained policy (anything :meth:`evaluate` takes)."""
+        raise NotImplementedError
+
+    def evaluate(
+        self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool
+    ) -> None:
+        """Play ``episodes`` episodes with the trained ``policy`` on ``ctx.make_env()``; default: ``policy.predict``."""
+        env = ctx.make_env(slot=0)
+        for i in range(episodes):
+            obs, _ = env.reset(seed=ctx.seed + 10_000 + i)
+            done = False
+            while not done:
+                action, _ = policy.predict(obs, deterministic=deterministic)
+                obs, _, terminated, truncated, _ = env.step(action)
+                done = bool(terminated or truncated)
+        env.close()
+
+    def load(self, ctx: RunContext, params: Params, path: str) -> Any:
+        """Load a policy saved by this plugin (for ``rltool eval`` and ``--from``)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot load checkpoints")
+
+
+EnvFactory = Callable[..., Any]
+
+
+def space_kind(space: Any) -> str:
+    """The class name of a gymnasium space (``Discrete``, ``Box``, ...)."""
+    return type(space).__name__
+
+
+# ---------------------------------------------------------------------------------------
+# Executable contract checks for plugin authors
+# ---------------------------------------------------------------------------------------
+def check_params(cls: type[Params]) -> None:
+    """Raise :class:`ParamError` unless ``cls`` is a Params dataclass with every field typed and defaulted."""
+    if not (isinstance(cls, type) and issubclass(cls, Params) and dataclasses.is_dataclass(cls)):
+        raise ParamError(f"{cls!r} must be a dataclass subclassing rltool.api.Params")
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name not in hints:
+            raise ParamError(f"{cls.__name__}.{f.name} has no type annotation")
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:  # type: ignore[misc]
+            raise ParamError(f"{cls.__name__}.{f.name} has no default")
+    cls().check()
+
+
+def check_env(plugin: EnvPlugin, *, seed: int = 0, steps: int = 50) -> None:
+    """Run an env plugin's default env: same seed → same rollout, valid spaces, info keys well-formed."""
+    check_params(plugin.Params)
+    from rltool.envcheck import check_env_rollout
+
+    check_env_rollout(plugin, seed=seed, steps=steps)
+
+
+def check_algo(plugin: AlgoPlugin) -> None:
+    """Static checks of an algo plugin: Params well-formed, ``train`` implemented, ``supports`` set."""
+    check_params(plugin.Params)
+    if type(plugin).train is AlgoPlugin.train:
+        raise ParamError(f"{type(plugin).__name__} does not implement train(ctx, params)")
+    if not isinstance(plugin.supports, Supports):
+        raise ParamError(f"{type(plugin).__name__}.supports must be an rltool.api.Supports")

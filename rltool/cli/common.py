@@ -1,0 +1,40 @@
+"""Options and helpers shared by the command modules."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import typer
+
+DbOption = Annotated[
+    str | None,
+    typer.Option("--db", help="Database URL or SQLite path (default: $RLTOOL_DB or ./rltool.db).", show_default=False),
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
+
+
+def open_db(db: str | None) -> Any:
+    """Open the store named by ``--db`` (or the default)."""
+    from rltool.store.db import open_store
+
+    return open_store(db)
+
+
+def parse_sets(values: list[str] | None) -> dict[str, str]:
+    """``key=value`` pairs from repeated ``--set``; a malformed one is a usage error."""
+    from rltool.errors import UsageError
+
+    out: dict[str, str] = {}
+    for item in values or []:
+        if "=" not in item:
+            raise UsageError(f"--set expects key=value, got '{item}'")
+        key, value = item.split("=", 1)
+        out[key.strip()] = value.strip()
+    return out
+
+
+def console(stderr: bool = False) -> Any:
+    """A rich console."""
+    from rich.console import Console
+
+    return Console(stderr=stderr)

@@ -1,0 +1,109 @@
+"""``rltool plugins``: what is installed (from metadata alone), checked or shown on request."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+
+from rltool.cli.common import JsonOption, console
+
+plugins_app = typer.Typer(help="List, check and show plugins.", invoke_without_command=True, no_args_is_help=False)
+
+
+@plugins_app.callback(invoke_without_command=True)
+def plugins(
+    ctx: typer.Context,
+    check: Annotated[bool, typer.Option("--check", help="Import each plugin; show its description or error.")] = False,
+    kind: Annotated[str | None, typer.Option(help="env | algo | detector")] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """List plugins: name, kind, package and version (reads entry-point metadata only)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from rltool import registry
+    from rltool.errors import PluginBroken, UsageError
+
+    if kind is not None and kind not in registry.GROUPS:
+        raise UsageError(f"unknown kind '{kind}'; valid: {', '.join(registry.GROUPS)}")
+    infos = [i for i in registry.discover_all() if kind is None or i.kind == kind]
+    rows = []
+    for info in infos:
+        row = {"name": info.name, "kind": info.kind, "package": info.package, "version": info.version}
+        if check:
+            try:
+                row["status"], row["description"] = "ok", info.description()
+            except PluginBroken:
+                row["status"], row["description"] = "broken", info.error or ""
+        rows.append(row)
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    from rich.table import Table
+
+    table = Table(title=f"{len(rows)} plugins" + ("" if check else " (any gymnasium id also works as an env)"))
+    cols = ["name", "kind", "package", "version"] + (["status", "description"] if check else [])
+    for c in cols:
+        table.add_column(c)
+    for row in rows:
+        cells = [str(row[c]) for c in cols]
+        if check and row["status"] == "broken":
+            cells[4] = "[red]broken[/]"
+        table.add_row(*cells)
+    console().print(table)
+
+
+@plugins_app.command("show")
+def show(
+    name: Annotated[str, typer.Argument(help="Plugin name (or a gymnasium id).")],
+    kind: Annotated[str | None, typer.Option(help="env | algo | detector, when a name is used by several.")] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """A plugin's description and parameters: types, defaults and docs."""
+    from rltool import registry
+    from rltool.errors import PluginNotFound
+
+    info = None
+    kinds = [kind] if kind else ["algo", "env", "detector"]
+    for k in kinds:
+        if name in registry.discover(k):
+            info = registry.get(k, name)
+            break
+    if info is None:
+        if kind in (None, "env"):
+            info = registry.get("env", name)  # gymnasium id, or a did-you-mean error
+        else:
+            raise PluginNotFound(registry.not_found_message(kind, name, list(registry.discover(kind))))
+    plugin = info.instance()
+    params_cls = getattr(plugin, "Params", None)
+    fields = params_cls.describe() if params_cls is not None and hasattr(params_cls, "describe") else []
+    if as_json:
+        typer.echo(json.dumps({"name": info.name, "kind": info.kind, "package": info.package,
+                               "version": info.version, "description": info.description(), "params": fields},
+                              indent=2, default=str))  # fmt: skip
+        return
+    from rich.table import Table
+
+    con = console()
+    con.print(f"[bold]{info.name}[/] ({info.kind}, {info.package} {info.version}): {info.description()}")
+    sup = getattr(plugin, "supports", None)
+    if sup is not None:
+        con.print(f"supports: action spaces {', '.join(sup.action_spaces)}; single-agent {sup.single_agent}; "
+                  f"multi-agent {sup.multi_agent}")  # fmt: skip
+    table = Table(title="parameters")
+    for c in ("name", "type", "default", "doc"):
+        table.add_column(c, overflow="fold")
+    for f in fields:
+        doc = f["doc"]
+        if f.get("choices"):
+            doc += f" (one of {', '.join(map(str, f['choices']))})"
+        if f.get("range"):
+            doc += f" (range {f['range']})"
+        table.add_row(f["name"], f["type"], json.dumps(f["default"], default=str), doc)
+    con.print(table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``plugins`` group to the app."""
+    app.add_typer(plugins_app, name="plugins")

@@ -1,0 +1,214 @@
+"""``rltool run``: one job from plugins, recorded in the experiment database."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from rltool.cli.common import DbOption, open_db, parse_sets
+from rltool.errors import UsageError
+
+
+def load_config(path: str) -> dict[str, Any]:
+    """Read a run config (TOML): env, algo, budget, seed, eval, and [env]/[algo] parameter tables."""
+    import tomllib
+
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"config file '{path}' does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"config file '{path}' is not valid TOML: {exc}") from None
+    known = {"env", "algo", "episodes", "steps", "seed", "name", "tags", "eval_episodes", "eval_mode", "set",
+             "params", "sweep"}  # fmt: skip
+    unknown = set(data) - known
+    if unknown:
+        raise UsageError(f"config file '{path}': unknown keys {', '.join(sorted(unknown))}; valid: {', '.join(sorted(known))}")
+    return data
+
+
+def config_to_overrides(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Parameter values of a config: ``[params.env]``/``[params.algo]`` tables and a ``set`` table."""
+    out: dict[str, Any] = {}
+    params = cfg.get("params", {})
+    for key, value in params.get("env", {}).items():
+        out[f"env.{key}"] = value
+    for key, value in params.get("algo", {}).items():
+        out[f"algo.{key}"] = value
+    out.update(cfg.get("set", {}))
+    return out
+
+
+def run(
+    env: Annotated[str | None, typer.Argument(help="Env plugin or gymnasium id (e.g. CartPole-v1, hallway).")] = None,
+    algo: Annotated[str | None, typer.Argument(help="Algo plugin (e.g. ppo, td3, facl-adaptive).")] = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", "-e", help="Training budget in episodes.")] = None,
+    steps: Annotated[int | None, typer.Option("--steps", "-n", help="Training budget in env steps.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed (default: drawn at random and recorded).")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", "-s", help="Parameter key=value (repeatable); env./algo. prefix when ambiguous."),
+    ] = None,
+    config: Annotated[str | None, typer.Option("--config", "-c", help="TOML file with the run's settings.")] = None,
+    name: Annotated[str | None, typer.Option(help="A name to find the run by.")] = None,
+    tag: Annotated[list[str] | None, typer.Option("--tag", "-t", help="Tag (repeatable).")] = None,
+    eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="Evaluate the final policy for N episodes.")] = 0,
+    eval_mode: Annotated[
+        str | None, typer.Option("--eval-mode", help="deterministic | stochastic | both [default: deterministic]")
+    ] = None,
+    from_run: Annotated[
+        str | None, typer.Option("--from", help="Repeat a stored run (id, name or latest), with --set overrides.")
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the finished run's summary as JSON.")] = False,
+    db: DbOption = None,
+) -> None:
+    """Train ALGO on ENV and record every episode (returns, TD-error statistics, rule firings)."""
+    from rltool import runner
+
+    store = open_db(db)
+    overrides: dict[str, Any] = {}
+    cfg: dict[str, Any] = load_config(config) if config else {}
+    overrides.update(config_to_overrides(cfg))
+    overrides.update(parse_sets(set_))
+    if from_run:
+        spec = runner.spec_from_run(store, from_run, overrides)
+        if env and env != spec.env or algo and algo != spec.algo:
+            raise UsageError(f"--from {from_run} repeats {spec.env} {spec.algo}; leave ENV and ALGO out or match them")
+    else:
+        env = env or cfg.get("env")
+        algo = algo or cfg.get("algo")
+        if not env or not algo:
+            raise UsageError("give ENV and ALGO (e.g. 'rltool run CartPole-v1 ppo'), or --config FILE, or --from RUN")
+        spec = runner.RunSpec(env=env, algo=algo, overrides=overrides)
+        spec.episodes = cfg.get("episodes")
+        spec.steps = cfg.get("steps")
+        spec.seed = cfg.get("seed")
+        spec.name = cfg.get("name")
+        spec.tags = list(cfg.get("tags", []))
+        spec.eval_episodes = int(cfg.get("eval_episodes", 0))
+        spec.eval_mode = cfg.get("eval_mode", "deterministic")
+        spec.sweep_id = cfg.get("sweep")
+    if episodes is not None or steps is not None:
+        spec.episodes, spec.steps = episodes, steps
+    if seed is not None:
+        spec.seed = seed
+    if name is not None:
+        spec.name = name
+    if tag:
+        spec.tags = list(dict.fromkeys(spec.tags + list(tag)))
+    if eval_episodes:
+        spec.eval_episodes = eval_episodes
+    if eval_mode is not None:
+        spec.eval_mode = eval_mode
+    if spec.eval_episodes < 0:
+        raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
+
+    progress = None if (quiet or as_json) else _Progress()
+    t0 = time.perf_counter()
+    try:
+        result = runner.execute(
+            store, spec,
+            on_start=progress.start if progress else None,
+            on_episode=progress.episode if progress else None,
+        )  # fmt: skip
+    finally:
+        if progress:
+            progress.stop()
+    wall = time.perf_counter() - t0
+    summary = _summary(store, result.run_id, wall)
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2, default=str))
+    elif not quiet:
+        from rltool.cli.common import console
+
+        console().print(
+            f"run [bold]{result.run_id}[/] {result.status}: {summary['episodes']} episodes, "
+            f"{summary['steps']} steps in {wall:.1f} s; mean return (last 100) "
+            f"{_fmt(summary['return_last100'])}; see 'rltool show {result.run_id}'"
+        )
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
+    from rltool.store import read
+
+    row = read.run(store, run_id)
+    eps = read.episodes(store, run_id)
+    train = eps[eps["mode"] == "train"]
+    out: dict[str, Any] = {
+        "run_id": run_id, "name": row["name"], "env": row["env"], "algo": row["algo"], "seed": row["seed"],
+        "status": row["status"], "episodes": int(row["n_episodes"]), "steps": int(row["n_steps"]),
+        "wall_s": round(wall, 3),
+        "return_last100": float(train["return"].tail(100).mean()) if len(train) else None,
+        "td_std_last100": float(train["td_std"].tail(100).mean()) if len(train) and train["td_std"].notna().any() else None,
+    }  # fmt: skip
+    for mode in ("deterministic", "stochastic"):
+        ev = eps[eps["mode"] == mode]
+        if len(ev):
+            out[f"eval_{mode}"] = {"episodes": len(ev), "mean_return": float(ev["return"].mean()),
+                                   "std_return": float(ev["return"].std(ddof=1)) if len(ev) > 1 else None}  # fmt: skip
+    return out
+
+
+class _Progress:
+    """Rich progress bar: episodes or steps, last return, TD std, ETA."""
+
+    def __init__(self) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed:>7.0f}/{task.total:.0f} {task.fields[unit]}"),
+            TextColumn("return {task.fields[ret]}  td_std {task.fields[td]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            transient=False,
+            refresh_per_second=5,
+        )
+        self.task: Any = None
+        self.by_steps = False
+        self.last = 0.0
+
+    def start(self, run_id: int, res: Any) -> None:
+        """Open the bar once the run row exists."""
+        b = res.budget
+        self.by_steps = b.episodes is None
+        total = b.steps if self.by_steps else b.episodes
+        self.progress.start()
+        self.task = self.progress.add_task(
+            f"run {run_id}", total=total, unit="steps" if self.by_steps else "episodes", ret="-", td="-"
+        )
+
+    def episode(self, s: Any) -> None:
+        """Advance on each finished episode."""
+        if self.task is None:
+            return
+        if s.mode != "train":
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.1:
+            return
+        self.last = now
+        done = s.step if self.by_steps else s.episode
+        td = "-" if s.td.std is None else f"{s.td.std:.3g}"
+        self.progress.update(self.task, completed=done, ret=f"{s.ret:.3g}", td=td, description="train")
+
+    def stop(self) -> None:
+        """Close the bar."""
+        if self.task is not None:
+            self.progress.stop()
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``run`` to the app."""
+    app.command("run", no_args_is_help=False)(run)

@@ -1,0 +1,121 @@
+"""``rltool runs`` and ``rltool show``: what the experiment database holds."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+import typer
+
+from rltool.cli.common import DbOption, JsonOption, console, open_db
+
+
+def _ts(value: Any) -> str:
+    if value is None or value != value:
+        return "-"
+    return str(value)[:19]
+
+
+def runs(
+    env: Annotated[str | None, typer.Option(help="Only runs of this env.")] = None,
+    algo: Annotated[str | None, typer.Option(help="Only runs of this algo.")] = None,
+    status: Annotated[str | None, typer.Option(help="running | completed | failed | interrupted | crashed")] = None,
+    tag: Annotated[str | None, typer.Option(help="Only runs with this tag.")] = None,
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
+    lineage: Annotated[str | None, typer.Option(help="Show the chain of parents of this run.")] = None,
+    limit: Annotated[int, typer.Option(help="At most this many runs.")] = 50,
+    as_json: JsonOption = False,
+    db: DbOption = None,
+) -> None:
+    """List stored runs, newest first (a run whose process died shows as crashed)."""
+    from rltool.store import read
+    from rltool.store.models import RUN_STATUSES
+
+    if status is not None and status not in RUN_STATUSES:
+        from rltool.errors import UsageError
+
+        raise UsageError(f"unknown status '{status}'; valid: {', '.join(RUN_STATUSES)}")
+    store = open_db(db)
+    if lineage is not None:
+        chain = read.lineage(store, read.resolve_run(store, lineage))
+        df = read.runs(store, ids=[r["id"] for r in chain]).sort_values("id")
+    else:
+        df = read.runs(store, env=env, algo=algo, status=status, tag=tag, sweep=sweep, limit=limit)
+    cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id"]
+    if as_json:
+        typer.echo(json.dumps(df[cols].to_dict(orient="records"), indent=2, default=str))
+        return
+    from rich.table import Table
+
+    table = Table(title=f"{len(df)} runs" if lineage is None else f"lineage of run {lineage}")
+    for c in ("id", "name", "env", "algo", "seed", "status", "episodes", "steps", "created", "tags", "parent"):
+        table.add_column(c, justify="right" if c in ("id", "seed", "episodes", "steps", "parent") else "left")
+    colours = {"completed": "green", "running": "cyan", "failed": "red", "crashed": "red", "interrupted": "yellow"}
+    for r in df.to_dict(orient="records"):
+        parent = r["parent_id"]
+        table.add_row(
+            str(r["id"]), r["name"] or "-", r["env"], r["algo"], str(r["seed"]),
+            f"[{colours.get(r['status'], 'white')}]{r['status']}[/]", str(r["n_episodes"]), str(r["n_steps"]),
+            _ts(r["created_at"]), ",".join(r["tags"] or []) or "-",
+            "-" if parent is None or parent != parent else str(int(parent)),
+        )  # fmt: skip
+    console().print(table)
+
+
+def show(
+    run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
+    last: Annotated[int, typer.Option(help="How many of the last episodes to list.")] = 10,
+    as_json: JsonOption = False,
+    db: DbOption = None,
+) -> None:
+    """One run: its config, status, row counts and last episodes."""
+    from rltool.store import read
+
+    store = open_db(db)
+    run_id = read.resolve_run(store, run)
+    row = read.run(store, run_id)
+    counts = read.counts(store, run_id)
+    eps = read.episodes(store, run_id)
+    tail = eps.tail(last)
+    if as_json:
+        payload = {k: row[k] for k in row}
+        payload["counts"] = counts
+        payload["last_episodes"] = tail.drop(columns=["extra"]).to_dict(orient="records")
+        typer.echo(json.dumps(payload, indent=2, default=str))
+        return
+    from rich.table import Table
+
+    con = console()
+    con.print(
+        f"[bold]run {run_id}[/] {row['name'] or ''}  {row['env']} × {row['algo']}  seed {row['seed']}  "
+        f"status [bold]{row['status']}[/]"
+    )
+    con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])}  host {row['host']}")
+    con.print("rows: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    con.print("env params: " + json.dumps(row["env_params"], default=str))
+    con.print("algo params: " + json.dumps(row["algo_params"], default=str))
+    con.print("versions: " + ", ".join(f"{k} {v}" for k, v in row["versions"].items() if k != "platform"))
+    if row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
+        con.print(f"parent run: {int(row['parent_id'])}; overrides: {json.dumps(row['config'].get('overrides', {}))}")
+    if row["error"]:
+        con.print("[red]error:[/]\n" + str(row["error"]).rstrip())
+    table = Table(title=f"last {len(tail)} episodes")
+    for c in ("mode", "agent", "episode", "return", "length", "td_n", "td_mean", "td_std", "td_min", "td_max", "success"):
+        table.add_column(c, justify="left" if c in ("mode", "agent") else "right")
+    for r in tail.to_dict(orient="records"):
+        table.add_row(
+            r["mode"], r["agent"], str(r["episode"]), f"{r['return']:.4g}", str(r["length"]), str(r["td_n"]),
+            *(_num(r[k]) for k in ("td_mean", "td_std", "td_min", "td_max")),
+            "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
+        )  # fmt: skip
+    con.print(table)
+
+
+def _num(x: Any) -> str:
+    return "-" if x is None or x != x else f"{x:.4g}"
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``runs`` and ``show`` to the app."""
+    app.command("runs")(runs)
+    app.command("show")(show)

@@ -1,0 +1,185 @@
+"""The run context handed to algorithm plugins: their envs, budget, seed and reporting calls."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rltool.api import SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
+from rltool.recorder import AlgoSide, EnvSide, EpisodeRecorder, RecordedEnv, RecordedParallelEnv
+from rltool.store import runs as store_runs
+from rltool.store.db import Store
+from rltool.store.writer import StoreWriter
+
+
+def is_parallel_env(env: Any) -> bool:
+    """True for a PettingZoo ParallelEnv (duck-typed: ``possible_agents`` and dict actions)."""
+    return hasattr(env, "possible_agents") and hasattr(env, "action_space") and callable(env.action_space)
+
+
+class Context:
+    """Implements :class:`rltool.api.RunContext` for one run."""
+
+    def __init__(
+        self,
+        *,
+        store: Store,
+        writer: StoreWriter,
+        recorder: EpisodeRecorder,
+        run_id: int,
+        seed: int,
+        budget: Budget,
+        env_plugin: EnvPlugin,
+        env_params: Params,
+        team: bool = False,
+    ) -> None:
+        self.store = store
+        self.writer = writer
+        self.recorder = recorder
+        self.run_id = run_id
+        self.seed = seed
+        self.budget = budget
+        self.env_plugin = env_plugin
+        self.env_params = env_params
+        self.team = team
+        self.stop_requested = False
+        self.artifacts_dir = str(store.artifacts_root / f"run-{run_id}")
+        self._envs: list[Any] = []
+
+    # -- mode ---------------------------------------------------------------------------------------
+    @property
+    def mode(self) -> Mode:
+        """'train', or the evaluation mode being played."""
+        return self.recorder.mode  # type: ignore[return-value]
+
+    def set_mode(self, mode: Mode) -> None:
+        """Switch between training and evaluation; episode numbers are counted per mode."""
+        self.recorder.drain()
+        self.recorder.mode = mode
+
+    # -- envs ---------------------------------------------------------------------------------------
+    def make_env(self, *, slot: int = 0) -> Any:
+        """A new recorded env instance (each copy gets its own ``slot`` and seed offset)."""
+        env = self.env_plugin.make(self.env_params, seed=self.seed + slot)
+        if is_parallel_env(env):
+            wrapped: Any = RecordedParallelEnv(env, self.recorder, slot, team=self.team)
+        else:
+            wrapped = RecordedEnv(env, self.recorder, slot)
+        self._envs.append(wrapped)
+        return wrapped
+
+    def make_raw_env(self) -> Any:
+        """An unrecorded env instance (for probing spaces)."""
+        return self.env_plugin.make(self.env_params, seed=self.seed)
+
+    # -- reporting ------------------------------------------------------------------------------------
+    def td(self, deltas: Iterable[float] | float, *, agent: str = SINGLE_AGENT, slot: int = 0) -> None:
+        """TD errors of (slot, agent)'s current episode."""
+        self.recorder.algo_open(agent, slot).td.add(deltas)  # type: ignore[arg-type]
+
+    def rules(
+        self, ids: Sequence[int | str], strengths: Sequence[float], *, agent: str = SINGLE_AGENT, slot: int = 0
+    ) -> None:
+        """One step's fired rules."""
+        self.recorder.algo_open(agent, slot).rules.add_step(ids, strengths)
+
+    def rule_totals(
+        self,
+        ids: Sequence[int | str],
+        n_fired: Sequence[int],
+        strength_sum: Sequence[float],
+        *,
+        agent: str = SINGLE_AGENT,
+        slot: int = 0,
+    ) -> None:
+        """A whole episode's rule totals."""
+        self.recorder.algo_open(agent, slot).rules.add_totals(ids, n_fired, strength_sum)
+
+    def end_episode(
+        self, *, agent: str = SINGLE_AGENT, slot: int = 0, learning: bool | None = None, **extra: Any
+    ) -> None:
+        """Close the algorithm's side of the current episode."""
+        self.recorder.algo_end(agent, slot, learning, extra)
+
+    def record_episode(
+        self,
+        *,
+        agent: str = SINGLE_AGENT,
+        ret: float,
+        length: int,
+        success: bool | None = None,
+        terminated: bool | None = None,
+        learning: bool | None = None,
+        td: Any = None,
+        rules: tuple[Sequence[int | str], Sequence[int], Sequence[float]] | None = None,
+        wall_s: float | None = None,
+        count_steps: bool = True,
+        **extra: Any,
+    ) -> None:
+        """An episode simulated outside a recorded env; ``count_steps`` adds its length to the step count."""
+        if count_steps:
+            self.recorder.add_steps(int(length))
+        env_side = EnvSide(ret=float(ret), length=int(length), success=success, terminated=terminated)
+        env_side.wall_s = wall_s
+        algo_side = AlgoSide(learning=learning, extra=dict(extra))
+        if td is not None:
+            algo_side.td.add(np.asarray(td, dtype=np.float64))
+        if rules is not None:
+            algo_side.rules.add_totals(*rules)
+        self.recorder.direct(agent, env_side, algo_side)
+
+    def metric(self, key: str, value: float, step: int) -> None:
+        """A scalar per update."""
+        self.writer.add("metrics", (self.run_id, int(step), key, float(value)))
+
+    def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
+        """An event at the episode being played (or about to start)."""
+        self.recorder.event(kind, data, agent=agent)
+
+    def artifact_path(self, name: str) -> str:
+        """Path for an artifact file of this run (its directory is created)."""
+        os.makedirs(self.artifacts_dir, exist_ok=True)
+        return str(Path(self.artifacts_dir) / name)
+
+    def save_artifact(self, kind: str, path: str, *, step: int | None = None) -> None:
+        """Register a written file with its checksum."""
+        self.writer.flush()
+        store_runs.add_artifact(
+            self.store, self.run_id, kind=kind, path=path,
+            step=step if step is not None else self.steps_done, episode=self.episodes_done,
+        )  # fmt: skip
+
+    # -- budget and stop ------------------------------------------------------------------------------
+    @property
+    def episodes_done(self) -> int:
+        """Training games finished."""
+        return self.recorder.episodes_done("train")
+
+    @property
+    def steps_done(self) -> int:
+        """Training env steps taken."""
+        return self.recorder.steps_done("train")
+
+    def budget_spent(self) -> bool:
+        """True when the training budget is reached."""
+        b = self.budget
+        if b.episodes is not None and self.recorder.episodes_done("train") >= b.episodes:
+            return True
+        return b.steps is not None and self.recorder.steps_done("train") >= b.steps
+
+    def should_stop(self) -> bool:
+        """Budget spent or stop requested."""
+        return self.stop_requested or (self.mode == "train" and self.budget_spent())
+
+    def close_envs(self) -> None:
+        """Close every env made for this run."""
+        for env in self._envs:
+            try:
+                env.close()
+            except Exception:  # noqa: BLE001, S110 - closing is best effort
+                pass
+        self._envs.clear()

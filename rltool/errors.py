@@ -1,0 +1,51 @@
+"""One error hierarchy; the CLI turns each into a one-line message and an exit code."""
+
+from __future__ import annotations
+
+
+class RltoolError(Exception):
+    """Base of every error rltool raises on purpose."""
+
+    exit_code = 1
+
+
+class UsageError(RltoolError):
+    """Bad input from the user (unknown name, bad value, unwritable path): exit 2."""
+
+    exit_code = 2
+
+
+class ParamError(UsageError):
+    """A plugin parameter is unknown, of the wrong type or out of range."""
+
+
+class PluginNotFound(UsageError):
+    """No plugin (or gymnasium id) of that name."""
+
+
+class PluginBroken(UsageError):
+    """The plugin exists but failed to import or does not match the contract."""
+
+
+class IncompatiblePair(UsageError):
+    """The algorithm cannot train on that environment (action space, agents)."""
+
+
+class StoreError(UsageError):
+    """The database cannot be opened, is of a newer schema, or the run does not exist."""
+
+
+class RunNotFound(StoreError):
+    """No run matches the given id or name."""
+
+
+class RunFailed(RltoolError):
+    """A plugin raised during a run; the run is stored as failed with its traceback."""
+
+    exit_code = 1
+
+
+class Interrupted(RltoolError):
+    """The user stopped the run (Ctrl-C); episodes so far are stored."""
+
+    exit_code = 130

@@ -1,0 +1,72 @@
+"""Baseline algorithms: a uniform random policy (the reference row of every results table)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports
+from rltool.context import is_parallel_env
+
+
+@dataclass
+class RandomParams(Params):
+    """The random policy has no parameters."""
+
+
+class RandomPolicy:
+    """Samples each agent's action uniformly from its action space."""
+
+    def __init__(self, env: Any, seed: int) -> None:
+        self.env = env
+        self.parallel = is_parallel_env(env)
+        if self.parallel:
+            for i, agent in enumerate(env.possible_agents):
+                env.action_space(agent).seed(seed + i)
+        else:
+            env.action_space.seed(seed)
+
+    def act(self) -> Any:
+        """One action (a dict of actions for a multi-agent env)."""
+        if self.parallel:
+            return {a: self.env.action_space(a).sample() for a in self.env.agents}
+        return self.env.action_space.sample()
+
+
+class RandomPlugin(AlgoPlugin):
+    """Uniform random actions; no learning, no TD errors."""
+
+    Params = RandomParams
+    description = "uniform random policy (baseline; no learning)"
+    supports = Supports(action_spaces=("Discrete", "Box", "MultiDiscrete", "MultiBinary"), multi_agent=True)
+    reports_td = False
+    default_budget = Budget(episodes=100)
+
+    def _play(self, ctx: RunContext, episodes: int | None, seed_offset: int) -> None:
+        env = ctx.make_env(slot=0)
+        policy = RandomPolicy(env, ctx.seed + seed_offset)
+        k = 0
+        while (episodes is None and not ctx.should_stop()) or (episodes is not None and k < episodes):
+            if ctx.should_stop() and episodes is None:
+                break
+            out = env.reset(seed=ctx.seed + seed_offset + k)
+            del out
+            done = False
+            while not done:
+                _, _, term, trunc, _ = env.step(policy.act())
+                if policy.parallel:
+                    done = not env.agents
+                else:
+                    done = bool(term or trunc)
+                if episodes is None and ctx.should_stop() and ctx.budget.steps is not None:
+                    break
+            k += 1
+
+    def train(self, ctx: RunContext, params: Params) -> Any:
+        """Play random episodes until the budget is spent."""
+        self._play(ctx, None, 0)
+        return None
+
+    def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
+        """Play ``episodes`` random episodes."""
+        self._play(ctx, episodes, 1_000_000)

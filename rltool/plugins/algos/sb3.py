@@ -1,0 +1,383 @@
+"""Stable-Baselines3 algorithms as plugins, with honest per-episode TD errors.
+
+Params are built from each SB3 class's own signature and ``:param`` docs, so every
+hyperparameter and SB3's default is exposed and recorded exactly.  TD errors:
+
+* on-policy (PPO, A2C): δ_t = r_t + γ V(s_{t+1})(1 − terminated) − V(s_t) from the values the
+  rollout already computed; on truncation V(s_{t+1}) is the value of the terminal observation.
+* off-policy (DQN, SAC, TD3, DDPG): at each episode's end, δ over the episode's own transitions
+  from the current networks: Q_1(s, a) against the algorithm's own target (max over Q_target for
+  DQN; clipped double-Q of the target critics for TD3/SAC, with SAC's entropy term; the single
+  target critic for DDPG).  The RNG is forked, so computing δ does not change training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+import types
+import typing
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import numpy as np
+
+from rltool.api import SINGLE_AGENT, AlgoPlugin, Budget, Params, RunContext, Supports, param
+
+_SKIP = {
+    "self", "env", "tensorboard_log", "verbose", "seed", "_init_setup_model", "rollout_buffer_class",
+    "replay_buffer_class", "action_noise",
+}  # fmt: skip
+
+
+def _param_docs(cls: type) -> dict[str, str]:
+    """``:param name: text`` lines of an SB3 docstring, joined to one line each."""
+    docs: dict[str, str] = {}
+    current = None
+    for line in (cls.__doc__ or "").splitlines():
+        m = re.match(r"\s*:param (\w+):\s*(.*)", line)
+        if m:
+            current = m.group(1)
+            docs[current] = m.group(2).strip()
+        elif current and line.strip() and not line.strip().startswith(":"):
+            docs[current] += " " + line.strip()
+        else:
+            current = None
+    return docs
+
+
+def _simplify(tp: Any) -> Any:
+    """Map SB3 annotations to types a user can give on the command line."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp)]
+        optional = type(None) in args
+        plain = [a for a in args if a is not type(None) and typing.get_origin(a) is None and a in (int, float, str, bool)]
+        dicts = [a for a in args if typing.get_origin(a) is dict or a is dict]
+        if dicts:
+            base: Any = dict
+        elif float in plain and str in plain:
+            base = float | str
+        elif plain:
+            base = plain[0]
+        else:
+            base = Any
+        return base | None if optional else base
+    if origin is dict:
+        return dict
+    return tp
+
+
+def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]) -> type[Params]:
+    """A Params dataclass mirroring ``algo_cls.__init__`` (defaults and docs from SB3) plus rltool fields."""
+    docs = _param_docs(algo_cls)
+    sig = inspect.signature(algo_cls.__init__)
+    fields: list[tuple[str, Any, Any]] = []
+    for pname, p in sig.parameters.items():
+        if pname in _SKIP or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+            continue
+        default = "MlpPolicy" if pname == "policy" else p.default
+        if default is inspect.Parameter.empty:
+            continue
+        tp = str if pname == "policy" else _simplify(p.annotation if p.annotation is not inspect.Parameter.empty else Any)
+        if pname == "train_freq":
+            tp = int
+        if pname == "device":
+            tp, default = str, str(default)
+        doc = docs.get(pname, "")
+        fields.append((pname, tp, dataclasses.field(default=default, metadata={"doc": doc})))
+    for fname, tp, default, doc in extra:
+        fields.append((fname, tp, param(default, doc)))
+    cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,))
+    cls.__doc__ = f"Hyperparameters of Stable-Baselines3 {algo_cls.__name__} (SB3 defaults)."
+    cls.__module__ = __name__
+    return cls
+
+
+def _policy_kwargs(raw: dict | None) -> dict | None:
+    """Turn JSON-friendly policy kwargs into SB3's (``activation_fn: "ReLU"`` → ``torch.nn.ReLU``)."""
+    if not raw:
+        return None
+    out = dict(raw)
+    if isinstance(out.get("activation_fn"), str):
+        import torch.nn as nn
+
+        out["activation_fn"] = getattr(nn, out["activation_fn"])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# TD errors
+# ---------------------------------------------------------------------------------------------
+def value_of(model: Any, obs: np.ndarray) -> np.ndarray:
+    """V(s) of an on-policy model for a batch of observations."""
+    import torch as th
+
+    with th.no_grad():
+        tensor, _ = model.policy.obs_to_tensor(obs)
+        return model.policy.predict_values(tensor).cpu().numpy().ravel()
+
+
+def offpolicy_td(
+    model: Any,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_obs: np.ndarray,
+    terminated: np.ndarray,
+) -> np.ndarray:
+    """One-step TD errors of transitions under the model's current critics and targets.
+
+    ``actions`` are in the critic's convention (SB3's buffer actions: scaled to [-1, 1] for Box).
+    """
+    import torch as th
+    from stable_baselines3 import DQN, SAC
+
+    gamma = model.gamma
+    with th.random.fork_rng(devices=[]), th.no_grad():
+        pol = model.policy
+        s, _ = pol.obs_to_tensor(obs)
+        s2, _ = pol.obs_to_tensor(next_obs)
+        r = th.as_tensor(rewards, dtype=th.float32, device=model.device).reshape(-1, 1)
+        done = th.as_tensor(terminated, dtype=th.float32, device=model.device).reshape(-1, 1)
+        if isinstance(model, DQN):
+            a = th.as_tensor(actions, device=model.device).long().reshape(-1, 1)
+            q = pol.q_net(s).gather(1, a)
+            target = r + gamma * (1 - done) * pol.q_net_target(s2).max(dim=1, keepdim=True)[0]
+        else:
+            a = th.as_tensor(actions, dtype=th.float32, device=model.device)
+            q = pol.critic(s, a)[0]
+            if isinstance(model, SAC):
+                a2, logp = pol.actor.action_log_prob(s2)
+                q2 = th.cat(pol.critic_target(s2, a2), dim=1).min(dim=1, keepdim=True)[0]
+                alpha = th.exp(model.log_ent_coef.detach()) if model.ent_coef_optimizer is not None else model.ent_coef_tensor
+                q2 = q2 - alpha * logp.reshape(-1, 1)
+            else:
+                a2 = pol.actor_target(s2)
+                q2 = th.cat(pol.critic_target(s2, a2), dim=1).min(dim=1, keepdim=True)[0]
+            target = r + gamma * (1 - done) * q2
+        return (target - q).cpu().numpy().ravel()
+
+
+def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Callable[[int], tuple[str, int]]) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TDCallback(BaseCallback):
+        """Reports TD errors per episode and stops at the budget or on Ctrl-C."""
+
+        def _on_training_start(self) -> None:
+            n = self.training_env.num_envs
+            self.n = n
+            self.gamma = float(self.model.gamma)
+            self.buf: list[list[float]] = [[] for _ in range(n)]
+            self.pending = np.zeros(n, dtype=bool)
+            self.prev_r = np.zeros(n)
+            self.prev_v = np.zeros(n)
+            self.trans: list[list[tuple]] = [[] for _ in range(n)]
+
+        def _flush(self, i: int) -> None:
+            agent, slot = slot_agents(i)
+            ctx.td(np.asarray(self.buf[i]), agent=agent, slot=slot)
+            ctx.end_episode(agent=agent, slot=slot)
+            self.buf[i] = []
+
+        def _on_step(self) -> bool:
+            loc = self.locals
+            rewards = np.asarray(loc["rewards"], dtype=np.float64)
+            dones = loc["dones"]
+            infos = loc["infos"]
+            if on_policy:
+                values = loc["values"].detach().cpu().numpy().ravel()
+                if self.pending.any():
+                    deltas = self.prev_r + self.gamma * values - self.prev_v
+                    for i in np.flatnonzero(self.pending):
+                        self.buf[i].append(deltas[i])
+                self.prev_r[:] = rewards
+                self.prev_v[:] = values
+                self.pending[:] = True
+                for i in np.flatnonzero(dones):
+                    info = infos[i]
+                    next_v = 0.0
+                    if info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None:
+                        next_v = float(value_of(self.model, info["terminal_observation"][None])[0])
+                    self.buf[i].append(rewards[i] + self.gamma * next_v - values[i])
+                    self.pending[i] = False
+                    self._flush(i)
+            else:
+                last_obs = self.model._last_obs
+                actions = loc.get("buffer_actions", loc.get("actions"))
+                new_obs = loc["new_obs"]
+                for i in range(self.n):
+                    done = bool(dones[i])
+                    info = infos[i]
+                    nxt = info["terminal_observation"] if done and "terminal_observation" in info else new_obs[i]
+                    term = done and not info.get("TimeLimit.truncated", False)
+                    self.trans[i].append((last_obs[i], actions[i], rewards[i], nxt, term))
+                    if done:
+                        o, a, r, o2, t = (np.asarray(x) for x in zip(*self.trans[i], strict=True))
+                        self.buf[i] = list(offpolicy_td(self.model, o, a, r, o2, t))
+                        self.trans[i] = []
+                        self._flush(i)
+            # The step budget is SB3's own total_timesteps (whole rollouts, as in bare SB3).
+            b = ctx.budget
+            spent = b.episodes is not None and ctx.episodes_done >= b.episodes
+            return not (spent or getattr(ctx, "stop_requested", False) or (b.steps is None and ctx.should_stop()))
+
+        def _on_rollout_end(self) -> None:
+            if on_policy and self.pending.any():
+                last = self.locals["values"].detach().cpu().numpy().ravel()
+                deltas = self.prev_r + self.gamma * last - self.prev_v
+                for i in np.flatnonzero(self.pending):
+                    self.buf[i].append(deltas[i])
+                self.pending[:] = False
+
+    return TDCallback()
+
+
+def _metric_logger(ctx: RunContext) -> Any:
+    from stable_baselines3.common.logger import KVWriter, Logger
+
+    class MetricWriter(KVWriter):
+        """Sends SB3's logged scalars to the run's metrics table."""
+
+        def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:
+            for key, value in key_values.items():
+                if isinstance(value, int | float | np.floating | np.integer) and not isinstance(value, bool):
+                    ctx.metric(key, float(value), step)
+
+        def close(self) -> None:
+            pass
+
+    return Logger(folder=None, output_formats=[MetricWriter()])
+
+
+# ---------------------------------------------------------------------------------------------
+# The plugin base
+# ---------------------------------------------------------------------------------------------
+_EXTRA = [
+    ("n_envs", int, 1, "number of env copies in the DummyVecEnv"),
+    ("save_checkpoint", bool, True, "save the final model as a checkpoint artifact"),
+]
+_NOISE = [("action_noise_sigma", float, 0.0, "std of Gaussian action noise (0: SB3's default, no noise)")]
+
+
+class SB3Plugin(AlgoPlugin):
+    """Common code of the SB3 plugins: build the vec env, learn with the TD callback, save, evaluate."""
+
+    algo_name: ClassVar[str] = ""
+    on_policy: ClassVar[bool] = True
+    reports_td = True
+    default_budget = Budget(steps=100_000)
+
+    @classmethod
+    def algo_class(cls) -> type:
+        """The SB3 class."""
+        import stable_baselines3
+
+        return getattr(stable_baselines3, cls.algo_name)
+
+    def sb3_kwargs(self, params: Params) -> dict[str, Any]:
+        """SB3 constructor keywords from the params (rltool-only fields removed)."""
+        kw = params.to_dict()
+        for key, *_ in _EXTRA + _NOISE:
+            kw.pop(key, None)
+        kw["policy_kwargs"] = _policy_kwargs(kw.get("policy_kwargs"))
+        if kw.get("train_freq") is not None and isinstance(kw["train_freq"], list):
+            kw["train_freq"] = tuple(kw["train_freq"])
+        return kw
+
+    def build(self, ctx: RunContext, params: Params) -> Any:
+        """The SB3 model on a DummyVecEnv of recorded envs."""
+        from stable_baselines3.common.monitor import Monitor
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        n_envs = int(getattr(params, "n_envs", 1))
+        vec = DummyVecEnv([(lambda i=i: Monitor(ctx.make_env(slot=i))) for i in range(n_envs)])
+        kw = self.sb3_kwargs(params)
+        policy = kw.pop("policy")
+        sigma = float(getattr(params, "action_noise_sigma", 0.0))
+        if sigma > 0:
+            from stable_baselines3.common.noise import NormalActionNoise
+
+            dim = vec.action_space.shape[0]
+            kw["action_noise"] = NormalActionNoise(np.zeros(dim), sigma * np.ones(dim))
+        return self.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+
+    def train(self, ctx: RunContext, params: Params) -> Any:
+        """Learn until the budget is spent or a stop is requested; save the final model."""
+        model = self.build(ctx, params)
+        model.set_logger(_metric_logger(ctx))
+        total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
+        callback = _make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i))
+        model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+        if getattr(params, "save_checkpoint", True):
+            path = ctx.artifact_path("final.zip")
+            model.save(path)
+            ctx.save_artifact("checkpoint", path)
+        return model
+
+    def load(self, ctx: RunContext, params: Params, path: str) -> Any:
+        """Load a saved model."""
+        return self.algo_class().load(path, device=getattr(params, "device", "auto"))
+
+    def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
+        """Play ``episodes`` episodes; TD errors from the same critics as in training."""
+        env = ctx.make_env(slot=0)
+        for k in range(episodes):
+            obs, _ = env.reset(seed=ctx.seed + 1_000_000 + k)
+            traj: list[tuple] = []
+            done = False
+            while not done:
+                action, _ = policy.predict(obs, deterministic=deterministic)
+                nxt, reward, terminated, truncated, _ = env.step(action)
+                traj.append((obs, action, reward, nxt, terminated))
+                obs, done = nxt, bool(terminated or truncated)
+            o, a, r, o2, t = (np.asarray(x) for x in zip(*traj, strict=True))
+            if self.on_policy:
+                deltas = r + policy.gamma * value_of(policy, o2) * (1 - t.astype(float)) - value_of(policy, o)
+            else:
+                deltas = offpolicy_td(policy, o, _eval_actions(policy, a), r, o2, t)
+            ctx.td(deltas)
+            ctx.end_episode()
+
+
+def _eval_actions(model: Any, actions: np.ndarray) -> np.ndarray:
+    """Env actions → the critic's action convention (scaled to [-1, 1] for Box spaces)."""
+    from gymnasium import spaces
+
+    if isinstance(model.action_space, spaces.Box):
+        return model.policy.scale_action(actions)
+    return actions
+
+
+def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -> type[SB3Plugin]:
+    import stable_baselines3
+
+    algo_cls = getattr(stable_baselines3, algo)
+    params_cls = sb3_params(algo_cls, algo, extra)
+    kind = "on-policy" if on_policy else "off-policy"
+    return type(
+        f"{algo}Plugin",
+        (SB3Plugin,),
+        {
+            "Params": params_cls,
+            "algo_name": algo,
+            "on_policy": on_policy,
+            "supports": Supports(action_spaces=actions, single_agent=True, multi_agent=False),
+            "description": f"Stable-Baselines3 {algo} ({kind}), per-episode TD errors from its own critic",
+            "__module__": __name__,
+            "__doc__": f"Stable-Baselines3 {algo} as an rltool algorithm.",
+        },
+    )
+
+
+_ALL = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
+PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA)
+A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA)
+DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA)
+SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE)
+TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE)
+DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE)
+
+__all__ = ["PPOPlugin", "A2CPlugin", "DQNPlugin", "SACPlugin", "TD3Plugin", "DDPGPlugin", "SB3Plugin"]

@@ -1,0 +1,306 @@
+"""One job: resolve plugins → validate params → build env + algo → train → evaluate → final status."""
+
+from __future__ import annotations
+
+import difflib
+import platform
+import random
+import signal
+import sys
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+from rltool import registry
+from rltool.api import AlgoPlugin, Budget, EnvPlugin, Params, space_kind
+from rltool.context import Context, is_parallel_env
+from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed
+from rltool.recorder import EpisodeRecorder, EpisodeSummary
+from rltool.store import read
+from rltool.store import runs as store_runs
+from rltool.store.db import Store
+from rltool.store.writer import StoreWriter
+
+EVAL_MODES = ("deterministic", "stochastic", "both")
+
+
+@dataclass
+class RunSpec:
+    """Everything a user asked for; resolved into a run by :func:`execute`."""
+
+    env: str
+    algo: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    episodes: int | None = None
+    steps: int | None = None
+    seed: int | None = None
+    name: str | None = None
+    tags: list[str] = field(default_factory=list)
+    eval_episodes: int = 0
+    eval_mode: str = "deterministic"
+    parent_id: int | None = None
+    sweep_id: str | None = None
+    env_base: dict[str, Any] = field(default_factory=dict)
+    algo_base: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Resolved:
+    """Plugins and validated params of a spec."""
+
+    env_plugin: EnvPlugin
+    algo_plugin: AlgoPlugin
+    env_params: Params
+    algo_params: Params
+    env_package: tuple[str, str]
+    algo_package: tuple[str, str]
+    budget: Budget
+    seed: int
+
+
+# ---------------------------------------------------------------------------------------------
+# Resolution
+# ---------------------------------------------------------------------------------------------
+def split_overrides(
+    overrides: Mapping[str, Any], env_cls: type[Params], algo_cls: type[Params], env: str, algo: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Route ``--set`` keys to the env or the algo; ``env.``/``algo.`` prefixes settle ambiguity."""
+    env_keys, algo_keys = set(env_cls.field_names()), set(algo_cls.field_names())
+    env_vals: dict[str, Any] = {}
+    algo_vals: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if key.startswith("env."):
+            env_vals[key[4:]] = value
+        elif key.startswith("algo."):
+            algo_vals[key[5:]] = value
+        elif key in algo_keys and key in env_keys:
+            raise ParamError(f"'{key}' is a parameter of both {env} and {algo}; write env.{key} or algo.{key}")
+        elif key in algo_keys:
+            algo_vals[key] = value
+        elif key in env_keys:
+            env_vals[key] = value
+        else:
+            valid = sorted(algo_keys | env_keys)
+            close = difflib.get_close_matches(key, valid, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise ParamError(
+                f"unknown parameter '{key}'{hint} valid keys for {algo}: {', '.join(sorted(algo_keys)) or '-'}; "
+                f"for {env}: {', '.join(sorted(env_keys)) or '-'}"
+            )
+    return env_vals, algo_vals
+
+
+def resolve(spec: RunSpec) -> Resolved:
+    """Find both plugins, validate every parameter and the pairing; nothing is stored yet."""
+    env_info = registry.get("env", spec.env)
+    algo_info = registry.get("algo", spec.algo)
+    env_plugin = env_info.instance()
+    algo_plugin = algo_info.instance()
+    for plugin, info in ((env_plugin, env_info), (algo_plugin, algo_info)):
+        if not hasattr(plugin, "Params"):
+            raise PluginBroken(f"{info.kind} plugin '{info.name}' ({info.package}) has no Params class")
+    env_vals, algo_vals = split_overrides(
+        spec.overrides, env_plugin.Params, algo_plugin.Params, spec.env, spec.algo
+    )
+    env_params = env_plugin.Params.from_dict({**spec.env_base, **env_vals}, owner=spec.env)
+    algo_params = algo_plugin.Params.from_dict({**spec.algo_base, **algo_vals}, owner=spec.algo)
+    if spec.episodes is not None and spec.episodes < 1:
+        raise ParamError(f"--episodes must be >= 1, got {spec.episodes}")
+    if spec.steps is not None and spec.steps < 1:
+        raise ParamError(f"--steps must be >= 1, got {spec.steps}")
+    if spec.eval_mode not in EVAL_MODES:
+        raise ParamError(f"--eval-mode '{spec.eval_mode}' is not valid; choose {', '.join(EVAL_MODES)}")
+    if spec.episodes is None and spec.steps is None:
+        budget = getattr(algo_plugin, "default_budget", Budget(steps=100_000))
+    else:
+        budget = Budget(episodes=spec.episodes, steps=spec.steps)
+    seed = spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)
+    return Resolved(
+        env_plugin, algo_plugin, env_params, algo_params, (env_info.package, env_info.version),
+        (algo_info.package, algo_info.version), budget, seed,
+    )  # fmt: skip
+
+
+def check_pairing(env_plugin: EnvPlugin, env_params: Params, algo_plugin: AlgoPlugin, env_name: str, algo_name: str) -> None:
+    """Fail before the run starts when the algorithm cannot train on the env."""
+    sup = algo_plugin.supports
+    env = env_plugin.make(env_params, seed=0)
+    try:
+        if is_parallel_env(env):
+            if not sup.multi_agent:
+                raise IncompatiblePair(f"{algo_name} trains single-agent envs only; {env_name} is multi-agent")
+            agent = env.possible_agents[0]
+            kind = space_kind(env.action_space(agent))
+        else:
+            if not sup.single_agent:
+                raise IncompatiblePair(f"{algo_name} trains multi-agent envs only; {env_name} is single-agent")
+            kind = space_kind(env.action_space)
+        if kind not in sup.action_spaces:
+            raise IncompatiblePair(
+                f"{algo_name} supports {', '.join(sup.action_spaces)} action spaces; {env_name} has {kind}"
+            )
+    finally:
+        try:
+            env.close()
+        except Exception:  # noqa: BLE001, S110
+            pass
+
+
+def versions(env_package: tuple[str, str], algo_package: tuple[str, str]) -> dict[str, str]:
+    """Versions of python, rltool, the main libraries and both plugin packages."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("rltool", "torch", "gymnasium", "stable-baselines3", "pettingzoo", "numpy"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    out[f"plugin:{env_package[0]}"] = env_package[1]
+    out[f"plugin:{algo_package[0]}"] = algo_package[1]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class RunResult:
+    """How a run ended."""
+
+    run_id: int
+    status: str
+    episodes: int
+    steps: int
+    error: str | None = None
+
+
+class _StopOnSignal:
+    """First Ctrl-C asks the algorithm to stop at its next check; a second one interrupts at once."""
+
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
+        self.previous: Any = None
+
+    def __enter__(self) -> _StopOnSignal:
+        try:
+            self.previous = signal.signal(signal.SIGINT, self._handle)
+            signal.signal(signal.SIGTERM, self._handle)
+        except ValueError:  # not the main thread
+            self.previous = None
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.ctx.stop_requested:
+            raise KeyboardInterrupt
+        self.ctx.stop_requested = True
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def config_of(spec: RunSpec, res: Resolved) -> dict[str, Any]:
+    """The stored, complete description of a run: enough for ``rltool run --from``."""
+    return {
+        "env": spec.env,
+        "algo": spec.algo,
+        "seed": res.seed,
+        "budget": {"episodes": res.budget.episodes, "steps": res.budget.steps},
+        "eval": {"episodes": spec.eval_episodes, "mode": spec.eval_mode},
+        "overrides": {k: _plain(v) for k, v in spec.overrides.items()},
+        "env_params": res.env_params.to_dict(),
+        "algo_params": res.algo_params.to_dict(),
+        "name": spec.name,
+        "tags": list(spec.tags),
+        "parent_id": spec.parent_id,
+        "argv": sys.argv[1:],
+    }
+
+
+def _plain(v: Any) -> Any:
+    return v if isinstance(v, str | int | float | bool | type(None) | list | dict) else str(v)
+
+
+def execute(
+    store: Store,
+    spec: RunSpec,
+    *,
+    on_start: Callable[[int, Resolved], None] | None = None,
+    on_episode: Callable[[EpisodeSummary], None] | None = None,
+) -> RunResult:
+    """Run a spec to completion; the run row always ends completed, interrupted or failed."""
+    res = resolve(spec)
+    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo)
+    run_id = store_runs.create_run(
+        store, name=spec.name, env=spec.env, algo=spec.algo, seed=res.seed, config=config_of(spec, res),
+        env_params=res.env_params.to_dict(), algo_params=res.algo_params.to_dict(),
+        versions=versions(res.env_package, res.algo_package), tags=list(spec.tags), parent_id=spec.parent_id,
+        sweep_id=spec.sweep_id,
+    )  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id)
+    recorder = EpisodeRecorder(writer, run_id, wait_for_algo=res.algo_plugin.reports_td, on_episode=on_episode)
+    ctx = Context(
+        store=store, writer=writer, recorder=recorder, run_id=run_id, seed=res.seed, budget=res.budget,
+        env_plugin=res.env_plugin, env_params=res.env_params, team=getattr(res.env_plugin, "team_reward", False),
+    )  # fmt: skip
+
+    def counts() -> dict[str, int]:
+        try:
+            return {"n_episodes": ctx.episodes_done, "n_steps": ctx.steps_done}
+        except RuntimeError:  # counters mutated while read; next heartbeat has them
+            return {}
+
+    writer.counts = counts  # type: ignore[method-assign]
+    if on_start is not None:
+        on_start(run_id, res)
+    status, error = "completed", None
+    try:
+        with _StopOnSignal(ctx):
+            policy = res.algo_plugin.train(ctx, res.algo_params)
+            if not ctx.stop_requested and spec.eval_episodes > 0:
+                modes = ["deterministic", "stochastic"] if spec.eval_mode == "both" else [spec.eval_mode]
+                for mode in modes:
+                    ctx.set_mode(mode)  # type: ignore[arg-type]
+                    res.algo_plugin.evaluate(
+                        ctx, res.algo_params, policy, episodes=spec.eval_episodes,
+                        deterministic=mode == "deterministic",
+                    )  # fmt: skip
+                ctx.set_mode("train")
+            if ctx.stop_requested:
+                status = "interrupted"
+    except KeyboardInterrupt:
+        status = "interrupted"
+    except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
+        status, error = "failed", traceback.format_exc()
+        failure = f"{type(exc).__name__}: {exc}"
+    finally:
+        ctx.close_envs()
+        recorder.drain()
+        try:
+            writer.close()
+        finally:
+            store_runs.finish_run(
+                store, run_id, status=status, n_episodes=ctx.episodes_done, n_steps=ctx.steps_done, error=error
+            )
+    result = RunResult(run_id, status, ctx.episodes_done, ctx.steps_done, error)
+    if status == "failed":
+        raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
+    if status == "interrupted":
+        raise Interrupted(f"run {run_id} interrupted after {ctx.episodes_done} episodes; episodes so far are stored")
+    return result
+
+
+def spec_from_run(store: Store, ref: str, overrides: Mapping[str, Any]) -> RunSpec:
+    """A spec repeating a stored run (same env, algo, params, seed, budget) with new overrides."""
+    run_id = read.resolve_run(store, ref)
+    row = read.run(store, run_id)
+    cfg = row["config"]
+    return RunSpec(
+        env=row["env"], algo=row["algo"], overrides=dict(overrides),
+        episodes=cfg["budget"]["episodes"], steps=cfg["budget"]["steps"], seed=row["seed"],
+        name=None, tags=list(row["tags"] or []), eval_episodes=cfg["eval"]["episodes"],
+        eval_mode=cfg["eval"]["mode"], parent_id=run_id, env_base=dict(row["env_params"]),
+        algo_base=dict(row["algo_params"]),
+    )  # fmt: skip

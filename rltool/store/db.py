@@ -1,0 +1,175 @@
+"""Open the experiment store: engine from a URL or path, SQLite pragmas, schema migrations."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy import Engine, create_engine, event, inspect, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
+
+from rltool.errors import StoreError
+
+DEFAULT_DB = "rltool.db"
+MIGRATIONS_DIR = Path(__file__).parent / "migrations"
+
+
+def default_url() -> str:
+    """The store used when no ``--db`` is given: ``$RLTOOL_DB`` or ``./rltool.db``."""
+    return os.environ.get("RLTOOL_DB") or DEFAULT_DB
+
+
+def normalise_url(url_or_path: str) -> str:
+    """Accept any SQLAlchemy URL, or a plain file path meaning an SQLite file."""
+    if "://" in url_or_path:
+        return url_or_path
+    return f"sqlite:///{os.path.abspath(url_or_path)}"
+
+
+@dataclass
+class Store:
+    """An open store: its engine and where its artifacts live."""
+
+    engine: Engine
+    url: str
+
+    @property
+    def is_sqlite(self) -> bool:
+        """True for the embedded SQLite backend."""
+        return self.engine.dialect.name == "sqlite"
+
+    @property
+    def artifacts_root(self) -> Path:
+        """Directory for checkpoints and snapshots: beside an SQLite file, else ``$RLTOOL_ARTIFACTS``."""
+        env = os.environ.get("RLTOOL_ARTIFACTS")
+        if env:
+            return Path(env)
+        db_path = self.engine.url.database
+        if self.is_sqlite and db_path and db_path != ":memory:":
+            p = Path(db_path)
+            return p.with_name(p.stem + "-artifacts")
+        return Path("rltool-artifacts")
+
+    def dispose(self) -> None:
+        """Close all pooled connections."""
+        self.engine.dispose()
+
+
+def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy event signature
+    cur = dbapi_conn.cursor()
+    cur.execute("PRAGMA journal_mode=WAL")
+    cur.execute("PRAGMA busy_timeout=10000")
+    cur.execute("PRAGMA foreign_keys=ON")
+    cur.execute("PRAGMA synchronous=NORMAL")
+    cur.close()
+
+
+def make_engine(url: str) -> Engine:
+    """Create an engine; for SQLite apply WAL, busy timeout and foreign keys on every connection."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError as exc:
+        raise StoreError(f"not a database URL or path: '{url}' ({exc})") from None
+    if parsed.get_backend_name() == "sqlite":
+        db = parsed.database
+        if db and db != ":memory:":
+            parent = Path(db).parent
+            if not parent.exists():
+                raise StoreError(f"cannot open database '{db}': directory '{parent}' does not exist")
+            if not os.access(parent, os.W_OK) or (Path(db).exists() and not os.access(db, os.W_OK)):
+                raise StoreError(f"cannot write database '{db}': permission denied")
+        engine = create_engine(url, connect_args={"timeout": 10})
+        event.listen(engine, "connect", _sqlite_pragmas)
+        return engine
+    try:
+        return create_engine(url, pool_pre_ping=True)
+    except (ArgumentError, ImportError, SQLAlchemyError) as exc:
+        raise StoreError(f"cannot use database URL '{parsed.render_as_string()}': {exc}") from None
+
+
+def _alembic_config(engine: Engine):  # noqa: ANN202 - alembic type imported lazily
+    from alembic.config import Config
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+    cfg.attributes["engine"] = engine
+    return cfg
+
+
+def known_revisions() -> set[str]:
+    """Every schema revision this version of rltool knows."""
+    from alembic.script import ScriptDirectory
+
+    script = ScriptDirectory(str(MIGRATIONS_DIR))
+    return {rev.revision for rev in script.walk_revisions()}
+
+
+def head_revision() -> str:
+    """The newest schema revision of this code."""
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory(str(MIGRATIONS_DIR)).get_current_head() or ""
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The DB's schema revision, or None for a blank database."""
+    with engine.connect() as conn:
+        if not inspect(conn).has_table("alembic_version"):
+            return None
+        row = conn.execute(text("SELECT version_num FROM alembic_version")).first()
+        return row[0] if row else None
+
+
+def migrate(engine: Engine) -> None:
+    """Bring the schema to this code's head; refuse a DB made by a newer rltool."""
+    rev = current_revision(engine)
+    head = head_revision()
+    if rev == head:
+        return
+    if rev is not None and rev not in known_revisions():
+        raise StoreError(
+            f"database schema revision '{rev}' is newer than this rltool understands (head '{head}'); "
+            "upgrade rltool to use this database"
+        )
+    from alembic import command
+
+    command.upgrade(_alembic_config(engine), "head")
+
+
+_OPEN: dict[str, Store] = {}
+
+
+def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -> Store:
+    """Open (and migrate) the store at ``url_or_path`` (default :func:`default_url`)."""
+    url = normalise_url(url_or_path or default_url())
+    if url in _OPEN:
+        return _OPEN[url]
+    engine = make_engine(url)
+    try:
+        if migrate_schema:
+            migrate(engine)
+        else:
+            with engine.connect():
+                pass
+    except OperationalError as exc:
+        engine.dispose()
+        raise StoreError(f"cannot open database '{_display(url)}': {exc.orig}") from None
+    store = Store(engine=engine, url=url)
+    _OPEN[url] = store
+    return store
+
+
+def close_all() -> None:
+    """Dispose every store opened in this process (tests, end of CLI)."""
+    for store in _OPEN.values():
+        store.dispose()
+    _OPEN.clear()
+
+
+def _display(url: str) -> str:
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except ArgumentError:
+        return url

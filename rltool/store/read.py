@@ -1,0 +1,197 @@
+"""The read API: stored runs as pandas DataFrames (the analysis layer's only door into the DB)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import pandas as pd
+from sqlalchemy import Select, func, select
+
+from rltool.errors import RunNotFound
+from rltool.store.db import Store
+from rltool.store.models import Artifact, Episode, Event, Metric, Run, RuleFiring
+from rltool.store.runs import reap_crashed
+
+RUN_COLUMNS = (
+    "id", "name", "env", "algo", "seed", "status", "config", "env_params", "algo_params", "versions",
+    "tags", "parent_id", "sweep_id", "host", "pid", "created_at", "started_at", "finished_at",
+    "heartbeat_at", "n_episodes", "n_steps", "error",
+)  # fmt: skip
+
+
+def _json(value: Any) -> Any:
+    if isinstance(value, str):
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError:
+            return value
+    return value
+
+
+def resolve_run(store: Store, ref: str | int) -> int:
+    """Run id from an id, a name or ``latest``; raises :class:`RunNotFound` with close names."""
+    ref_s = str(ref).strip()
+    with store.engine.connect() as conn:
+        if ref_s == "latest":
+            rid = conn.execute(select(func.max(Run.id))).scalar()
+            if rid is None:
+                raise RunNotFound("no runs stored yet in this database; start one with 'rltool run ENV ALGO'")
+            return int(rid)
+        if ref_s.isdigit():
+            rid = conn.execute(select(Run.id).where(Run.id == int(ref_s))).scalar()
+            if rid is not None:
+                return int(rid)
+        rid = conn.execute(select(func.max(Run.id)).where(Run.name == ref_s)).scalar()
+        if rid is not None:
+            return int(rid)
+        names = [n for (n,) in conn.execute(select(Run.name).where(Run.name.is_not(None)).distinct())]
+    import difflib
+
+    close = difflib.get_close_matches(ref_s, names, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else "; use an id, a name or 'latest' (see 'rltool runs')"
+    raise RunNotFound(f"no run '{ref_s}'{hint}")
+
+
+def runs(
+    store: Store,
+    *,
+    ids: Sequence[int] | None = None,
+    env: str | None = None,
+    algo: str | None = None,
+    status: str | None = None,
+    tag: str | None = None,
+    sweep: str | None = None,
+    limit: int | None = None,
+) -> pd.DataFrame:
+    """Runs matching the filters, newest first; stale ``running`` rows are first marked ``crashed``."""
+    reap_crashed(store)
+    q: Select = select(*[getattr(Run, c) for c in RUN_COLUMNS]).order_by(Run.id.desc())
+    if ids:
+        q = q.where(Run.id.in_(list(ids)))
+    if env:
+        q = q.where(Run.env == env)
+    if algo:
+        q = q.where(Run.algo == algo)
+    if status:
+        q = q.where(Run.status == status)
+    if sweep:
+        q = q.where(Run.sweep_id == sweep)
+    with store.engine.connect() as conn:
+        rows = [dict(r._mapping) for r in conn.execute(q)]
+    for r in rows:
+        for key in ("config", "env_params", "algo_params", "versions", "tags"):
+            r[key] = _json(r[key])
+    if tag:
+        rows = [r for r in rows if tag in (r["tags"] or [])]
+    if limit is not None:
+        rows = rows[:limit]
+    return pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+
+
+def run(store: Store, run_id: int) -> dict[str, Any]:
+    """One run as a dict (every column)."""
+    df = runs(store, ids=[run_id])
+    if df.empty:
+        raise RunNotFound(f"no run with id {run_id}")
+    return df.iloc[0].to_dict()
+
+
+_EPISODE_COLUMNS = (
+    "run_id", "mode", "agent", "episode", "step", "return", "length", "td_n", "td_mean", "td_std", "td_min",
+    "td_max", "td_abs_mean", "learning", "success", "terminated", "wall_s", "extra",
+)  # fmt: skip
+
+
+def episodes(
+    store: Store, run_ids: int | Iterable[int], *, mode: str | None = None, agent: str | None = None
+) -> pd.DataFrame:
+    """Episode rows (1-based ``episode`` per run, mode and agent), ordered by run, mode, agent, episode."""
+    ids = [run_ids] if isinstance(run_ids, int) else list(run_ids)
+    t = Episode.__table__
+    q = select(*[t.c[c] for c in _EPISODE_COLUMNS]).where(t.c.run_id.in_(ids))
+    if mode:
+        q = q.where(t.c.mode == mode)
+    if agent:
+        q = q.where(t.c.agent == agent)
+    q = q.order_by(t.c.run_id, t.c.mode, t.c.agent, t.c.episode)
+    with store.engine.connect() as conn:
+        df = pd.read_sql(q, conn)
+    for col in ("learning", "success", "terminated"):
+        df[col] = df[col].astype("boolean")
+    if not df.empty and df["extra"].map(lambda v: isinstance(v, str)).any():
+        df["extra"] = df["extra"].map(_json)
+    return df
+
+
+def rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.DataFrame:
+    """Per (agent, episode, rule): steps fired and strength sum."""
+    t = RuleFiring.__table__
+    cols = ("run_id", "mode", "agent", "episode", "rule", "n_fired", "strength_sum")
+    q = select(*[t.c[c] for c in cols]).where(t.c.run_id == run_id)
+    if mode:
+        q = q.where(t.c.mode == mode)
+    q = q.order_by(t.c.agent, t.c.episode, t.c.rule)
+    with store.engine.connect() as conn:
+        return pd.read_sql(q, conn)
+
+
+def events(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFrame:
+    """Events of a run (``change`` = true env changes, ``switch``, ``checkpoint``), by episode."""
+    t = Event.__table__
+    cols = ("run_id", "mode", "episode", "agent", "kind", "data")
+    q = select(*[t.c[c] for c in cols]).where(t.c.run_id == run_id)
+    if kind:
+        q = q.where(t.c.kind == kind)
+    q = q.order_by(t.c.episode, t.c.id)
+    with store.engine.connect() as conn:
+        df = pd.read_sql(q, conn)
+    df["data"] = df["data"].map(_json)
+    return df
+
+
+def metrics(store: Store, run_id: int, *, key: str | None = None) -> pd.DataFrame:
+    """Per-update scalars of a run."""
+    t = Metric.__table__
+    q = select(t.c.run_id, t.c.step, t.c.key, t.c.value).where(t.c.run_id == run_id)
+    if key:
+        q = q.where(t.c.key == key)
+    with store.engine.connect() as conn:
+        return pd.read_sql(q.order_by(t.c.key, t.c.step), conn)
+
+
+def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFrame:
+    """Files kept for a run (checkpoints, snapshots), oldest first."""
+    t = Artifact.__table__
+    q = select(t.c.run_id, t.c.kind, t.c.step, t.c.episode, t.c.path, t.c.sha256, t.c.created_at).where(
+        t.c.run_id == run_id
+    )
+    if kind:
+        q = q.where(t.c.kind == kind)
+    with store.engine.connect() as conn:
+        return pd.read_sql(q.order_by(t.c.id), conn)
+
+
+def counts(store: Store, run_id: int) -> dict[str, int]:
+    """Row counts per table for a run."""
+    out = {}
+    with store.engine.connect() as conn:
+        for name, model in (("episodes", Episode), ("rule_firings", RuleFiring), ("events", Event),
+                            ("metrics", Metric), ("artifacts", Artifact)):  # fmt: skip
+            out[name] = int(conn.execute(select(func.count()).where(model.run_id == run_id)).scalar() or 0)
+    return out
+
+
+def lineage(store: Store, run_id: int) -> list[dict[str, Any]]:
+    """The chain of ancestors of a run, root first, then the run itself."""
+    chain = []
+    seen = set()
+    current: int | None = run_id
+    while current is not None and current not in seen:
+        seen.add(current)
+        r = run(store, current)
+        chain.append(r)
+        pid = r.get("parent_id")
+        current = int(pid) if pid is not None and pid == pid else None
+    return list(reversed(chain))

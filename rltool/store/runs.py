@@ -1,0 +1,126 @@
+"""Run rows: create, finish, detect crashed runs, register artifacts (the store's write side)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import socket
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import insert, select, update
+
+from rltool.store.db import Store
+from rltool.store.models import Artifact, Run
+from rltool.store.writer import utcnow
+
+#: A running run whose heartbeat is older than this (and whose process is not known alive) is crashed.
+STALE_AFTER_S = 30.0
+
+
+def create_run(
+    store: Store,
+    *,
+    name: str | None,
+    env: str,
+    algo: str,
+    seed: int,
+    config: dict[str, Any],
+    env_params: dict[str, Any],
+    algo_params: dict[str, Any],
+    versions: dict[str, Any],
+    tags: list[str],
+    parent_id: int | None = None,
+    sweep_id: str | None = None,
+) -> int:
+    """Insert a run in status ``running`` and return its id."""
+    now = utcnow()
+    with store.engine.begin() as conn:
+        result = conn.execute(
+            insert(Run).values(
+                name=name, env=env, algo=algo, seed=seed, status="running", config=config,
+                env_params=env_params, algo_params=algo_params, versions=versions, tags=tags,
+                parent_id=parent_id, sweep_id=sweep_id, host=socket.gethostname(), pid=os.getpid(),
+                created_at=now, started_at=now, heartbeat_at=now, n_episodes=0, n_steps=0,
+            )  # fmt: skip
+        )
+        return int(result.inserted_primary_key[0])
+
+
+def finish_run(
+    store: Store, run_id: int, *, status: str, n_episodes: int, n_steps: int, error: str | None = None
+) -> None:
+    """Set the final status, counts, finish time and (for a failed run) the traceback."""
+    now = utcnow()
+    with store.engine.begin() as conn:
+        conn.execute(
+            update(Run)
+            .where(Run.id == run_id)
+            .values(
+                status=status, finished_at=now, heartbeat_at=now, n_episodes=n_episodes,
+                n_steps=n_steps, error=error,
+            )  # fmt: skip
+        )
+
+
+def set_name(store: Store, run_id: int, name: str) -> None:
+    """Rename a run."""
+    with store.engine.begin() as conn:
+        conn.execute(update(Run).where(Run.id == run_id).values(name=name))
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def reap_crashed(store: Store) -> list[int]:
+    """Mark ``running`` runs whose process is gone (same host) or whose heartbeat is stale as crashed."""
+    host = socket.gethostname()
+    now = utcnow()
+    crashed: list[int] = []
+    with store.engine.begin() as conn:
+        rows = conn.execute(select(Run.id, Run.host, Run.pid, Run.heartbeat_at).where(Run.status == "running"))
+        for run_id, run_host, pid, beat in rows:
+            if run_host == host:
+                dead = not _pid_alive(pid)
+                if not dead and beat is not None and (now - beat).total_seconds() > 10 * STALE_AFTER_S:
+                    dead = True  # pid reused by another process long after the crash
+            else:
+                dead = beat is None or (now - beat).total_seconds() > STALE_AFTER_S
+            if dead:
+                crashed.append(run_id)
+        if crashed:
+            conn.execute(
+                update(Run)
+                .where(Run.id.in_(crashed))
+                .values(status="crashed", error="process ended without finishing the run (killed or crashed)")
+            )
+    return crashed
+
+
+def sha256_of(path: str | Path) -> str:
+    """Hex SHA-256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def add_artifact(
+    store: Store, run_id: int, *, kind: str, path: str, step: int | None = None, episode: int | None = None
+) -> None:
+    """Register a file of a run with its checksum."""
+    with store.engine.begin() as conn:
+        conn.execute(
+            insert(Artifact).values(
+                run_id=run_id, kind=kind, step=step, episode=episode, path=str(path),
+                sha256=sha256_of(path), created_at=utcnow(),
+            )  # fmt: skip
+        )

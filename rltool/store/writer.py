@@ -1,0 +1,168 @@
+"""Buffered batch writer: rows go to the DB in driver-level ``executemany`` batches.
+
+Rows are flushed when a buffer holds ``batch_rows`` rows, and by a background thread at
+least every ``interval_s`` seconds, so a ``kill -9`` loses at most the last second.  The
+same thread refreshes the run's heartbeat, which is how a crashed run is told from a
+running one.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import Table, text
+
+from rltool.store.db import Store
+from rltool.store.models import Episode, Event, Metric, RuleFiring
+
+EPISODE_COLUMNS = (
+    "run_id", "mode", "agent", "episode", "step", "return", "length", "td_n", "td_mean", "td_std",
+    "td_min", "td_max", "td_abs_mean", "learning", "success", "terminated", "wall_s", "extra",
+)  # fmt: skip
+RULE_COLUMNS = ("run_id", "mode", "agent", "episode", "rule", "n_fired", "strength_sum")
+EVENT_COLUMNS = ("run_id", "mode", "episode", "agent", "kind", "data")
+METRIC_COLUMNS = ("run_id", "step", "key", "value")
+
+_TABLES: dict[str, tuple[Table, tuple[str, ...]]] = {
+    "episodes": (Episode.__table__, EPISODE_COLUMNS),  # type: ignore[dict-item]
+    "rule_firings": (RuleFiring.__table__, RULE_COLUMNS),  # type: ignore[dict-item]
+    "events": (Event.__table__, EVENT_COLUMNS),  # type: ignore[dict-item]
+    "metrics": (Metric.__table__, METRIC_COLUMNS),  # type: ignore[dict-item]
+}
+# Flush order respects nothing but readability: no foreign keys between these tables.
+_ORDER = ("episodes", "rule_firings", "events", "metrics")
+
+
+def utcnow() -> datetime:
+    """Naive UTC timestamp (portable across SQLite and PostgreSQL ``TIMESTAMP``)."""
+    return datetime.now(UTC).replace(tzinfo=None)
+
+
+def insert_sql(store: Store, table: str, columns: Sequence[str]) -> str:
+    """A driver-level INSERT statement in the dialect's positional paramstyle."""
+    style = store.engine.dialect.paramstyle
+    mark = "?" if style == "qmark" else "%s"
+    prep = store.engine.dialect.identifier_preparer
+    cols = ", ".join(prep.quote(c) for c in columns)
+    return f"INSERT INTO {prep.quote(table)} ({cols}) VALUES ({', '.join([mark] * len(columns))})"
+
+
+def dumps(value: Any) -> str | None:
+    """JSON text for a JSON column (None stays NULL)."""
+    return None if value is None else json.dumps(value, default=_json_default)
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "item"):
+        return obj.item()
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return str(obj)
+
+
+class StoreWriter:
+    """Collects rows of one process and writes them in batches; thread-safe."""
+
+    def __init__(
+        self,
+        store: Store,
+        *,
+        run_id: int | None = None,
+        batch_rows: int = 20_000,
+        interval_s: float = 0.5,
+        heartbeat_s: float = 2.0,
+        background: bool = True,
+    ) -> None:
+        self.store = store
+        self.run_id = run_id
+        self.batch_rows = batch_rows
+        self.interval_s = interval_s
+        self.heartbeat_s = heartbeat_s
+        self._sql = {name: insert_sql(store, name, cols) for name, (_t, cols) in _TABLES.items()}
+        self._buffers: dict[str, list[tuple]] = {name: [] for name in _TABLES}
+        self._lock = threading.Lock()
+        self._io_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._last_heartbeat = 0.0
+        self.rows_written = 0
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._thread = threading.Thread(target=self._loop, name="rltool-writer", daemon=True)
+            self._thread.start()
+
+    # -- adding rows ---------------------------------------------------------------------------
+    def add(self, table: str, row: tuple) -> None:
+        """Queue one row (a tuple in the table's column order)."""
+        with self._lock:
+            buf = self._buffers[table]
+            buf.append(row)
+            full = len(buf) >= self.batch_rows
+        if full:
+            self.flush()
+
+    def add_many(self, table: str, rows: Sequence[tuple]) -> None:
+        """Queue many rows at once."""
+        with self._lock:
+            buf = self._buffers[table]
+            buf.extend(rows)
+            full = len(buf) >= self.batch_rows
+        if full:
+            self.flush()
+
+    # -- flushing -------------------------------------------------------------------------------
+    def flush(self) -> int:
+        """Write every queued row in one transaction; returns the number of rows written."""
+        with self._io_lock:
+            with self._lock:
+                pending = {name: buf for name, buf in self._buffers.items() if buf}
+                for name in pending:
+                    self._buffers[name] = []
+            if not pending:
+                return 0
+            n = 0
+            with self.store.engine.begin() as conn:
+                for name in _ORDER:
+                    rows = pending.get(name)
+                    if rows:
+                        conn.exec_driver_sql(self._sql[name], rows)
+                        n += len(rows)
+            self.rows_written += n
+            return n
+
+    def heartbeat(self, **counts: int) -> None:
+        """Mark the run alive now (and store its episode/step counts)."""
+        if self.run_id is None:
+            return
+        sets = ", ".join(["heartbeat_at = :now"] + [f"{k} = :{k}" for k in counts])
+        with self._io_lock, self.store.engine.begin() as conn:
+            conn.execute(text(f"UPDATE runs SET {sets} WHERE id = :id"), {"now": utcnow(), "id": self.run_id, **counts})
+        self._last_heartbeat = time.monotonic()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                self.flush()
+                if time.monotonic() - self._last_heartbeat >= self.heartbeat_s:
+                    self.heartbeat(**self.counts())
+            except BaseException as exc:  # noqa: BLE001 - kept and re-raised in close()
+                self._error = exc
+                return
+
+    def counts(self) -> dict[str, int]:
+        """Counters to store with each heartbeat; the run context overrides this."""
+        return {}
+
+    def close(self) -> None:
+        """Stop the background thread and write what is left."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        self.flush()
+        if self._error is not None:
+            raise self._error
