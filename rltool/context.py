@@ -36,6 +36,7 @@ class Context:
         env_plugin: EnvPlugin,
         env_params: Params,
         team: bool = False,
+        parent_id: int | None = None,
     ) -> None:
         self.store = store
         self.writer = writer
@@ -46,6 +47,8 @@ class Context:
         self.env_plugin = env_plugin
         self.env_params = env_params
         self.team = team
+        #: The run this one continues from (``--from``), or None.
+        self.parent_id = parent_id
         self.stop_requested = False
         self.artifacts_dir = str(store.artifacts_root / f"run-{run_id}")
         self._envs: list[Any] = []

@@ -244,6 +244,7 @@ def execute(
     ctx = Context(
         store=store, writer=writer, recorder=recorder, run_id=run_id, seed=res.seed, budget=res.budget,
         env_plugin=res.env_plugin, env_params=res.env_params, team=getattr(res.env_plugin, "team_reward", False),
+        parent_id=spec.parent_id,
     )  # fmt: skip
 
     def counts() -> dict[str, int]:

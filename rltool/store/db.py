@@ -78,6 +78,8 @@ def make_engine(url: str) -> Engine:
             parent = Path(db).parent
             if not parent.exists():
                 raise StoreError(f"cannot open database '{db}': directory '{parent}' does not exist")
+            if not parent.is_dir():
+                raise StoreError(f"cannot open database '{db}': '{parent}' is not a directory")
             if not os.access(parent, os.W_OK) or (Path(db).exists() and not os.access(db, os.W_OK)):
                 raise StoreError(f"cannot write database '{db}': permission denied")
         engine = create_engine(url, connect_args={"timeout": 10})

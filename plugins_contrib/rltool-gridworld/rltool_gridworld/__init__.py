@@ -1,0 +1,1 @@
+"""Example third-party rltool plugins: a gridworld env and tabular Q-learning."""

@@ -1,0 +1,99 @@
+"""`rltool run` end to end on real SB3 and real SQLite files, with tiny budgets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+
+from rltool.store import read
+from rltool.store.db import open_store
+
+PPO_TINY = ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=2"]
+
+
+def _episodes(db_path) -> pd.DataFrame:
+    store = open_store(str(db_path))
+    return read.episodes(store, read.resolve_run(store, "latest"))
+
+
+def test_ppo_run_fills_every_td_column_and_repeats_exactly(cli, db_path) -> None:
+    args = ["run", "CartPole-v1", "ppo", "--steps", "256", "--seed", "1", "-q", *PPO_TINY]
+    assert cli(*args).exit_code == 0
+    first = _episodes(db_path)
+    assert len(first) >= 5
+    for col in ("return", "length", "td_n", "td_mean", "td_std", "td_min", "td_max"):
+        assert first[col].notna().all(), col
+    # one TD error per step, and CartPole pays 1 per step
+    assert (first["td_n"] == first["length"]).all()
+    assert (first["return"] == first["length"]).all()
+    assert cli(*args).exit_code == 0
+    second = _episodes(db_path)
+    np.testing.assert_array_equal(first["return"].to_numpy(), second["return"].to_numpy())
+    np.testing.assert_allclose(first["td_mean"].to_numpy(), second["td_mean"].to_numpy())
+
+
+def test_json_summary_and_evaluation_in_both_modes(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "ppo", "--steps", "128", "--seed", "3", "--json", "--eval-episodes", "2",
+              "--eval-mode", "both", "--name", "tiny", "--tag", "smoke", *PPO_TINY)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.output)
+    assert summary["name"] == "tiny" and summary["status"] == "completed" and summary["steps"] == 128
+    assert summary["eval_deterministic"]["episodes"] == 2 and summary["eval_stochastic"]["episodes"] == 2
+    store = open_store(str(db_path))
+    eps = read.episodes(store, read.resolve_run(store, "tiny"))
+    assert eps[eps["mode"] == "deterministic"]["td_n"].gt(0).all()
+    arts = read.artifacts(store, summary["run_id"])
+    assert arts["kind"].tolist() == ["checkpoint"] and len(arts["sha256"].iloc[0]) == 64
+
+
+def test_td3_td_errors_are_nonzero_and_move_with_training(cli, db_path) -> None:
+    res = cli("run", "Pendulum-v1", "td3", "--steps", "800", "--seed", "0", "-q", "--set", "learning_starts=200",
+              "--set", "env.max_episode_steps=100")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    eps = _episodes(db_path)
+    assert len(eps) == 8 and (eps["td_n"] == 100).all()
+    assert (eps["td_abs_mean"] > 0).all()
+    assert eps["td_mean"].nunique() == len(eps)
+
+
+def test_run_record_holds_the_resolved_config(cli, db_path) -> None:
+    assert cli("run", "CartPole-v1", "a2c", "--steps", "50", "--seed", "5", "-q", "--set", "gamma=0.9").exit_code == 0
+    store = open_store(str(db_path))
+    row = read.run(store, read.resolve_run(store, "latest"))
+    assert row["algo_params"]["gamma"] == 0.9 and row["algo_params"]["n_steps"] == 5  # SB3's A2C default
+    assert row["config"]["overrides"] == {"gamma": "0.9"} and row["seed"] == 5
+    assert {"python", "torch", "gymnasium", "stable-baselines3", "rltool"} <= set(row["versions"])
+    assert row["status"] == "completed" and row["n_steps"] == 50
+
+
+def test_from_repeats_a_run_with_overrides(cli, db_path) -> None:
+    assert cli("run", "CartPole-v1", "ppo", "--steps", "128", "--seed", "2", "-q", *PPO_TINY).exit_code == 0
+    assert cli("run", "--from", "latest", "-q").exit_code == 0
+    store = open_store(str(db_path))
+    runs = read.runs(store).sort_values("id")
+    parent, child = runs.iloc[0], runs.iloc[1]
+    assert child["parent_id"] == parent["id"] and child["seed"] == parent["seed"]
+    a = read.episodes(store, int(parent["id"]))["return"].tolist()
+    b = read.episodes(store, int(child["id"]))["return"].tolist()
+    assert a == b
+    assert cli("run", "--from", str(parent["id"]), "-q", "--set", "gamma=0.5").exit_code == 0
+    assert read.run(store, read.resolve_run(store, "latest"))["algo_params"]["gamma"] == 0.5
+
+
+def test_config_file(cli, db_path, tmp_path) -> None:
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('env = "CartPole-v1"\nalgo = "random"\nepisodes = 7\nseed = 4\ntags = ["cfg"]\n')
+    assert cli("run", "--config", str(cfg), "-q").exit_code == 0
+    eps = _episodes(db_path)
+    assert len(eps) == 7 and eps["td_n"].eq(0).all()
+
+
+def test_runs_and_show_list_what_was_stored(cli) -> None:
+    assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "-q", "--name", "r0").exit_code == 0
+    res = cli("runs", "--json")
+    rows = json.loads(res.output)
+    assert rows[0]["name"] == "r0" and rows[0]["status"] == "completed" and rows[0]["n_episodes"] == 3
+    res = cli("show", "r0")
+    assert res.exit_code == 0 and "CartPole-v1 × random" in res.output and "last 3 episodes" in res.output

@@ -1,0 +1,44 @@
+"""Shared fixtures: every test gets its own database file under tmp_path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from rltool.store import db as store_db
+
+
+@pytest.fixture(autouse=True)
+def _isolated_db(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("RLTOOL_DB", str(tmp_path / "rltool.db"))
+    monkeypatch.delenv("RLTOOL_DISABLE_PLUGINS", raising=False)
+    monkeypatch.delenv("RLTOOL_ARTIFACTS", raising=False)
+    yield
+    store_db.close_all()
+
+
+@pytest.fixture
+def db_path(tmp_path: Path) -> Path:
+    """The test's database file."""
+    return tmp_path / "rltool.db"
+
+
+@pytest.fixture
+def store(db_path: Path):
+    """An open, migrated store on the test's database file."""
+    return store_db.open_store(str(db_path))
+
+
+@pytest.fixture
+def cli():
+    """Invoke the rltool CLI in-process: ``cli("run", "CartPole-v1", "ppo", ...)`` → result."""
+    from rltool.cli.main import app
+
+    runner = CliRunner()
+
+    def invoke(*args: str):
+        return runner.invoke(app, list(args), catch_exceptions=False)
+
+    return invoke

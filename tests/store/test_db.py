@@ -1,0 +1,77 @@
+"""Store: migrations from a blank DB match the models, newer schemas are refused, writer batches."""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+import time
+
+import pytest
+from sqlalchemy import create_engine, inspect, text
+
+from rltool.errors import StoreError
+from rltool.store import db as store_db
+from rltool.store.models import Base
+from rltool.store.writer import EPISODE_COLUMNS, StoreWriter
+
+
+def test_migrating_a_blank_db_gives_the_models_columns(tmp_path) -> None:
+    store = store_db.open_store(str(tmp_path / "m.db"))
+    insp = inspect(store.engine)
+    for table in Base.metadata.sorted_tables:
+        migrated = {c["name"] for c in insp.get_columns(table.name)}
+        assert migrated == {c.name for c in table.columns}, table.name
+    assert store_db.current_revision(store.engine) == store_db.head_revision()
+
+
+def test_sqlite_runs_in_wal_mode_with_foreign_keys(store) -> None:
+    with store.engine.connect() as conn:
+        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
+        assert conn.execute(text("PRAGMA busy_timeout")).scalar() == 10000
+
+
+def test_a_db_of_a_newer_schema_is_refused(tmp_path) -> None:
+    path = tmp_path / "new.db"
+    store_db.open_store(str(path))
+    store_db.close_all()
+    with create_engine(f"sqlite:///{path}").begin() as conn:
+        conn.execute(text("UPDATE alembic_version SET version_num = '9999_future'"))
+    with pytest.raises(StoreError, match="'9999_future' is newer than this rltool"):
+        store_db.open_store(str(path))
+
+
+def test_unusable_locations_are_usage_errors(tmp_path) -> None:
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(StoreError, match="is not a directory"):
+        store_db.open_store(str(tmp_path / "afile" / "x.db"))
+    with pytest.raises(StoreError, match="does not exist"):
+        store_db.open_store(str(tmp_path / "nodir" / "x.db"))
+    with pytest.raises(StoreError, match="cannot use database URL .nosuchdialect"):
+        store_db.open_store("nosuchdialect+x://")
+
+
+def _episode_rows(run_id: int, n: int) -> list[tuple]:
+    return [(run_id, "train", "agent", i + 1, i * 10, 1.0, 10, 10, 0.1, 0.2, -0.3, 0.4, 0.15, None, None, True, 0.01,
+             None) for i in range(n)]  # fmt: skip
+
+
+def test_writer_batches_and_the_background_thread_flushes_within_a_second(store) -> None:
+    from rltool.store.runs import create_run
+
+    run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                        versions={}, tags=[])  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id, interval_s=0.2)
+    writer.add_many("episodes", _episode_rows(run_id, 5))
+    assert len(EPISODE_COLUMNS) == len(_episode_rows(run_id, 1)[0])
+    deadline = time.monotonic() + 1.0
+    path = store.engine.url.database
+    count = 0
+    while time.monotonic() < deadline and count < 5:
+        time.sleep(0.05)
+        with sqlite3.connect(path) as raw:
+            count = raw.execute("SELECT count(*) FROM episodes").fetchone()[0]
+    assert count == 5
+    writer.close()
+    assert writer.rows_written == 5
+    assert threading.active_count() >= 1
