@@ -1,0 +1,66 @@
+"""A killed run keeps its flushed episodes and shows as crashed; Ctrl-C gives interrupted and 130."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rltool.store import read
+from rltool.store.db import open_store
+
+
+def _start(db: Path) -> subprocess.Popen:
+    code = "from rltool.cli.main import main; main()"
+    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seed", "0", "-q", "--db", str(db)]
+    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait_for_episodes(db: Path, n: int, timeout: float = 60.0) -> int:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        time.sleep(0.2)
+        if not db.exists():
+            continue
+        try:
+            with sqlite3.connect(db, timeout=5) as conn:
+                count = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
+        except sqlite3.OperationalError:
+            continue
+        if count >= n:
+            return count
+    raise AssertionError("the run wrote no episodes in time")
+
+
+def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
+    db = tmp_path / "k.db"
+    proc = _start(db)
+    seen = _wait_for_episodes(db, 50)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    with sqlite3.connect(db) as conn:
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    store = open_store(str(db))
+    runs = read.runs(store)
+    assert runs["status"].tolist() == ["crashed"]
+    eps = read.episodes(store, int(runs["id"].iloc[0]))
+    assert len(eps) >= seen
+    assert eps["episode"].tolist() == list(range(1, len(eps) + 1))
+
+
+def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
+    db = tmp_path / "i.db"
+    proc = _start(db)
+    _wait_for_episodes(db, 20)
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert b"interrupted" in err and b"Traceback" not in err
+    store = open_store(str(db))
+    row = read.runs(store).iloc[0]
+    assert row["status"] == "interrupted"
+    assert len(read.episodes(store, int(row["id"]))) == row["n_episodes"] > 0

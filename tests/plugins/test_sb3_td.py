@@ -1,0 +1,63 @@
+"""SB3 TD errors checked against a plain-loop reference over SB3's own rollout buffer."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from rltool.runner import RunSpec, execute
+from rltool.store import read
+
+
+class _Capture(BaseCallback):
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        buf = self.model.rollout_buffer
+        self.rewards = buf.rewards[:, 0].copy()  # truncation bootstrap already added by SB3
+        self.values = buf.values[:, 0].copy()
+        self.starts = buf.episode_starts[:, 0].copy()
+        self.last_value = float(self.locals["values"].ravel()[0])
+        self.last_done = bool(self.locals["dones"][0])
+
+
+def _reference_episodes(cap: _Capture, gamma: float) -> list[np.ndarray]:
+    """Per-episode δ_t = r_t + γ V(s_{t+1})(1 − start_{t+1}) − V(s_t) from the buffer, complete episodes only."""
+    n = len(cap.rewards)
+    deltas = np.empty(n)
+    for t in range(n):
+        if t == n - 1:
+            next_v, next_start = cap.last_value, float(cap.last_done)
+        else:
+            next_v, next_start = cap.values[t + 1], cap.starts[t + 1]
+        deltas[t] = cap.rewards[t] + gamma * next_v * (1.0 - next_start) - cap.values[t]
+    bounds = list(np.flatnonzero(cap.starts)) + [n]
+    return [deltas[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)][:-1]  # last one is unfinished
+
+
+def test_ppo_td_matches_the_rollout_buffer(store) -> None:
+    gamma, n_steps = 0.9, 256
+    spec = RunSpec(env="CartPole-v1", algo="ppo", steps=n_steps, seed=7,
+                   overrides={"n_steps": str(n_steps), "batch_size": "64", "gamma": str(gamma)})  # fmt: skip
+    result = execute(store, spec)
+    eps = read.episodes(store, result.run_id)
+
+    cap = _Capture()
+    model = PPO("MlpPolicy", DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))]), seed=7, n_steps=n_steps,
+                batch_size=64, gamma=gamma)  # fmt: skip
+    model.learn(n_steps, callback=cap)
+    ref = _reference_episodes(cap, gamma)
+    assert len(ref) >= 5
+    assert eps["length"].tolist()[: len(ref)] == [len(d) for d in ref]
+    for row, d in zip(eps.to_dict(orient="records"), ref, strict=False):
+        assert row["td_n"] == len(d)
+        assert row["td_mean"] == pytest.approx(d.mean(), abs=1e-5)
+        assert row["td_std"] == pytest.approx(d.std(ddof=1), abs=1e-5)
+        assert row["td_min"] == pytest.approx(d.min(), abs=1e-5)
+        assert row["td_max"] == pytest.approx(d.max(), abs=1e-5)
