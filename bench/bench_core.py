@@ -49,7 +49,8 @@ def raw_executemany(path: Path, table: str, rows: list[tuple], columns: tuple[st
     conn = sqlite3.connect(path)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=NORMAL")
-    sql = f'INSERT INTO {table} ({", ".join(chr(34) + c + chr(34) for c in columns)}) VALUES ({", ".join("?" * len(columns))})'
+    names = ", ".join(f'"{c}"' for c in columns)
+    sql = f"INSERT INTO {table} ({names}) VALUES ({', '.join('?' * len(columns))})"
     t0 = time.perf_counter()
     with conn:
         conn.executemany(sql, rows)
@@ -114,7 +115,10 @@ def main() -> None:
         ours_t.append(through_rltool(args.steps, 0, tmp / f"ppo-{k}.db"))
         print(f"  repeat {k + 1}: bare SB3 {bare_t[-1]:.1f} s ({args.steps / bare_t[-1]:,.0f} steps/s), "
               f"rltool {ours_t[-1]:.1f} s")  # fmt: skip
-    print(f"rltool/bare-SB3 wall-time ratio: {sum(ours_t) / sum(bare_t):.3f} (min-of-repeats {min(ours_t) / min(bare_t):.3f})")
+    print(
+        f"rltool/bare-SB3 wall-time ratio: {sum(ours_t) / sum(bare_t):.3f} "
+        f"(min-of-repeats {min(ours_t) / min(bare_t):.3f})"
+    )
 
 
 if __name__ == "__main__":

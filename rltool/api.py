@@ -92,8 +92,7 @@ class Params:
                 close = difflib.get_close_matches(key, names, n=1)
                 hint = f"; did you mean '{close[0]}'?" if close else ""
                 raise ParamError(
-                    f"unknown parameter '{key}'{' for ' + owner if owner else ''}{hint} "
-                    f"valid keys: {', '.join(names)}"
+                    f"unknown parameter '{key}'{' for ' + owner if owner else ''}{hint} valid keys: {', '.join(names)}"
                 )
             kwargs[key] = coerce(raw, hints.get(key, Any), key=key, owner=owner)
         obj = cls(**kwargs)
@@ -106,9 +105,7 @@ class Params:
             value = getattr(self, f.name)
             choices = f.metadata.get("choices")
             if choices is not None and value not in choices:
-                raise ParamError(
-                    f"{f.name}={value!r} is not allowed; choose one of {', '.join(map(str, choices))}"
-                )
+                raise ParamError(f"{f.name}={value!r} is not allowed; choose one of {', '.join(map(str, choices))}")
             rng = f.metadata.get("range")
             if rng is not None and value is not None:
                 lo, hi = rng
@@ -405,9 +402,7 @@ class AlgoPlugin:
         """Train within ``ctx.budget``; return the trained policy (anything :meth:`evaluate` takes)."""
         raise NotImplementedError
 
-    def evaluate(
-        self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool
-    ) -> None:
+    def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
         """Play ``episodes`` episodes with the trained ``policy`` on ``ctx.make_env()``; default: ``policy.predict``."""
         env = ctx.make_env(slot=0)
         for i in range(episodes):

@@ -49,6 +49,8 @@ class Context:
         self.team = team
         #: The run this one continues from (``--from``), or None.
         self.parent_id = parent_id
+        #: For a ``--from`` run: parent, stage, kind (surgical/rebuild), changed params, parent checkpoint.
+        self.lineage: dict[str, Any] | None = None
         self.stop_requested = False
         self.artifacts_dir = str(store.artifacts_root / f"run-{run_id}")
         self._envs: list[Any] = []

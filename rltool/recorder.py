@@ -138,7 +138,9 @@ class EpisodeRecorder:
         env_side.step = self.steps_done()
         self._emit(agent, env_side, algo_side)
 
-    def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None, episode: int | None = None) -> None:
+    def event(
+        self, kind: str, data: Mapping[str, Any], *, agent: str | None = None, episode: int | None = None
+    ) -> None:
         """Queue an event at ``episode`` (default: the episode being played / about to start)."""
         ep = episode if episode is not None else self.episodes_done() + 1
         self.writer.add("events", (self.run_id, self.mode, ep, agent, kind, dumps(dict(data))))
@@ -153,9 +155,9 @@ class EpisodeRecorder:
         self.writer.add(
             "episodes",
             (
-                self.run_id, self.mode, agent, ep, env.step, float(env.ret), int(env.length), td.n, td.mean,
-                td.std, td.min, td.max, td.abs_mean, algo.learning, env.success, env.terminated, env.wall_s,
-                dumps(extra),
+                self.run_id, self.mode, agent, ep, int(env.step), float(env.ret), int(env.length), td.n, td.mean,
+                td.std, td.min, td.max, td.abs_mean, _bool(algo.learning), _bool(env.success),
+                _bool(env.terminated), env.wall_s, dumps(extra),
             ),
         )  # fmt: skip
         rules = env.rules
@@ -186,6 +188,11 @@ class EpisodeRecorder:
 # ---------------------------------------------------------------------------------------------
 # Env wrappers
 # ---------------------------------------------------------------------------------------------
+def _bool(value: Any) -> bool | None:
+    """Plain bool or None (numpy booleans would be stored as blobs by the SQLite driver)."""
+    return None if value is None else bool(value)
+
+
 def _success(info: Mapping[str, Any]) -> bool | None:
     value = info.get(INFO_SUCCESS)
     return None if value is None else bool(value)

@@ -140,8 +140,6 @@ def gym_plugin_info(env_id: str) -> PluginInfo:
 
     from rltool.gym_env import GymEnv
 
-    info = PluginInfo(
-        name=env_id, kind="env", value="gymnasium", package="gymnasium", version=version("gymnasium")
-    )
+    info = PluginInfo(name=env_id, kind="env", value="gymnasium", package="gymnasium", version=version("gymnasium"))
     info._obj = lambda: GymEnv(env_id)
     return info

@@ -16,7 +16,7 @@ from typing import Any
 from rltool import registry
 from rltool.api import AlgoPlugin, Budget, EnvPlugin, Params, space_kind
 from rltool.context import Context, is_parallel_env
-from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed
+from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed, UsageError
 from rltool.recorder import EpisodeRecorder, EpisodeSummary
 from rltool.store import read
 from rltool.store import runs as store_runs
@@ -123,7 +123,9 @@ def resolve(spec: RunSpec) -> Resolved:
     )  # fmt: skip
 
 
-def check_pairing(env_plugin: EnvPlugin, env_params: Params, algo_plugin: AlgoPlugin, env_name: str, algo_name: str) -> None:
+def check_pairing(
+    env_plugin: EnvPlugin, env_params: Params, algo_plugin: AlgoPlugin, env_name: str, algo_name: str
+) -> None:
     """Fail before the run starts when the algorithm cannot train on the env."""
     sup = algo_plugin.supports
     env = env_plugin.make(env_params, seed=0)
@@ -229,12 +231,20 @@ def execute(
     *,
     on_start: Callable[[int, Resolved], None] | None = None,
     on_episode: Callable[[EpisodeSummary], None] | None = None,
+    load_from: str | None = None,
+    extra_config: Mapping[str, Any] | None = None,
 ) -> RunResult:
-    """Run a spec to completion; the run row always ends completed, interrupted or failed."""
+    """Run a spec to completion; the run row always ends completed, interrupted or failed.
+
+    With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated.
+    """
     res = resolve(spec)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo)
+    config = config_of(spec, res)
+    config["lineage"] = None if load_from else lineage_of(store, spec, res)
+    config.update(extra_config or {})
     run_id = store_runs.create_run(
-        store, name=spec.name, env=spec.env, algo=spec.algo, seed=res.seed, config=config_of(spec, res),
+        store, name=spec.name, env=spec.env, algo=spec.algo, seed=res.seed, config=config,
         env_params=res.env_params.to_dict(), algo_params=res.algo_params.to_dict(),
         versions=versions(res.env_package, res.algo_package), tags=list(spec.tags), parent_id=spec.parent_id,
         sweep_id=spec.sweep_id,
@@ -246,6 +256,7 @@ def execute(
         env_plugin=res.env_plugin, env_params=res.env_params, team=getattr(res.env_plugin, "team_reward", False),
         parent_id=spec.parent_id,
     )  # fmt: skip
+    ctx.lineage = config["lineage"]
 
     def counts() -> dict[str, int]:
         try:
@@ -259,7 +270,10 @@ def execute(
     status, error = "completed", None
     try:
         with _StopOnSignal(ctx):
-            policy = res.algo_plugin.train(ctx, res.algo_params)
+            if load_from:
+                policy = res.algo_plugin.load(ctx, res.algo_params, load_from)
+            else:
+                policy = res.algo_plugin.train(ctx, res.algo_params)
             if not ctx.stop_requested and spec.eval_episodes > 0:
                 modes = ["deterministic", "stochastic"] if spec.eval_mode == "both" else [spec.eval_mode]
                 for mode in modes:
@@ -305,3 +319,59 @@ def spec_from_run(store: Store, ref: str, overrides: Mapping[str, Any]) -> RunSp
         eval_mode=cfg["eval"]["mode"], parent_id=run_id, env_base=dict(row["env_params"]),
         algo_base=dict(row["algo_params"]),
     )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# Fine-tuning lineage (--from)
+# ---------------------------------------------------------------------------------------------
+def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | None:
+    """Stage, kind and changed params of a ``--from`` run, and the parent checkpoint it starts from.
+
+    ``surgical``: only params the algo lists in ``surgical_params`` changed (optimiser state kept);
+    ``rebuild``: anything else changed (rollout structure, copies, env) and only the weights are kept.
+    """
+    if spec.parent_id is None:
+        return None
+    parent = read.run(store, spec.parent_id)
+    stage = int(((parent["config"] or {}).get("lineage") or {}).get("stage", 0)) + 1
+    changed: dict[str, dict[str, list[Any]]] = {}
+    for group, new in (("env", res.env_params.to_dict()), ("algo", res.algo_params.to_dict())):
+        old = parent[f"{group}_params"] or {}
+        diff = {k: [old.get(k), v] for k, v in new.items() if old.get(k) != v}
+        if diff:
+            changed[group] = diff
+    surgical = getattr(res.algo_plugin, "surgical_params", frozenset())
+    is_surgical = "env" not in changed and set(changed.get("algo", {})) <= set(surgical)
+    ckpts = read.artifacts(store, spec.parent_id, kind="checkpoint")
+    finals = [p for p in ckpts["path"] if str(p).rsplit("/", 1)[-1].startswith("final")]
+    return {
+        "parent_id": spec.parent_id, "stage": stage, "kind": "surgical" if is_surgical else "rebuild",
+        "changed": changed, "checkpoint": finals[-1] if finals else None,
+    }  # fmt: skip
+
+
+def evaluate_run(
+    store: Store, ref: str, *, checkpoint: str = "final", episodes: int, mode: str = "both",
+    seed: int | None = None, on_start: Callable[[int, Resolved], None] | None = None,
+) -> RunResult:
+    """Play a stored run's ``final`` or ``best`` checkpoint for ``episodes`` games per mode, as a new run.
+
+    The new run is a child of the evaluated one (its config says which checkpoint); with the parent's
+    seed (the default) the games are the ones the parent's own final evaluation played.
+    """
+    run_id = read.resolve_run(store, ref)
+    row = read.run(store, run_id)
+    paths = [str(p) for p in read.artifacts(store, run_id, kind="checkpoint")["path"]]
+    matching = [p for p in paths if p.rsplit("/", 1)[-1].split(".")[0] == checkpoint]
+    if not matching:
+        have = ", ".join(sorted({p.rsplit("/", 1)[-1].split(".")[0] for p in paths})) or "none"
+        raise UsageError(f"run {run_id} has no '{checkpoint}' checkpoint (it has: {have})")
+    spec = RunSpec(
+        env=row["env"], algo=row["algo"], seed=row["seed"] if seed is None else seed, episodes=1,
+        tags=list(dict.fromkeys(list(row["tags"] or []) + ["eval"])), eval_episodes=episodes, eval_mode=mode,
+        parent_id=run_id, env_base=dict(row["env_params"]), algo_base=dict(row["algo_params"]),
+    )  # fmt: skip
+    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": matching[-1]}
+    return execute(
+        store, spec, on_start=on_start, load_from=matching[-1], extra_config={"evaluation": evaluation}
+    )

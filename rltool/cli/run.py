@@ -28,7 +28,9 @@ def load_config(path: str) -> dict[str, Any]:
              "params", "sweep"}  # fmt: skip
     unknown = set(data) - known
     if unknown:
-        raise UsageError(f"config file '{path}': unknown keys {', '.join(sorted(unknown))}; valid: {', '.join(sorted(known))}")
+        raise UsageError(
+            f"config file '{path}': unknown keys {', '.join(sorted(unknown))}; valid: {', '.join(sorted(known))}"
+        )
     return data
 
 
@@ -57,7 +59,9 @@ def run(
     config: Annotated[str | None, typer.Option("--config", "-c", help="TOML file with the run's settings.")] = None,
     name: Annotated[str | None, typer.Option(help="A name to find the run by.")] = None,
     tag: Annotated[list[str] | None, typer.Option("--tag", "-t", help="Tag (repeatable).")] = None,
-    eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="Evaluate the final policy for N episodes.")] = 0,
+    eval_episodes: Annotated[
+        int, typer.Option("--eval-episodes", help="Evaluate the final policy for N episodes.")
+    ] = 0,
     eval_mode: Annotated[
         str | None, typer.Option("--eval-mode", help="deterministic | stochastic | both [default: deterministic]")
     ] = None,
@@ -149,7 +153,9 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
         "status": row["status"], "episodes": int(row["n_episodes"]), "steps": int(row["n_steps"]),
         "wall_s": round(wall, 3),
         "return_last100": float(train["return"].tail(100).mean()) if len(train) else None,
-        "td_std_last100": float(train["td_std"].tail(100).mean()) if len(train) and train["td_std"].notna().any() else None,
+        "td_std_last100": (
+            float(train["td_std"].tail(100).mean()) if len(train) and train["td_std"].notna().any() else None
+        ),
     }  # fmt: skip
     for mode in ("deterministic", "stochastic"):
         ev = eps[eps["mode"] == mode]

@@ -100,7 +100,19 @@ def show(
     if row["error"]:
         con.print("[red]error:[/]\n" + str(row["error"]).rstrip())
     table = Table(title=f"last {len(tail)} episodes")
-    for c in ("mode", "agent", "episode", "return", "length", "td_n", "td_mean", "td_std", "td_min", "td_max", "success"):
+    for c in (
+        "mode",
+        "agent",
+        "episode",
+        "return",
+        "length",
+        "td_n",
+        "td_mean",
+        "td_std",
+        "td_min",
+        "td_max",
+        "success",
+    ):
         table.add_column(c, justify="left" if c in ("mode", "agent") else "right")
     for r in tail.to_dict(orient="records"):
         table.add_row(

@@ -11,7 +11,7 @@ from sqlalchemy import Select, func, select
 
 from rltool.errors import RunNotFound
 from rltool.store.db import Store
-from rltool.store.models import Artifact, Episode, Event, Metric, Run, RuleFiring
+from rltool.store.models import Artifact, Episode, Event, Metric, RuleFiring, Run
 from rltool.store.runs import reap_crashed
 
 RUN_COLUMNS = (
@@ -105,22 +105,41 @@ _EPISODE_COLUMNS = (
 
 
 def episodes(
-    store: Store, run_ids: int | Iterable[int], *, mode: str | None = None, agent: str | None = None
+    store: Store,
+    run_ids: int | Iterable[int],
+    *,
+    mode: str | None = None,
+    agent: str | None = None,
+    columns: Sequence[str] | None = None,
 ) -> pd.DataFrame:
-    """Episode rows (1-based ``episode`` per run, mode and agent), ordered by run, mode, agent, episode."""
-    ids = [run_ids] if isinstance(run_ids, int) else list(run_ids)
+    """Episode rows (1-based ``episode`` per run, mode and agent), ordered by run, mode, agent, episode.
+
+    ``columns`` limits the fetch to what the caller needs (much faster on large stores).
+    """
+    ids = [run_ids] if isinstance(run_ids, int) else [int(i) for i in run_ids]
+    cols = list(columns) if columns is not None else list(_EPISODE_COLUMNS)
+    unknown = [c for c in cols if c not in _EPISODE_COLUMNS]
+    if unknown:
+        raise ValueError(f"unknown episode columns {unknown}; valid: {', '.join(_EPISODE_COLUMNS)}")
     t = Episode.__table__
-    q = select(*[t.c[c] for c in _EPISODE_COLUMNS]).where(t.c.run_id.in_(ids))
+    q = select(*[t.c[c] for c in cols]).where(t.c.run_id.in_(ids))
     if mode:
         q = q.where(t.c.mode == mode)
     if agent:
         q = q.where(t.c.agent == agent)
     q = q.order_by(t.c.run_id, t.c.mode, t.c.agent, t.c.episode)
     with store.engine.connect() as conn:
-        df = pd.read_sql(q, conn)
+        compiled = q.compile(dialect=conn.dialect, compile_kwargs={"literal_binds": True})
+        cursor = conn.exec_driver_sql(str(compiled)).cursor
+        rows = cursor.fetchall()
+    df = pd.DataFrame.from_records(rows, columns=cols)
     for col in ("learning", "success", "terminated"):
-        df[col] = df[col].astype("boolean")
-    if not df.empty and df["extra"].map(lambda v: isinstance(v, str)).any():
+        if col in df:
+            df[col] = df[col].astype("boolean")
+    for col in ("td_n", "episode", "length", "step", "run_id"):
+        if col in df and len(df):
+            df[col] = df[col].astype("int64")
+    if "extra" in df and not df.empty and df["extra"].map(lambda v: isinstance(v, str)).any():
         df["extra"] = df["extra"].map(_json)
     return df
 

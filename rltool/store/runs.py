@@ -38,10 +38,25 @@ def create_run(
     with store.engine.begin() as conn:
         result = conn.execute(
             insert(Run).values(
-                name=name, env=env, algo=algo, seed=seed, status="running", config=config,
-                env_params=env_params, algo_params=algo_params, versions=versions, tags=tags,
-                parent_id=parent_id, sweep_id=sweep_id, host=socket.gethostname(), pid=os.getpid(),
-                created_at=now, started_at=now, heartbeat_at=now, n_episodes=0, n_steps=0,
+                name=name,
+                env=env,
+                algo=algo,
+                seed=seed,
+                status="running",
+                config=config,
+                env_params=env_params,
+                algo_params=algo_params,
+                versions=versions,
+                tags=tags,
+                parent_id=parent_id,
+                sweep_id=sweep_id,
+                host=socket.gethostname(),
+                pid=os.getpid(),
+                created_at=now,
+                started_at=now,
+                heartbeat_at=now,
+                n_episodes=0,
+                n_steps=0,
             )  # fmt: skip
         )
         return int(result.inserted_primary_key[0])
@@ -57,8 +72,12 @@ def finish_run(
             update(Run)
             .where(Run.id == run_id)
             .values(
-                status=status, finished_at=now, heartbeat_at=now, n_episodes=n_episodes,
-                n_steps=n_steps, error=error,
+                status=status,
+                finished_at=now,
+                heartbeat_at=now,
+                n_episodes=n_episodes,
+                n_steps=n_steps,
+                error=error,
             )  # fmt: skip
         )
 
@@ -120,7 +139,12 @@ def add_artifact(
     with store.engine.begin() as conn:
         conn.execute(
             insert(Artifact).values(
-                run_id=run_id, kind=kind, step=step, episode=episode, path=str(path),
-                sha256=sha256_of(path), created_at=utcnow(),
+                run_id=run_id,
+                kind=kind,
+                step=step,
+                episode=episode,
+                path=str(path),
+                sha256=sha256_of(path),
+                created_at=utcnow(),
             )  # fmt: skip
         )

@@ -48,7 +48,15 @@ def test_bad_values_are_rejected_with_what_is_allowed(values: dict, message: str
 
 
 def test_to_dict_records_every_default() -> None:
-    assert Demo().to_dict() == {"lr": 3e-4, "n": 8, "flag": False, "mode": "a", "limit": None, "table": {}, "ids": [1, 2]}
+    assert Demo().to_dict() == {
+        "lr": 3e-4,
+        "n": 8,
+        "flag": False,
+        "mode": "a",
+        "limit": None,
+        "table": {},
+        "ids": [1, 2],
+    }
 
 
 def test_check_params_rejects_an_undefaulted_field() -> None:

@@ -29,7 +29,9 @@ def test_a_nondeterministic_env_is_caught() -> None:
         def make(self, params, *, seed=None, render_mode=None):  # noqa: ANN001, ANN201
             env = gym.make("CartPole-v1")
             rng = np.random.default_rng()  # ignores the seed on purpose
-            return gym.wrappers.TransformObservation(env, lambda o: (o + 1e-6 * rng.normal()).astype(o.dtype), env.observation_space)
+            return gym.wrappers.TransformObservation(
+                env, lambda o: (o + 1e-6 * rng.normal()).astype(o.dtype), env.observation_space
+            )
 
     with pytest.raises(PluginBroken, match="different rollouts"):
         api.check_env(Noisy(), seed=0, steps=5)

@@ -19,11 +19,12 @@ import re
 import types
 import typing
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from rltool.api import SINGLE_AGENT, AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.plugins.algos import sb3_multi
 
 _SKIP = {
     "self", "env", "tensorboard_log", "verbose", "seed", "_init_setup_model", "rollout_buffer_class",
@@ -53,7 +54,7 @@ def _simplify(tp: Any) -> Any:
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp)]
         optional = type(None) in args
-        plain = [a for a in args if a is not type(None) and typing.get_origin(a) is None and a in (int, float, str, bool)]
+        plain = [a for a in args if a in (int, float, str, bool)]
         dicts = [a for a in args if typing.get_origin(a) is dict or a is dict]
         if dicts:
             base: Any = dict
@@ -77,15 +78,18 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
     for pname, p in sig.parameters.items():
         if pname in _SKIP or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
             continue
-        default = "MlpPolicy" if pname == "policy" else p.default
+        default = "auto" if pname == "policy" else p.default
         if default is inspect.Parameter.empty:
             continue
-        tp = str if pname == "policy" else _simplify(p.annotation if p.annotation is not inspect.Parameter.empty else Any)
+        annotation = p.annotation if p.annotation is not inspect.Parameter.empty else Any
+        tp = str if pname == "policy" else _simplify(annotation)
         if pname == "train_freq":
             tp = int
         if pname == "device":
             tp, default = str, str(default)
         doc = docs.get(pname, "")
+        if pname == "policy":
+            doc = "policy class: MlpPolicy, CnnPolicy, MultiInputPolicy, or auto (CnnPolicy for images)"
         fields.append((pname, tp, dataclasses.field(default=default, metadata={"doc": doc})))
     for fname, tp, default, doc in extra:
         fields.append((fname, tp, param(default, doc)))
@@ -151,7 +155,10 @@ def offpolicy_td(
             if isinstance(model, SAC):
                 a2, logp = pol.actor.action_log_prob(s2)
                 q2 = th.cat(pol.critic_target(s2, a2), dim=1).min(dim=1, keepdim=True)[0]
-                alpha = th.exp(model.log_ent_coef.detach()) if model.ent_coef_optimizer is not None else model.ent_coef_tensor
+                if model.ent_coef_optimizer is not None:
+                    alpha = th.exp(model.log_ent_coef.detach())
+                else:
+                    alpha = model.ent_coef_tensor
                 q2 = q2 - alpha * logp.reshape(-1, 1)
             else:
                 a2 = pol.actor_target(s2)
@@ -176,11 +183,16 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
             self.prev_v = np.zeros(n)
             self.trans: list[list[tuple]] = [[] for _ in range(n)]
 
-        def _flush(self, i: int) -> None:
-            agent, slot = slot_agents(i)
-            ctx.td(np.asarray(self.buf[i]), agent=agent, slot=slot)
-            ctx.end_episode(agent=agent, slot=slot)
-            self.buf[i] = []
+        def _flush(self, indices: list[int]) -> None:
+            # Slots mapped to the same (agent, slot) — a team game — pool their δ and close it once.
+            closed: dict[tuple[str, int], None] = {}
+            for i in indices:
+                agent, slot = slot_agents(i)
+                ctx.td(np.asarray(self.buf[i]), agent=agent, slot=slot)
+                closed[(agent, slot)] = None
+                self.buf[i] = []
+            for agent, slot in closed:
+                ctx.end_episode(agent=agent, slot=slot)
 
         def _on_step(self) -> bool:
             loc = self.locals
@@ -196,14 +208,15 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
                 self.prev_r[:] = rewards
                 self.prev_v[:] = values
                 self.pending[:] = True
-                for i in np.flatnonzero(dones):
+                done_now = [int(i) for i in np.flatnonzero(dones)]
+                for i in done_now:
                     info = infos[i]
                     next_v = 0.0
                     if info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None:
                         next_v = float(value_of(self.model, info["terminal_observation"][None])[0])
                     self.buf[i].append(rewards[i] + self.gamma * next_v - values[i])
                     self.pending[i] = False
-                    self._flush(i)
+                self._flush(done_now)
             else:
                 last_obs = self.model._last_obs
                 actions = loc.get("buffer_actions", loc.get("actions"))
@@ -218,7 +231,7 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
                         o, a, r, o2, t = (np.asarray(x) for x in zip(*self.trans[i], strict=True))
                         self.buf[i] = list(offpolicy_td(self.model, o, a, r, o2, t))
                         self.trans[i] = []
-                        self._flush(i)
+                        self._flush([i])
             # The step budget is SB3's own total_timesteps (whole rollouts, as in bare SB3).
             b = ctx.budget
             spent = b.episodes is not None and ctx.episodes_done >= b.episodes
@@ -244,7 +257,8 @@ def _metric_logger(ctx: RunContext) -> Any:
         def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:
             for key, value in key_values.items():
                 if isinstance(value, int | float | np.floating | np.integer) and not isinstance(value, bool):
-                    ctx.metric(key, float(value), step)
+                    if np.isfinite(value):  # SB3 logs NaN (explained variance of a constant target)
+                        ctx.metric(key, float(value), step)
 
         def close(self) -> None:
             pass
@@ -258,6 +272,15 @@ def _metric_logger(ctx: RunContext) -> Any:
 _EXTRA = [
     ("n_envs", int, 1, "number of env copies in the DummyVecEnv"),
     ("save_checkpoint", bool, True, "save the final model as a checkpoint artifact"),
+    ("torch_threads", int, 1, "torch intra-op threads (0: torch's default); 1 is fastest for small nets"),
+]
+_EVAL = [
+    ("eval_freq", int, 0, "multi-agent: evaluate every N agent-steps (0: never) to keep a best checkpoint"),
+    ("eval_games", int, 5, "multi-agent: games per mode in each periodic evaluation"),
+    ("eval_modes", Literal["stochastic", "deterministic", "both"], "stochastic",
+     "multi-agent: modes played in each periodic evaluation"),
+    ("best_by", Literal["stochastic", "deterministic"], "stochastic",
+     "multi-agent: the mode whose mean return picks the best checkpoint"),
 ]
 _NOISE = [("action_noise_sigma", float, 0.0, "std of Gaussian action noise (0: SB3's default, no noise)")]
 
@@ -269,6 +292,20 @@ class SB3Plugin(AlgoPlugin):
     on_policy: ClassVar[bool] = True
     reports_td = True
     default_budget = Budget(steps=100_000)
+    #: Params a ``--from`` stage may change while keeping the optimiser state ("surgical").
+    surgical_params: ClassVar[frozenset[str]] = frozenset(
+        {"learning_rate", "ent_coef", "vf_coef", "max_grad_norm", "clip_range", "clip_range_vf", "target_kl",
+         "eval_freq", "eval_games", "eval_modes", "best_by", "save_checkpoint", "device"}
+    )  # fmt: skip
+
+    @staticmethod
+    def resolve_policy(policy: str, observation_space: Any) -> str:
+        """``auto`` → CnnPolicy for image observations, MlpPolicy otherwise; other names pass through."""
+        if policy != "auto":
+            return policy
+        from stable_baselines3.common.preprocessing import is_image_space
+
+        return "CnnPolicy" if is_image_space(observation_space) else "MlpPolicy"
 
     @classmethod
     def algo_class(cls) -> type:
@@ -280,7 +317,7 @@ class SB3Plugin(AlgoPlugin):
     def sb3_kwargs(self, params: Params) -> dict[str, Any]:
         """SB3 constructor keywords from the params (rltool-only fields removed)."""
         kw = params.to_dict()
-        for key, *_ in _EXTRA + _NOISE:
+        for key, *_ in _EXTRA + _NOISE + _EVAL:
             kw.pop(key, None)
         kw["policy_kwargs"] = _policy_kwargs(kw.get("policy_kwargs"))
         if kw.get("train_freq") is not None and isinstance(kw["train_freq"], list):
@@ -289,13 +326,16 @@ class SB3Plugin(AlgoPlugin):
 
     def build(self, ctx: RunContext, params: Params) -> Any:
         """The SB3 model on a DummyVecEnv of recorded envs."""
+        _set_threads(params)
+        if self.on_policy and sb3_multi.is_multi_agent(ctx):  # shared policy over a parallel env
+            return sb3_multi.build(self, ctx, params)
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         n_envs = int(getattr(params, "n_envs", 1))
         vec = DummyVecEnv([(lambda i=i: Monitor(ctx.make_env(slot=i))) for i in range(n_envs)])
         kw = self.sb3_kwargs(params)
-        policy = kw.pop("policy")
+        policy = self.resolve_policy(kw.pop("policy"), vec.observation_space)
         sigma = float(getattr(params, "action_noise_sigma", 0.0))
         if sigma > 0:
             from stable_baselines3.common.noise import NormalActionNoise
@@ -306,8 +346,11 @@ class SB3Plugin(AlgoPlugin):
 
     def train(self, ctx: RunContext, params: Params) -> Any:
         """Learn until the budget is spent or a stop is requested; save the final model."""
+        if self.on_policy and sb3_multi.is_multi_agent(ctx):
+            return sb3_multi.train(self, ctx, params)
         model = self.build(ctx, params)
         model.set_logger(_metric_logger(ctx))
+        sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
         total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
         callback = _make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i))
         model.learn(total_timesteps=total, callback=callback, progress_bar=False)
@@ -319,10 +362,13 @@ class SB3Plugin(AlgoPlugin):
 
     def load(self, ctx: RunContext, params: Params, path: str) -> Any:
         """Load a saved model."""
+        _set_threads(params)
         return self.algo_class().load(path, device=getattr(params, "device", "auto"))
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
         """Play ``episodes`` episodes; TD errors from the same critics as in training."""
+        if self.on_policy and sb3_multi.is_multi_agent(ctx):
+            return sb3_multi.evaluate(ctx, policy, episodes=episodes, deterministic=deterministic)
         env = ctx.make_env(slot=0)
         for k in range(episodes):
             obs, _ = env.reset(seed=ctx.seed + 1_000_000 + k)
@@ -340,6 +386,15 @@ class SB3Plugin(AlgoPlugin):
                 deltas = offpolicy_td(policy, o, _eval_actions(policy, a), r, o2, t)
             ctx.td(deltas)
             ctx.end_episode()
+
+
+def _set_threads(params: Params) -> None:
+    """Apply ``torch_threads`` (several threads thrash on small networks and on shared CPUs)."""
+    n = int(getattr(params, "torch_threads", 0))
+    if n > 0:
+        import torch
+
+        torch.set_num_threads(n)
 
 
 def _eval_actions(model: Any, actions: np.ndarray) -> np.ndarray:
@@ -364,7 +419,7 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
             "Params": params_cls,
             "algo_name": algo,
             "on_policy": on_policy,
-            "supports": Supports(action_spaces=actions, single_agent=True, multi_agent=False),
+            "supports": Supports(action_spaces=actions, single_agent=True, multi_agent=on_policy),
             "description": f"Stable-Baselines3 {algo} ({kind}), per-episode TD errors from its own critic",
             "__module__": __name__,
             "__doc__": f"Stable-Baselines3 {algo} as an rltool algorithm.",
@@ -373,8 +428,8 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
 
 
 _ALL = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
-PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA)
-A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA)
+PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA + _EVAL)
+A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA + _EVAL)
 DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA)
 SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE)
 TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE)

@@ -1,0 +1,150 @@
+"""FACL speed on territory (3,125 rules, 5 inputs): agent-steps/s with logging on (a real run into a store)
+against the same loop with logging off, the reference engine, and the fuzzy protocol's wall times.
+
+    python bench/bench_facl.py [--episodes 300] [--append docs/BENCHMARKS.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from rltool import runner
+from rltool.api import Budget
+from rltool.plugins.algos.facl.plugin import FACL, FACLParams
+from rltool.plugins.algos.facl.trainer import Fixed, Loop
+from rltool.plugins.envs.territory import TerritoryParams
+from rltool.store.db import open_store
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class SilentContext:
+    """A run context that counts episodes and keeps nothing: the logging-off side of the comparison."""
+
+    def __init__(self, episodes: int, seed: int = 1) -> None:
+        self.seed = seed
+        self.budget = Budget(episodes=episodes)
+        self.env_params = TerritoryParams()
+        self.mode = "train"
+        self.stop_requested = False
+        self.episodes = 0
+        self.steps = 0
+        self.artifacts_dir = tempfile.mkdtemp()
+
+    def record_episode(self, *, length: int, count_steps: bool = True, **_: Any) -> None:
+        """Count only."""
+        if count_steps:
+            self.episodes += 1
+            self.steps += length
+
+    def event(self, *_: Any, **__: Any) -> None:
+        """Nothing to keep."""
+
+    def artifact_path(self, name: str) -> str:
+        """A scratch file."""
+        return str(Path(self.artifacts_dir) / name)
+
+    def save_artifact(self, *_: Any, **__: Any) -> None:
+        """Nothing to register."""
+
+    def should_stop(self) -> bool:
+        """Budget reached."""
+        return self.episodes >= (self.budget.episodes or 0)
+
+    @property
+    def episodes_done(self) -> int:
+        """Episodes played."""
+        return self.episodes
+
+    @property
+    def steps_done(self) -> int:
+        """Env steps played."""
+        return self.steps
+
+
+def logging_off(episodes: int) -> tuple[float, int]:
+    """Wall time and env steps of the compiled loop without TD/rule accounting or any store."""
+    ctx = SilentContext(episodes)
+    plugin = FACL()
+    params = FACLParams(log_rules=False, snapshots=False)
+    setup = plugin.setup(ctx, params)  # type: ignore[arg-type]
+    policy = plugin.initial_policy(ctx, params, setup)  # type: ignore[arg-type]
+    t0 = time.perf_counter()
+    Loop(ctx, setup, policy, Fixed(True)).run()
+    return time.perf_counter() - t0, ctx.steps
+
+
+def logging_on(episodes: int, engine: str = "compiled") -> tuple[float, int]:
+    """Wall time and env steps of a real run (TD, rules, episodes into an SQLite store)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        store = open_store(str(Path(tmp) / "bench.db"))
+        spec = runner.RunSpec(
+            env="territory", algo="facl", episodes=episodes, seed=1, overrides={"engine": engine}
+        )
+        t0 = time.perf_counter()
+        result = runner.execute(store, spec)
+        wall = time.perf_counter() - t0
+        store.dispose()
+    return wall, result.steps
+
+
+def main() -> None:
+    """Measure, print, optionally append to docs/BENCHMARKS.md."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--append", default=None, help="append the results as a section to this markdown file")
+    args = p.parse_args()
+    logging_off(2)  # compile (or load the cached kernel) before timing
+    logging_on(2)
+    off_wall, off_steps = logging_off(args.episodes)
+    on_wall, on_steps = logging_on(args.episodes)
+    ref_wall, ref_steps = logging_on(3, engine="python")
+    off_rate, on_rate, ref_rate = 2 * off_steps / off_wall, 2 * on_steps / on_wall, 2 * ref_steps / ref_wall
+    lines = [
+        "## FACL on territory (fuzzy actor-critic, 3,125 rules, 5 inputs, 2 agents)",
+        "",
+        f"Measured with `python bench/bench_facl.py --episodes {args.episodes}` (compiled numba kernel: "
+        "env, FIS, actor-critic updates, TD and sparse rule accounting per episode; learning on).",
+        "",
+        "| loop | agent-steps | wall s | agent-steps/s |",
+        "|---|---|---|---|",
+        f"| compiled, logging off (no accounting, no store) | {2 * off_steps} | {off_wall:.2f} | "
+        f"{off_rate:,.0f} |",
+        f"| compiled, logging on (`rltool` run into SQLite: episodes, TD, rule firings) | {2 * on_steps} | "
+        f"{on_wall:.2f} | {on_rate:,.0f} |",
+        f"| python reference engine, logging on | {2 * ref_steps} | {ref_wall:.2f} | {ref_rate:,.0f} |",
+        "",
+        f"Logging overhead: {off_rate / on_rate:.2f}× (target ≤ 1.2×); "
+        "target ≥ 300,000 agent-steps/s with logging.",
+        "",
+    ]
+    walls_file = ROOT / "out" / "fuzzy" / "protocol.walls.json"
+    if walls_file.exists():
+        walls = json.loads(walls_file.read_text())
+        lines += ["Whole fuzzy protocol (`python experiments/run_fuzzy_protocol.py`), wall time per game:",
+                  "",
+                  "| game | " + " | ".join(next(iter(walls.values()))) + " | total |",
+                  "|---|" + "---|" * (len(next(iter(walls.values()))) + 1)]  # fmt: skip
+        for game, w in walls.items():
+            lines.append(
+                f"| {game} | "
+                + " | ".join(f"{v:.0f} s" for v in w.values())
+                + f" | {sum(w.values()):.0f} s |"
+            )
+        total = sum(sum(w.values()) for w in walls.values())
+        lines += ["", f"All games: {total:.0f} s ({total / 60:.1f} min; target < 15 min).", ""]
+    text = "\n".join(lines)
+    print(text)
+    if args.append:
+        path = Path(args.append)
+        before = path.read_text() if path.exists() else "# Benchmarks\n"
+        path.write_text(before.rstrip("\n") + "\n\n" + text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,522 @@
+"""Change-point detectors behind one ruptures-like interface: ``fit(signal) -> self``, ``predict()``.
+
+``predict()`` returns 0-based indices into the signal.  An offline detector (PELT, Binseg,
+KernelCPD) returns the first index of each new segment; an online detector (CUSUM,
+Page-Hinkley, BOCPD) reads the signal one sample at a time and returns the index at which it
+*signals* each change, so ``signalled - true`` is the detection delay.
+
+Default penalty of the offline detectors: each column is first divided by a robust noise
+estimate (MAD of first differences, :func:`robust_sigma`), then the penalty per change is
+BIC-style, ``(d + 1) * log(n)`` for the l2 cost (``d`` means and one location per change) and
+``log(n)`` for the rbf kernel cost (bounded by 1 per sample).  Long series are averaged into at
+most ``max_points`` equal bins before segmentation; indices are mapped back to the first
+sample of the bin, so their resolution is ``resolution_`` samples.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from typing import ClassVar, Protocol, Self, runtime_checkable
+
+import numpy as np
+
+from rltool.errors import PluginBroken, UsageError
+
+#: Scale of the MAD of first differences of N(0, s^2) noise: 0.6745 * sqrt(2) * s.
+_MAD_DIFF_SCALE = 0.6744897501960817 * math.sqrt(2.0)
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """What a change-point detector plugin provides (entry-point group ``rltool.detectors``)."""
+
+    online: ClassVar[bool]
+
+    def fit(self, signal: np.ndarray) -> Self:
+        """Read a signal of shape ``(n,)`` or ``(n, d)``; returns ``self``."""
+        ...
+
+    def predict(self) -> list[int]:
+        """0-based change indices (segment starts offline, signalling indices online), sorted."""
+        ...
+
+
+# ---------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------
+def as_signal(signal: np.ndarray) -> np.ndarray:
+    """The signal as a finite float array of shape ``(n, d)``; NaN is a usage error."""
+    x = np.asarray(signal, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise UsageError(f"a signal must have shape (n,) or (n, d), got {x.shape}")
+    if not np.isfinite(x).all():
+        raise UsageError("the signal contains NaN or inf; drop or fill missing episodes first")
+    return x
+
+
+def robust_sigma(x: np.ndarray) -> np.ndarray:
+    """Per-column noise level of ``x`` (n, d): MAD of first differences, falling back to the SD, else 1."""
+    x = as_signal(x)
+    if len(x) < 3:
+        return np.ones(x.shape[1])
+    diffs = np.diff(x, axis=0)
+    mad = np.median(np.abs(diffs - np.median(diffs, axis=0)), axis=0) / _MAD_DIFF_SCALE
+    sd = x.std(axis=0, ddof=1)
+    sigma = np.where(mad > 1e-12, mad, sd)
+    return np.where(sigma > 1e-12, sigma, 1.0)
+
+
+def bin_signal(x: np.ndarray, max_points: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Average ``x`` (n, d) into at most ``max_points`` equal bins; returns (binned, bin start indices)."""
+    n = len(x)
+    if max_points is None or n <= max_points:
+        return x, np.arange(n)
+    width = math.ceil(n / max_points)
+    starts = np.arange(0, n, width)
+    counts = np.diff(np.append(starts, n))
+    binned = np.add.reduceat(x, starts, axis=0) / counts[:, None]
+    return binned, starts
+
+
+# ---------------------------------------------------------------------------------------
+# Offline detectors (ruptures)
+# ---------------------------------------------------------------------------------------
+class _Offline:
+    """Shared machinery: standardise, bin, segment with ruptures, map indices back."""
+
+    online: ClassVar[bool] = False
+    #: Penalty per change in units of log(n), times (d + 1) when ``_scale_with_dim``.
+    _scale_with_dim: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        penalty: float | None = None,
+        n_changes: int | None = None,
+        min_size: int = 5,
+        max_points: int | None = 2000,
+    ) -> None:
+        if penalty is not None and penalty <= 0:
+            raise UsageError(f"penalty={penalty} must be > 0")
+        if n_changes is not None and n_changes < 0:
+            raise UsageError(f"n_changes={n_changes} must be >= 0")
+        if min_size < 1:
+            raise UsageError(f"min_size={min_size} must be >= 1")
+        self.penalty = penalty
+        self.n_changes = n_changes
+        self.min_size = min_size
+        self.max_points = max_points
+        self.resolution_ = 1
+        self.penalty_: float | None = None
+        self._changes: list[int] = []
+
+    def default_penalty(self, n: int, d: int) -> float:
+        """BIC-style penalty per change on the standardised series."""
+        return (d + 1 if self._scale_with_dim else 1) * math.log(max(n, 2))
+
+    def fit(self, signal: np.ndarray) -> Self:
+        """Segment ``signal`` (n,) or (n, d); the changes are then available from :meth:`predict`."""
+        x = as_signal(signal)
+        binned, starts = bin_signal(x, self.max_points)
+        self.resolution_ = int(starts[1] - starts[0]) if len(starts) > 1 else 1
+        z = (binned - np.median(binned, axis=0)) / robust_sigma(binned)
+        n, d = z.shape
+        min_size = max(2, math.ceil(self.min_size / self.resolution_))
+        if n < 2 * min_size or (self.n_changes == 0):
+            self._changes = []
+            return self
+        self.penalty_ = self.penalty if self.penalty is not None else self.default_penalty(n, d)
+        bkps = self._segment(z, min_size)
+        self._changes = [int(starts[b]) for b in bkps[:-1]]
+        return self
+
+    def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
+        raise NotImplementedError
+
+    def predict(self) -> list[int]:
+        """Index of the first sample of each new segment."""
+        return list(self._changes)
+
+
+class Pelt(_Offline):
+    """PELT (Killick et al. 2012) with the l2 cost: the exact optimal segmentation for a penalty.
+
+    Vectorised numpy over the pruned set of candidate starts (no ruptures import on the default
+    path); with ``n_changes`` it solves the exact dynamic program for that many changes with
+    ruptures' compiled kernel implementation (linear kernel, the same cost).
+    """
+
+    def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
+        if self.n_changes is not None:
+            import ruptures as rpt
+
+            algo = rpt.KernelCPD(kernel="linear", min_size=min_size).fit(z)
+            return _predict_n(algo, self.n_changes, len(z), min_size)
+        assert self.penalty_ is not None
+        return pelt_l2(z, self.penalty_, min_size)
+
+
+def pelt_l2(z: np.ndarray, penalty: float, min_size: int) -> list[int]:
+    """Segment ends (exclusive, the last is ``n``) minimising l2 cost + ``penalty`` per change.
+
+    ``z`` is (n, d); every segment holds at least ``min_size`` samples.
+    """
+    n = len(z)
+    s1 = np.vstack([np.zeros((1, z.shape[1])), np.cumsum(z, axis=0)])
+    s2 = np.concatenate([[0.0], np.cumsum((z**2).sum(axis=1))])
+    best = np.full(n + 1, np.inf)
+    best[0] = -penalty
+    last = np.zeros(n + 1, dtype=int)
+    starts = np.array([0])
+    for t in range(min_size, n + 1):
+        mature = t - starts >= min_size
+        ok, young = starts[mature], starts[~mature]
+        if ok.size == 0:
+            continue
+        cost = s2[t] - s2[ok] - ((s1[t] - s1[ok]) ** 2 / (t - ok)[:, None]).sum(axis=1)
+        total = best[ok] + cost + penalty
+        k = int(np.argmin(total))
+        best[t], last[t] = total[k], ok[k]
+        # Prune starts that can never be optimal again (Killick et al. 2012, eq. 4.1).
+        kept = ok[best[ok] + cost <= best[t]]
+        starts = np.concatenate([kept, young, [t]] if t <= n - min_size else [kept, young])
+    ends = [n]
+    while ends[-1] > 0:
+        ends.append(int(last[ends[-1]]))
+    return sorted(ends[:-1])
+
+
+class Binseg(_Offline):
+    """Binary segmentation (ruptures ``Binseg``, l2 cost): fast, approximate, greedy splits."""
+
+    def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
+        import ruptures as rpt
+
+        algo = rpt.Binseg(model="l2", min_size=min_size, jump=1).fit(z)
+        if self.n_changes is not None:
+            return _predict_n(algo, self.n_changes, len(z), min_size)
+        return [int(b) for b in algo.predict(pen=self.penalty_)]
+
+
+class KernelCPD(_Offline):
+    """Kernel change-point detection (ruptures ``KernelCPD``, rbf kernel): changes in distribution."""
+
+    _scale_with_dim = False
+
+    def __init__(
+        self,
+        *,
+        penalty: float | None = None,
+        n_changes: int | None = None,
+        min_size: int = 5,
+        max_points: int | None = 2000,
+        kernel: str = "rbf",
+    ) -> None:
+        super().__init__(penalty=penalty, n_changes=n_changes, min_size=min_size, max_points=max_points)
+        if kernel not in ("rbf", "linear", "cosine"):
+            raise UsageError(f"kernel={kernel!r} is not allowed; choose one of rbf, linear, cosine")
+        self.kernel = kernel
+
+    def default_penalty(self, n: int, d: int) -> float:
+        """``log(n)`` for the bounded rbf/cosine costs, the l2 BIC penalty for the linear kernel."""
+        if self.kernel == "linear":
+            return (d + 1) * math.log(max(n, 2))
+        return math.log(max(n, 2))
+
+    def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
+        import ruptures as rpt
+
+        algo = rpt.KernelCPD(kernel=self.kernel, min_size=min_size).fit(z)
+        if self.n_changes is not None:
+            return _predict_n(algo, self.n_changes, len(z), min_size)
+        return [int(b) for b in algo.predict(pen=self.penalty_)]
+
+
+def _predict_n(algo: object, n_changes: int, n: int, min_size: int) -> list[int]:
+    """``algo.predict(n_bkps=...)``, capped at the most changes the series can hold."""
+    most = max(0, n // min_size - 1)
+    k = min(n_changes, most)
+    if k == 0:
+        return [n]
+    return [int(b) for b in algo.predict(n_bkps=k)]  # type: ignore[attr-defined]
+
+
+# ---------------------------------------------------------------------------------------
+# Online detectors
+# ---------------------------------------------------------------------------------------
+def _reference(x: np.ndarray) -> tuple[float, float]:
+    """Mean and SD (ddof=1) of a warm-up window, taken as the in-control reference."""
+    sd = float(x.std(ddof=1))
+    return float(x.mean()), sd if sd > 1e-12 else 1.0
+
+
+def _first_column(signal: np.ndarray, name: str) -> np.ndarray:
+    x = as_signal(signal)
+    if x.shape[1] != 1:
+        raise UsageError(f"{name} reads one series; got {x.shape[1]} columns")
+    return x[:, 0]
+
+
+class Cusum:
+    """Two-sided CUSUM (Page 1954) on the series standardised by a warm-up window.
+
+    After ``warmup`` samples fix the reference mean and noise level, it accumulates
+    ``S+ = max(0, S+ + z - drift)`` and ``S- = max(0, S- - z - drift)`` and signals when either
+    exceeds ``threshold`` (both in noise units); it then restarts with a new warm-up.
+    """
+
+    online: ClassVar[bool] = True
+
+    def __init__(self, *, threshold: float = 10.0, drift: float = 0.5, warmup: int = 50) -> None:
+        if threshold <= 0 or drift < 0 or warmup < 3:
+            raise UsageError(
+                f"cusum needs threshold > 0, drift >= 0, warmup >= 3 (got {threshold}, {drift}, {warmup})"
+            )
+        self.threshold = threshold
+        self.drift = drift
+        self.warmup = warmup
+        self._changes: list[int] = []
+
+    def fit(self, signal: np.ndarray) -> Self:
+        """Run over the series once, recording the index of each alarm."""
+        x = _first_column(signal, "cusum")
+        n, w, h, k = len(x), self.warmup, self.threshold, self.drift
+        alarms: list[int] = []
+        start = 0
+        while start + w < n:
+            mu, sigma = _reference(x[start : start + w])
+            z = (x[start + w :] - mu) / sigma
+            hit = _cusum_first_alarm(z, k, h)
+            if hit < 0:
+                break
+            alarm = start + w + hit
+            alarms.append(alarm)
+            start = alarm + 1
+        self._changes = alarms
+        return self
+
+    def predict(self) -> list[int]:
+        """Indices at which a change was signalled."""
+        return list(self._changes)
+
+
+def _cusum_first_alarm(z: np.ndarray, drift: float, threshold: float) -> int:
+    """Index of the first sample where either CUSUM sum exceeds ``threshold``; -1 if none."""
+    hi = lo = 0.0
+    for i, v in enumerate(z.tolist()):
+        hi = max(0.0, hi + v - drift)
+        lo = max(0.0, lo - v - drift)
+        if hi > threshold or lo > threshold:
+            return i
+    return -1
+
+
+class PageHinkley:
+    """Two-sided Page-Hinkley test on the series in warm-up noise units, against its running mean.
+
+    Signals when the cumulative deviation from the running mean, less ``delta`` per sample,
+    rises more than ``threshold`` above its minimum (or falls below its maximum); then restarts.
+    """
+
+    online: ClassVar[bool] = True
+
+    def __init__(self, *, threshold: float = 12.0, delta: float = 0.5, warmup: int = 50) -> None:
+        if threshold <= 0 or delta < 0 or warmup < 3:
+            raise UsageError(
+                f"page-hinkley needs threshold > 0, delta >= 0, warmup >= 3 (got "
+                f"{threshold}, {delta}, {warmup})"
+            )
+        self.threshold = threshold
+        self.delta = delta
+        self.warmup = warmup
+        self._changes: list[int] = []
+
+    def fit(self, signal: np.ndarray) -> Self:
+        """Run over the series once, recording the index of each alarm."""
+        x = _first_column(signal, "page-hinkley")
+        n, w = len(x), self.warmup
+        alarms: list[int] = []
+        start = 0
+        while start + w < n:
+            mu, sigma = _reference(x[start : start + w])
+            hit = _ph_first_alarm((x[start:] - mu) / sigma, w, self.delta, self.threshold)
+            if hit < 0:
+                break
+            alarms.append(start + hit)
+            start = start + hit + 1
+        self._changes = alarms
+        return self
+
+    def predict(self) -> list[int]:
+        """Indices at which a change was signalled."""
+        return list(self._changes)
+
+
+def _ph_first_alarm(z: np.ndarray, warmup: int, delta: float, threshold: float) -> int:
+    total = 0.0
+    up = down = 0.0
+    up_min = down_max = 0.0
+    for i, v in enumerate(z.tolist()):
+        total += v
+        mean = total / (i + 1)
+        up += v - mean - delta
+        down += v - mean + delta
+        up_min = min(up_min, up)
+        down_max = max(down_max, down)
+        if i >= warmup and (up - up_min > threshold or down_max - down > threshold):
+            return i
+    return -1
+
+
+class Bocpd:
+    """Bayesian online change-point detection (Adams & MacKay 2007), Gaussian with unknown mean and variance.
+
+    Normal-gamma prior on the series standardised by its first ``warmup`` samples, constant
+    hazard ``1 / expected_run``, run lengths truncated at ``max_run``; a series longer than
+    ``max_points`` is averaged into bins first and an alarm is dated at the end of its bin.  A
+    change is signalled at the first sample where the posterior probability of a run shorter
+    than ``lag`` exceeds ``threshold``; the next alarm needs that probability to fall below it again.
+    """
+
+    online: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        threshold: float = 0.5,
+        expected_run: float = 1000.0,
+        lag: int = 10,
+        warmup: int = 30,
+        max_run: int = 300,
+        max_points: int | None = 20000,
+    ) -> None:
+        if not 0 < threshold < 1 or expected_run <= 1 or lag < 1 or warmup < 3 or max_run <= lag:
+            raise UsageError(
+                "bocpd needs 0 < threshold < 1, expected_run > 1, lag >= 1, warmup >= 3, max_run > lag"
+            )
+        self.threshold = threshold
+        self.expected_run = expected_run
+        self.lag = lag
+        self.warmup = warmup
+        self.max_run = max_run
+        self.max_points = max_points
+        self.resolution_ = 1
+        self._changes: list[int] = []
+        self.run_length_: np.ndarray = np.zeros(0, dtype=int)
+
+    def fit(self, signal: np.ndarray) -> Self:
+        """Filter the run-length posterior over the series, recording alarms and the MAP run length."""
+        from scipy.special import gammaln
+
+        raw = _first_column(signal, "bocpd")
+        binned, starts = bin_signal(raw[:, None], self.max_points)
+        x = binned[:, 0]
+        ends = np.append(starts[1:], len(raw)) - 1  # a bin's mean is known at its last sample
+        self.resolution_ = int(starts[1] - starts[0]) if len(starts) > 1 else 1
+        n = len(x)
+        if n <= self.warmup:
+            self._changes = []
+            return self
+        mu, sigma = _reference(x[: self.warmup])
+        z = (x - mu) / sigma
+        r_max = self.max_run
+        log_h = math.log(1.0 / self.expected_run)
+        log_1h = math.log1p(-1.0 / self.expected_run)
+        # Normal-gamma posterior per run length r (index r): kappa, alpha depend on r only.
+        kappa0, alpha0, beta0, mu0 = 1.0, 1.0, 1.0, 0.0
+        r = np.arange(r_max + 1)
+        kappa = kappa0 + r
+        alpha = alpha0 + r / 2.0
+        log_norm = gammaln(alpha + 0.5) - gammaln(alpha)
+        mean = np.full(r_max + 1, mu0)
+        beta = np.full(r_max + 1, beta0)
+        log_p = np.full(r_max + 1, -np.inf)
+        log_p[0] = 0.0
+        alarms: list[int] = []
+        armed = True
+        map_run = np.zeros(n, dtype=int)
+        lag = self.lag
+        log_thr = math.log(self.threshold)
+        for t in range(n):
+            v = z[t]
+            m = min(t + 1, r_max)  # run lengths 0..m-1 are live before this sample
+            # Student-t predictive (df 2*alpha) of v under each live run length.
+            c = 2.0 * beta[:m] * (kappa[:m] + 1) / kappa[:m]
+            log_pred = (
+                log_norm[:m] - 0.5 * np.log(np.pi * c) - (alpha[:m] + 0.5) * np.log1p((v - mean[:m]) ** 2 / c)
+            )
+            joint = log_p[:m] + log_pred
+            cp = np.logaddexp.reduce(joint) + log_h
+            grown = joint + log_1h
+            new = np.empty(m + 1)
+            new[0] = cp
+            new[1:] = grown
+            new -= np.logaddexp.reduce(new)
+            # Posterior update of the sufficient statistics, shifted by one run length.
+            new_mean = np.empty(m + 1)
+            new_beta = np.empty(m + 1)
+            new_mean[0], new_beta[0] = mu0, beta0
+            new_beta[1:] = beta[:m] + kappa[:m] * (v - mean[:m]) ** 2 / (2.0 * (kappa[:m] + 1))
+            new_mean[1:] = (kappa[:m] * mean[:m] + v) / (kappa[:m] + 1)
+            if m + 1 > r_max:  # the longest run absorbs the one beyond the cap
+                new[r_max - 1] = np.logaddexp(new[r_max - 1], new[r_max])
+                new_mean[r_max - 1], new_beta[r_max - 1] = new_mean[r_max], new_beta[r_max]
+            k = min(m + 1, r_max)
+            log_p[:k], mean[:k], beta[:k] = new[:k], new_mean[:k], new_beta[:k]
+            map_run[t] = int(np.argmax(log_p[:k]))
+            recent = np.logaddexp.reduce(log_p[1 : min(lag + 1, k)]) if k > 1 else -np.inf
+            if t >= self.warmup:
+                if armed and recent > log_thr:
+                    alarms.append(int(ends[t]))
+                    armed = False
+                elif not armed and recent <= log_thr:
+                    armed = True
+        self._changes = alarms
+        self.run_length_ = map_run
+        return self
+
+    def predict(self) -> list[int]:
+        """Indices at which a change was signalled."""
+        return list(self._changes)
+
+
+# ---------------------------------------------------------------------------------------
+# Discovery
+# ---------------------------------------------------------------------------------------
+def detector_names() -> list[str]:
+    """Names of the registered detectors (entry-point group ``rltool.detectors``)."""
+    from rltool import registry
+
+    return list(registry.discover("detector"))
+
+
+def make_detector(name: str, *, penalty: float | None = None, n_changes: int | None = None) -> Detector:
+    """Instantiate detector ``name``; ``penalty`` is the alarm threshold for online detectors.
+
+    Raises :class:`UsageError` for an unknown name (with a suggestion) or an option the
+    detector does not take.
+    """
+    from rltool import registry
+
+    cls = registry.get("detector", name).load()
+    params = inspect.signature(cls).parameters
+    kwargs: dict[str, float | int] = {}
+    if penalty is not None:
+        key = "penalty" if "penalty" in params else "threshold" if "threshold" in params else None
+        if key is None:
+            raise UsageError(f"detector '{name}' takes no penalty or threshold")
+        kwargs[key] = penalty
+    if n_changes is not None:
+        if "n_changes" not in params:
+            raise UsageError(
+                f"detector '{name}' is online and cannot be given a number of changes; "
+                "use an offline one (pelt, binseg, kernel)"
+            )
+        kwargs["n_changes"] = n_changes
+    detector = cls(**kwargs)
+    if not (callable(getattr(detector, "fit", None)) and callable(getattr(detector, "predict", None))):
+        raise PluginBroken(f"detector plugin '{name}' has no fit(signal) / predict() methods")
+    return detector

@@ -1,0 +1,150 @@
+"""The tables ``rltool export`` writes: runs, episodes, summary, compare, changes, rules."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import pandas as pd
+
+from rltool.errors import UsageError
+
+TABLES = ("runs", "episodes", "summary", "compare", "changes", "rules")
+RUN_COLUMNS = (
+    "id",
+    "name",
+    "env",
+    "algo",
+    "seed",
+    "status",
+    "tags",
+    "parent_id",
+    "sweep_id",
+    "created_at",
+    "started_at",
+    "finished_at",
+    "n_episodes",
+    "n_steps",
+    "config",
+    "env_params",
+    "algo_params",
+    "versions",
+    "error",
+)
+
+
+def check_table(name: str) -> str:
+    """The table name, or a usage error with the closest valid one."""
+    if name in TABLES:
+        return name
+    import difflib
+
+    close = difflib.get_close_matches(name, TABLES, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    raise UsageError(f"unknown table '{name}'{hint} (valid: {', '.join(TABLES)})")
+
+
+def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
+    """One row per (run, mode, agent): episodes, return mean/SD/median/min/max, mean length, success, TD."""
+    if episodes.empty:
+        return pd.DataFrame(columns=["run_id", "mode", "agent", "episodes"])
+    ep = episodes.assign(success=episodes["success"].astype("Float64").astype(float))
+    g = ep.groupby(["run_id", "mode", "agent"], sort=True)
+    out = g.agg(
+        episodes=("episode", "size"),
+        steps=("step", "max"),
+        return_mean=("return", "mean"),
+        return_std=("return", "std"),
+        return_median=("return", "median"),
+        return_min=("return", "min"),
+        return_max=("return", "max"),
+        length_mean=("length", "mean"),
+        success_rate=("success", "mean"),
+        td_mean=("td_mean", "mean"),
+        td_std=("td_std", "mean"),
+    ).reset_index()
+    meta = runs[["id", "name", "env", "algo", "seed"]].rename(columns={"id": "run_id"})
+    return meta.merge(out, on="run_id", how="right")
+
+
+def changes_table(report: dict[str, Any]) -> pd.DataFrame:
+    """One row per true or detected change of a run report: agent, mode, true, detected, delay."""
+    rows = []
+    for sec in report["sections"]:
+        ch = sec["changes"]
+        base = {
+            "run_id": report["run"]["id"],
+            "agent": sec["agent"],
+            "mode": sec["mode"],
+            "series": "+".join(ch["series"]),
+            "detector": ch["detector"],
+        }
+        matched = set()
+        if ch["score"] is not None:
+            for m in ch["score"]["matches"]:
+                rows.append({**base, "true": m["true"], "detected": m["detected"], "delay": m["delay"]})
+                matched.add(m["detected"])
+        for d in ch["detected"]:
+            if d not in matched:
+                rows.append({**base, "true": None, "detected": d, "delay": None})
+    cols = ["run_id", "agent", "mode", "series", "detector", "true", "detected", "delay"]
+    df = pd.DataFrame(rows, columns=cols)
+    for c in ("true", "detected", "delay"):
+        df[c] = df[c].astype("Int64")
+    return df
+
+
+def rules_table(rules: pd.DataFrame) -> pd.DataFrame:
+    """Rule firings per (run, mode, agent, rule): steps fired, strength sum, episodes fired in."""
+    if rules.empty:
+        return pd.DataFrame(
+            columns=["run_id", "mode", "agent", "rule", "n_fired", "strength_sum", "episodes"]
+        )
+    g = rules.groupby(["run_id", "mode", "agent", "rule"], sort=True)
+    out = g.agg(
+        n_fired=("n_fired", "sum"), strength_sum=("strength_sum", "sum"), episodes=("episode", "nunique")
+    )
+    return out.reset_index().sort_values(
+        ["run_id", "mode", "agent", "n_fired"], ascending=[True, True, True, False]
+    )
+
+
+def table_from_store(
+    store: Any,
+    name: str,
+    refs: Sequence[str],
+    *,
+    series: str = "td_std",
+    detector: str = "pelt",
+    tolerance: int = 50,
+    by: str = "algo",
+    window: int | None = 100,
+    modes: Sequence[str] = ("train",),
+) -> pd.DataFrame:
+    """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare)."""
+    from rltool.analysis.comparison import compare
+    from rltool.analysis.report import run_report
+    from rltool.store import read
+
+    check_table(name)
+    ids = [read.resolve_run(store, r) for r in refs] if refs else None
+    if name in ("changes", "rules", "episodes") and not ids:
+        raise UsageError(f"the {name} table needs at least one run (id, name or 'latest')")
+    runs = read.runs(store, ids=ids).sort_values("id").reset_index(drop=True)
+    if name == "runs":
+        return runs[list(RUN_COLUMNS)]
+    run_ids = runs["id"].astype(int).tolist()
+    if name == "episodes":
+        return read.episodes(store, run_ids)
+    if name == "summary":
+        return summary_table(runs, read.episodes(store, run_ids))
+    if name == "compare":
+        result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes)
+        return result["groups"]
+    if name == "rules":
+        return rules_table(pd.concat([read.rule_firings(store, r) for r in run_ids], ignore_index=True))
+    frames = [
+        changes_table(run_report(store, str(r), series=series, detector=detector, tolerance=tolerance))
+        for r in run_ids
+    ]
+    return pd.concat(frames, ignore_index=True)

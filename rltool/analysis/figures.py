@@ -1,0 +1,181 @@
+"""Data for ``rltool plot``: learning curves, rule heatmap and performance profile from read-API frames."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rltool.analysis import plots, seeds
+from rltool.analysis.changepoints import make_detector
+from rltool.analysis.comparison import group_key, seed_table
+from rltool.analysis.curves import align_curves, team_episodes
+from rltool.analysis.report import parse_series
+from rltool.errors import UsageError
+
+KINDS = ("curves", "rules", "profile")
+
+
+def curves_figure(
+    runs: pd.DataFrame,
+    episodes: pd.DataFrame,
+    events: pd.DataFrame,
+    path: str | Path,
+    *,
+    by: str = "algo",
+    series: str = "td_std",
+    detector: str | None = "pelt",
+    x: str = "episode",
+) -> Path:
+    """Training curves per group (mean ± SD band), the detected series below, changes and learning marked."""
+    train = episodes[episodes["mode"] == "train"]
+    if train.empty:
+        raise UsageError("the selected runs have no training episodes to plot")
+    column = parse_series(series)[0]
+    labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
+    team = team_episodes(train)
+    ret = align_curves(team, x=x, n_points=400)
+    # The lower panel follows one agent (the first), as a learning switch reads one agent's TD.
+    first_agent = sorted(train["agent"].unique())[0]
+    lead = train[train["agent"] == first_agent]
+    has_series = bool(lead[column].notna().any())
+    ser = align_curves(lead, x=x, y=column, n_points=400, smooth=1) if has_series else None
+    lower_label = column if train["agent"].nunique() == 1 else f"{column} ({first_agent})"
+    groups = []
+    for label in dict.fromkeys(labels[r] for r in ret.run_ids):
+        rows = [i for i, r in enumerate(ret.run_ids) if labels[r] == label]
+        group = plots.CurveGroup(label, ret.grid, ret.values[rows])
+        if ser is not None:
+            srows = [i for i, r in enumerate(ser.run_ids) if labels[r] == label]
+            group.series = np.interp(ret.grid, ser.grid, ser.values[srows].mean(axis=0)) if srows else None
+        groups.append(group)
+    if detector and has_series and len(ret.run_ids) <= 4:
+        for rid in ret.run_ids:
+            g = lead[lead["run_id"] == rid].dropna(subset=[column])
+            if len(g) < 10:
+                continue
+            found = make_detector(detector).fit(g[column].to_numpy(float)).predict()
+            target = next(gr for gr in groups if gr.label == labels[rid])
+            target.detected += [float(v) for v in g[x].to_numpy()[found]]
+    truth: list[float] = []
+    if not events.empty:
+        ev = events[(events["kind"] == "change") & (events["mode"] == "train")]
+        truth = sorted({float(e) for e in ev["episode"]}) if x == "episode" else []
+    learning = None
+    if len(ret.run_ids) == 1 and train["learning"].notna().any():
+        one = lead
+        learning = (one[x].to_numpy(float), one["learning"].fillna(False).to_numpy(bool))
+    title = (
+        ", ".join(sorted({str(e) for e in runs["env"]}))
+        + f": training curves of {len(ret.run_ids)} run{'s' if len(ret.run_ids) != 1 else ''}"
+    )
+    return plots.learning_curves(
+        groups,
+        path,
+        xlabel=x,
+        series_label=lower_label,
+        true_changes=truth,
+        learning=learning,
+        title=title,
+        note=ret.how,
+    )
+
+
+def rules_figure(
+    rules: pd.DataFrame,
+    episodes: pd.DataFrame,
+    events: pd.DataFrame,
+    path: str | Path,
+    *,
+    n_bins: int = 50,
+    top: int = 30,
+) -> Path:
+    """Firing steps per episode of the ``top`` most-fired rules of a run, in ``n_bins`` episode bins."""
+    train = episodes[episodes["mode"] == "train"]
+    rules = rules[rules["mode"] == "train"] if not rules.empty else rules
+    if rules.empty or train.empty:
+        return plots.rule_heatmap({}, np.zeros(0), path)
+    agent = str(rules.groupby("agent")["n_fired"].sum().idxmax())
+    rules = rules[rules["agent"] == agent]
+    ep = train.loc[train["agent"] == agent, "episode"].to_numpy(int)
+    edges = np.linspace(ep.min(), ep.max() + 1, min(n_bins, len(ep)) + 1)
+    per_bin = np.histogram(ep, bins=edges)[0].clip(min=1)
+    names = rules.groupby("rule")["n_fired"].sum().sort_values(ascending=False).head(top).index
+    rates = {}
+    for name in sorted(names, key=lambda r: (len(str(r)), str(r))):
+        r = rules[rules["rule"] == name]
+        rates[str(name)] = np.histogram(r["episode"], bins=edges, weights=r["n_fired"])[0] / per_bin
+    truth = []
+    if not events.empty:
+        truth = sorted({float(e) for e in events.loc[events["kind"] == "change", "episode"]})
+    return plots.rule_heatmap(
+        rates,
+        edges,
+        path,
+        true_changes=truth,
+        title=f"rule firings of agent '{agent}' (top {len(rates)} rules)",
+    )
+
+
+def profile_figure(
+    runs: pd.DataFrame,
+    episodes: pd.DataFrame,
+    path: str | Path,
+    *,
+    by: str = "algo",
+    window: int | None = 100,
+    modes: Sequence[str] = ("train",),
+    seed: int = seeds.DEFAULT_SEED,
+) -> Path:
+    """Performance profile (score distribution) of each group's per-seed mean returns."""
+    per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes)
+    if per_seed.empty:
+        raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
+    lo, hi = float(per_seed["mean"].min()), float(per_seed["mean"].max())
+    pad = 0.05 * (hi - lo) if hi > lo else 1.0
+    tau = np.linspace(lo - pad, hi + pad, 200)
+    profiles: dict[str, Any] = {}
+    for (mode, group), g in per_seed.groupby(["mode", "group"], sort=True):
+        label = f"{group} ({mode}, n={len(g)})" if len(modes) > 1 else f"{group} (n={len(g)})"
+        profiles[label] = seeds.performance_profile(g["mean"].to_numpy(), tau, seed=seed)
+    return plots.performance_profile(profiles, tau, path, title="performance profile, 95% bootstrap bands")
+
+
+def plot(
+    store: Any,
+    kind: str,
+    refs: Sequence[str],
+    path: str | Path,
+    *,
+    by: str = "algo",
+    series: str = "td_std",
+    detector: str | None = "pelt",
+    x: str = "episode",
+    window: int | None = 100,
+    modes: Sequence[str] = ("train",),
+) -> Path:
+    """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile) to ``path``."""
+    from rltool.store import read
+
+    if kind not in KINDS:
+        import difflib
+
+        close = difflib.get_close_matches(kind, KINDS, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise UsageError(f"unknown plot '{kind}'{hint} (valid: {', '.join(KINDS)})")
+    if not refs:
+        raise UsageError("name at least one run (id, name or 'latest')")
+    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    runs = read.runs(store, ids=ids)
+    episodes = read.episodes(store, ids)
+    first_events = read.events(store, ids[0])
+    if kind == "rules":
+        if len(ids) != 1:
+            raise UsageError("a rule heatmap shows one run; name exactly one")
+        return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path)
+    if kind == "profile":
+        return profile_figure(runs, episodes, path, by=by, window=window, modes=modes)
+    return curves_figure(runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x)

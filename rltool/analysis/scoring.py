@@ -1,0 +1,165 @@
+"""Detected changes scored against the environment's true changes, and learning-switch adaptation.
+
+Matching is one-to-one and causal: a detection ``d`` can match the true change ``t`` only when
+``t - early <= d <= t + tolerance`` and ``d`` comes before the next true change; each true change
+takes the earliest such unmatched detection.  ``early`` is 0 for online detectors (a signal
+cannot precede its cause); offline segmentations may place a change a few episodes early.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ChangeMatch:
+    """One true change and the detection matched to it (``None`` when missed)."""
+
+    true: int
+    detected: int | None
+    delay: int | None
+
+
+def match_changes(
+    true_changes: Sequence[int], detected: Sequence[int], *, tolerance: int = 50, early: int = 0
+) -> list[ChangeMatch]:
+    """Match each true change to the earliest unmatched detection in ``[t - early, t + tolerance]``."""
+    truth = sorted(int(t) for t in true_changes)
+    found = sorted(int(d) for d in detected)
+    used = [False] * len(found)
+    out: list[ChangeMatch] = []
+    for i, t in enumerate(truth):
+        upper = t + tolerance
+        if i + 1 < len(truth):
+            upper = min(upper, truth[i + 1] - 1)
+        hit = None
+        for j, d in enumerate(found):
+            if not used[j] and t - early <= d <= upper:
+                used[j] = True
+                hit = d
+                break
+        out.append(ChangeMatch(t, hit, None if hit is None else hit - t))
+    return out
+
+
+def _ratio(num: int, den: int) -> float:
+    return num / den if den else math.nan
+
+
+def score_changes(
+    true_changes: Sequence[int], detected: Sequence[int], *, tolerance: int = 50, early: int = 0
+) -> dict[str, Any]:
+    """Precision, recall, F1 and detection delays (episodes) of ``detected`` against ``true_changes``.
+
+    Precision is NaN without detections and recall NaN without true changes.
+    """
+    matches = match_changes(true_changes, detected, tolerance=tolerance, early=early)
+    delays = [m.delay for m in matches if m.delay is not None]
+    n_matched = len(delays)
+    precision = _ratio(n_matched, len(detected))
+    recall = _ratio(n_matched, len(matches))
+    if math.isnan(precision) or math.isnan(recall):
+        f1 = math.nan
+    else:
+        f1 = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    return {
+        "tolerance": tolerance,
+        "early": early,
+        "n_true": len(matches),
+        "n_detected": len(detected),
+        "n_matched": n_matched,
+        "precision": precision,
+        "recall": recall,
+        "f1": f1,
+        "mean_delay": float(np.mean(delays)) if delays else math.nan,
+        "median_delay": float(np.median(delays)) if delays else math.nan,
+        "matches": [asdict(m) for m in matches],
+    }
+
+
+def rolling_rate(flags: np.ndarray, window: int = 100) -> np.ndarray:
+    """Rate of true values over the last ``window`` entries (fewer at the start), e.g. success rate."""
+    x = np.asarray(flags, dtype=float)
+    csum = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def adaptation(
+    episode: np.ndarray,
+    learning: np.ndarray | None,
+    success: np.ndarray | None,
+    changes: Sequence[int],
+    *,
+    window: int = 100,
+    settle: int = 100,
+) -> dict[str, Any]:
+    """Per-change adaptation of a learning switch, in the form the fuzzy-RL paper reports them.
+
+    Args:
+        episode: (n,) sorted episode numbers of one agent in one mode.
+        learning: (n,) learning-switch state per episode, or None when the run has no switch.
+        success: (n,) success per episode, or None when the env reports none.
+        changes: episode numbers at which new dynamics start.
+        window: episodes of the rolling success rate.
+        settle: episodes after a change taken as adaptation when no success rate says otherwise.
+
+    Per change: ``first_learning_delay`` (episodes from the change to the first learning
+    episode), ``learning_episodes`` until the next change, ``pre_success`` (rolling rate just
+    before), ``min_success``, ``recovery_episodes`` (from the change until the rolling rate is
+    back at ``pre_success`` after its minimum) and ``late_learning`` (learning episodes once
+    adapted).  ``false_alarms`` counts learning episodes in stationary stretches: before the
+    first change, and after each recovery (or ``settle`` episodes) until the next change.
+    """
+    ep = np.asarray(episode, dtype=int)
+    learn = None if learning is None else np.asarray(learning, dtype=bool)
+    rate = None if success is None else rolling_rate(np.asarray(success, dtype=bool), window)
+    inside = sorted(int(c) for c in changes if len(ep) and ep[0] < c <= ep[-1])
+    stationary = np.zeros(len(ep), dtype=bool)
+    first = inside[0] if inside else (ep[-1] + 1 if len(ep) else 0)
+    stationary[ep < first] = True
+    rows = []
+    for i, c in enumerate(inside):
+        nxt = inside[i + 1] if i + 1 < len(inside) else int(ep[-1]) + 1
+        seg = (ep >= c) & (ep < nxt)
+        row: dict[str, Any] = {"change": c, "until": nxt, "episodes": int(seg.sum())}
+        if learn is not None:
+            on = np.flatnonzero(seg & learn)
+            row["first_learning_delay"] = int(ep[on[0]] - c) if len(on) else None
+            row["learning_episodes"] = int(len(on))
+        settled_from: int | None = c + settle
+        if rate is not None:
+            before = np.flatnonzero(ep < c)
+            pre = float(rate[before[-1]]) if len(before) else math.nan
+            seg_idx = np.flatnonzero(seg)
+            seg_rate = rate[seg_idx]
+            low = int(np.argmin(seg_rate))
+            back = np.flatnonzero(seg_rate[low:] >= pre - 1e-12)
+            recovery = int(ep[seg_idx[low + back[0]]] - c) if len(back) else None
+            if seg_rate[low] >= pre - 1e-12:
+                recovery = 0
+            row.update(pre_success=pre, min_success=float(seg_rate[low]), recovery_episodes=recovery)
+            settled_from = None if recovery is None else c + recovery
+        if settled_from is not None:
+            stationary |= seg & (ep >= settled_from)
+        if learn is not None:
+            late = seg & stationary & learn
+            row["late_learning"] = int(late.sum())
+        rows.append(row)
+    out: dict[str, Any] = {
+        "window": window,
+        "settle": settle,
+        "changes": rows,
+        "stationary_episodes": int(stationary.sum()),
+    }
+    if learn is not None:
+        out["learning_episodes"] = int(learn.sum())
+        out["false_alarms"] = int((stationary & learn).sum())
+        out["learning_before_first_change"] = int((learn & (ep < first)).sum())
+    return out

@@ -1,0 +1,223 @@
+"""Statistics across seeds: aggregates, IQM with a stratified bootstrap CI, probability of improvement.
+
+Methods follow Agarwal et al. 2021 ("Deep RL at the edge of the statistical precipice":
+interquartile mean, stratified bootstrap confidence intervals, probability of improvement,
+performance profiles) and Colas et al. 2018 ("How many random seeds?": Welch's t-test and its
+power analysis).  Every bootstrap takes an explicit seed, so results repeat exactly.
+
+Scores are per-seed values (e.g. the mean return of a run over its evaluation window).  A
+*task* is a stratum of the bootstrap: runs are resampled within their task, never across.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+DEFAULT_BOOT = 2000
+DEFAULT_SEED = 0
+
+
+def iqm(scores: np.ndarray, axis: int | None = None) -> np.ndarray | float:
+    """Interquartile mean: the mean of the middle 50% (``scipy.stats.trim_mean(x, 0.25)``)."""
+    return stats.trim_mean(np.asarray(scores, dtype=float), 0.25, axis=axis)
+
+
+def _strata(scores: np.ndarray | Sequence[np.ndarray]) -> list[np.ndarray]:
+    if isinstance(scores, np.ndarray) and scores.ndim == 1:
+        return [scores.astype(float)]
+    return [np.asarray(s, dtype=float) for s in scores]
+
+
+def stratified_bootstrap(
+    scores: np.ndarray | Sequence[np.ndarray],
+    statistic: Callable[..., np.ndarray],
+    *,
+    n_boot: int = DEFAULT_BOOT,
+    seed: int = DEFAULT_SEED,
+) -> np.ndarray:
+    """Bootstrap replicates (n_boot,) of ``statistic(pooled, axis=1)``, resampling within each task.
+
+    Args:
+        scores: one array (one task) or a list of per-task arrays of per-run scores.
+        statistic: vectorised over rows, e.g. :func:`iqm` or ``np.mean``.
+    """
+    rng = np.random.default_rng(seed)
+    parts = []
+    for task in _strata(scores):
+        idx = rng.integers(0, len(task), size=(n_boot, len(task)))
+        parts.append(task[idx])
+    return np.asarray(statistic(np.concatenate(parts, axis=1), axis=1), dtype=float)
+
+
+def interval(replicates: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of bootstrap replicates."""
+    lo, hi = np.percentile(replicates, [50 * (1 - level), 50 * (1 + level)])
+    return float(lo), float(hi)
+
+
+def iqm_ci(
+    scores: np.ndarray | Sequence[np.ndarray], *, n_boot: int = DEFAULT_BOOT, seed: int = DEFAULT_SEED
+) -> tuple[float, float, float]:
+    """IQM of the pooled scores and its stratified-bootstrap 95% CI: (iqm, low, high)."""
+    pooled = np.concatenate(_strata(scores))
+    reps = stratified_bootstrap(scores, iqm, n_boot=n_boot, seed=seed)
+    return float(iqm(pooled)), *interval(reps)
+
+
+def optimality_gap(scores: np.ndarray, target: float) -> float:
+    """Mean shortfall below ``target``: ``mean(max(target - score, 0))``."""
+    return float(np.mean(np.maximum(target - np.asarray(scores, dtype=float), 0.0)))
+
+
+def aggregate(
+    scores: np.ndarray,
+    *,
+    target: float | None = None,
+    n_boot: int = DEFAULT_BOOT,
+    seed: int = DEFAULT_SEED,
+    tasks: Sequence[Any] | None = None,
+) -> dict[str, float]:
+    """Mean, SD (ddof=1), median, IQM with 95% CI and optimality gap of per-seed scores (n_seeds,)."""
+    x = np.asarray(scores, dtype=float)
+    strata = _by_task(x, tasks)
+    point, lo, hi = iqm_ci(strata, n_boot=n_boot, seed=seed) if len(x) else (math.nan,) * 3
+    out = {
+        "n_seeds": int(len(x)),
+        "mean": float(x.mean()) if len(x) else math.nan,
+        "sd": float(x.std(ddof=1)) if len(x) > 1 else math.nan,
+        "median": float(np.median(x)) if len(x) else math.nan,
+        "iqm": point,
+        "iqm_low": lo,
+        "iqm_high": hi,
+    }
+    if target is not None:
+        out["optimality_gap"] = optimality_gap(x, target) if len(x) else math.nan
+    return out
+
+
+def _by_task(x: np.ndarray, tasks: Sequence[Any] | None) -> list[np.ndarray]:
+    if tasks is None:
+        return [x]
+    keys = np.asarray(list(tasks), dtype=object)
+    return [x[keys == k] for k in dict.fromkeys(keys.tolist())]
+
+
+# ---------------------------------------------------------------------------------------
+# Two groups
+# ---------------------------------------------------------------------------------------
+def _poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) + 0.5 P(X = Y) along the last two axes of (..., n) vs (..., m)."""
+    gt = (x[..., :, None] > y[..., None, :]).mean(axis=(-2, -1))
+    eq = (x[..., :, None] == y[..., None, :]).mean(axis=(-2, -1))
+    return gt + 0.5 * eq
+
+
+def probability_of_improvement(
+    x: np.ndarray | Sequence[np.ndarray],
+    y: np.ndarray | Sequence[np.ndarray],
+    *,
+    n_boot: int = DEFAULT_BOOT,
+    seed: int = DEFAULT_SEED,
+) -> tuple[float, float, float]:
+    """P(a run of X scores higher than a run of Y), averaged over tasks, with a stratified bootstrap 95% CI.
+
+    ``x`` and ``y`` are per-run scores, one array or a list of per-task arrays in the same task order.
+    """
+    xs, ys = _strata(x), _strata(y)
+    if len(xs) != len(ys):
+        raise ValueError("x and y must cover the same tasks")
+    point = float(np.mean([_poi(a, b) for a, b in zip(xs, ys, strict=True)]))
+    rng = np.random.default_rng(seed)
+    reps = np.zeros(n_boot)
+    for a, b in zip(xs, ys, strict=True):
+        ab = a[rng.integers(0, len(a), size=(n_boot, len(a)))]
+        bb = b[rng.integers(0, len(b), size=(n_boot, len(b)))]
+        reps += _poi(ab, bb)
+    reps /= len(xs)
+    return point, *interval(reps)
+
+
+def welch(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Welch's t-test (unequal variances, two-sided): (t, p); NaN with fewer than 2 seeds a side."""
+    if len(x) < 2 or len(y) < 2:
+        return math.nan, math.nan
+    with warnings.catch_warnings():  # constant groups: NaN, not a console warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = stats.ttest_ind(x, y, equal_var=False)
+    return float(res.statistic), float(res.pvalue)
+
+
+def mann_whitney(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Mann-Whitney U test (two-sided): (U of x, p)."""
+    if len(x) < 1 or len(y) < 1:
+        return math.nan, math.nan
+    res = stats.mannwhitneyu(x, y, alternative="two-sided")
+    return float(res.statistic), float(res.pvalue)
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values (step-down, monotone, capped at 1); NaN stays NaN."""
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(len(p), math.nan)
+    ok = np.flatnonzero(~np.isnan(p))
+    m = len(ok)
+    order = ok[np.argsort(p[ok], kind="stable")]
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()
+
+
+def welch_power(sd_x: float, sd_y: float, diff: float, n: int, *, alpha: float = 0.05) -> float:
+    """Power of the two-sided Welch test with ``n`` seeds per group for a true mean difference ``diff``."""
+    var = (sd_x**2 + sd_y**2) / n
+    if var <= 0:
+        return 1.0
+    df = (sd_x**2 + sd_y**2) ** 2 * (n - 1) / (sd_x**4 + sd_y**4)
+    nc = abs(diff) / math.sqrt(var)
+    crit = stats.t.ppf(1 - alpha / 2, df)
+    return float(stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc))
+
+
+def seeds_needed(
+    sd_x: float, sd_y: float, diff: float, *, alpha: float = 0.05, power: float = 0.8, most: int = 10_000
+) -> int | None:
+    """Fewest seeds per group for Welch's test to detect ``diff`` (Colas et al. 2018); None past ``most``."""
+    if diff == 0 or not (math.isfinite(sd_x) and math.isfinite(sd_y)):
+        return None
+    lo, hi = 2, 2
+    while welch_power(sd_x, sd_y, diff, hi, alpha=alpha) < power:
+        lo, hi = hi, hi * 2
+        if hi > most:
+            return None
+    while lo < hi:  # power grows with n: bisect for the first n that reaches it
+        mid = (lo + hi) // 2
+        if welch_power(sd_x, sd_y, diff, mid, alpha=alpha) >= power:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+# ---------------------------------------------------------------------------------------
+# Score distributions
+# ---------------------------------------------------------------------------------------
+def performance_profile(
+    scores: np.ndarray, thresholds: np.ndarray, *, n_boot: int = DEFAULT_BOOT, seed: int = DEFAULT_SEED
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fraction of runs scoring above each threshold, with a bootstrap 95% band: (fraction, low, high)."""
+    x = np.asarray(scores, dtype=float)
+    tau = np.asarray(thresholds, dtype=float)
+    frac = (x[:, None] > tau[None, :]).mean(axis=0)
+    rng = np.random.default_rng(seed)
+    boot = x[rng.integers(0, len(x), size=(n_boot, len(x)))]
+    reps = (boot[:, :, None] > tau[None, None, :]).mean(axis=1)
+    lo, hi = np.percentile(reps, [2.5, 97.5], axis=0)
+    return frac, lo, hi

@@ -1,0 +1,190 @@
+"""Tables to CSV, Markdown, LaTeX (booktabs), JSON and Parquet, safe to open in a spreadsheet or compile.
+
+CSV cells that a spreadsheet would run as a formula (text starting with ``=``, ``+``, ``-``,
+``@``, tab or carriage return, other than a plain number) get a leading ``'``.  LaTeX special
+characters are escaped.  Dict and list cells become JSON text except in JSON output.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+from datetime import date, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rltool.errors import UsageError
+
+FORMATS = ("csv", "md", "latex", "json", "parquet")
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+_LATEX = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
+
+
+def check_format(fmt: str) -> str:
+    """The format name, or a :class:`UsageError` naming the closest valid one."""
+    if fmt in FORMATS:
+        return fmt
+    close = difflib.get_close_matches(fmt, FORMATS, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    raise UsageError(f"unknown format '{fmt}'{hint} (valid: {', '.join(FORMATS)})")
+
+
+def jsonable(value: Any) -> Any:
+    """A JSON-ready Python value: numpy scalars unwrapped, NaN/NA as None, datetimes as ISO text."""
+    if value is None or value is pd.NA or value is pd.NaT:
+        return None
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, datetime | date | pd.Timestamp):
+        return value.isoformat()
+    return value
+
+
+def _textual(series: pd.Series) -> bool:
+    return pd.api.types.is_object_dtype(series) or pd.api.types.is_string_dtype(series)
+
+
+def flatten(df: pd.DataFrame) -> pd.DataFrame:
+    """A copy whose dict/list cells are JSON text, so every cell is a scalar."""
+    out = df.copy()
+    for col in out.columns:
+        if _textual(out[col]):
+            out[col] = out[col].map(
+                lambda v: json.dumps(jsonable(v), sort_keys=True) if isinstance(v, dict | list | tuple) else v
+            )
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def neutralise(value: Any) -> Any:
+    """Prefix ``'`` to text a spreadsheet would evaluate as a formula; numbers and other values pass."""
+    if isinstance(value, str) and value.startswith(_FORMULA_START) and not _is_number(value):
+        return "'" + value
+    return value
+
+
+def to_csv(df: pd.DataFrame) -> str:
+    """CSV text with formula-like cells neutralised; floats at full precision."""
+    flat = flatten(df)
+    for col in flat.columns:
+        if _textual(flat[col]):
+            flat[col] = flat[col].map(neutralise)
+    return flat.to_csv(index=False, lineterminator="\n")
+
+
+def to_json(df: pd.DataFrame) -> str:
+    """A JSON list of row objects; NaN becomes null and nested cells stay nested."""
+    records = [{str(k): jsonable(v) for k, v in row.items()} for row in df.to_dict(orient="records")]
+    return json.dumps(records, indent=2) + "\n"
+
+
+def _text(value: Any) -> str:
+    """A cell as short text: integers plain, floats to 4 decimals (or 4 significant digits), blanks empty."""
+    value = jsonable(value)
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        if value == int(value) and abs(value) < 1e15:
+            return str(int(value)) if abs(value) >= 1e4 else f"{value:.1f}"
+        if abs(value) >= 1e6 or abs(value) < 1e-3:
+            return f"{value:.4g}"
+        return f"{value:.4f}".rstrip("0").rstrip(".")
+    if isinstance(value, dict | list):
+        return json.dumps(value, sort_keys=True)
+    return str(value)
+
+
+def _numeric(series: pd.Series) -> bool:
+    return pd.api.types.is_numeric_dtype(series) and not pd.api.types.is_bool_dtype(series)
+
+
+def to_markdown(df: pd.DataFrame) -> str:
+    """A GitHub-flavoured Markdown table; ``|`` in cells escaped, numbers right-aligned."""
+
+    def cell(v: Any) -> str:
+        return _text(v).replace("|", "\\|").replace("\n", " ")
+
+    header = "| " + " | ".join(cell(c) for c in df.columns) + " |"
+    align = "| " + " | ".join("---:" if _numeric(df[c]) else "---" for c in df.columns) + " |"
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([header, align, *body]) + "\n"
+
+
+def latex_escape(text: str) -> str:
+    """``text`` with LaTeX's special characters escaped."""
+    return "".join(_LATEX.get(ch, ch) for ch in text)
+
+
+def to_latex(df: pd.DataFrame) -> str:
+    """A booktabs ``tabular``: toprule, header, midrule, rows, bottomrule; text escaped."""
+    spec = "".join("r" if _numeric(df[c]) else "l" for c in df.columns)
+    lines = [f"\\begin{{tabular}}{{{spec}}}", "\\toprule"]
+    lines.append(" & ".join(latex_escape(str(c)) for c in df.columns) + r" \\")
+    lines.append("\\midrule")
+    for row in df.itertuples(index=False):
+        lines.append(" & ".join(latex_escape(_text(v)) for v in row) + r" \\")
+    lines += ["\\bottomrule", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+def write_parquet(df: pd.DataFrame, path: str | Path) -> None:
+    """Write ``df`` as Parquet (needs pyarrow); nested cells as JSON text."""
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise UsageError("Parquet export needs pyarrow: pip install 'rltool[parquet]'") from None
+    flatten(df).to_parquet(path, index=False)
+
+
+def render(df: pd.DataFrame, fmt: str) -> str:
+    """``df`` as text in a text format (csv, md, latex, json)."""
+    fmt = check_format(fmt)
+    if fmt == "parquet":
+        raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
+    return {"csv": to_csv, "md": to_markdown, "latex": to_latex, "json": to_json}[fmt](df)
+
+
+def write(df: pd.DataFrame, fmt: str, path: str | Path | None) -> str | None:
+    """Write ``df`` to ``path`` in ``fmt``; without a path return the text (for stdout)."""
+    fmt = check_format(fmt)
+    if path is None:
+        return render(df, fmt)
+    target = Path(path)
+    if not target.parent.exists():
+        raise UsageError(f"cannot write {target}: folder {target.parent} does not exist")
+    if fmt == "parquet":
+        write_parquet(df, target)
+    else:
+        with open(target, "w", encoding="utf-8", newline="") as fh:
+            fh.write(render(df, fmt))
+    return None

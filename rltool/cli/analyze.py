@@ -1,0 +1,197 @@
+"""``rltool analyze RUN``: change points scored against the env's true changes, switch and rule behaviour."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Any
+
+import typer
+
+from rltool.cli.common import DbOption, JsonOption, open_db
+from rltool.cli.compare import wide_console
+
+
+def _num(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        if value != 0 and abs(value) < 10 ** (1 - digits):
+            return f"{value:.{digits}g}"
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def analyze(
+    run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")],
+    series: Annotated[
+        str, typer.Option(help="Per-episode column(s) to segment, comma-separated for a joint series.")
+    ] = "td_std",
+    detector: Annotated[
+        str, typer.Option(help="pelt | binseg | kernel (offline), cusum | page-hinkley | bocpd (online).")
+    ] = "pelt",
+    penalty: Annotated[
+        float | None,
+        typer.Option(
+            help="Penalty per change (offline; default BIC-style on a robust noise estimate) "
+            "or alarm threshold (online)."
+        ),
+    ] = None,
+    n_changes: Annotated[
+        int | None, typer.Option(help="Exact number of changes (offline detectors).")
+    ] = None,
+    tolerance: Annotated[
+        int, typer.Option(help="Episodes after a true change in which a detection counts.")
+    ] = 50,
+    as_json: JsonOption = False,
+    db: DbOption = None,
+) -> None:
+    """Report one run per agent and mode: trends, detected vs true changes, learning switch, rules.
+
+    Offline detectors segment the whole series (long series are averaged into at most 2000 bins
+    first) and may place a change a few episodes early; online detectors report the episode at
+    which they signal, so the delay is a true detection delay.  Precision, recall and F1 match
+    detections one-to-one to the env's change events within the tolerance window.
+    """
+    from rltool.analysis.changepoints import make_detector
+    from rltool.analysis.report import parse_series, run_report
+    from rltool.analysis.tables import jsonable
+
+    parse_series(series)
+    make_detector(detector, penalty=penalty, n_changes=n_changes)
+    report = run_report(
+        open_db(db),
+        run,
+        series=series,
+        detector=detector,
+        penalty=penalty,
+        n_changes=n_changes,
+        tolerance=tolerance,
+    )
+    if as_json:
+        typer.echo(json.dumps(jsonable(report), indent=2))
+        return
+    render(report)
+
+
+def render(report: dict[str, Any]) -> None:
+    """Print the report with rich: one block per (agent, mode)."""
+    from rich.table import Table
+
+    out = wide_console()
+    r = report["run"]
+    out.print(
+        f"[bold]run {r['id']}[/] {r.get('name') or ''}  {r['env']} · {r['algo']} · seed {r['seed']} · "
+        f"{r['status']}" + (f" · {report['switch_events']} switch events" if report["switch_events"] else "")
+    )
+    if not report["sections"]:
+        out.print("no episodes stored for this run")
+        return
+    for sec in report["sections"]:
+        first, last = sec["episodes"]
+        out.rule(f"{sec['agent']} · {sec['mode']} · {sec['n_episodes']} episodes ({first}–{last})")
+        trends = Table(show_header=True, box=None, pad_edge=False)
+        for c in ("series", "trend", "first 10%", "last 10%"):
+            trends.add_column(c, justify="right" if "%" in c else "left", overflow="fold")
+        for name, t in sec["trends"].items():
+            if t["spark"]:
+                label = f"{name} (rolling 100)" if name == "success" else name
+                trends.add_row(label, t["spark"], _num(t["first"]), _num(t["last"]))
+        out.print(trends)
+        _render_changes(out, sec["changes"])
+        if "switch" in sec:
+            _render_switch(out, sec["switch"])
+        if "rules" in sec:
+            _render_rules(out, sec["rules"])
+
+
+def _render_changes(out: Any, ch: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    kind = "online: episode of the signal" if ch["online"] else "offline"
+    res = f", resolution {ch['resolution']} episodes" if ch["resolution"] > 1 else ""
+    out.print(
+        f"\n[bold]changes[/] in {'+'.join(ch['series'])} by {ch['detector']} ({kind}; "
+        f"penalty/threshold {_num(ch['penalty'], 2)}{res}; {ch['n_used']} episodes with data)"
+    )
+    if ch["n_used"] < 10:
+        out.print("  too few episodes with this series to segment")
+    else:
+        out.print(f"  detected: {', '.join(map(str, ch['detected'])) or 'none'}")
+    out.print(f"  true:     {', '.join(map(str, ch['true'])) or 'no change events stored'}")
+    score = ch["score"]
+    if score is None:
+        return
+    table = Table(box=None, pad_edge=False)
+    for c in ("true change", "detected", "delay"):
+        table.add_column(c, justify="right", overflow="fold")
+    for m in score["matches"]:
+        table.add_row(str(m["true"]), _num(m["detected"]), _num(m["delay"]))
+    out.print(table)
+    out.print(
+        f"  precision {_num(score['precision'])}  recall {_num(score['recall'])}  F1 {_num(score['f1'])}  "
+        f"mean delay {_num(score['mean_delay'], 1)} episodes  (tolerance {score['tolerance']}"
+        f"{', early ' + str(score['early']) if score['early'] else ''})"
+    )
+
+
+def _render_switch(out: Any, sw: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    out.print(
+        f"\n[bold]learning switch[/] {sw['learning_spark']}  {sw['learning_episodes']} learning episodes; "
+        f"{sw['false_alarms']} in stationary stretches (false alarms) of {sw['stationary_episodes']}; "
+        f"{sw['learning_before_first_change']} before the first change"
+    )
+    if not sw["changes"]:
+        return
+    table = Table(box=None, pad_edge=False)
+    cols = (
+        "change",
+        "until",
+        "first learning after",
+        "learning episodes",
+        "success before",
+        "min success",
+        "recovered after",
+        "late learning",
+    )
+    for c in cols:
+        table.add_column(c, justify="right", overflow="fold")
+    for c in sw["changes"]:
+        table.add_row(
+            str(c["change"]),
+            str(c["until"]),
+            _num(c.get("first_learning_delay")),
+            _num(c.get("learning_episodes")),
+            _num(c.get("pre_success"), 2),
+            _num(c.get("min_success"), 2),
+            _num(c.get("recovery_episodes")),
+            _num(c.get("late_learning")),
+        )
+    out.print(table)
+
+
+def _render_rules(out: Any, rules: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    top = ", ".join(f"{r['rule']} ({r['n_fired']})" for r in rules["top"])
+    out.print(f"\n[bold]rules[/] fired most (steps): {top}")
+    for around in rules["around_changes"]:
+        if not around["shifts"]:
+            continue
+        out.print(
+            f"rules changing most around episode {around['change']} "
+            f"(firing steps per episode, {around['window']} episodes before vs after):"
+        )
+        table = Table(box=None, pad_edge=False)
+        for c in ("rule", "before", "after", "change"):
+            table.add_column(c, justify="right", overflow="fold")
+        for s in around["shifts"]:
+            table.add_row(s["rule"], _num(s["before"], 2), _num(s["after"], 2), f"{s['delta']:+.2f}")
+        out.print(table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``analyze`` to the rltool app."""
+    app.command("analyze")(analyze)

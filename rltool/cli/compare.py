@@ -1,0 +1,195 @@
+"""``rltool compare``: per-seed and per-group tables with IQM, bootstrap CIs and tests."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Any
+
+import typer
+
+from rltool.cli.common import DbOption, JsonOption, console, open_db, parse_sets
+
+_MODES = {
+    "train": ("train",),
+    "deterministic": ("deterministic",),
+    "stochastic": ("stochastic",),
+    "both": ("deterministic", "stochastic"),
+}
+
+
+def wide_console() -> Any:
+    """A rich console that never squeezes numbers: at least 160 columns when not on a terminal."""
+    out = console()
+    if not out.is_terminal:
+        out.width = max(out.width, 160)
+    return out
+
+
+def _f(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        if value != 0 and abs(value) < 10 ** (1 - digits):
+            return f"{value:.{digits}g}"
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def compare(
+    runs: Annotated[
+        list[str] | None, typer.Argument(help="Run ids or names (default: all matching the filters).")
+    ] = None,
+    env: Annotated[str | None, typer.Option(help="Only runs of this env.")] = None,
+    algo: Annotated[str | None, typer.Option(help="Only runs of this algo.")] = None,
+    tag: Annotated[str | None, typer.Option(help="Only runs with this tag.")] = None,
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
+    sets: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Only runs with this parameter value (KEY=VALUE, as in run)."),
+    ] = None,
+    by: Annotated[
+        str, typer.Option(help="Group by algo, env, name or config.KEY / algo_params.KEY.")
+    ] = "algo",
+    window: Annotated[
+        int, typer.Option(help="Last K training episodes per seed (eval modes use all).")
+    ] = 100,
+    mode: Annotated[
+        str, typer.Option(help="train | deterministic | stochastic | both (eval side by side).")
+    ] = "train",
+    target: Annotated[float | None, typer.Option(help="Score for the optimality gap.")] = None,
+    power: Annotated[
+        float | None,
+        typer.Option(help="Difference in mean return to detect: seeds needed (Welch, 0.05, 0.8)."),
+    ] = None,
+    align: Annotated[str, typer.Option(help="Align learning curves on 'episode' or 'step'.")] = "episode",
+    seed: Annotated[int, typer.Option(help="Seed of every bootstrap.")] = 0,
+    as_json: JsonOption = False,
+    db: DbOption = None,
+) -> None:
+    """Compare runs grouped by algorithm or config: per-seed table, then per-group statistics.
+
+    Per seed: mean, SD, median, p25 of the return over the window, mean length, success rate.
+    Per group: mean of the seed means, SD across seeds (ddof=1), median, IQM (interquartile
+    mean, scipy trim_mean 0.25) with a stratified bootstrap 95% CI (2000 resamples, fixed seed;
+    Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice"), optimality gap,
+    normalised area under the aligned training curve.  Between groups: probability of
+    improvement with its bootstrap CI, Welch's t-test and Mann-Whitney U (two-sided; Holm
+    correction with more than two groups); --power gives the seeds needed for Welch's test at
+    alpha 0.05 and power 0.8 (Colas et al. 2018, "How many random seeds?").
+    """
+    from rltool.analysis.comparison import compare_from_store
+    from rltool.errors import UsageError
+
+    if mode not in _MODES:
+        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(_MODES)}")
+    if window < 1:
+        raise UsageError(f"--window {window} must be >= 1")
+    result = compare_from_store(
+        open_db(db),
+        runs or [],
+        env=env,
+        algo=algo,
+        tag=tag,
+        sweep=sweep,
+        sets=parse_sets(sets),
+        by=by,
+        window=window,
+        modes=_MODES[mode],
+        target=target,
+        power_diff=power,
+        align=align,
+        seed=seed,
+    )
+    if as_json:
+        from rltool.analysis.tables import jsonable
+
+        data = {k: (v.to_dict(orient="records") if hasattr(v, "to_dict") else v) for k, v in result.items()}
+        typer.echo(json.dumps(jsonable(data), indent=2))
+        return
+    render(result)
+
+
+def render(result: dict[str, Any]) -> None:
+    """Print the seed, group and pair tables."""
+    from rich.table import Table
+
+    out = wide_console()
+    seeds, groups, pairs = result["seeds"], result["groups"], result["pairs"]
+    t = Table(
+        title=f"per seed (return over the last {result['window']} training episodes, or all eval episodes)"
+    )
+    cols = ("mode", "group", "run", "seed", "n", "mean", "std", "median", "p25", "mean length", "success")
+    for c in cols:
+        t.add_column(c, justify="left" if c in ("mode", "group") else "right", overflow="fold")
+    for r in seeds.to_dict(orient="records"):
+        t.add_row(
+            r["mode"],
+            r["group"],
+            str(r["run_id"]),
+            str(r["seed"]),
+            str(r["n"]),
+            _f(r["mean"]),
+            _f(r["std"]),
+            _f(r["median"]),
+            _f(r["p25"]),
+            _f(r["mean_length"], 1),
+            _f(r["success_rate"], 2),
+        )
+    out.print(t)
+    t = Table(title="per group (over seed means; SD ddof=1; IQM 95% CI: stratified bootstrap)")
+    gcols = ["mode", "group", "seeds", "mean", "SD", "median", "IQM", "IQM 95% CI"]
+    extra = [c for c in ("optimality_gap", "auc", "seeds_needed") if c in groups]
+    names = {"optimality_gap": "opt. gap", "auc": "AUC (train curve)", "seeds_needed": "seeds (same SD)"}
+    for c in gcols + [names[c] for c in extra]:
+        t.add_column(c, justify="left" if c in ("mode", "group") else "right", overflow="fold")
+    for r in groups.to_dict(orient="records"):
+        cells = [
+            r["mode"],
+            r["group"],
+            str(r["n_seeds"]),
+            _f(r["mean"]),
+            _f(r["sd"]),
+            _f(r["median"]),
+            _f(r["iqm"]),
+            f"[{_f(r['iqm_low'])}, {_f(r['iqm_high'])}]",
+        ]
+        cells += [_f(r[c]) for c in extra]
+        t.add_row(*cells)
+    out.print(t)
+    if not pairs.empty:
+        t = Table(title="between groups (P(a > b): probability of improvement, 95% bootstrap CI)")
+        holm = "welch_p_holm" in pairs
+        pcols = ["mode", "a", "b", "mean a - b", "P(a > b)", "95% CI", "Welch t", "Welch p", "MWU U", "MWU p"]
+        if holm:
+            pcols += ["Welch p (Holm)", "MWU p (Holm)"]
+        if "seeds_needed" in pairs:
+            pcols.append("seeds needed")
+        for c in pcols:
+            t.add_column(c, justify="left" if c in ("mode", "a", "b") else "right", overflow="fold")
+        for r in pairs.to_dict(orient="records"):
+            cells = [
+                r["mode"],
+                r["a"],
+                r["b"],
+                _f(r["diff"]),
+                _f(r["p_improve"]),
+                f"[{_f(r['p_improve_low'])}, {_f(r['p_improve_high'])}]",
+                _f(r["welch_t"]),
+                _f(r["welch_p"], 4),
+                _f(r["mwu_u"], 1),
+                _f(r["mwu_p"], 4),
+            ]
+            if holm:
+                cells += [_f(r["welch_p_holm"], 4), _f(r["mwu_p_holm"], 4)]
+            if "seeds_needed" in r:
+                cells.append(_f(r["seeds_needed"]))
+            t.add_row(*cells)
+        out.print(t)
+    out.print(f"curves: {result['alignment']}", highlight=False)
+    out.print(f"method: {result['method']}; bootstrap seed {result['seed']}, {result['n_boot']} resamples")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``compare`` to the rltool app."""
+    app.command("compare")(compare)

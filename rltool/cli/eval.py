@@ -1,0 +1,72 @@
+"""``rltool eval``: play a stored run's final or best checkpoint for N games per mode, stored as a new run."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+import typer
+
+from rltool.cli.common import DbOption, JsonOption, open_db
+from rltool.errors import UsageError
+
+CHECKPOINTS = ("final", "best")
+
+
+def eval_run(
+    run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
+    checkpoint: Annotated[str, typer.Option(help="final | best")] = "final",
+    episodes: Annotated[int, typer.Option("--episodes", "-e", help="Games (episodes) per mode.")] = 10,
+    mode: Annotated[str, typer.Option(help="deterministic | stochastic | both")] = "both",
+    seed: Annotated[int | None, typer.Option(help="Seed of the games (default: the run's own).")] = None,
+    as_json: JsonOption = False,
+    db: DbOption = None,
+) -> None:
+    """Evaluate RUN's checkpoint; the games are stored as a child run with their mode."""
+    from rltool import runner
+    from rltool.store import read
+
+    if checkpoint not in CHECKPOINTS:
+        raise UsageError(f"--checkpoint '{checkpoint}' is not valid; choose {', '.join(CHECKPOINTS)}")
+    if episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {episodes}")
+    store = open_db(db)
+    result = runner.evaluate_run(store, run, checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed)
+    rows = summarise(read.episodes(store, result.run_id))
+    if as_json:
+        typer.echo(json.dumps({"run_id": result.run_id, "modes": rows}, indent=2))
+        return
+    from rich.table import Table
+
+    from rltool.cli.common import console
+
+    table = Table(title=f"run {result.run_id}: {checkpoint} checkpoint of run {read.resolve_run(store, run)}")
+    for c in ("mode", "games", "mean", "std", "median", "mean length", "success"):
+        table.add_column(c, justify="left" if c == "mode" else "right")
+    for r in rows:
+        numbers = (f"{r[k]:.2f}" for k in ("mean", "std", "median", "mean_length"))
+        success = "-" if r["success"] is None else f"{r['success']:.2f}"
+        table.add_row(r["mode"], str(r["games"]), *numbers, success)
+    console().print(table)
+
+
+def summarise(episodes: Any) -> list[dict[str, Any]]:
+    """Per evaluation mode: games, mean/std/median return, mean length, success rate."""
+    out = []
+    for mode in ("deterministic", "stochastic"):
+        ev = episodes[episodes["mode"] == mode]
+        if len(ev) == 0:
+            continue
+        succ = ev["success"].dropna()
+        out.append({
+            "mode": mode, "games": int(len(ev)), "mean": float(ev["return"].mean()),
+            "std": float(ev["return"].std(ddof=1)) if len(ev) > 1 else 0.0,
+            "median": float(ev["return"].median()),
+            "mean_length": float(ev["length"].mean()), "success": float(succ.mean()) if len(succ) else None,
+        })  # fmt: skip
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``eval`` to the app."""
+    app.command("eval")(eval_run)

@@ -1,0 +1,49 @@
+"""``rltool export TABLE [RUN...]``: a table as CSV, Markdown, LaTeX, JSON or Parquet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rltool.cli.common import DbOption, open_db
+
+
+def export(
+    table: Annotated[str, typer.Argument(help="runs | episodes | summary | compare | changes | rules.")],
+    runs: Annotated[
+        list[str] | None, typer.Argument(help="Run ids or names (runs/summary/compare: default all).")
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", "-f", help="csv | md | latex | json | parquet.")] = "csv",
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")
+    ] = None,
+    by: Annotated[str, typer.Option(help="compare: group by algo or config.KEY.")] = "algo",
+    window: Annotated[int, typer.Option(help="compare: last K training episodes per seed.")] = 100,
+    series: Annotated[str, typer.Option(help="changes: the series to segment.")] = "td_std",
+    detector: Annotated[str, typer.Option(help="changes: the detector.")] = "pelt",
+    db: DbOption = None,
+) -> None:
+    """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '."""
+    from rltool.analysis import tables
+    from rltool.analysis.export import check_table, table_from_store
+    from rltool.errors import UsageError
+
+    check_table(table)
+    tables.check_format(fmt)
+    if fmt == "parquet" and output is None:
+        raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
+    df = table_from_store(
+        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window
+    )
+    text = tables.write(df, fmt, output)
+    if text is not None:
+        typer.echo(text, nl=False)
+    else:
+        typer.echo(f"wrote {len(df)} rows to {output}", err=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``export`` to the rltool app."""
+    app.command("export")(export)

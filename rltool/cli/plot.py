@@ -1,0 +1,59 @@
+"""``rltool plot KIND RUN... -o FILE.png``: learning curves, rule heatmap, performance profile."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rltool.cli.common import DbOption, open_db
+
+_MODES = {
+    "train": ("train",),
+    "deterministic": ("deterministic",),
+    "stochastic": ("stochastic",),
+    "both": ("deterministic", "stochastic"),
+}
+
+
+def plot(
+    kind: Annotated[str, typer.Argument(help="curves | rules | profile.")],
+    runs: Annotated[list[str], typer.Argument(help="Run ids or names.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="PNG file to write.")],
+    by: Annotated[str, typer.Option(help="Group runs by algo or config.KEY.")] = "algo",
+    series: Annotated[str, typer.Option(help="curves: series drawn below and segmented.")] = "td_std",
+    detector: Annotated[
+        str, typer.Option(help="curves: detector for the change markers ('none' for none).")
+    ] = "pelt",
+    x: Annotated[str, typer.Option(help="curves: x axis, episode or step.")] = "episode",
+    window: Annotated[int, typer.Option(help="profile: last K training episodes per seed.")] = 100,
+    mode: Annotated[str, typer.Option(help="profile: train | deterministic | stochastic | both.")] = "train",
+    db: DbOption = None,
+) -> None:
+    """Draw a PNG: curves (mean over seeds with a ±1 SD band, true changes dashed, detections as
+    markers, learning-on shaded), rules (firing heatmap, rules x episode bins) or profile
+    (fraction of seeds above each score, 95% bootstrap band)."""
+    from rltool.analysis.figures import plot as draw
+    from rltool.errors import UsageError
+
+    if mode not in _MODES:
+        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(_MODES)}")
+    path = draw(
+        open_db(db),
+        kind,
+        runs,
+        output,
+        by=by,
+        series=series,
+        detector=None if detector == "none" else detector,
+        x=x,
+        window=window,
+        modes=_MODES[mode],
+    )
+    typer.echo(f"wrote {path}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``plot`` to the rltool app."""
+    app.command("plot")(plot)

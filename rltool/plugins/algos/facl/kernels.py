@@ -1,0 +1,202 @@
+"""The compiled hot loop: one whole episode of a game with two FACL agents, TD and rule accounting included.
+
+It compiles the games' own plain-Python dynamics with numba and repeats the reference arithmetic of
+:mod:`fis` and :mod:`facl` term for term, so that both engines give the same trajectories for the same noise.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import math
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from rltool.plugins.envs import _games, ball_balance, hallway, territory
+
+
+def _drop_stale_cache() -> None:
+    """Numba's on-disk cache only watches this file; drop it when the games' dynamics changed since."""
+    cache_dir = Path(__file__).with_name("__pycache__")
+    sources = [inspect.getsource(m) for m in (_games, hallway, ball_balance, territory)]
+    stamp = hashlib.sha256("".join(sources).encode()).hexdigest()
+    stamp_file = cache_dir / "kernels.dynamics-stamp"
+    try:
+        if stamp_file.exists() and stamp_file.read_text() == stamp:
+            return
+        for f in cache_dir.glob("kernels.*.nb[ic]"):
+            f.unlink()
+        cache_dir.mkdir(exist_ok=True)
+        stamp_file.write_text(stamp)
+    except OSError:  # read-only install: numba falls back to its own cache dir
+        pass
+
+
+_drop_stale_cache()
+_jit = njit(cache=True, nogil=True)
+_hallway_step = _jit(hallway.step)
+_hallway_observe = _jit(hallway.observe)
+_ball_step = _jit(ball_balance.step)
+_ball_observe = _jit(ball_balance.observe)
+_territory_step = _jit(territory.step)
+_territory_observe = _jit(territory.observe)
+
+RUNNING = _games.RUNNING
+TERMINATED = _games.TERMINATED
+FLAG_SUCCESS = _games.FLAG_SUCCESS
+FLAG_RULE = _games.FLAG_RULE
+N_FLAGS = _games.N_FLAGS
+
+
+@_jit
+def _step(game, state, actions, phys, rewards, flags):  # noqa: ANN001, ANN202 - numba-typed
+    if game == 0:
+        return _hallway_step(state, actions, phys, rewards, flags)
+    if game == 1:
+        return _ball_step(state, actions, phys, rewards, flags)
+    return _territory_step(state, actions, phys, rewards, flags)
+
+
+@_jit
+def _observe(game, state, phys, obs):  # noqa: ANN001, ANN202
+    if game == 0:
+        _hallway_observe(state, phys, obs)
+    elif game == 1:
+        _ball_observe(state, phys, obs)
+    else:
+        _territory_observe(state, phys, obs)
+
+
+@_jit
+def _fire(x, first_centres, widths, counts, strides, idx, phi):  # noqa: ANN001, ANN202
+    """Fill idx/phi (length 2^d) with the corner rules around x, as FIS.fire does (zeros kept)."""
+    d = x.shape[0]
+    base = 0
+    t = np.empty(d)
+    for i in range(d):
+        last = first_centres[i] + widths[i] * (counts[i] - 1)
+        xc = min(max(x[i], first_centres[i]), last)
+        pos = (xc - first_centres[i]) / widths[i]
+        k = min(int(math.floor(pos)), counts[i] - 2)
+        base += k * strides[i]
+        t[i] = pos - k
+    total = 0.0
+    n = idx.shape[0]
+    for corner in range(n):
+        rule = base
+        strength = 1.0
+        for i in range(d):
+            if (corner >> (d - 1 - i)) & 1:
+                rule += strides[i]
+                strength *= t[i]
+            else:
+                strength *= 1.0 - t[i]
+        idx[corner] = rule
+        phi[corner] = strength
+        total += strength
+    for corner in range(n):
+        phi[corner] = phi[corner] / total
+
+
+@_jit
+def run_episode(
+    game,
+    state,
+    phys,
+    noise,
+    learning,
+    explore,
+    actor,
+    critic,
+    fis_arrays,
+    strides,
+    hyper,
+    account,
+    td_out,
+    n_fired,
+    strength_sum,
+    env_rules,
+    returns,
+):  # noqa: ANN001, ANN201
+    """Play one episode in place; return (length, status, success of agent 0, success of agent 1).
+
+    fis_arrays: (3, d) rows first_centres, widths, counts; hyper: [α, β, σ, γ, low, high, clip_actor].
+    learning, explore: (2,) booleans (update; play the noise); actor, critic, n_fired, strength_sum: (2, R);
+    td_out: (max_steps, 2) filled up to the length; env_rules: (2, 2) steps fired and strength sum of the
+    game's scripted rule; returns (2,).
+    With ``account`` false the rule counters are left alone (the logging-off benchmark).
+    """
+    first_centres = fis_arrays[0]
+    widths = fis_arrays[1]
+    counts = fis_arrays[2].astype(np.int64)
+    d = first_centres.shape[0]
+    n_corners = 1 << d
+    alpha, beta, sigma, gamma = hyper[0], hyper[1], hyper[2], hyper[3]
+    low, high, clip_actor = hyper[4], hyper[5], hyper[6] > 0.0
+    obs = np.empty((2, d))
+    idx = np.empty((2, n_corners), dtype=np.int64)
+    phi = np.empty((2, n_corners))
+    idx_next = np.empty((2, n_corners), dtype=np.int64)
+    phi_next = np.empty((2, n_corners))
+    actions = np.empty(2)
+    greedy = np.empty(2)
+    values = np.empty(2)
+    rewards = np.zeros(2)
+    flags = np.zeros(N_FLAGS)
+    _observe(game, state, phys, obs)
+    for a in range(2):
+        _fire(obs[a], first_centres, widths, counts, strides, idx[a], phi[a])
+        returns[a] = 0.0
+    t = 0
+    status = RUNNING
+    while True:
+        for a in range(2):
+            u = 0.0
+            v = 0.0
+            for j in range(n_corners):
+                u += phi[a, j] * actor[a, idx[a, j]]
+            for j in range(n_corners):
+                v += phi[a, j] * critic[a, idx[a, j]]
+            explored = u + sigma * noise[t, a] if explore[a] else u
+            actions[a] = min(max(explored, low), high)
+            greedy[a] = u
+            values[a] = v
+        status = _step(game, state, actions, phys, rewards, flags)
+        _observe(game, state, phys, obs)
+        for a in range(2):
+            _fire(obs[a], first_centres, widths, counts, strides, idx_next[a], phi_next[a])
+            next_value = 0.0
+            if status != TERMINATED:
+                for j in range(n_corners):
+                    next_value += phi_next[a, j] * critic[a, idx_next[a, j]]
+                next_value = gamma * next_value
+            delta = rewards[a] + next_value - values[a]
+            td_out[t, a] = delta
+            returns[a] += rewards[a]
+            if learning[a]:
+                played = actions[a] - greedy[a]
+                for j in range(n_corners):
+                    rule = idx[a, j]
+                    critic[a, rule] += alpha * delta * phi[a, j]
+                    actor[a, rule] += beta * delta * phi[a, j] * played
+                    if clip_actor:
+                        actor[a, rule] = min(max(actor[a, rule], low), high)
+            if account:
+                for j in range(n_corners):
+                    if phi[a, j] > 0.0:
+                        n_fired[a, idx[a, j]] += 1
+                        strength_sum[a, idx[a, j]] += phi[a, j]
+                rule_strength = flags[FLAG_RULE + a]
+                if rule_strength > 0.0:
+                    env_rules[a, 0] += 1.0
+                    env_rules[a, 1] += rule_strength
+        t += 1
+        if status != RUNNING:
+            break
+        for a in range(2):
+            for j in range(n_corners):
+                idx[a, j] = idx_next[a, j]
+                phi[a, j] = phi_next[a, j]
+    return t, status, flags[FLAG_SUCCESS] > 0.0, flags[FLAG_SUCCESS + 1] > 0.0

@@ -1,0 +1,246 @@
+"""Algo plugins ``facl``, ``facl-adaptive`` and ``facl-threshold``: FACL in the three differential games.
+
+``facl`` learns always (or never); ``facl-adaptive`` lets a higher-level FACL switch learning on and off per
+episode from the TD statistics; ``facl-threshold`` switches on when a TD statistic exceeds a threshold.
+Parameters left at ``None`` take the game's default (see docs/FUZZY.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.errors import ParamError
+from rltool.plugins.algos.facl.facl import Hyper
+from rltool.plugins.algos.facl.fis import FIS
+from rltool.plugins.algos.facl.games import FuzzyGame, fuzzy_game
+from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, final_consequents_path, load_consequents
+from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch
+from rltool.plugins.algos.facl.trainer import EVAL_STREAM, Adaptive, Controller, Fixed, Loop, Setup, Threshold
+
+_POS = (0.0, None)
+
+
+@dataclass
+class FACLParams(Params):
+    """The low-level fuzzy actor-critic (one per agent, both on the same FIS layout)."""
+
+    learning: str = param(
+        "always", "always | never: whether the low-level policy learns", choices=("always", "never")
+    )
+    engine: str = param("compiled", "compiled (numba kernel) | python (reference, steps the env)",
+                        choices=("compiled", "python"))  # fmt: skip
+    alpha: float | None = param(
+        None, "critic learning rate α (None: hallway 0.5, ball 0.1, territory 0.5)", range=_POS
+    )
+    beta: float | None = param(
+        None, "actor learning rate β (None: hallway 0.3, ball 0.05, territory 0.25)", range=_POS
+    )
+    sigma: float | None = param(None, "exploration noise std σ (None: hallway 1.0, ball 0.2, territory 0.1)",
+                                range=_POS)  # fmt: skip
+    gamma: float | None = param(
+        None, "discount γ (None: hallway 0.99, ball 0.9, territory 0.5)", range=(0.0, 1.0)
+    )
+    mfs: int | None = param(None, "MFs per input (None: hallway 7, ball 15, territory 5)", range=(2, 50))
+    clip_actor: bool = param(True, "clip actor consequents to the action bounds")
+    init_from: str = param("", "start from another run's final consequents: run id, name or an .npz path")
+    snapshots: bool = param(
+        True, "save the consequents at each change of the dynamics (artifact 'consequents')"
+    )
+    log_rules: bool = param(
+        True, "store every episode's rule firings (~10 KB per episode; off for long pre-training)"
+    )
+
+    def check(self) -> None:
+        """Ranges and choices."""
+        super().check()
+
+
+@dataclass
+class FACLAdaptiveParams(FACLParams):
+    """FACL whose learning is switched per episode by a higher-level FACL on (TD mean, TD std)."""
+
+    learning: str = param("switch", "switch | always | never", choices=("switch", "always", "never"))
+    switch_source: str | None = param(
+        None,
+        "first: one switch on the first agent's TD for both | own: one each (None: hallway first, else own)",
+        choices=(None, "first", "own"),
+    )
+    switch_mfs: int | None = param(None, "MFs per switch input (None: 10)", range=(2, 50))
+    switch_mean_range: list[float] | None = param(None, "[lo, hi] of the TD-mean input (None: per game)")
+    switch_std_range: list[float] | None = param(None, "[lo, hi] of the TD-std input (None: per game)")
+    switch_a: float | None = param(
+        None, "a of the switch reward exp(−μ²/a²) (None: ball 0.1, per game)", range=_POS
+    )
+    switch_d: float | None = param(
+        None, "d of the switch reward exp(−σ²/d²) (None: ball 0.1, per game)", range=_POS
+    )
+    switch_gamma: float | None = param(
+        None, "switch discount (None: hallway 0, others 0.5)", range=(0.0, 1.0)
+    )
+    switch_alpha: float | None = param(None, "switch critic learning rate (None: 0.2)", range=_POS)
+    switch_beta: float | None = param(
+        None, "switch actor learning rate (None: hallway 0.5, others 0.1)", range=_POS
+    )
+    switch_sigma: float | None = param(None, "switch exploration noise std (None: 0.1)", range=_POS)
+    switch_train: bool = param(True, "train the switch (false: frozen, no noise, as at test time)")
+    switch_from: str = param("", "load the switch from another run's final consequents: run id, name or .npz")
+
+    def check(self) -> None:
+        """Ranges, choices and the [lo, hi] pairs."""
+        super().check()
+        for name in ("switch_mean_range", "switch_std_range"):
+            value = getattr(self, name)
+            if value is not None and (len(value) != 2 or value[0] >= value[1]):
+                raise ParamError(f"{name}={value!r}: expected [lo, hi] with lo < hi")
+
+
+@dataclass
+class FACLThresholdParams(FACLParams):
+    """FACL learning in the next episode when a TD statistic of the last one exceeds a threshold."""
+
+    learning: str = param("threshold", "threshold | always | never", choices=("threshold", "always", "never"))
+    switch_source: str | None = param(None, "first | own: whose TD the threshold watches (None: per game)",
+                                      choices=(None, "first", "own"))  # fmt: skip
+    threshold_mean: float | None = param(
+        None, "learn when |TD mean| exceeds this (None: per game)", range=_POS
+    )
+    threshold_std: float | None = param(None, "learn when TD std exceeds this (None: per game)", range=_POS)
+
+
+def _or(value: Any, default: Any) -> Any:
+    return default if value is None else value
+
+
+class FACL(AlgoPlugin):
+    """Algo plugin ``facl``: fuzzy actor-critic learning for the two agents of a differential game."""
+
+    Params: ClassVar[type[Params]] = FACLParams
+    description = (
+        "Fuzzy actor-critic (zero-order TSK actor and critic per agent), compiled, TD and rules logged"
+    )
+    supports = Supports(action_spaces=("Box",), single_agent=False, multi_agent=True, pixels=False)
+    reports_td = True
+    default_budget = Budget(episodes=1000)
+
+    # -- building blocks ---------------------------------------------------------------------------------
+    def setup(self, ctx: RunContext, params: FACLParams) -> Setup:
+        """Resolve the game, the FIS and the hyperparameters."""
+        game = fuzzy_game(ctx.env_params)
+        d = game.defaults
+        counts = [params.mfs] * len(d.mf_counts) if params.mfs is not None else list(d.mf_counts)
+        fis = FIS(d.lows, d.highs, counts)
+        dyn = game.dynamics
+        hyper = Hyper(
+            alpha=_or(params.alpha, d.alpha), beta=_or(params.beta, d.beta), sigma=_or(params.sigma, d.sigma),
+            gamma=_or(params.gamma, d.gamma), action_low=dyn.action_low, action_high=dyn.action_high,
+            clip_actor=params.clip_actor,
+        )  # fmt: skip
+        env_params = ctx.env_params
+        max_steps = int(round(env_params.duration / env_params.dt))  # type: ignore[attr-defined]
+        return Setup(game=game, fis=fis, hyper=hyper, engine=params.engine, max_steps=max_steps,
+                     snapshots=params.snapshots, account=params.log_rules)  # fmt: skip
+
+    def initial_policy(self, ctx: RunContext, params: FACLParams, setup: Setup) -> FACLPolicy:
+        """Zero consequents, or another run's final ones (``init_from``) without its switch."""
+        n_rules = setup.fis.n_rules
+        if not params.init_from:
+            return FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
+        policy = load_consequents(final_consequents_path(ctx, params.init_from))
+        check_shape(policy, 2, n_rules, params.init_from)
+        policy.switch_actor = policy.switch_critic = None
+        return policy
+
+    def controller(
+        self, ctx: RunContext, params: FACLParams, game: FuzzyGame, policy: FACLPolicy
+    ) -> Controller:
+        """Learning always on or off."""
+        return Fixed(params.learning == "always")
+
+    # -- the plugin contract -------------------------------------------------------------------------------
+    def train(self, ctx: RunContext, params: FACLParams) -> FACLPolicy:
+        """Play and learn until the budget is spent; consequents snapshots at changes and at the end."""
+        setup = self.setup(ctx, params)
+        policy = self.initial_policy(ctx, params, setup)
+        Loop(ctx, setup, policy, self.controller(ctx, params, setup.game, policy)).run()
+        return policy
+
+    def evaluate(
+        self, ctx: RunContext, params: FACLParams, policy: FACLPolicy, *, episodes: int, deterministic: bool
+    ) -> None:
+        """Play ``episodes`` episodes without learning (stochastic: with the exploration noise)."""
+        setup = self.setup(ctx, params)
+        setup.snapshots = False
+        loop = Loop(ctx, setup, policy, Fixed(False))
+        loop.run(episodes=episodes, stream=EVAL_STREAM, evaluate=True, explore=not deterministic)
+
+    def load(self, ctx: RunContext, params: FACLParams, path: str) -> FACLPolicy:
+        """Consequents saved by a FACL run."""
+        return load_consequents(path)
+
+
+class FACLAdaptive(FACL):
+    """Algo plugin ``facl-adaptive``: FACL with the TD-driven learning switch (a higher-level FACL)."""
+
+    Params: ClassVar[type[Params]] = FACLAdaptiveParams
+    description = "FACL with a learned switch that turns learning on/off per episode from TD mean and std"
+
+    def controller(
+        self, ctx: RunContext, params: FACLAdaptiveParams, game: FuzzyGame, policy: FACLPolicy
+    ) -> Controller:
+        """The learning switches, fresh or loaded from ``switch_from``; saved with the policy."""
+        if params.learning != "switch":
+            return Fixed(params.learning == "always")
+        d = game.defaults
+        config = SwitchConfig(
+            mfs=_or(params.switch_mfs, d.switch_mfs),
+            mean_range=tuple(_or(params.switch_mean_range, d.switch_mean_range)),  # type: ignore[arg-type]
+            std_range=tuple(_or(params.switch_std_range, d.switch_std_range)),  # type: ignore[arg-type]
+            a=_or(params.switch_a, d.switch_a), d=_or(params.switch_d, d.switch_d),
+            gamma=_or(params.switch_gamma, d.switch_gamma), alpha=_or(params.switch_alpha, d.switch_alpha),
+            beta=_or(params.switch_beta, d.switch_beta), sigma=_or(params.switch_sigma, d.switch_sigma),
+        )  # fmt: skip
+        shared = _or(params.switch_source, d.switch_source) == "first"
+        n = 1 if shared else 2
+        switches = [LearningSwitch(config) for _ in range(n)]
+        if params.switch_from:
+            loaded = load_consequents(final_consequents_path(ctx, params.switch_from))
+            if loaded.switch_actor is None or loaded.switch_critic is None:
+                raise ParamError(f"switch_from={params.switch_from!r}: that run saved no learning switch")
+            if loaded.switch_actor.shape != (n, switches[0].fis.n_rules):
+                raise ParamError(
+                    f"switch_from={params.switch_from!r}: switch shape {loaded.switch_actor.shape}, "
+                    f"this configuration needs ({n}, {switches[0].fis.n_rules})"
+                )
+            for k, sw in enumerate(switches):
+                sw.actor[:] = loaded.switch_actor[k]
+                sw.critic[:] = loaded.switch_critic[k]
+        # the policy saves the switches' live arrays
+        policy.switch_actor = np.stack([sw.actor for sw in switches])
+        policy.switch_critic = np.stack([sw.critic for sw in switches])
+        for k, sw in enumerate(switches):
+            sw.actor = policy.switch_actor[k]
+            sw.critic = policy.switch_critic[k]
+        return Adaptive(switches, shared=shared, train=params.switch_train, seed=ctx.seed)
+
+
+class FACLThreshold(FACL):
+    """Algo plugin ``facl-threshold``: FACL learning when the last episode's TD std or |mean| is too large."""
+
+    Params: ClassVar[type[Params]] = FACLThresholdParams
+    description = "FACL with a threshold switch on TD statistics (the baseline the paper found lacking)"
+
+    def controller(
+        self, ctx: RunContext, params: FACLThresholdParams, game: FuzzyGame, policy: FACLPolicy
+    ) -> Controller:
+        """The threshold switch."""
+        if params.learning != "threshold":
+            return Fixed(params.learning == "always")
+        d = game.defaults
+        switch = ThresholdSwitch(
+            _or(params.threshold_mean, d.threshold_mean), _or(params.threshold_std, d.threshold_std)
+        )
+        return Threshold(switch, shared=_or(params.switch_source, d.switch_source) == "first")

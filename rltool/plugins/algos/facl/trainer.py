@@ -1,0 +1,281 @@
+"""The FACL episode loop shared by the three plugins: engines, learning controllers, reporting, snapshots.
+
+Per episode it asks the controller which agents learn, plays the episode (compiled kernel or reference
+env), reports it (TD, rules, learning, switch output and reward), and feeds the TD statistics back to the
+controller. Both engines draw the same randomness: the start state from ``episode_seed(seed, episode)``
+and the exploration noise from ``noise_for(seed, episode)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from rltool.api import EVENT_CHANGE, EVENT_SWITCH
+from rltool.plugins.algos.facl import kernels
+from rltool.plugins.algos.facl.facl import EpisodeOutcome, FACLAgent, Hyper, play_episode
+from rltool.plugins.algos.facl.fis import FIS
+from rltool.plugins.algos.facl.games import FuzzyGame
+from rltool.plugins.algos.facl.policy import FINAL_KIND, SNAPSHOT_KIND, FACLPolicy
+from rltool.plugins.algos.facl.switch import LearningSwitch, ThresholdSwitch, td_stats
+from rltool.plugins.envs._games import TERMINATED
+
+TRAIN_STREAM, EVAL_STREAM = 0, 1
+
+
+def episode_seed(seed: int, episode: int, stream: int = TRAIN_STREAM) -> int:
+    """Reset seed of 1-based ``episode`` (start state draws), the same in both engines."""
+    return int(np.random.SeedSequence([seed, stream, episode]).generate_state(1)[0])
+
+
+def noise_for(seed: int, episode: int, max_steps: int, stream: int = TRAIN_STREAM) -> np.ndarray:
+    """Standard normal exploration noise of one episode, shape (max_steps, 2)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, stream, episode, 1]))
+    return rng.standard_normal((max_steps, 2))
+
+
+# ---------------------------------------------------------------------------------------
+# Learning controllers
+# ---------------------------------------------------------------------------------------
+class Controller(Protocol):
+    """Decides, per agent, whether the next episode learns; learns from each episode's TD."""
+
+    def plan(self) -> tuple[list[bool], list[float | None]]:
+        """Learning flags and switch outputs for the next episode."""
+
+    def feedback(self, td: list[np.ndarray]) -> list[float | None]:
+        """Take the episode's TD arrays per agent; return the switch reward per agent (None if none)."""
+
+
+class Fixed:
+    """Learning always on or always off."""
+
+    def __init__(self, on: bool) -> None:
+        self.on = on
+
+    def plan(self) -> tuple[list[bool], list[float | None]]:
+        """The same flags every episode."""
+        return [self.on, self.on], [None, None]
+
+    def feedback(self, td: list[np.ndarray]) -> list[float | None]:
+        """Nothing to learn."""
+        return [None, None]
+
+
+class Adaptive:
+    """One learning switch per agent (``own``) or one driven by the first agent's TD for both (``first``)."""
+
+    def __init__(self, switches: list[LearningSwitch], *, shared: bool, train: bool, seed: int) -> None:
+        self.switches = switches
+        self.shared = shared
+        self.train = train
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+        self.outputs: list[float | None] = [None, None]
+        self.flags = [False, False]
+
+    def plan(self) -> tuple[list[bool], list[float | None]]:
+        """Off for the first episode, then what the switches decided."""
+        return list(self.flags), list(self.outputs)
+
+    def feedback(self, td: list[np.ndarray]) -> list[float | None]:
+        """Reward the decisions that led to this episode, then decide the next one."""
+        rewards: list[float | None] = []
+        for k, sw in enumerate(self.switches):
+            stats = td_stats(td[0 if self.shared else k])
+            r = sw.observe(stats, train=self.train)
+            z = float(self.rng.standard_normal()) if self.train else 0.0
+            out = float(sw.decide(stats, z, train=self.train))
+            rewards.append(None if math.isnan(r) else r)
+            self.outputs[k] = out
+            self.flags[k] = bool(out > 0.0)
+        if self.shared:
+            rewards = [rewards[0], rewards[0]]
+            self.outputs[1] = self.outputs[0]
+            self.flags[1] = self.flags[0]
+        return rewards
+
+
+class Threshold:
+    """The threshold baseline, one per agent on its own TD (or the first agent's for both)."""
+
+    def __init__(self, switch: ThresholdSwitch, *, shared: bool) -> None:
+        self.switch = switch
+        self.shared = shared
+        self.outputs: list[float | None] = [None, None]
+        self.flags = [False, False]
+
+    def plan(self) -> tuple[list[bool], list[float | None]]:
+        """Off for the first episode, then on where the last episode exceeded a threshold."""
+        return list(self.flags), list(self.outputs)
+
+    def feedback(self, td: list[np.ndarray]) -> list[float | None]:
+        """Compare this episode's TD statistics with the thresholds."""
+        for k in range(2):
+            margin = float(self.switch.decide(td_stats(td[0 if self.shared else k])))
+            self.outputs[k] = margin
+            self.flags[k] = bool(margin > 0.0)
+        return [None, None]
+
+
+# ---------------------------------------------------------------------------------------
+# The loop
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Setup:
+    """Everything the loop needs, resolved from the plugin's Params and the game."""
+
+    game: FuzzyGame
+    fis: FIS
+    hyper: Hyper
+    engine: str
+    max_steps: int
+    snapshots: bool = True
+    account: bool = True
+
+
+class Loop:
+    """Plays episodes with two FACL agents and reports them to the run context."""
+
+    def __init__(self, ctx: Any, setup: Setup, policy: FACLPolicy, controller: Controller) -> None:
+        self.ctx = ctx
+        self.setup = setup
+        self.policy = policy
+        self.controller = controller
+        self.names = list(setup.game.dynamics.agents)
+        s = setup.fis
+        self._fis_arrays = np.vstack([s.first_centres, s.widths, s.counts.astype(np.float64)])
+        h = setup.hyper
+        self._hyper = np.array(
+            [h.alpha, h.beta, h.sigma, h.gamma, h.action_low, h.action_high, 1.0 if h.clip_actor else 0.0]
+        )
+        self._n_fired = np.zeros((2, s.n_rules), dtype=np.int64)
+        self._strength = np.zeros((2, s.n_rules))
+        self._td = np.zeros((setup.max_steps, 2))
+        self._env = None
+        self._env_rules = np.zeros((2, 2))
+        self.account = setup.account
+
+    # -- one episode per engine -----------------------------------------------------------------------
+    def _compiled(
+        self, episode: int, stream: int, learning: list[bool], explore: list[bool]
+    ) -> EpisodeOutcome:
+        game = self.setup.game
+        dyn = game.dynamics
+        change = game.schedule.change_at(episode, game.nominal)
+        if change:
+            self._on_change(change, report=True)
+        phys = dyn.physics(game.schedule.values_at(episode, game.nominal))
+        state = dyn.start(np.random.default_rng(episode_seed(self.ctx.seed, episode, stream)), phys)
+        noise = noise_for(self.ctx.seed, episode, self.setup.max_steps, stream)
+        env_rules = np.zeros((2, 2))
+        returns = np.zeros(2)
+        length, status, ok0, ok1 = kernels.run_episode(
+            game.game_id, state, phys, noise, np.array(learning), np.array(explore), self.policy.actor,
+            self.policy.critic, self._fis_arrays, self.setup.fis.strides, self._hyper, self.account, self._td,
+            self._n_fired, self._strength, env_rules, returns,
+        )  # fmt: skip
+        self._env_rules = env_rules
+        td = [self._td[:length, a].copy() for a in range(2)]
+        return EpisodeOutcome(td, [float(r) for r in returns], int(length), [bool(ok0), bool(ok1)],
+                              status == TERMINATED, change)  # fmt: skip
+
+    def _python(self, episode: int, stream: int, learning: list[bool], explore: list[bool]) -> EpisodeOutcome:
+        if self._env is None:
+            self._env = self.ctx.make_env(slot=0)
+        # the agents work on views of the policy arrays, so learning lands in the policy
+        agents = [
+            FACLAgent(self.setup.fis, self.setup.hyper, self.policy.actor[a], self.policy.critic[a])
+            for a in range(2)
+        ]
+        noise = noise_for(self.ctx.seed, episode, self.setup.max_steps, stream)
+        return play_episode(
+            self._env, agents, learning, noise, seed=episode_seed(self.ctx.seed, episode, stream),
+            ctx=self.ctx, on_reset=lambda change: self._on_change(change, report=False), explore=explore,
+            report_rules=self.account,
+        )  # fmt: skip
+
+    # -- reporting -------------------------------------------------------------------------------------
+    def _on_change(self, change: dict[str, float], *, report: bool) -> None:
+        if report:
+            self.ctx.event(EVENT_CHANGE, change)
+        if self.setup.snapshots and self.ctx.mode == "train":
+            episode = self.ctx.episodes_done + 1
+            path = self.ctx.artifact_path(f"consequents-ep{episode:06d}.npz")
+            self.policy.save(path)
+            self.ctx.save_artifact(SNAPSHOT_KIND, path)
+
+    def _report(self, out: EpisodeOutcome, learning: list[bool], outputs: list[float | None],
+                rewards: list[float | None], engine: str) -> None:  # fmt: skip
+        for a, name in enumerate(self.names):
+            extra: dict[str, Any] = {}
+            if outputs[a] is not None:
+                extra["switch_output"] = float(outputs[a])  # type: ignore[arg-type]
+            if rewards[a] is not None:
+                extra["switch_reward"] = float(rewards[a])  # type: ignore[arg-type]
+            if engine == "python":
+                self.ctx.end_episode(agent=name, learning=bool(learning[a]), **extra)
+                continue
+            fired = np.flatnonzero(self._n_fired[a])
+            ids: list[int | str] = (fired + 1).tolist()
+            n = self._n_fired[a, fired].tolist()
+            s = self._strength[a, fired].tolist()
+            rule_name = self.setup.game.dynamics.rule_name
+            if rule_name is not None and self._env_rules[a, 0] > 0:
+                ids.append(rule_name)
+                n.append(int(self._env_rules[a, 0]))
+                s.append(float(self._env_rules[a, 1]))
+            self._n_fired[a, fired] = 0
+            self._strength[a, fired] = 0.0
+            self.ctx.record_episode(
+                agent=name, ret=out.returns[a], length=out.length, success=out.success[a],
+                terminated=out.terminated, learning=bool(learning[a]), td=out.td[a],
+                rules=(ids, n, s) if self.account else None,
+                count_steps=a == 0, **extra,
+            )  # fmt: skip
+
+    # -- driving ---------------------------------------------------------------------------------------
+    def run(self, *, episodes: int | None = None, stream: int = TRAIN_STREAM, evaluate: bool = False,
+            explore: bool = False) -> None:  # fmt: skip
+        """Play until the budget is spent (training) or ``episodes`` episodes (evaluation, no learning).
+
+        In evaluation ``explore`` plays the exploration noise (stochastic) without learning.
+        """
+        episode = 0
+        previous = [False, False]
+        while not (self.ctx.should_stop() if episodes is None else episode >= episodes):
+            episode += 1
+            if evaluate:
+                learning, outputs, noisy = [False, False], [None, None], [explore, explore]
+            else:
+                learning, outputs = self.controller.plan()
+                noisy = learning
+                if not isinstance(self.controller, Fixed):
+                    switch_events(self.ctx, self.names, previous, learning)
+                previous = learning
+            if self.setup.engine == "python":
+                out = self._python(episode, stream, learning, noisy)
+            else:
+                out = self._compiled(episode, stream, learning, noisy)
+            rewards = [None, None] if evaluate else self.controller.feedback(out.td)
+            self._report(out, learning, outputs, rewards, self.setup.engine)
+        self.finish(evaluate)
+
+    def finish(self, evaluate: bool) -> None:
+        """Save the final consequents (training only) and close the env."""
+        if not evaluate:
+            path = self.ctx.artifact_path("consequents-final.npz")
+            self.policy.save(path)
+            self.ctx.save_artifact(FINAL_KIND, path)
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+
+def switch_events(ctx: Any, names: list[str], before: list[bool], after: list[bool]) -> None:
+    """Report a switch event for every agent whose learning flag changed (learning starts off)."""
+    for a, name in enumerate(names):
+        if before[a] != after[a]:
+            ctx.event(EVENT_SWITCH, {"learning": after[a]}, agent=name)

@@ -1,0 +1,342 @@
+"""Shared-policy training of SB3 on-policy algorithms on PettingZoo parallel envs.
+
+One policy acts for every agent: the vectorised env has one slot per agent and per game copy
+(``n_envs`` copies side by side), so a rollout of ``n_steps`` holds ``n_steps × agents × copies``
+agent-steps and ``--steps`` counts agent-steps (SB3's ``total_timesteps``).  A game is one episode:
+with a team reward every slot of a copy reports its TD errors into that copy's ``team`` row, which
+is closed once per game.  Periodic evaluation keeps a ``best`` checkpoint beside ``final``; a run
+started with ``--from`` begins from its parent's weights (and optimiser state for a surgical stage).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from rltool.api import EVENT_CHECKPOINT, Params, RunContext
+from rltool.context import is_parallel_env
+from rltool.errors import RunFailed
+
+TEAM = "team"
+#: Game k of an evaluation is played from env seed ``run seed + EVAL_SEED_OFFSET + k``.
+EVAL_SEED_OFFSET = 1_000_000
+
+
+def is_multi_agent(ctx: RunContext) -> bool:
+    """True when the run's env is a PettingZoo parallel env (probed once on an unrecorded instance)."""
+    make_raw = getattr(ctx, "make_raw_env", None)
+    if make_raw is None:
+        return False
+    env = make_raw()
+    try:
+        return is_parallel_env(env)
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Parallel env → SB3 VecEnv, one slot per agent
+# ---------------------------------------------------------------------------------------------
+def _vec_env_base() -> type:
+    from stable_baselines3.common.vec_env import VecEnv
+
+    return VecEnv
+
+
+class GameVecEnv(_vec_env_base()):  # type: ignore[misc]
+    """Game copies of a parallel env as one SB3 VecEnv: slot ``c × n_agents + j`` is agent j of copy c.
+
+    Every agent must stay in the game until it ends (true of Pistonball); a finished copy is reset
+    at once and its slots report ``done`` with the terminal observation, as SB3 expects.
+    """
+
+    def __init__(self, copies: Sequence[Any], *, team: bool) -> None:
+        first = copies[0]
+        self.copies = list(copies)
+        self.agents = list(first.possible_agents)
+        self.team = team
+        agent = self.agents[0]
+        super().__init__(len(copies) * len(self.agents), first.observation_space(agent), first.action_space(agent))
+        self._actions: np.ndarray | None = None
+
+    def slot_agent(self, i: int) -> tuple[str, int]:
+        """(agent name in the store, copy) of vec slot ``i``; all slots of a copy share one team row."""
+        copy, j = divmod(i, len(self.agents))
+        return (TEAM if self.team else self.agents[j]), copy
+
+    def _stack(self, obs: dict) -> list[np.ndarray]:
+        return [obs[a] for a in self.agents]
+
+    def reset(self) -> np.ndarray:
+        """Reset every copy (copy c from seed ``seed + c`` after :meth:`seed`)."""
+        base = self._seeds[0]
+        out: list[np.ndarray] = []
+        for c, env in enumerate(self.copies):
+            obs, _ = env.reset(seed=None if base is None else base + c)
+            out += self._stack(obs)
+        self._reset_seeds()
+        return np.stack(out)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Remember the actions of every slot."""
+        self._actions = actions
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """Step every copy; a finished game is reset and its slots carry the terminal observation."""
+        assert self._actions is not None
+        n = len(self.agents)
+        obs_out: list[np.ndarray] = []
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        for c, env in enumerate(self.copies):
+            acts = {a: self._actions[c * n + j] for j, a in enumerate(self.agents)}
+            obs, rew, terms, truncs, step_infos = env.step(acts)
+            over = not env.agents or all(terms.get(a, False) or truncs.get(a, False) for a in self.agents)
+            if not over and list(env.agents) != self.agents:
+                raise RunFailed("shared-policy training needs every agent in the game until it ends")
+            for j, a in enumerate(self.agents):
+                rewards[c * n + j] = rew.get(a, 0.0)
+                infos[c * n + j] = dict(step_infos.get(a, {}))
+            if over:
+                terminated = any(terms.values())
+                for j, a in enumerate(self.agents):
+                    info = infos[c * n + j]
+                    info["terminal_observation"] = obs[a]
+                    info["TimeLimit.truncated"] = not terminated
+                    dones[c * n + j] = True
+                obs, _ = env.reset()
+            obs_out += self._stack(obs)
+        return np.stack(obs_out), rewards, dones, infos
+
+    def close(self) -> None:
+        """Close every copy."""
+        for env in self.copies:
+            env.close()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        """Attribute of the copy behind each slot."""
+        return [getattr(self.copies[i // len(self.agents)], attr_name) for i in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        """Set an attribute on the copies behind the slots."""
+        for i in self._get_indices(indices):
+            setattr(self.copies[i // len(self.agents)], attr_name, value)
+
+    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any) -> list[Any]:
+        """Call a method of the copy behind each slot."""
+        return [getattr(self.copies[i // len(self.agents)], method_name)(*args, **kwargs)
+                for i in self._get_indices(indices)]  # fmt: skip
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        """Slots are never gymnasium-wrapped."""
+        return [False for _ in self._get_indices(indices)]
+
+
+# ---------------------------------------------------------------------------------------------
+# Playing games with a trained policy
+# ---------------------------------------------------------------------------------------------
+def play_game(policy: Any, env: Any, *, seed: int, deterministic: bool) -> dict[str, Any]:
+    """One game of a parallel env with the shared policy; returns the team return, length, success, δ.
+
+    δ pools every agent's one-step TD errors from the critic, whose values come from the same
+    forward pass as the actions.  The torch RNG is forked and seeded from ``seed``, so a stochastic
+    game is the same for the same weights and seed.
+    """
+    import torch as th
+
+    from rltool.plugins.algos.sb3 import value_of
+
+    pol = policy.policy
+    pol.set_training_mode(False)
+    with th.random.fork_rng(devices=[]), th.no_grad():
+        th.manual_seed(seed)
+        obs, _ = env.reset(seed=seed)
+        agents = list(env.agents)
+        ret, length, success, last = 0.0, 0, None, None
+        values, rewards, ends = [], [], []
+        while env.agents:
+            batch = np.stack([obs[a] for a in agents])
+            tensor, _ = pol.obs_to_tensor(batch)
+            actions, value, _ = pol(tensor, deterministic=deterministic)
+            actions = actions.cpu().numpy()
+            if isinstance(policy.action_space, spaces_box()):
+                actions = np.clip(actions, policy.action_space.low, policy.action_space.high)
+            obs, rew, terms, truncs, infos = env.step({a: actions[j] for j, a in enumerate(agents)})
+            values.append(value.cpu().numpy().ravel())
+            rewards.append([rew[a] for a in agents])
+            ends.append(any(terms.values()))
+            ret += float(np.mean(list(rew.values())))
+            length += 1
+            if all(terms.get(a, False) or truncs.get(a, False) for a in agents):
+                success = infos[agents[0]].get("is_success")
+                last = np.stack([obs[a] for a in agents])
+                break
+    if last is None:
+        raise RunFailed("the game ended without every agent finishing")
+    v = np.stack(values + [value_of(policy, last)])
+    r = np.asarray(rewards, dtype=np.float64)
+    alive = 1.0 - np.asarray(ends, dtype=np.float64)[:, None]
+    deltas = r + policy.gamma * v[1:] * alive - v[:-1]
+    return {"return": ret, "length": length, "success": success, "td": deltas.ravel()}
+
+
+def spaces_box() -> type:
+    """gymnasium's Box (imported late)."""
+    from gymnasium import spaces
+
+    return spaces.Box
+
+
+def evaluate(ctx: RunContext, policy: Any, *, episodes: int, deterministic: bool) -> None:
+    """Play ``episodes`` recorded games; each closes its team row (or per-agent rows) with its δ."""
+    env = ctx.make_env(slot=0)
+    team = bool(getattr(ctx, "team", False))
+    for k in range(episodes):
+        game = play_game(policy, env, seed=ctx.seed + EVAL_SEED_OFFSET + k, deterministic=deterministic)
+        names = [TEAM] if team else list(env.possible_agents)
+        per_agent = game["td"].reshape(game["length"], -1)
+        for j, agent in enumerate(names):
+            ctx.td(game["td"] if team else per_agent[:, j], agent=agent, slot=0)
+            ctx.end_episode(agent=agent, slot=0)
+
+
+def scores(policy: Any, env: Any, *, games: int, seed: int, deterministic: bool) -> dict[str, float]:
+    """Mean return, mean length and success rate of ``games`` unrecorded games (seeds as in evaluate)."""
+    played = [play_game(policy, env, seed=seed + EVAL_SEED_OFFSET + k, deterministic=deterministic)
+              for k in range(games)]  # fmt: skip
+    succ = [g["success"] for g in played if g["success"] is not None]
+    return {
+        "return": float(np.mean([g["return"] for g in played])),
+        "length": float(np.mean([g["length"] for g in played])),
+        "success": float(np.mean(succ)) if succ else float("nan"),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Periodic evaluation and the best checkpoint
+# ---------------------------------------------------------------------------------------------
+class Evaluator:
+    """Evaluates every ``eval_freq`` agent-steps; keeps ``best.zip`` by the ``best_by`` mode's mean return."""
+
+    def __init__(self, ctx: RunContext, params: Params) -> None:
+        self.ctx = ctx
+        self.freq = int(getattr(params, "eval_freq", 0))
+        self.games = int(getattr(params, "eval_games", 5))
+        self.best_by = str(getattr(params, "best_by", "stochastic"))
+        modes = str(getattr(params, "eval_modes", "stochastic"))
+        self.modes = ["deterministic", "stochastic"] if modes == "both" else [modes]
+        if self.best_by not in self.modes:
+            self.modes.append(self.best_by)
+        self.best = -np.inf
+        self.best_step: int | None = None
+        self.last_step: int | None = None
+        self._env: Any = None
+
+    def __call__(self, model: Any, step: int) -> None:
+        """Play the evaluation games at ``step``; save ``best.zip`` on a new best score."""
+        if self.freq <= 0 or step == self.last_step:
+            return
+        if self._env is None:
+            self._env = self.ctx.make_raw_env()  # type: ignore[attr-defined]
+        self.last_step = step
+        score = None
+        for mode in self.modes:
+            det = mode == "deterministic"
+            s = scores(model, self._env, games=self.games, seed=self.ctx.seed, deterministic=det)
+            for key, value in s.items():
+                if np.isfinite(value):
+                    self.ctx.metric(f"eval/{mode}_{key}", value, step)
+            if mode == self.best_by:
+                score = s["return"]
+        if score is not None and score > self.best:
+            self.best, self.best_step = score, step
+            model.save(self.ctx.artifact_path("best.zip"))
+            data = {"name": "best", "step": step, "score": score, "by": self.best_by}
+            self.ctx.event(EVENT_CHECKPOINT, data)
+
+    def callback(self) -> Any:
+        """An SB3 callback evaluating at the start, then after each rollout that crosses ``eval_freq``."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        outer = self
+
+        class PeriodicEval(BaseCallback):
+            """Evaluation between rollouts, never inside one."""
+
+            def _on_training_start(self) -> None:
+                self.next_at = 0
+
+            def _on_rollout_start(self) -> None:
+                if outer.freq > 0 and self.num_timesteps >= self.next_at:
+                    outer(self.model, self.num_timesteps)
+                    self.next_at = self.num_timesteps + outer.freq
+
+            def _on_step(self) -> bool:
+                return True
+
+        return PeriodicEval()
+
+    def close(self, model: Any) -> None:
+        """Evaluate the final weights; register ``best.zip``."""
+        if self.freq <= 0:
+            return
+        self(model, int(model.num_timesteps))
+        if self.best_step is not None:
+            self.ctx.save_artifact("checkpoint", self.ctx.artifact_path("best.zip"), step=self.best_step)
+        if self._env is not None:
+            self._env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Fine-tuning lineage
+# ---------------------------------------------------------------------------------------------
+def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) -> str | None:
+    """Copy the parent run's weights into ``model`` (and its optimiser state for a surgical stage)."""
+    lineage = getattr(ctx, "lineage", None) or {}
+    path = lineage.get("checkpoint")
+    if not path:
+        return None
+    parent = load(path)
+    model.policy.load_state_dict(parent.policy.state_dict())
+    if lineage.get("kind") == "surgical":
+        model.policy.optimizer.load_state_dict(parent.policy.optimizer.state_dict())
+    return str(lineage.get("kind"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Build and train
+# ---------------------------------------------------------------------------------------------
+def build(plugin: Any, ctx: RunContext, params: Params) -> Any:
+    """The SB3 model on a GameVecEnv of ``n_envs`` recorded game copies."""
+    n_copies = int(getattr(params, "n_envs", 1))
+    copies = [ctx.make_env(slot=c) for c in range(n_copies)]
+    vec = GameVecEnv(copies, team=bool(getattr(ctx, "team", False)))
+    kw = plugin.sb3_kwargs(params)
+    policy = plugin.resolve_policy(kw.pop("policy"), vec.observation_space)
+    return plugin.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+
+
+def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
+    """Learn with TD reporting per game and periodic evaluation; save ``final`` (and ``best``)."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from rltool.plugins.algos.sb3 import _make_callback, _metric_logger
+
+    model = build(plugin, ctx, params)
+    model.set_logger(_metric_logger(ctx))
+    init_from_parent(ctx, model, lambda path: plugin.load(ctx, params, path))
+    vec = model.get_env()
+    inner = vec.venv if hasattr(vec, "venv") else vec
+    evaluator = Evaluator(ctx, params)
+    callback = CallbackList([_make_callback(ctx, model, True, inner.slot_agent), evaluator.callback()])
+    total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
+    model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+    if getattr(params, "save_checkpoint", True):
+        path = ctx.artifact_path("final.zip")
+        model.save(path)
+        ctx.save_artifact("checkpoint", path)
+    evaluator.close(model)
+    return model

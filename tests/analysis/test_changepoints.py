@@ -1,0 +1,134 @@
+"""Change-point detectors on a synthetic piecewise-constant series with changes at 300 and 700."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rltool.analysis.changepoints import (
+    Binseg,
+    Bocpd,
+    Cusum,
+    KernelCPD,
+    PageHinkley,
+    Pelt,
+    bin_signal,
+    robust_sigma,
+)
+from rltool.errors import UsageError
+
+TRUE = (300, 700)
+
+
+def piecewise(seed: int = 7, n_scale: int = 1) -> np.ndarray:
+    """Levels 1.0 / 3.0 / 1.5 with N(0, 0.5) noise: changes of 4 and 3 noise SDs at 300 and 700."""
+    rng = np.random.default_rng(seed)
+    levels = np.r_[np.full(300, 1.0), np.full(400, 3.0), np.full(300, 1.5)]
+    levels = np.repeat(levels, n_scale)
+    return levels + rng.normal(0.0, 0.5, len(levels))
+
+
+@pytest.mark.parametrize("cls", [Pelt, KernelCPD, Binseg])
+def test_offline_detectors_segment_at_the_true_changes(cls: type) -> None:
+    found = cls().fit(piecewise()).predict()
+    assert len(found) == 2
+    for got, want in zip(found, TRUE, strict=True):
+        assert abs(got - want) <= 3
+
+
+@pytest.mark.parametrize("cls", [Cusum, Bocpd, PageHinkley])
+def test_online_detectors_signal_each_change_within_30(cls: type) -> None:
+    found = cls().fit(piecewise()).predict()
+    for t in TRUE:
+        assert any(t <= d <= t + 30 for d in found), (t, found)
+    # no alarm long after the changes: every alarm is within 30 episodes after a true change
+    assert all(any(t <= d <= t + 30 for t in TRUE) for d in found), found
+
+
+def test_online_detectors_keep_quiet_on_stationary_noise() -> None:
+    noise = np.random.default_rng(3).normal(0.0, 1.0, 2000)
+    assert Cusum().fit(noise).predict() == []
+    assert PageHinkley().fit(noise).predict() == []
+    assert len(Bocpd().fit(noise).predict()) <= 1
+
+
+def test_pelt_with_n_changes_and_penalty_overrides() -> None:
+    x = piecewise()
+    one = Pelt(n_changes=1).fit(x).predict()
+    assert len(one) == 1 and abs(one[0] - 300) <= 3
+    assert Pelt(n_changes=0).fit(x).predict() == []
+    # a tiny penalty admits many spurious changes; a huge one admits none
+    assert len(Pelt(penalty=0.5).fit(x).predict()) > 2
+    assert Pelt(penalty=1e6).fit(x).predict() == []
+
+
+def test_default_penalty_is_bic_on_the_standardised_series() -> None:
+    det = Pelt().fit(piecewise())
+    assert det.penalty_ == pytest.approx(2 * np.log(1000))
+    assert KernelCPD().fit(piecewise()).penalty_ == pytest.approx(np.log(1000))
+
+
+def test_long_series_are_binned_and_mapped_back() -> None:
+    x = piecewise(n_scale=20)  # 20,000 samples, changes at 6000 and 14000
+    det = Pelt(max_points=2000).fit(x)
+    assert det.resolution_ == 10
+    found = det.predict()
+    assert len(found) == 2
+    assert abs(found[0] - 6000) <= 10 and abs(found[1] - 14000) <= 10
+
+
+def test_joint_detection_on_two_columns() -> None:
+    rng = np.random.default_rng(0)
+    a = np.r_[np.zeros(200), np.full(200, 3.0)] + rng.normal(0, 1, 400)
+    b = np.r_[np.zeros(100), np.full(300, 0.2)] * 100 + rng.normal(0, 5, 400)  # other scale, change at 100
+    found = Pelt().fit(np.c_[a, b]).predict()
+    assert len(found) == 2
+    assert abs(found[0] - 100) <= 3 and abs(found[1] - 200) <= 3
+
+
+def test_robust_sigma_ignores_level_shifts() -> None:
+    x = piecewise(seed=1)
+    assert robust_sigma(x)[0] == pytest.approx(0.5, rel=0.1)
+
+
+def test_bin_signal_means_and_starts() -> None:
+    x = np.arange(10, dtype=float)[:, None]
+    binned, starts = bin_signal(x, 4)
+    assert starts.tolist() == [0, 3, 6, 9]
+    assert binned[:, 0].tolist() == [1.0, 4.0, 7.0, 9.0]
+
+
+def test_bad_input_is_a_usage_error() -> None:
+    with pytest.raises(UsageError, match="NaN"):
+        Pelt().fit(np.array([1.0, np.nan, 2.0]))
+    with pytest.raises(UsageError, match="penalty"):
+        Pelt(penalty=-1)
+    with pytest.raises(UsageError, match="one series"):
+        Cusum().fit(np.zeros((100, 2)))
+
+
+def test_numpy_pelt_matches_ruptures_exact_l2_segmentation() -> None:
+    import ruptures as rpt
+
+    from rltool.analysis.changepoints import pelt_l2
+
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(60, 400))
+        cuts = np.sort(rng.choice(np.arange(8, n - 8), size=int(rng.integers(0, 5)), replace=False))
+        levels = np.repeat(rng.normal(0, 2, len(cuts) + 1), np.diff(np.r_[0, cuts, n]))
+        z = (levels + rng.normal(0, 1, n))[:, None]
+        for min_size in (2, 5):
+            pen = 2 * np.log(n)
+            want = rpt.KernelCPD(kernel="linear", min_size=min_size).fit(z).predict(pen=pen)
+            assert pelt_l2(z, pen, min_size) == [int(b) for b in want]
+
+
+def test_bocpd_on_a_binned_series_dates_alarms_at_the_bin_end() -> None:
+    x = piecewise(n_scale=4)  # 4,000 samples, changes at 1200 and 2800
+    det = Bocpd(max_points=1000).fit(x)
+    assert det.resolution_ == 4
+    found = det.predict()
+    assert all((d + 1) % 4 == 0 for d in found)  # the last sample of a bin
+    for t in (1200, 2800):
+        assert any(t <= d <= t + 30 for d in found), found

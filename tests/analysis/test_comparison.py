@@ -1,0 +1,133 @@
+"""Curve alignment and the compare tables on hand-made runs (no database needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rltool.analysis.comparison import compare, group_key, seed_table
+from rltool.analysis.curves import align_curves
+from rltool.errors import UsageError
+
+STOCHASTIC = np.array([43.61, 9.14, 4.01, 45.66])  # Table 4.2 of the Pistonball thesis
+DETERMINISTIC = np.array([-0.98, -3.89, -6.42, 0.14])
+
+
+def make_runs(algos: dict[str, int]) -> pd.DataFrame:
+    rows, rid = [], 0
+    for algo, n in algos.items():
+        for seed in range(n):
+            rid += 1
+            rows.append(
+                {
+                    "id": rid,
+                    "name": f"{algo}-{seed}",
+                    "env": "Pistonball",
+                    "algo": algo,
+                    "seed": seed,
+                    "config": {"algo": {"lr": 0.001 * (1 + seed % 2)}},
+                    "tags": [],
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def episode_rows(run_id: int, mode: str, returns: list[float], **extra: object) -> list[dict]:
+    return [
+        {
+            "run_id": run_id,
+            "mode": mode,
+            "agent": "agent",
+            "episode": i + 1,
+            "step": 10 * (i + 1),
+            "return": r,
+            "length": 10,
+            "success": None,
+            **extra,
+        }
+        for i, r in enumerate(returns)
+    ]
+
+
+def table_4_2() -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Four PPO seeds whose evaluation means are those of Table 4.2, plus four weaker seeds."""
+    runs = make_runs({"ppo": 4, "a2c": 4})
+    rows = []
+    for i in range(4):
+        s, d = STOCHASTIC[i], DETERMINISTIC[i]
+        rows += episode_rows(i + 1, "stochastic", [s - 1, s + 1])
+        rows += episode_rows(i + 1, "deterministic", [d - 2, d + 2])
+        rows += episode_rows(i + 1, "train", list(np.linspace(0, 40, 50 + 10 * i)))
+        rows += episode_rows(i + 5, "stochastic", [s - 20, s - 18])
+        rows += episode_rows(i + 5, "deterministic", [d - 5, d - 3])
+        rows += episode_rows(i + 5, "train", list(np.linspace(0, 20, 60)))
+    return runs, pd.DataFrame(rows)
+
+
+def test_compare_reproduces_table_4_2_side_by_side() -> None:
+    runs, episodes = table_4_2()
+    out = compare(runs, episodes, modes=("deterministic", "stochastic"))
+    g = out["groups"].set_index(["mode", "group"])
+    assert g.loc[("stochastic", "ppo"), "mean"] == pytest.approx(25.605)
+    assert g.loc[("stochastic", "ppo"), "sd"] == pytest.approx(22.089, abs=5e-4)
+    assert g.loc[("stochastic", "ppo"), "median"] == pytest.approx(26.375)
+    assert g.loc[("deterministic", "ppo"), "mean"] == pytest.approx(-2.7875)
+    assert g.loc[("deterministic", "ppo"), "sd"] == pytest.approx(2.958, abs=5e-4)
+    assert g.loc[("stochastic", "a2c"), "mean"] == pytest.approx(25.605 - 19)
+    seeds_tbl = out["seeds"]
+    ppo0 = seeds_tbl[(seeds_tbl["run_id"] == 1) & (seeds_tbl["mode"] == "stochastic")].iloc[0]
+    assert ppo0["mean"] == pytest.approx(43.61) and ppo0["std"] == pytest.approx(np.sqrt(2))
+    assert ppo0["median"] == pytest.approx(43.61) and ppo0["p25"] == pytest.approx(43.11)
+    pair = out["pairs"].set_index("mode").loc["stochastic"]
+    assert (pair["a"], pair["b"]) == ("a2c", "ppo")
+    assert pair["diff"] == pytest.approx(-19.0)
+    # AUC of the training curves: ppo seeds run 50..80 episodes, aligned on the common 1..50
+    assert "episode" in out["alignment"] and "from 1 to 50" in out["alignment"]
+
+
+def test_compare_is_identical_on_repeat() -> None:
+    runs, episodes = table_4_2()
+    a = compare(runs, episodes, modes=("stochastic",), power_diff=10.0)
+    b = compare(runs, episodes, modes=("stochastic",), power_diff=10.0)
+    pd.testing.assert_frame_equal(a["groups"], b["groups"])
+    pd.testing.assert_frame_equal(a["pairs"], b["pairs"])
+    assert a["pairs"]["seeds_needed"].iloc[0] >= 2
+
+
+def test_holm_columns_appear_with_three_groups() -> None:
+    runs = make_runs({"a": 3, "b": 3, "c": 3})
+    rows = []
+    for rid in runs["id"]:
+        rows += episode_rows(int(rid), "train", [float(rid), float(rid) + 1.0])
+    out = compare(runs, pd.DataFrame(rows))
+    assert len(out["pairs"]) == 3
+    assert (out["pairs"]["welch_p_holm"] >= out["pairs"]["welch_p"]).all()
+
+
+def test_train_window_takes_the_last_k_episodes() -> None:
+    runs = make_runs({"ppo": 1})
+    eps = pd.DataFrame(episode_rows(1, "train", [0.0] * 90 + [1.0] * 10))
+    tbl = seed_table(runs, eps, window=10)
+    assert tbl["mean"].iloc[0] == 1.0 and tbl["n"].iloc[0] == 10
+    assert seed_table(runs, eps, window=None)["mean"].iloc[0] == pytest.approx(0.1)
+
+
+def test_group_by_config_key_and_its_errors() -> None:
+    runs = make_runs({"ppo": 2})
+    assert group_key(runs, "config.algo.lr").tolist() == ["algo.lr=0.001", "algo.lr=0.002"]
+    with pytest.raises(UsageError, match="did you mean 'config.algo.lr'"):
+        group_key(runs, "config.algo.lrr")
+
+
+def test_align_curves_on_the_common_range() -> None:
+    eps = pd.DataFrame(
+        episode_rows(1, "train", list(np.arange(1.0, 101)))
+        + episode_rows(2, "train", list(2 * np.arange(1.0, 51)))
+    )
+    curves = align_curves(eps, n_points=50, smooth=1)
+    assert curves.grid[0] == 1 and curves.grid[-1] == 50
+    assert curves.values[0] == pytest.approx(curves.grid)
+    assert curves.auc() == pytest.approx([25.5, 51.0])
+    by_step = align_curves(eps, x="step", n_points=5, smooth=1)
+    assert by_step.grid.tolist() == [10.0, 132.5, 255.0, 377.5, 500.0]

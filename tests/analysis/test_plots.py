@@ -1,0 +1,106 @@
+"""Figures are written as readable PNGs (opened and looked at while developing)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rltool.analysis.figures import curves_figure, profile_figure, rules_figure
+from rltool.errors import UsageError
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def runs_and_episodes(n_seeds: int = 3) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Two algorithms, seeds of unequal length, TD spread jumping at the true changes 301 and 701."""
+    rng = np.random.default_rng(2)
+    runs, rows = [], []
+    for k, algo in enumerate(("facl", "facl-adaptive")):
+        for s in range(n_seeds):
+            rid = len(runs) + 1
+            runs.append({"id": rid, "name": f"{algo}-{s}", "env": "hallway", "algo": algo, "seed": s})
+            n = 1000 - 40 * s
+            ep = np.arange(1, n + 1)
+            level = np.where(ep < 301, 1.0, np.where(ep < 701, 3.0, 1.5))
+            ret = (
+                50 * (1 - np.exp(-ep / (150 + 100 * k)))
+                - 15 * ((ep >= 301) & (ep < 340))
+                + rng.normal(0, 4, n)
+            )
+            rows.append(
+                pd.DataFrame(
+                    {
+                        "run_id": rid,
+                        "mode": "train",
+                        "agent": "agent",
+                        "episode": ep,
+                        "step": ep * 50,
+                        "return": ret,
+                        "length": 50,
+                        "td_std": level + rng.normal(0, 0.4, n),
+                        "td_mean": rng.normal(0, 0.1, n),
+                        "learning": pd.array(np.isin(ep, np.r_[303:320, 705:712]), dtype="boolean"),
+                        "success": pd.array(ret > 25, dtype="boolean"),
+                    }
+                )
+            )
+    events = pd.DataFrame(
+        {
+            "run_id": 1,
+            "mode": "train",
+            "episode": [301, 701],
+            "agent": [None, None],
+            "kind": "change",
+            "data": [{}, {}],
+        }
+    )
+    return pd.DataFrame(runs), pd.concat(rows, ignore_index=True), events
+
+
+def test_learning_curves_png(tmp_path: Path) -> None:
+    runs, episodes, events = runs_and_episodes()
+    out = curves_figure(runs, episodes, events, tmp_path / "curves.png")
+    data = out.read_bytes()
+    assert data.startswith(PNG) and len(data) > 20_000
+
+
+def test_single_run_curves_show_learning_and_detections(tmp_path: Path) -> None:
+    runs, episodes, events = runs_and_episodes(1)
+    one = runs.iloc[[0]]
+    out = curves_figure(one, episodes[episodes["run_id"] == 1], events, tmp_path / "one.png")
+    assert out.read_bytes().startswith(PNG)
+
+
+def test_rule_heatmap_and_profile_png(tmp_path: Path) -> None:
+    runs, episodes, events = runs_and_episodes()
+    ep = np.arange(1, 1001)
+    rules = pd.DataFrame(
+        {
+            "run_id": 1,
+            "mode": "train",
+            "agent": "agent",
+            "episode": np.tile(ep, 3),
+            "rule": np.repeat(["12", "157", "1838"], 1000),
+            "n_fired": np.r_[np.full(1000, 5), (ep >= 301) * 40, (ep < 701) * 10],
+            "strength_sum": 1.0,
+        }
+    )
+    rules = rules[rules["n_fired"] > 0]
+    assert rules_figure(rules, episodes[episodes["run_id"] == 1], events, tmp_path / "r.png").exists()
+    assert profile_figure(runs, episodes, tmp_path / "p.png").read_bytes().startswith(PNG)
+
+
+def test_plot_refuses_other_suffixes_and_empty_rules(tmp_path: Path) -> None:
+    runs, episodes, events = runs_and_episodes(1)
+    with pytest.raises(UsageError, match="PNG"):
+        curves_figure(runs, episodes, events, tmp_path / "c.pdf")
+    with pytest.raises(UsageError, match="no rule firings"):
+        rules_figure(
+            pd.DataFrame(columns=["mode", "agent", "episode", "rule", "n_fired"]),
+            episodes,
+            events,
+            tmp_path / "r.png",
+        )

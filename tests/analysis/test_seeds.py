@@ -1,0 +1,80 @@
+"""Seed statistics: golden numbers from Table 4.2 of the Pistonball thesis and hand-checked values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rltool.analysis import seeds
+
+STOCHASTIC = np.array([43.61, 9.14, 4.01, 45.66])
+DETERMINISTIC = np.array([-0.98, -3.89, -6.42, 0.14])
+
+
+def test_golden_table_4_2_stochastic_means() -> None:
+    agg = seeds.aggregate(STOCHASTIC)
+    assert agg["mean"] == pytest.approx(25.605)
+    assert agg["sd"] == pytest.approx(22.089, abs=5e-4)
+    assert agg["median"] == pytest.approx(26.375)
+    assert agg["iqm"] == pytest.approx(26.375)  # middle two of four seeds
+    assert agg["iqm_low"] <= agg["iqm"] <= agg["iqm_high"]
+
+
+def test_golden_table_4_2_deterministic_means() -> None:
+    agg = seeds.aggregate(DETERMINISTIC)
+    assert agg["mean"] == pytest.approx(-2.7875)
+    assert agg["sd"] == pytest.approx(2.958, abs=5e-4)
+
+
+def test_bootstrap_is_reproducible_and_seed_dependent() -> None:
+    x = np.random.default_rng(5).normal(0.0, 1.0, 20)
+    a = seeds.iqm_ci(x, seed=0)
+    assert a == seeds.iqm_ci(x, seed=0)
+    assert a[1:] != seeds.iqm_ci(x, seed=1)[1:]
+    assert a[1] < a[0] < a[2]
+
+
+def test_stratified_bootstrap_resamples_within_tasks() -> None:
+    reps = seeds.stratified_bootstrap([np.zeros(3), np.full(3, 100.0)], np.mean, n_boot=200)
+    assert np.all(reps == 50.0)  # each replicate keeps three runs of each task
+
+
+def test_probability_of_improvement_counts_ties_as_half() -> None:
+    p, lo, hi = seeds.probability_of_improvement(np.array([1.0, 2, 3]), np.array([0.0, 2, 5]))
+    assert p == pytest.approx(4.5 / 9)
+    assert 0.0 <= lo <= p <= hi <= 1.0
+    p, lo, hi = seeds.probability_of_improvement(np.array([10.0, 11]), np.array([0.0, 1]))
+    assert (p, lo, hi) == (1.0, 1.0, 1.0)
+
+
+def test_welch_and_mann_whitney() -> None:
+    t, p = seeds.welch(np.array([1.0, 2, 3, 4]), np.array([2.0, 4, 6, 8]))
+    assert t == pytest.approx(-math.sqrt(3))
+    assert 0.1 < p < 0.2
+    u, p_u = seeds.mann_whitney(np.array([1.0, 2, 3]), np.array([4.0, 5, 6]))
+    assert u == 0.0 and p_u == pytest.approx(0.1)
+    assert all(math.isnan(v) for v in seeds.welch(np.array([1.0]), np.array([2.0, 3.0])))
+
+
+def test_holm_step_down() -> None:
+    assert seeds.holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    out = seeds.holm([0.5, math.nan])
+    assert out[0] == 0.5 and math.isnan(out[1])
+
+
+def test_seeds_needed_matches_the_classic_two_sample_table() -> None:
+    # effect size d = 1 at alpha 0.05 (two-sided), power 0.8: 17 per group
+    assert seeds.seeds_needed(1.0, 1.0, 1.0) == 17
+    assert seeds.welch_power(1.0, 1.0, 1.0, 17) >= 0.8 > seeds.welch_power(1.0, 1.0, 1.0, 16)
+    # half the effect needs about four times the seeds
+    assert seeds.seeds_needed(1.0, 1.0, 0.5) == 64
+    assert seeds.seeds_needed(1.0, 1.0, 0.0) is None
+
+
+def test_optimality_gap_and_performance_profile() -> None:
+    assert seeds.optimality_gap(np.array([0.5, 1.2, 0.9]), 1.0) == pytest.approx((0.5 + 0.1) / 3)
+    frac, lo, hi = seeds.performance_profile(np.array([1.0, 2, 3, 4]), np.array([0.0, 2.5, 5.0]))
+    assert frac.tolist() == [1.0, 0.5, 0.0]
+    assert np.all(lo <= frac) and np.all(frac <= hi)

@@ -1,0 +1,99 @@
+"""Export formats: round trips, inert formulas, escaped LaTeX."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rltool.analysis import tables
+from rltool.errors import UsageError
+
+EVIL = "=cmd|' /C calc'!A0"
+
+
+def frame() -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "id": [1, 2],
+            "name": ["ppo_seed-0", "a2c 100% & #1"],
+            "mean": [25.605, -2.7875],
+            "sd": [22.0894, math.nan],
+            "tags": [["baseline"], [EVIL]],
+            "config": [{"lr": 0.001}, {"lr": 0.01, "gamma": 0.99}],
+        }
+    )
+
+
+def test_csv_round_trips() -> None:
+    df = frame()[["id", "name", "mean", "sd"]]
+    back = pd.read_csv(io.StringIO(tables.to_csv(df)))
+    pd.testing.assert_frame_equal(back, df)
+
+
+def test_json_round_trips_with_nested_cells() -> None:
+    df = frame()
+    back = json.loads(tables.to_json(df))
+    assert back[1]["config"] == {"lr": 0.01, "gamma": 0.99}
+    assert back[1]["tags"] == [EVIL]
+    assert back[1]["sd"] is None
+    pd.testing.assert_frame_equal(pd.DataFrame(back).drop(columns=["sd"]), df.drop(columns=["sd"]))
+
+
+def test_formula_cells_export_inert() -> None:
+    df = pd.DataFrame({"tag": [EVIL, "-1.5", "+cmd", "@SUM(A1)", "-x", "plain"], "v": [1, -2, 3, 4, 5, 6]})
+    back = pd.read_csv(io.StringIO(tables.to_csv(df)), dtype=str)
+    assert back["tag"].tolist() == ["'" + EVIL, "-1.5", "'+cmd", "'@SUM(A1)", "'-x", "plain"]
+    assert back["v"].tolist() == ["1", "-2", "3", "4", "5", "6"]  # numbers stay numbers
+    # a formula inside a list cell is inert too: the JSON text starts with '['
+    assert tables.to_csv(frame()[["tags"]]).splitlines()[2] == '"[""=cmd|\' /C calc\'!A0""]"'
+
+
+def test_latex_is_booktabs_balanced_and_escaped() -> None:
+    tex = tables.to_latex(frame()[["id", "name", "mean"]])
+    lines = tex.splitlines()
+    assert lines[0] == r"\begin{tabular}{rlr}"
+    assert lines[1] == r"\toprule" and lines[3] == r"\midrule" and lines[-2] == r"\bottomrule"
+    assert lines[-1] == r"\end{tabular}"
+    assert r"ppo\_seed-0" in tex and r"a2c 100\% \& \#1" in tex
+    body = lines[4:-2]
+    assert all(row.count(" & ") == 2 and row.endswith(r"\\") for row in body)
+    assert tex.count("{") - tex.count(r"\{") == tex.count("}") - tex.count(r"\}")
+    assert tables.latex_escape("a~b^c\\d$e{f}") == (
+        r"a\textasciitilde{}b\textasciicircum{}c\textbackslash{}d\$e\{f\}"
+    )
+
+
+def test_markdown_table() -> None:
+    md = tables.to_markdown(pd.DataFrame({"group": ["a|b"], "mean": [25.605]}))
+    assert md.splitlines() == ["| group | mean |", "| --- | ---: |", "| a\\|b | 25.605 |"]
+
+
+def test_parquet_round_trips(tmp_path: Path) -> None:
+    path = tmp_path / "t.parquet"
+    tables.write(frame(), "parquet", path)
+    back = pd.read_parquet(path)
+    assert back["config"].tolist()[0] == '{"lr": 0.001}'
+    pd.testing.assert_frame_equal(back[["id", "name", "mean"]], frame()[["id", "name", "mean"]])
+
+
+def test_bad_format_and_parquet_to_stdout() -> None:
+    with pytest.raises(UsageError, match="did you mean 'latex'"):
+        tables.check_format("latx")
+    with pytest.raises(UsageError, match="-o FILE"):
+        tables.write(frame(), "parquet", None)
+
+
+def test_sparkline_bins_and_scales() -> None:
+    from rltool.analysis.sparkline import sparkline
+
+    assert sparkline(np.arange(8.0), width=8) == "▁▂▃▄▅▆▇█"
+    assert sparkline(np.r_[np.zeros(50), np.ones(50)], width=4) == "▁▁██"
+    assert sparkline(np.array([0.5, 0.5]), width=2, lo=0.0, hi=1.0) == "▅▅"
+    assert sparkline(np.array([np.nan, 1.0]), width=2) == " ▅"
+    assert sparkline(np.zeros(0)) == ""

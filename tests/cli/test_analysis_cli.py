@@ -1,0 +1,211 @@
+"""analyze / compare / export / plot through the CLI on a temp database written by the store writer."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rltool.store import runs as store_runs
+from rltool.store.writer import StoreWriter, dumps
+
+EVIL = "=cmd|' /C calc'!A0"
+
+
+def _write_run(
+    store,
+    *,
+    name: str,
+    algo: str,
+    seed: int,
+    episodes: list[tuple],
+    tags: list[str] = (),
+    events: list[tuple] = (),
+    rules: list[tuple] = (),
+) -> int:
+    rid = store_runs.create_run(
+        store,
+        name=name,
+        env="CartPole-v1" if algo != "facl" else "hallway",
+        algo=algo,
+        seed=seed,
+        config={"algo_params": {"lr": 0.001}},
+        env_params={},
+        algo_params={"lr": 0.001},
+        versions={},
+        tags=list(tags),
+    )
+    w = StoreWriter(store, run_id=rid, background=False)
+    w.add_many("episodes", [(rid, *row) for row in episodes])
+    w.add_many("events", [(rid, *row) for row in events])
+    w.add_many("rule_firings", [(rid, *row) for row in rules])
+    w.close()
+    store_runs.finish_run(
+        store, rid, status="completed", n_episodes=len(episodes), n_steps=len(episodes) * 10
+    )
+    return rid
+
+
+def _episode(mode: str, i: int, ret: float, *, td_std: float = 0.5, learning=None, success=None) -> tuple:
+    return (
+        mode,
+        "agent",
+        i,
+        10 * i,
+        ret,
+        10,
+        10,
+        0.0,
+        td_std,
+        -1.0,
+        1.0,
+        0.3,
+        learning,
+        success,
+        True,
+        0.01,
+        None,
+    )
+
+
+@pytest.fixture
+def filled(store) -> object:
+    """A fuzzy-style run with two env changes, and 3 seeds each of ppo and a2c with eval episodes."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for i in range(1, 1001):
+        level = 1.0 if i < 301 else 3.0 if i < 701 else 1.5
+        rows.append(
+            _episode(
+                "train",
+                i,
+                10.0,
+                td_std=level + rng.normal(0, 0.5),
+                learning=i in (305, 306, 307, 703),
+                success=i not in (301, 302, 701),
+            )
+        )
+    events = [
+        ("train", 301, None, "change", dumps({"m": 1.4})),
+        ("train", 701, None, "change", dumps({"m": 0.5})),
+    ]
+    rules = [("train", "agent", i, "1838" if i >= 301 else "1830", 20, 5.0) for i in range(201, 401)]
+    _write_run(store, name="hall", algo="facl", seed=0, episodes=rows, events=events, rules=rules)
+    for algo, base in (("ppo", 100.0), ("a2c", 40.0)):
+        for seed in range(3):
+            eps = [_episode("train", i, base * i / 60 + rng.normal(0, 3)) for i in range(1, 61)]
+            eps += [_episode("deterministic", i, base + seed + rng.normal(0, 2)) for i in range(1, 6)]
+            eps += [_episode("stochastic", i, base - 5 + seed + rng.normal(0, 2)) for i in range(1, 6)]
+            _write_run(
+                store,
+                name=f"{algo}-{seed}",
+                algo=algo,
+                seed=seed,
+                episodes=eps,
+                tags=[EVIL] if seed == 0 else ["plain"],
+            )
+    return store
+
+
+def test_analyze_reports_and_scores_the_true_changes(cli, filled) -> None:
+    res = cli("analyze", "hall")
+    assert res.exit_code == 0, res.output
+    assert "precision 1.000  recall 1.000  F1 1.000" in res.output
+    assert "learning switch" in res.output and "rules changing most around episode 301" in res.output
+    data = json.loads(cli("analyze", "hall", "--json", "--detector", "cusum").output)
+    ch = data["sections"][0]["changes"]
+    assert ch["true"] == [301, 701] and ch["online"] is True
+    assert all(0 <= m["delay"] <= 30 for m in ch["score"]["matches"])
+    assert [c["first_learning_delay"] for c in data["sections"][0]["switch"]["changes"]] == [4, 2]
+
+
+def test_analyze_bad_input_is_one_line_and_exit_2(cli, filled) -> None:
+    res = cli("analyze", "hall", "--detector", "pelx")
+    assert res.exit_code == 2 and "did you mean 'pelt'" in res.output
+    res = cli("analyze", "hall", "--series", "td_sdt")
+    assert res.exit_code == 2 and "did you mean 'td_std'" in res.output
+
+
+def test_compare_prints_both_tables_and_repeats_exactly(cli, filled) -> None:
+    args = ("compare", "--env", "CartPole-v1", "--mode", "both", "--power", "5")
+    first = cli(*args)
+    assert first.exit_code == 0, first.output
+    assert "per seed" in first.output and "per group" in first.output and "P(a > b)" in first.output
+    assert cli(*args).output == first.output
+    data = json.loads(cli("compare", "--env", "CartPole-v1", "--mode", "stochastic", "--json").output)
+    groups = {g["group"]: g for g in data["groups"]}
+    assert groups["ppo"]["n_seeds"] == 3 and groups["ppo"]["mean"] > groups["a2c"]["mean"]
+    (pair,) = data["pairs"]
+    assert (pair["a"], pair["b"], pair["p_improve"]) == ("a2c", "ppo", 0.0)
+
+
+@pytest.mark.parametrize("table", ["runs", "episodes", "summary", "compare", "changes", "rules"])
+def test_export_every_table_round_trips(cli, filled, table, tmp_path: Path) -> None:
+    refs = ["hall"] if table in ("episodes", "changes", "rules") else []
+    as_json = cli("export", table, *refs, "--format", "json")
+    assert as_json.exit_code == 0, as_json.output
+    records = json.loads(as_json.output)
+    assert records
+    csv_text = cli("export", table, *refs, "--format", "csv").output
+    back = pd.read_csv(io.StringIO(csv_text), keep_default_na=False)
+    assert list(back.columns) == list(records[0])
+    assert len(back) == len(records)
+    tex = cli("export", table, *refs, "--format", "latex").output
+    assert tex.startswith("\\begin{tabular}") and tex.rstrip().endswith("\\end{tabular}")
+    assert "\\toprule" in tex and "\\bottomrule" in tex
+    md = cli("export", table, *refs, "--format", "md").output
+    assert md.count("\n") == len(records) + 2
+    out = tmp_path / f"{table}.parquet"
+    assert cli("export", table, *refs, "--format", "parquet", "-o", str(out)).exit_code == 0
+    assert len(pd.read_parquet(out)) == len(records)
+
+
+def test_export_keeps_a_formula_tag_inert(cli, filled) -> None:
+    back = pd.read_csv(io.StringIO(cli("export", "runs", "ppo-0").output))
+    assert back["tags"].iloc[0] == "[\"=cmd|' /C calc'!A0\"]"
+    assert not back["tags"].iloc[0].startswith(("=", "+", "-", "@"))
+    df = pd.read_csv(io.StringIO(cli("export", "summary", "hall").output))
+    assert df["episodes"].tolist() == [1000] and df["name"].tolist() == ["hall"]
+
+
+def test_plot_writes_pngs(cli, filled, tmp_path: Path) -> None:
+    for kind, refs in (("curves", ["hall"]), ("rules", ["hall"]), ("profile", ["ppo-0", "ppo-1", "a2c-0"])):
+        out = tmp_path / f"{kind}.png"
+        res = cli("plot", kind, *refs, "-o", str(out))
+        assert res.exit_code == 0, res.output
+        assert out.read_bytes()[:4] == b"\x89PNG"
+    assert cli("plot", "curvs", "hall", "-o", str(tmp_path / "x.png")).exit_code == 2
+
+
+@pytest.mark.slow
+def test_compare_on_real_cartpole_runs(cli) -> None:
+    tiny = {
+        "ppo": ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1"],
+        "a2c": ["--set", "n_steps=8"],
+    }
+    for algo, sets in tiny.items():
+        for seed in range(3):
+            res = cli(
+                "run",
+                "CartPole-v1",
+                algo,
+                "--steps",
+                "256",
+                "--seed",
+                str(seed),
+                "-q",
+                "--eval-episodes",
+                "3",
+                "--eval-mode",
+                "both",
+                *sets,
+            )
+            assert res.exit_code == 0, res.output
+    first = cli("compare", "--env", "CartPole-v1", "--mode", "both")
+    assert first.exit_code == 0, first.output
+    assert "per seed" in first.output and "per group" in first.output and "P(a > b)" in first.output
+    assert cli("compare", "--env", "CartPole-v1", "--mode", "both").output == first.output

@@ -1,0 +1,93 @@
+"""``rltool eval`` of final/best checkpoints and ``--from`` fine-tuning stages (surgical vs rebuild)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rltool.cli.main import app
+from rltool.store import read
+from rltool.store.db import open_store
+
+SETS = ("n_pistons=2", "max_cycles=30", "n_steps=64", "batch_size=64", "n_epochs=1", "eval_freq=128",
+        "eval_games=2", "eval_modes=both")
+TINY = [arg for s in SETS for arg in ("--set", s)]
+
+
+@pytest.fixture(scope="module")
+def parent(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, int]:
+    """One tiny trained run with periodic evaluation and a 2-game final evaluation in both modes."""
+    db = str(tmp_path_factory.mktemp("lineage") / "t.db")
+    rid = _run(db, "run", "pistonball", "ppo", "--steps", "256", "--seed", "4", "--eval-episodes", "2",
+               "--eval-mode", "both", *TINY)  # fmt: skip
+    return db, rid
+
+
+def _run(db: str, *args: str) -> int:
+    res = CliRunner().invoke(app, [*args, "--db", db, "--json"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return int(json.loads(res.output[res.output.index("{"):])["run_id"])
+
+
+def _returns(store, run_id: int, mode: str) -> list[float]:
+    return list(read.episodes(store, run_id, mode=mode)["return"])
+
+
+def test_final_and_best_checkpoints_are_kept(parent) -> None:
+    db, rid = parent
+    store = open_store(db)
+    names = {p.rsplit("/", 1)[-1] for p in read.artifacts(store, rid, kind="checkpoint")["path"]}
+    assert names == {"final.zip", "best.zip"}
+    best = read.events(store, rid, kind="checkpoint")
+    scores = read.metrics(store, rid, key="eval/stochastic_return")
+    assert list(scores["step"]) == [0, 128, 256]
+    assert best["data"].iloc[-1]["score"] == pytest.approx(scores["value"].max())
+
+
+def test_eval_of_final_replays_the_runs_own_evaluation(parent) -> None:
+    db, rid = parent
+    child = _run(db, "eval", str(rid), "--checkpoint", "final", "--episodes", "2", "--mode", "both")
+    store = open_store(db)
+    for mode in ("deterministic", "stochastic"):
+        assert _returns(store, child, mode) == pytest.approx(_returns(store, rid, mode))
+    row = read.run(store, child)
+    assert row["parent_id"] == rid and row["config"]["evaluation"]["checkpoint"] == "final"
+    eps = read.episodes(store, child)
+    assert set(eps["mode"]) == {"deterministic", "stochastic"} and set(eps["agent"]) == {"team"}
+    assert (eps["td_n"] == 2 * eps["length"]).all()
+
+
+def test_eval_of_best_plays_the_best_weights(parent) -> None:
+    db, rid = parent
+    child = _run(db, "eval", str(rid), "--checkpoint", "best", "--episodes", "2", "--mode", "stochastic")
+    store = open_store(db)
+    best = read.events(store, rid, kind="checkpoint")["data"].iloc[-1]
+    assert np.mean(_returns(store, child, "stochastic")) == pytest.approx(best["score"])
+
+
+def test_from_with_no_change_starts_where_the_parent_ended(parent) -> None:
+    db, rid = parent
+    child = _run(db, "run", "--from", str(rid), "--steps", "128")
+    store = open_store(db)
+    lin = read.run(store, child)["config"]["lineage"]
+    assert lin["stage"] == 1 and lin["kind"] == "surgical" and lin["changed"] == {}
+    first = read.metrics(store, child).query("step == 0").set_index("key")["value"]
+    for mode in ("deterministic", "stochastic"):
+        assert first[f"eval/{mode}_return"] == pytest.approx(np.mean(_returns(store, rid, mode)))
+
+
+def test_stages_record_kind_and_exactly_the_overrides(parent) -> None:
+    db, rid = parent
+    surgical = _run(db, "run", "--from", str(rid), "--steps", "128", "--set", "ent_coef=0.02")
+    rebuild = _run(db, "run", "--from", str(surgical), "--steps", "128", "--set", "n_steps=32")
+    store = open_store(db)
+    s_lin = read.run(store, surgical)["config"]["lineage"]
+    r_lin = read.run(store, rebuild)["config"]["lineage"]
+    assert (s_lin["stage"], s_lin["kind"]) == (1, "surgical")
+    assert s_lin["changed"] == {"algo": {"ent_coef": [0.0, 0.02]}}
+    assert (r_lin["stage"], r_lin["kind"]) == (2, "rebuild")
+    assert r_lin["changed"] == {"algo": {"n_steps": [64, 32]}}
+    assert [r["id"] for r in read.lineage(store, rebuild)] == [rid, surgical, rebuild]

@@ -1,0 +1,97 @@
+"""Real runs through the CLI on tiny budgets: every game, the three plugins, snapshots, init_from."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rltool.plugins.algos.facl.policy import FINAL_KIND, SNAPSHOT_KIND, load_consequents
+from rltool.store import read
+
+
+@pytest.mark.parametrize(("game", "n_rules"), [("hallway", 2401), ("ball-balance", 225), ("territory", 3125)])
+def test_rltool_run_game_facl_20_episodes(cli, store, game: str, n_rules: int) -> None:  # noqa: ANN001
+    result = cli("run", game, "facl", "--episodes", "20", "--seed", "1", "-q")
+    assert result.exit_code == 0, result.output
+    eps = read.episodes(store, 1)
+    assert len(eps) == 40 and sorted(eps["episode"].unique()) == list(range(1, 21))
+    assert (eps["td_n"] == eps["length"]).all() and eps["td_std"].notna().all()
+    assert eps["learning"].all()
+    rules = read.rule_firings(store, 1)
+    fuzzy = rules[rules["rule"].str.isdigit()]
+    assert fuzzy["rule"].astype(int).between(1, n_rules).all()
+    per_episode = fuzzy.groupby(["agent", "episode"])["strength_sum"].sum()
+    lengths = eps.set_index(["agent", "episode"])["length"]
+    np.testing.assert_allclose(per_episode.sort_index(), lengths.sort_index().astype(float), rtol=1e-9)
+    final = read.artifacts(store, 1, kind=FINAL_KIND)
+    assert load_consequents(final["path"].iloc[0]).actor.shape == (2, n_rules)
+
+
+def test_adaptive_run_with_a_scripted_change(cli, store) -> None:  # noqa: ANN001
+    schedule = json.dumps({"6": {"b": 0.01, "m": 0.5}})
+    result = cli("run", "hallway", "facl-adaptive", "--episodes", "12", "--seed", "2", "-q",
+                 "--set", f"schedule={schedule}")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    changes = read.events(store, 1, kind="change")
+    assert list(changes["episode"]) == [6]
+    assert changes["data"].iloc[0] == {"b": 0.01, "m": 0.5}
+    snaps = read.artifacts(store, 1, kind=SNAPSHOT_KIND)
+    assert list(snaps["episode"]) == [5]  # taken after episode 5, before the first changed one
+    eps = read.episodes(store, 1)
+    first = eps[eps["episode"] == 1]
+    assert not first["learning"].any()  # the switch starts off
+    later = eps[eps["episode"] > 1]
+    outputs = [e["switch_output"] for e in later["extra"]]
+    assert [o > 0 for o in outputs] == [bool(x) for x in later["learning"]]
+    assert later["extra"].map(lambda e: 0 < e["switch_reward"] <= 2).all()
+    final = load_consequents(read.artifacts(store, 1, kind=FINAL_KIND)["path"].iloc[0])
+    assert final.switch_actor is not None and final.switch_actor.shape == (1, 100)
+
+
+def test_threshold_run_learns_when_td_exceeds_the_thresholds(cli, store) -> None:  # noqa: ANN001
+    result = cli("run", "ball-balance", "facl-threshold", "--episodes", "10", "--seed", "3", "-q",
+                 "--set", "threshold_std=1e-9")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    eps = read.episodes(store, 1).sort_values("episode")
+    assert list(eps.groupby("episode")["learning"].all()) == [False] + [True] * 9
+
+
+def test_init_from_a_run_loads_its_final_consequents(cli, store) -> None:  # noqa: ANN001
+    assert (
+        cli("run", "ball-balance", "facl", "--episodes", "15", "--seed", "4", "-q", "--name", "pre").exit_code
+        == 0
+    )
+    result = cli("run", "ball-balance", "facl", "--episodes", "5", "--seed", "5", "-q",
+                 "--set", "init_from=pre", "--set", "learning=never")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    pre = load_consequents(read.artifacts(store, 1, kind=FINAL_KIND)["path"].iloc[0])
+    after = load_consequents(read.artifacts(store, 2, kind=FINAL_KIND)["path"].iloc[0])
+    assert np.abs(pre.actor).sum() > 0
+    np.testing.assert_array_equal(pre.actor, after.actor)
+    np.testing.assert_array_equal(pre.critic, after.critic)
+    assert not read.episodes(store, 2)["learning"].any()
+
+
+def test_facl_refuses_other_envs_and_bad_values(cli) -> None:  # noqa: ANN001
+    result = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "engine=fast")
+    assert result.exit_code == 2 and "engine='fast' is not allowed" in result.output
+    result = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "init_from=nosuchrun")
+    assert result.exit_code != 0 and "nosuchrun" in result.output
+
+
+def test_evaluation_plays_without_learning(cli, store) -> None:  # noqa: ANN001
+    result = cli("run", "ball-balance", "facl", "--episodes", "5", "--seed", "6", "-q",
+                 "--eval-episodes", "3", "--eval-mode", "both")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    eps = read.episodes(store, 1)
+    for mode in ("deterministic", "stochastic"):
+        ev = eps[eps["mode"] == mode]
+        assert len(ev) == 6 and not ev["learning"].any() and (ev["td_n"] == ev["length"]).all()
+    det, sto = (
+        eps[eps["mode"] == m].sort_values(["agent", "episode"]) for m in ("deterministic", "stochastic")
+    )
+    assert not np.allclose(det["td_std"].to_numpy(), sto["td_std"].to_numpy())  # the noise was played
+    finals = read.artifacts(store, 1, kind=FINAL_KIND)
+    assert len(finals) == 1  # evaluation saves nothing

@@ -1,0 +1,76 @@
+"""The compiled kernel and the plain-Python reference give the same trajectories for the same seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rltool import runner
+from rltool.plugins.algos.facl import kernels
+from rltool.plugins.algos.facl.facl import FACLAgent, Hyper, play_episode
+from rltool.plugins.algos.facl.fis import FIS
+from rltool.plugins.algos.facl.games import fuzzy_game
+from rltool.plugins.envs.ball_balance import BallBalance
+from rltool.plugins.envs.hallway import Hallway
+from rltool.plugins.envs.territory import Territory
+from rltool.store import read
+
+EPISODE_COLUMNS = ["agent", "episode", "return", "length", "td_n", "td_mean", "td_std", "td_min", "td_max",
+                   "success", "terminated", "learning"]  # fmt: skip
+
+
+@pytest.mark.parametrize("plugin_cls", [Hallway, BallBalance, Territory])
+def test_kernel_equals_reference_step_for_step(plugin_cls: type) -> None:
+    params = plugin_cls.Params()
+    game = fuzzy_game(params)
+    d = game.defaults
+    fis = FIS(d.lows, d.highs, d.mf_counts)
+    dyn = game.dynamics
+    h = Hyper(d.alpha, d.beta, d.sigma, d.gamma, dyn.action_low, dyn.action_high)
+    rng = np.random.default_rng(5)
+    actor = rng.uniform(dyn.action_low, dyn.action_high, (2, fis.n_rules)) / 2
+    critic = rng.uniform(-1, 1, (2, fis.n_rules))
+    ref_actor, ref_critic, initial = actor.copy(), critic.copy(), actor.copy()
+    env = plugin_cls().make(params)
+    fis_arrays = np.vstack([fis.first_centres, fis.widths, fis.counts.astype(np.float64)])
+    hyper = np.array([h.alpha, h.beta, h.sigma, h.gamma, h.action_low, h.action_high, 1.0])
+    max_steps = int(round(params.duration / params.dt))
+    for episode, learning in enumerate([[True, True], [False, True], [True, False]]):
+        noise = rng.standard_normal((max_steps, 2))
+        agents = [FACLAgent(fis, h, ref_actor[a], ref_critic[a]) for a in range(2)]
+        ref = play_episode(env, agents, learning, noise, seed=episode)
+        phys = dyn.physics(game.nominal)
+        state = dyn.start(np.random.default_rng(episode), phys)
+        td = np.zeros((max_steps, 2))
+        n_fired = np.zeros((2, fis.n_rules), dtype=np.int64)
+        returns = np.zeros(2)
+        length, _, ok0, ok1 = kernels.run_episode(
+            game.game_id, state, phys, noise, np.array(learning), np.array(learning), actor, critic,
+            fis_arrays,
+            fis.strides, hyper, True, td, n_fired, np.zeros((2, fis.n_rules)), np.zeros((2, 2)), returns,
+        )  # fmt: skip
+        assert length == ref.length
+        assert [ok0, ok1] == ref.success
+        assert list(returns) == ref.returns
+        for a in range(2):
+            np.testing.assert_array_equal(td[:length, a], ref.td[a])
+            assert n_fired[a].sum() <= length * 2**fis.n_inputs
+        np.testing.assert_array_equal(actor, ref_actor)
+        np.testing.assert_array_equal(critic, ref_critic)
+    assert not np.array_equal(actor, initial)  # it did learn
+
+
+def test_both_engines_store_the_same_run(store) -> None:  # noqa: ANN001
+    rows = {}
+    for engine in ("compiled", "python"):
+        spec = runner.RunSpec(env="hallway", algo="facl", episodes=8, seed=3, overrides={"engine": engine})
+        run_id = runner.execute(store, spec).run_id
+        eps = read.episodes(store, run_id)
+        rules = (
+            read.rule_firings(store, run_id).sort_values(["agent", "episode", "rule"]).reset_index(drop=True)
+        )
+        rows[engine] = (eps[EPISODE_COLUMNS], rules[["agent", "episode", "rule", "n_fired", "strength_sum"]])
+    assert len(rows["compiled"][0]) == 16
+    assert rows["compiled"][0].equals(rows["python"][0])
+    assert rows["compiled"][1].equals(rows["python"][1])
+    assert len(rows["compiled"][1]) > 16 and rows["compiled"][1]["n_fired"].min() >= 1

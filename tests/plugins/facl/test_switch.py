@@ -1,0 +1,56 @@
+"""The learning switch: its reward (Eq. 18), TD statistics, one update by hand, the threshold baseline."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch, td_stats
+from rltool.plugins.algos.facl.trainer import Adaptive
+
+CONFIG = SwitchConfig(mfs=2, mean_range=(-1.0, 1.0), std_range=(0.0, 2.0), a=1.0, d=1.0, gamma=0.5,
+                      alpha=0.2, beta=0.1, sigma=0.1)  # fmt: skip
+
+
+def test_td_stats_use_ddof_1() -> None:
+    assert td_stats(np.array([1.0, 2.0, 3.0, 4.0])) == pytest.approx((2.5, math.sqrt(5 / 3)))
+    assert td_stats(np.array([2.0])) == (2.0, 0.0)
+
+
+def test_reward_eq18() -> None:
+    sw = LearningSwitch(SwitchConfig(**{**CONFIG.__dict__, "a": 0.1, "d": 0.1}))
+    assert sw.reward((0.1, 0.2)) == pytest.approx(math.exp(-1) + math.exp(-4))
+
+
+def test_one_switch_update_by_hand() -> None:
+    sw = LearningSwitch(CONFIG)
+    s = (float(sw.fis.first_centres[0]), float(sw.fis.first_centres[1]))  # fires rule 1 only
+    s_next = (float(sw.fis.last_centres[0]), float(sw.fis.last_centres[1]))  # fires rule 4 only
+    assert math.isnan(sw.observe(s, train=True))  # nothing decided yet
+    out = sw.decide(s, z=1.0, train=True)
+    assert out == pytest.approx(0.1)  # greedy 0 + σ·z
+    r = sw.observe(s_next, train=True)
+    assert r == pytest.approx(math.exp(-(1 / 9)) + math.exp(-(16 / 9)))
+    # Δ = R + γ·0 − 0; ζ1 += 0.2 Δ; ω1 += 0.1 Δ · 0.1
+    assert sw.critic == pytest.approx([0.2 * r, 0, 0, 0])
+    assert sw.actor == pytest.approx([0.01 * r, 0, 0, 0])
+    assert sw.decide(s, z=5.0, train=False) == pytest.approx(0.01 * r)  # frozen: no noise
+
+
+def test_adaptive_starts_off_and_follows_the_switch_output() -> None:
+    sw = LearningSwitch(CONFIG)
+    sw.actor[:] = 0.5  # every state says "learn"
+    ctrl = Adaptive([sw], shared=True, train=False, seed=0)
+    assert ctrl.plan() == ([False, False], [None, None])
+    rewards = ctrl.feedback([np.array([0.0, 0.1]), np.array([5.0, 9.0])])
+    assert ctrl.plan() == ([True, True], [0.5, 0.5])
+    assert rewards == [None, None]
+
+
+def test_threshold_margin() -> None:
+    th = ThresholdSwitch(mean_threshold=0.1, std_threshold=1.0)
+    assert th.decide((0.05, 0.5)) == pytest.approx(-0.5)
+    assert th.decide((-0.3, 0.5)) == pytest.approx(2.0)
+    assert th.decide((0.0, 1.5)) == pytest.approx(0.5)
