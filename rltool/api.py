@@ -345,7 +345,8 @@ class RunContext(Protocol):
     ) -> None:
         """Record an episode played outside a recorded env (e.g. a compiled simulation kernel).
 
-        ``td`` is the episode's array of TD errors; ``rules`` is ``(ids, n_fired, strength_sum)``.
+        ``td`` is the episode's array of TD errors (or a precomputed :class:`rltool.stats.TDStats`);
+        ``rules`` is ``(ids, n_fired, strength_sum)`` (lists or numpy arrays).
         Episode numbers are 1-based and counted per (mode, agent).
         """
 

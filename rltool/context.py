@@ -11,6 +11,7 @@ import numpy as np
 
 from rltool.api import SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
 from rltool.recorder import AlgoSide, EnvSide, EpisodeRecorder, RecordedEnv, RecordedParallelEnv
+from rltool.stats import TDStats
 from rltool.store import runs as store_runs
 from rltool.store.db import Store
 from rltool.store.writer import StoreWriter
@@ -131,10 +132,17 @@ class Context:
         env_side = EnvSide(ret=float(ret), length=int(length), success=success, terminated=terminated)
         env_side.wall_s = wall_s
         algo_side = AlgoSide(learning=learning, extra=dict(extra))
-        if td is not None:
+        if isinstance(td, TDStats):
+            algo_side.td_stats = td
+        elif td is not None:
             algo_side.td.add(np.asarray(td, dtype=np.float64))
         if rules is not None:
-            algo_side.rules.add_totals(*rules)
+            ids, counts, sums = rules
+            algo_side.rule_totals = (
+                ids if isinstance(ids, list) else list(ids),
+                counts.tolist() if isinstance(counts, np.ndarray) else counts,
+                sums.tolist() if isinstance(sums, np.ndarray) else sums,
+            )
         self.recorder.direct(agent, env_side, algo_side)
 
     def metric(self, key: str, value: float, step: int) -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,6 +45,10 @@ class AlgoSide:
     rules: RuleCounter = field(default_factory=RuleCounter)
     learning: bool | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    #: Whole-episode rule totals ``(ids, n_fired, strength_sum)`` written as they are (fast path).
+    rule_totals: tuple[Sequence[Any], Sequence[int], Sequence[float]] | None = None
+    #: TD statistics computed by the algorithm itself (e.g. inside a compiled kernel).
+    td_stats: TDStats | None = None
 
 
 @dataclass(frozen=True)
@@ -150,7 +154,7 @@ class EpisodeRecorder:
         key = (self.mode, agent)
         ep = self.counters.get(key, 0) + 1
         self.counters[key] = ep
-        td = algo.td.stats()
+        td = algo.td_stats if algo.td_stats is not None else algo.td.stats()
         extra = algo.extra or None
         self.writer.add(
             "episodes",
@@ -161,10 +165,18 @@ class EpisodeRecorder:
             ),
         )  # fmt: skip
         rules = env.rules
-        rules.merge(algo.rules)
+        if algo.rules.fired:
+            rules.merge(algo.rules)
         if rules.fired:
             self.writer.add_many(
                 "rule_firings", [(self.run_id, self.mode, agent, ep, r, n, s) for r, n, s in rules.rows()]
+            )
+        if algo.rule_totals is not None:
+            ids, counts, sums = algo.rule_totals
+            run_id, mode = self.run_id, self.mode
+            self.writer.add_many(
+                "rule_firings",
+                [(run_id, mode, agent, ep, str(r), n, s) for r, n, s in zip(ids, counts, sums, strict=True) if n > 0],
             )
         if self.on_episode is not None:
             self.on_episode(

@@ -28,11 +28,12 @@ class TDStats:
         n = int(d.size)
         if n == 0:
             return cls()
-        std = float(d.std(ddof=1)) if n > 1 else None
+        mean = float(d.sum()) / n
+        dev = d - mean
+        std = math.sqrt(float(dev.dot(dev)) / (n - 1)) if n > 1 else None
         return cls(
-            n=n, mean=float(d.mean()), std=std, min=float(d.min()), max=float(d.max()),
-            abs_mean=float(np.abs(d).mean()),
-        )  # fmt: skip
+            n=n, mean=mean, std=std, min=float(d.min()), max=float(d.max()), abs_mean=float(np.abs(d).sum()) / n
+        )
 
 
 class TDAccumulator:

@@ -1,7 +1,10 @@
 """Buffered batch writer: rows go to the DB in driver-level ``executemany`` batches.
 
-Rows are flushed when a buffer holds ``batch_rows`` rows, and by a background thread at
-least every ``interval_s`` seconds, so a ``kill -9`` loses at most the last second.  The
+Rows are written by a background thread at least every ``interval_s`` seconds, and sooner when
+a buffer holds ``batch_rows`` rows, so a ``kill -9`` loses at most the last second.  The caller
+only appends to a list (the database driver releases the GIL while it writes, so writing
+overlaps with training on a second core); it writes inline only when ``max_pending`` rows are
+waiting (back-pressure) or when there is no background thread.  The
 same thread refreshes the run's heartbeat, which is how a crashed run is told from a
 running one.
 """
@@ -74,6 +77,7 @@ class StoreWriter:
         *,
         run_id: int | None = None,
         batch_rows: int = 20_000,
+        max_pending: int = 500_000,
         interval_s: float = 0.5,
         heartbeat_s: float = 2.0,
         background: bool = True,
@@ -81,6 +85,8 @@ class StoreWriter:
         self.store = store
         self.run_id = run_id
         self.batch_rows = batch_rows
+        self.max_pending = max_pending
+        self._wake = threading.Event()
         self.interval_s = interval_s
         self.heartbeat_s = heartbeat_s
         self._sql = {name: insert_sql(store, name, cols) for name, (_t, cols) in _TABLES.items()}
@@ -102,18 +108,24 @@ class StoreWriter:
         with self._lock:
             buf = self._buffers[table]
             buf.append(row)
-            full = len(buf) >= self.batch_rows
-        if full:
-            self.flush()
+            n = len(buf)
+        if n >= self.batch_rows:
+            self._full(n)
 
     def add_many(self, table: str, rows: Sequence[tuple]) -> None:
         """Queue many rows at once."""
         with self._lock:
             buf = self._buffers[table]
             buf.extend(rows)
-            full = len(buf) >= self.batch_rows
-        if full:
+            n = len(buf)
+        if n >= self.batch_rows:
+            self._full(n)
+
+    def _full(self, n: int) -> None:
+        if self._thread is None or n >= self.max_pending:
             self.flush()
+        else:
+            self._wake.set()
 
     # -- flushing -------------------------------------------------------------------------------
     def flush(self) -> int:
@@ -145,7 +157,11 @@ class StoreWriter:
         self._last_heartbeat = time.monotonic()
 
     def _loop(self) -> None:
-        while not self._stop.wait(self.interval_s):
+        while not self._stop.is_set():
+            self._wake.wait(self.interval_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
             try:
                 self.flush()
                 if time.monotonic() - self._last_heartbeat >= self.heartbeat_s:
@@ -161,6 +177,7 @@ class StoreWriter:
     def close(self) -> None:
         """Stop the background thread and write what is left."""
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
         self.flush()
