@@ -6,6 +6,7 @@ import json
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+import numpy as np
 import pandas as pd
 from sqlalchemy import Select, func, select
 
@@ -104,6 +105,11 @@ _EPISODE_COLUMNS = (
 )  # fmt: skip
 
 
+_INT_COLUMNS = {"run_id", "episode", "step", "length", "td_n"}
+_BOOL_COLUMNS = {"learning", "success", "terminated"}
+_KEY_COLUMNS = ("run_id", "mode", "agent")
+
+
 def episodes(
     store: Store,
     run_ids: int | Iterable[int],
@@ -114,7 +120,8 @@ def episodes(
 ) -> pd.DataFrame:
     """Episode rows (1-based ``episode`` per run, mode and agent), ordered by run, mode, agent, episode.
 
-    ``columns`` limits the fetch to what the caller needs (much faster on large stores).
+    ``columns`` limits the fetch to what the caller needs.  Rows are fetched per (run, mode, agent)
+    through the unique index and converted column by column, which keeps 500k rows to about a second.
     """
     ids = [run_ids] if isinstance(run_ids, int) else [int(i) for i in run_ids]
     cols = list(columns) if columns is not None else list(_EPISODE_COLUMNS)
@@ -122,26 +129,53 @@ def episodes(
     if unknown:
         raise ValueError(f"unknown episode columns {unknown}; valid: {', '.join(_EPISODE_COLUMNS)}")
     t = Episode.__table__
-    q = select(*[t.c[c] for c in cols]).where(t.c.run_id.in_(ids))
+    value_cols = [c for c in cols if c not in _KEY_COLUMNS]
+    groups_q = select(t.c.run_id, t.c.mode, t.c.agent).where(t.c.run_id.in_(ids)).distinct()
     if mode:
-        q = q.where(t.c.mode == mode)
+        groups_q = groups_q.where(t.c.mode == mode)
     if agent:
-        q = q.where(t.c.agent == agent)
-    q = q.order_by(t.c.run_id, t.c.mode, t.c.agent, t.c.episode)
+        groups_q = groups_q.where(t.c.agent == agent)
+    prep = store.engine.dialect.identifier_preparer
+    mark = "?" if store.engine.dialect.paramstyle == "qmark" else "%s"
+    sql = (
+        f"SELECT {', '.join(prep.quote(c) for c in value_cols) or '1'} FROM episodes "
+        f"WHERE run_id = {mark} AND mode = {mark} AND agent = {mark} ORDER BY episode"
+    )
+    parts: dict[str, list] = {c: [] for c in cols}
     with store.engine.connect() as conn:
-        compiled = q.compile(dialect=conn.dialect, compile_kwargs={"literal_binds": True})
-        cursor = conn.exec_driver_sql(str(compiled)).cursor
-        rows = cursor.fetchall()
-    df = pd.DataFrame.from_records(rows, columns=cols)
-    for col in ("learning", "success", "terminated"):
-        if col in df:
-            df[col] = df[col].astype("boolean")
-    for col in ("td_n", "episode", "length", "step", "run_id"):
-        if col in df and len(df):
-            df[col] = df[col].astype("int64")
-    if "extra" in df and not df.empty and df["extra"].map(lambda v: isinstance(v, str)).any():
-        df["extra"] = df["extra"].map(_json)
+        groups = sorted(tuple(g) for g in conn.execute(groups_q))
+        raw = conn.connection.dbapi_connection
+        cur = raw.cursor()
+        try:
+            for run_id, mode_g, agent_g in groups:
+                cur.execute(sql, (run_id, mode_g, agent_g))
+                rows = cur.fetchall()
+                n = len(rows)
+                for key, value in zip(_KEY_COLUMNS, (run_id, mode_g, agent_g), strict=True):
+                    if key in parts:
+                        parts[key].append(np.full(n, value, dtype=np.int64 if key == "run_id" else object))
+                if value_cols and n:
+                    for c, values in zip(value_cols, zip(*rows, strict=True), strict=True):
+                        parts[c].append(_column(c, values))
+        finally:
+            cur.close()
+    data = {c: (np.concatenate(v) if v else _column(c, ())) for c, v in parts.items()}
+    df = pd.DataFrame({c: data[c] for c in cols})
+    for c in cols:
+        if c in _BOOL_COLUMNS:
+            df[c] = df[c].astype("boolean")
+        elif c == "extra" and len(df) and df[c].map(lambda v: isinstance(v, str)).any():
+            df[c] = df[c].map(_json)
     return df
+
+
+def _column(name: str, values: Sequence[Any]) -> np.ndarray:
+    """One fetched column as a numpy array of the right kind (NULL floats become NaN)."""
+    if name in _INT_COLUMNS:
+        return np.asarray(values, dtype=np.int64)
+    if name in _BOOL_COLUMNS or name in ("extra", "mode", "agent"):
+        return np.asarray(values, dtype=object)
+    return np.asarray(values, dtype=np.float64)
 
 
 def rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.DataFrame:
