@@ -18,8 +18,8 @@ $(STAMP): $(BIN)/python pyproject.toml
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/rltool run hallway facl-adaptive --config experiments/fuzzy/demo.toml --name demo
-	$(BIN)/rltool analyze demo
+	$(BIN)/rltool run --config experiments/fuzzy/demo.toml
+	$(BIN)/rltool analyze fuzzy-demo
 
 test: $(STAMP)
 	$(BIN)/ruff check rltool tests bench plugins_contrib experiments

@@ -10,10 +10,11 @@ import typer
 from rltool.cli.common import DbOption, JsonOption, console, open_db
 
 
-def _ts(value: Any) -> str:
+def _ts(value: Any, short: bool = False) -> str:
     if value is None or value != value:
         return "-"
-    return str(value)[:19]
+    text = str(value)[:19]
+    return text[5:16] if short else text
 
 
 def runs(
@@ -47,18 +48,30 @@ def runs(
         return
     from rich.table import Table
 
-    table = Table(title=f"{len(df)} runs" if lineage is None else f"lineage of run {lineage}")
-    for c in ("id", "name", "env", "algo", "seed", "status", "episodes", "steps", "created", "tags", "parent"):
-        table.add_column(c, justify="right" if c in ("id", "seed", "episodes", "steps", "parent") else "left")
+    from rich import box
+
+    table = Table(title=f"{len(df)} runs" if lineage is None else f"lineage of run {lineage}", box=box.SIMPLE_HEAD, pad_edge=False)
+    has_parent = bool(df["parent_id"].notna().any()) if len(df) else False
+    headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created"]
+    headers += ["parent"] if has_parent else []
+    for c in headers:
+        table.add_column(
+            c,
+            justify="right" if c in ("id", "seed", "eps", "steps", "parent") else "left",
+            no_wrap=c != "name [tags]",
+            overflow="fold",
+        )
     colours = {"completed": "green", "running": "cyan", "failed": "red", "crashed": "red", "interrupted": "yellow"}
     for r in df.to_dict(orient="records"):
         parent = r["parent_id"]
-        table.add_row(
-            str(r["id"]), r["name"] or "-", r["env"], r["algo"], str(r["seed"]),
-            f"[{colours.get(r['status'], 'white')}]{r['status']}[/]", str(r["n_episodes"]), str(r["n_steps"]),
-            _ts(r["created_at"]), ",".join(r["tags"] or []) or "-",
-            "-" if parent is None or parent != parent else str(int(parent)),
-        )  # fmt: skip
+        cells = [
+            str(r["id"]), (r["name"] or "-") + (f" [dim]\\[{','.join(r['tags'])}][/]" if r["tags"] else ""), r["env"], r["algo"],
+            str(r["seed"]), f"[{colours.get(r['status'], 'white')}]{r['status']}[/]", str(r["n_episodes"]),
+            str(r["n_steps"]), _ts(r["created_at"], short=True),
+        ]  # fmt: skip
+        if has_parent:
+            cells.append("-" if parent is None or parent != parent else str(int(parent)))
+        table.add_row(*cells)
     console().print(table)
 
 
