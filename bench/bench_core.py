@@ -13,23 +13,26 @@ import time
 from pathlib import Path
 
 
-def bare_sb3(steps: int, seed: int) -> float:
-    """Seconds of ``PPO("MlpPolicy", "CartPole-v1", seed=seed).learn(steps)``."""
+def bare_sb3(steps: int, seed: int, threads: int) -> float:
+    """Seconds of ``PPO("MlpPolicy", "CartPole-v1", seed=seed).learn(steps)`` with ``threads`` torch threads."""
+    import torch
     from stable_baselines3 import PPO
 
+    torch.set_num_threads(threads)
     t0 = time.perf_counter()
     PPO("MlpPolicy", "CartPole-v1", seed=seed, verbose=0).learn(steps)
     return time.perf_counter() - t0
 
 
-def through_rltool(steps: int, seed: int, db: Path) -> float:
+def through_rltool(steps: int, seed: int, db: Path, threads: int) -> float:
     """Seconds of the same job through the runner (recording every episode with TD statistics)."""
     from rltool.runner import RunSpec, execute
     from rltool.store.db import open_store
 
     store = open_store(str(db))
     t0 = time.perf_counter()
-    execute(store, RunSpec(env="CartPole-v1", algo="ppo", steps=steps, seed=seed))
+    execute(store, RunSpec(env="CartPole-v1", algo="ppo", steps=steps, seed=seed,
+                           overrides={"torch_threads": str(threads)}))  # fmt: skip
     return time.perf_counter() - t0
 
 
@@ -95,6 +98,7 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--skip-ppo", action="store_true")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads for both sides (rltool's default is 1)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="rltool-bench-"))
 
@@ -108,11 +112,11 @@ def main() -> None:
 
     if args.skip_ppo:
         return
-    print(f"== PPO CartPole-v1, {args.steps:,} steps, seed 0, alternating x{args.repeats} ==")
+    print(f"== PPO CartPole-v1, {args.steps:,} steps, seed 0, {args.threads} torch thread(s), x{args.repeats} ==")
     bare_t, ours_t = [], []
     for k in range(args.repeats):
-        bare_t.append(bare_sb3(args.steps, 0))
-        ours_t.append(through_rltool(args.steps, 0, tmp / f"ppo-{k}.db"))
+        bare_t.append(bare_sb3(args.steps, 0, args.threads))
+        ours_t.append(through_rltool(args.steps, 0, tmp / f"ppo-{k}.db", args.threads))
         print(f"  repeat {k + 1}: bare SB3 {bare_t[-1]:.1f} s ({args.steps / bare_t[-1]:,.0f} steps/s), "
               f"rltool {ours_t[-1]:.1f} s")  # fmt: skip
     print(
