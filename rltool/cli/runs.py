@@ -46,11 +46,12 @@ def runs(
     if as_json:
         typer.echo(json.dumps(df[cols].to_dict(orient="records"), indent=2, default=str))
         return
+    from rich import box
     from rich.table import Table
 
-    from rich import box
-
-    table = Table(title=f"{len(df)} runs" if lineage is None else f"lineage of run {lineage}", box=box.SIMPLE_HEAD, pad_edge=False)
+    table = Table(
+        title=f"{len(df)} runs" if lineage is None else f"lineage of run {lineage}", box=box.SIMPLE_HEAD, pad_edge=False
+    )
     has_parent = bool(df["parent_id"].notna().any()) if len(df) else False
     headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created"]
     headers += ["parent"] if has_parent else []
@@ -65,7 +66,7 @@ def runs(
     for r in df.to_dict(orient="records"):
         parent = r["parent_id"]
         cells = [
-            str(r["id"]), (r["name"] or "-") + (f" [dim]\\[{','.join(r['tags'])}][/]" if r["tags"] else ""), r["env"], r["algo"],
+            str(r["id"]), _name_cell(r), r["env"], r["algo"],
             str(r["seed"]), f"[{colours.get(r['status'], 'white')}]{r['status']}[/]", str(r["n_episodes"]),
             str(r["n_steps"]), _ts(r["created_at"], short=True),
         ]  # fmt: skip
@@ -134,6 +135,11 @@ def show(
             "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
         )  # fmt: skip
     con.print(table)
+
+
+def _name_cell(r: dict) -> str:
+    tags = f" [dim]\\[{','.join(r['tags'])}][/]" if r["tags"] else ""
+    return (r["name"] or "-") + tags
 
 
 def _num(x: Any) -> str:
