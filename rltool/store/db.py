@@ -11,6 +11,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 
 from rltool.errors import StoreError
+from rltool.store.models import SCHEMA_REVISION
 
 DEFAULT_DB = "rltool.db"
 MIGRATIONS_DIR = Path(__file__).parent / "migrations"
@@ -127,6 +128,8 @@ def current_revision(engine: Engine) -> str | None:
 def migrate(engine: Engine) -> None:
     """Bring the schema to this code's head; refuse a DB made by a newer rltool."""
     rev = current_revision(engine)
+    if rev == SCHEMA_REVISION:  # the common case: no alembic import at all
+        return
     head = head_revision()
     if rev == head:
         return

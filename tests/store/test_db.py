@@ -21,7 +21,7 @@ def test_migrating_a_blank_db_gives_the_models_columns(tmp_path) -> None:
     for table in Base.metadata.sorted_tables:
         migrated = {c["name"] for c in insp.get_columns(table.name)}
         assert migrated == {c.name for c in table.columns}, table.name
-    assert store_db.current_revision(store.engine) == store_db.head_revision()
+    assert store_db.current_revision(store.engine) == store_db.head_revision() == store_db.SCHEMA_REVISION
 
 
 def test_sqlite_runs_in_wal_mode_with_foreign_keys(store) -> None:
