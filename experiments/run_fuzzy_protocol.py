@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +101,7 @@ def change_metrics(success: np.ndarray, learning: np.ndarray, changes: list[int]
             "dropped": dropped,
             "episodes_to_regain": regain,
             "mean_success_after": float(success[start - 1 : min(start - 1 + AFTER, n)].mean()),
+            "n_after": int(min(start - 1 + AFTER, n) - (start - 1)),
         })  # fmt: skip
     return rows
 
@@ -106,6 +109,20 @@ def change_metrics(success: np.ndarray, learning: np.ndarray, changes: list[int]
 # ---------------------------------------------------------------------------------------
 # Report
 # ---------------------------------------------------------------------------------------
+def budgets(game: str) -> str:
+    """The episode budget of each stage of ``game``, read from its configs."""
+    parts = []
+    for stage in STAGES:
+        with open(CONFIGS / f"{game}-{stage}.toml", "rb") as f:
+            parts.append(f"{stage} {tomllib.load(f)['episodes']:,}")
+    return "Budgets (episodes): " + ", ".join(parts) + "."
+
+
+def _se_diff(p: float, q: float, n: int) -> float:
+    """Standard error of the difference of two success rates, each over ``n`` episodes."""
+    return math.sqrt((p * (1 - p) + q * (1 - q)) / n) if n > 0 else float("nan")
+
+
 def _fmt(x: object) -> str:
     if x is None:
         return "–"
@@ -126,7 +143,7 @@ def game_report(store: object, game: str, walls: dict[str, float] | None) -> tup
     never = read.episodes(store, ids["test-never"])
     changes = [int(e) for e in read.events(store, ids["test-never"], kind="change")["episode"]]
     first_change = changes[0]
-    lines.append(f"Pre-training: {len(pre) // len(agents)} episodes (run {ids['pretrain']}).")
+    lines.append(f"Pre-training: {len(pre) // len(agents)} episodes (run {ids['pretrain']}). {budgets(game)}")
     lines.append("")
     lines.append("| agent | success, last 100 training episodes (exploring) | greedy success, episodes 1–"
                  f"{first_change - 1} of the `never` test |")  # fmt: skip
@@ -183,10 +200,12 @@ def game_report(store: object, game: str, walls: dict[str, float] | None) -> tup
                 checks.append(f"- {game}/{a}: change {row['change']} dropped success; learning on after "
                               f"{_fmt(fl)} episodes (≤ 20): **{'yes' if ok else 'NO'}**")  # fmt: skip
             ok = row["mean_success_after"] >= base["mean_success_after"] - 1e-12
+            p, q = row["mean_success_after"], base["mean_success_after"]
+            se = _se_diff(p, q, row["n_after"])
             checks.append(
                 f"- {game}/{a}: change {row['change']}: adaptive mean success "
-                f"{row['mean_success_after']:.3f} ≥ never {base['mean_success_after']:.3f}: "
-                f"**{'yes' if ok else 'NO'}**"
+                f"{p:.3f} ≥ never {q:.3f}: **{'yes' if ok else 'NO'}** "
+                f"(difference {p - q:+.3f}, standard error {se:.3f})"
             )
     lines.append(f"Paper (section 6): {PAPER[game]}")
     lines.append("")
@@ -233,17 +252,28 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "",
         "## Reading the results",
         "",
-        "- The switch's behaviour follows from how Eq. 18 scores learning against non-learning episodes in "
-        'each game (measured and explained in docs/FUZZY.md, "Why the switch settings differ per game"). '
-        "In the ball game it stays off while nothing changes and turns on after the change that matters, as "
-        "in the paper. In the hallway it does the same with this project's a, d and γ. In territory learning "
-        "lowers both TD statistics in every regime, so the switch learns to stay on.",
-        "- Learning after a change pays off only if the low-level FACL adapts faster than its exploration "
-        "costs: in the hallway the exploring policy succeeds far less often than the greedy one and "
-        "500 episodes of adaptation do not recover the difference, so `never` scores higher; in the ball "
-        "game the pre-trained policy is robust (as the paper notes) and learning changes little.",
-        "- The hallway pre-training does not reach the paper's level: 100,000 episodes give a greedy "
-        "success well below 0.9 (the paper pre-trained 50,000 episodes to 100 %).",
+        "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ per "
+        'game\"). Ball: learning episodes have the larger TD std, so with the paper\'s a = d = 0.1 the switch '
+        "stays off while nothing changes and turns on after the change that matters, as in the paper. "
+        "Hallway: the same with this project's a, d and γ. Territory: learning episodes score higher in every "
+        "regime (the critic, α = 0.5, tracks the TD within the episode), so the switch is charged a learning "
+        "cost (`switch_cost`, 0.55, not in the paper): the invader's switch then stays off while nothing "
+        "changes and turns on within a few episodes of each goal move; the defender's, trained while the goal "
+        "moves every 500 episodes, turns on early in its training and is never tried off again (its gain "
+        "from learning while the goal stays put, about 0.50, is close to the cost); the defender's success "
+        "is higher for it, the invader's lower after the first goal move.",
+        "- Hallway adaptation explores with σ = 0.1 N instead of the pre-training's 1.0 (`sigma` in the "
+        "switch and test configs): with σ = 1 a learning episode succeeds about 0.3 less often than a greedy "
+        "one and the adaptive agent lost 0.09-0.22 of mean success to `never`. With σ = 0.1 the differences "
+        "are within about one standard error either way: the changes cost the pre-trained policy up to "
+        "0.16 of success (the `never` rows), and 500 episodes of gentle learning recover no measurable part "
+        "of it (the paper's agents were back at 100 % within 184 games).",
+        "- The hallway pre-training stays below 0.9. Every greedy failure is one agent arriving alone (none "
+        "runs out of time), almost all within one step's travel of the partner: a near miss of the "
+        "same-step rule, which needs the agents within a few centimetres while the partner-position MFs "
+        "are 4 m wide (measurements and the settings tried: docs/FUZZY.md, \"Hallway pre-training\"). No "
+        "reward, termination or range bug was found.",
+        "- Ball, change at 1500: the adaptive agents succeed in one episode fewer of 500 than `never`.",
         "",
     ]
     if walls:

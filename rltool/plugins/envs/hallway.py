@@ -27,7 +27,7 @@ from rltool.plugins.envs._games import (
 )
 
 # Layout of the physics vector.
-M, B, HALL, DT, MAX_STEPS, F_MAX, W, R_JOINT, R_ALONE, START_MAX = range(10)
+M, B, HALL, DT, MAX_STEPS, F_MAX, W, R_JOINT, R_ALONE, START_MAX, OBS_FROM_START = range(11)
 
 
 @dataclass
@@ -47,6 +47,12 @@ class HallwayParams(Params, ScheduledParams):
     alone_reward: float = param(3.0, "terminal reward of an agent arriving alone")
     start_max: float = param(
         7.5, "start positions are uniform in [0, start_max] m, at rest", range=(0.0, None)
+    )
+    first_input: str = param(
+        "to_end",
+        "first observation: to_end (distance left to the end, the issue's reading) | position (distance "
+        "travelled from the start, the reading of the paper's rule analysis, section 6.2.1)",
+        choices=("to_end", "position"),
     )
     schedule: dict[str, Any] = param(
         {},
@@ -74,6 +80,7 @@ def physics(values: dict[str, float], params: HallwayParams) -> np.ndarray:
             params.joint_reward,
             params.alone_reward,
             params.start_max,
+            1.0 if params.first_input == "position" else 0.0,
         ]
     )
 
@@ -133,11 +140,13 @@ def step(
 
 
 def observe(state: np.ndarray, phys: np.ndarray, obs: np.ndarray) -> None:
-    """Per agent: own distance to the end, own velocity, partner − own position, partner velocity."""
+    """Per agent: own distance left to the end (or own position, ``first_input``), own velocity,
+    partner − own position, partner velocity."""
     hall = phys[HALL]
+    from_start = phys[OBS_FROM_START] > 0.0
     for i in range(2):
         j = 1 - i
-        obs[i, 0] = hall - state[2 * i]
+        obs[i, 0] = state[2 * i] if from_start else hall - state[2 * i]
         obs[i, 1] = state[2 * i + 1]
         obs[i, 2] = state[2 * j] - state[2 * i]
         obs[i, 3] = state[2 * j + 1]

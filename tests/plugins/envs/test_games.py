@@ -242,3 +242,12 @@ def test_ball_periodic_schedule_alternates_the_papers_regimes() -> None:
 def test_bad_schedules_are_param_errors_naming_the_entry(schedule: dict, message: str) -> None:
     with pytest.raises(ParamError, match=message.replace("(", r"\(")):
         hallway.HallwayParams.from_dict({"schedule": schedule})
+
+
+def test_hallway_first_input_is_distance_to_the_end_or_position() -> None:
+    state = np.array([4.0, 1.5, 6.5, 2.0, 0.0])
+    obs = np.zeros((2, 4))
+    hallway.observe(state, _phys(hallway, hallway.HallwayParams()), obs)
+    assert obs.tolist() == [[11.0, 1.5, 2.5, 2.0], [8.5, 2.0, -2.5, 1.5]]
+    hallway.observe(state, _phys(hallway, hallway.HallwayParams(first_input="position")), obs)
+    assert obs.tolist() == [[4.0, 1.5, 2.5, 2.0], [6.5, 2.0, -2.5, 1.5]]

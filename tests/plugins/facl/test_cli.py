@@ -95,3 +95,16 @@ def test_evaluation_plays_without_learning(cli, store) -> None:  # noqa: ANN001
     assert not np.allclose(det["td_std"].to_numpy(), sto["td_std"].to_numpy())  # the noise was played
     finals = read.artifacts(store, 1, kind=FINAL_KIND)
     assert len(finals) == 1  # evaluation saves nothing
+
+
+def test_switch_reward_logged_is_eq18_less_the_learning_cost(cli, store) -> None:  # noqa: ANN001
+    result = cli("run", "ball-balance", "facl-adaptive", "--episodes", "30", "--seed", "4", "-q",
+                 "--set", "switch_cost=0.25", "--set", "switch_sigma=1.0")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    eps = read.episodes(store, 1)
+    eps = eps[(eps["agent"] == eps["agent"].iloc[0]) & (eps["episode"] > 1)]
+    eq18 = np.exp(-(eps["td_mean"] ** 2) / 0.1**2) + np.exp(-(eps["td_std"] ** 2) / 0.1**2)
+    logged = eps["extra"].map(lambda e: e["switch_reward"])
+    cost = np.where(eps["learning"].astype(bool), 0.25, 0.0)
+    np.testing.assert_allclose(logged.to_numpy(), (eq18 - cost).to_numpy(), rtol=1e-9)
+    assert eps["learning"].any() and not eps["learning"].all()

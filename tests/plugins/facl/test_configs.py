@@ -30,3 +30,11 @@ def test_config_resolves(path: Path) -> None:
         assert schedule.scripted and not schedule.every
     elif "switch" in path.stem:
         assert schedule.every in (500, 1000)
+
+
+def test_hallway_adaptation_learns_with_the_small_noise_pretraining_does_not() -> None:
+    sigma = {p.stem: load_config(str(p)).get("params", {}).get("algo", {}).get("sigma") for p in CONFIGS}
+    assert {s: sigma[f"hallway-{s}"] for s in ("switch", "test-adaptive", "test-threshold")} == {
+        "switch": 0.1, "test-adaptive": 0.1, "test-threshold": 0.1,
+    }
+    assert sigma["hallway-pretrain"] is None  # the game's default, 1.0

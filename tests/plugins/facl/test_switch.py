@@ -54,3 +54,15 @@ def test_threshold_margin() -> None:
     assert th.decide((0.05, 0.5)) == pytest.approx(-0.5)
     assert th.decide((-0.3, 0.5)) == pytest.approx(2.0)
     assert th.decide((0.0, 1.5)) == pytest.approx(0.5)
+
+
+def test_learning_cost_is_charged_only_to_a_decision_that_turned_learning_on() -> None:
+    sw = LearningSwitch(SwitchConfig(**{**CONFIG.__dict__, "cost": 0.5}))
+    s = (float(sw.fis.first_centres[0]), float(sw.fis.first_centres[1]))  # fires rule 1 only
+    sw.observe(s, train=True)
+    assert sw.decide(s, z=1.0, train=True) == pytest.approx(0.1)  # on
+    # stats (0, 0): Eq. 18 gives 2; less the cost 0.5. Δ = 1.5 − 0; ζ1 = 0.2·1.5; ω1 = 0.1·1.5·0.1
+    assert sw.observe((0.0, 0.0), train=True) == pytest.approx(1.5)
+    assert sw.critic[0] == pytest.approx(0.3) and sw.actor[0] == pytest.approx(0.015)
+    sw.decide(s, z=-1.0, train=True)  # greedy 0.015 − 0.1 < 0: off, no cost
+    assert sw.observe((0.0, 0.0), train=True) == pytest.approx(2.0)

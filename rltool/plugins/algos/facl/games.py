@@ -39,6 +39,7 @@ class GameDefaults:
     switch_alpha: float
     switch_beta: float
     switch_sigma: float
+    switch_cost: float
     threshold_mean: float
     threshold_std: float
 
@@ -62,6 +63,7 @@ DEFAULTS = {
         switch_alpha=0.2,
         switch_beta=0.5,
         switch_sigma=0.1,
+        switch_cost=0.0,
         threshold_mean=0.2,
         threshold_std=1.0,
     ),
@@ -83,6 +85,7 @@ DEFAULTS = {
         switch_alpha=0.2,
         switch_beta=0.1,
         switch_sigma=0.1,
+        switch_cost=0.0,
         threshold_mean=0.05,
         threshold_std=0.1,
     ),
@@ -96,14 +99,15 @@ DEFAULTS = {
         gamma=0.5,
         switch_source="own",
         switch_mfs=10,
-        switch_mean_range=(-0.1, 0.1),
-        switch_std_range=(0.0, 0.2),
+        switch_mean_range=(-0.05, 0.05),
+        switch_std_range=(0.0, 0.1),
         switch_a=0.02,
         switch_d=0.05,
         switch_gamma=0.5,
         switch_alpha=0.2,
         switch_beta=0.1,
         switch_sigma=0.1,
+        switch_cost=0.55,
         threshold_mean=0.02,
         threshold_std=0.05,
     ),

@@ -86,6 +86,12 @@ class FACLAdaptiveParams(FACLParams):
         None, "switch actor learning rate (None: hallway 0.5, others 0.1)", range=_POS
     )
     switch_sigma: float | None = param(None, "switch exploration noise std (None: 0.1)", range=_POS)
+    switch_cost: float | None = param(
+        None,
+        "cost c subtracted from the switch reward of a learning episode: R = Eq. 18 − c (None: territory "
+        "0.55, others 0; the paper has no cost)",
+        range=(0.0, None),
+    )
     switch_train: bool = param(True, "train the switch (false: frozen, no noise, as at test time)")
     switch_from: str = param("", "load the switch from another run's final consequents: run id, name or .npz")
 
@@ -202,6 +208,7 @@ class FACLAdaptive(FACL):
             a=_or(params.switch_a, d.switch_a), d=_or(params.switch_d, d.switch_d),
             gamma=_or(params.switch_gamma, d.switch_gamma), alpha=_or(params.switch_alpha, d.switch_alpha),
             beta=_or(params.switch_beta, d.switch_beta), sigma=_or(params.switch_sigma, d.switch_sigma),
+            cost=_or(params.switch_cost, d.switch_cost),
         )  # fmt: skip
         shared = _or(params.switch_source, d.switch_source) == "first"
         n = 1 if shared else 2

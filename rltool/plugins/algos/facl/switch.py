@@ -2,7 +2,8 @@
 
 The switch's step is one episode. Its state is the (TD mean, TD std) of the episode just played; its output
 plus exploration noise decides the next episode (positive → learning on); its reward is that of the next
-episode's TD, R = exp(−μ²/a²) + exp(−σ²/d²) (Eq. 18). The threshold baseline turns learning on when the last
+episode's TD, R = exp(−μ²/a²) + exp(−σ²/d²) (Eq. 18), less a cost c when that episode learned (a deviation,
+0 by default: see docs/FUZZY.md). The threshold baseline turns learning on when the last
 episode's TD std or |TD mean| exceeds a threshold (the approach the paper reports as failing).
 """
 
@@ -39,6 +40,7 @@ class SwitchConfig:
     alpha: float
     beta: float
     sigma: float
+    cost: float = 0.0
 
 
 class LearningSwitch:
@@ -62,13 +64,14 @@ class LearningSwitch:
     def observe(self, stats: tuple[float, float], *, train: bool) -> float:
         """Take the TD stats of the episode just played: reward the decision that led to it; return R.
 
-        Updates (when ``train``) ζ += α Δ φ, ω += β Δ φ (o' − o), Δ = R + γ V(s') − V(s).
+        R is Eq. 18 less ``cost`` when the decision turned learning on (o' > 0). Updates (when ``train``)
+        ζ += α Δ φ, ω += β Δ φ (o' − o), Δ = R + γ V(s') − V(s).
         Returns NaN when no decision preceded this episode (the very first one).
         """
-        r = self.reward(stats)
         if self._last is None:
             return float("nan")
         idx, phi, greedy, played, value = self._last
+        r = self.reward(stats) - (self.config.cost if played > 0.0 else 0.0)
         if train:
             c = self.config
             next_value = self.fis.output(self.critic, stats)
