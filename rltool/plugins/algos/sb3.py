@@ -178,9 +178,10 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
             self.n = n
             self.gamma = float(self.model.gamma)
             self.buf: list[list[float]] = [[] for _ in range(n)]
-            self.pending = np.zeros(n, dtype=bool)
-            self.prev_r = np.zeros(n)
-            self.prev_v = np.zeros(n)
+            # Plain lists: per-step bookkeeping on a handful of slots is cheaper in Python than in numpy.
+            self.pending = [False] * n
+            self.prev_r = [0.0] * n
+            self.prev_v = [0.0] * n
             self.trans: list[list[tuple]] = [[] for _ in range(n)]
 
         def _flush(self, indices: list[int]) -> None:
@@ -196,28 +197,30 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
 
         def _on_step(self) -> bool:
             loc = self.locals
-            rewards = np.asarray(loc["rewards"], dtype=np.float64)
             dones = loc["dones"]
             infos = loc["infos"]
             if on_policy:
-                values = loc["values"].detach().cpu().numpy().ravel()
-                if self.pending.any():
-                    deltas = self.prev_r + self.gamma * values - self.prev_v
-                    for i in np.flatnonzero(self.pending):
-                        self.buf[i].append(deltas[i])
-                self.prev_r[:] = rewards
-                self.prev_v[:] = values
-                self.pending[:] = True
-                done_now = [int(i) for i in np.flatnonzero(dones)]
-                for i in done_now:
-                    info = infos[i]
-                    next_v = 0.0
-                    if info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None:
-                        next_v = float(value_of(self.model, info["terminal_observation"][None])[0])
-                    self.buf[i].append(rewards[i] + self.gamma * next_v - values[i])
-                    self.pending[i] = False
-                self._flush(done_now)
+                rewards = [float(r) for r in loc["rewards"]]
+                values = loc["values"].detach().view(-1).tolist()
+                g, buf, pending, prev_r, prev_v = self.gamma, self.buf, self.pending, self.prev_r, self.prev_v
+                done_now = []
+                for i in range(self.n):
+                    if pending[i]:
+                        buf[i].append(prev_r[i] + g * values[i] - prev_v[i])
+                    if dones[i]:
+                        info = infos[i]
+                        next_v = 0.0
+                        if info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None:
+                            next_v = float(value_of(self.model, info["terminal_observation"][None])[0])
+                        buf[i].append(rewards[i] + g * next_v - values[i])
+                        pending[i] = False
+                        done_now.append(i)
+                    else:
+                        prev_r[i], prev_v[i], pending[i] = rewards[i], values[i], True
+                if done_now:
+                    self._flush(done_now)
             else:
+                rewards = np.asarray(loc["rewards"], dtype=np.float64)
                 last_obs = self.model._last_obs
                 actions = loc.get("buffer_actions", loc.get("actions"))
                 new_obs = loc["new_obs"]
@@ -238,12 +241,12 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
             return not (spent or getattr(ctx, "stop_requested", False) or (b.steps is None and ctx.should_stop()))
 
         def _on_rollout_end(self) -> None:
-            if on_policy and self.pending.any():
-                last = self.locals["values"].detach().cpu().numpy().ravel()
-                deltas = self.prev_r + self.gamma * last - self.prev_v
-                for i in np.flatnonzero(self.pending):
-                    self.buf[i].append(deltas[i])
-                self.pending[:] = False
+            if on_policy and any(self.pending):
+                last = self.locals["values"].detach().view(-1).tolist()
+                for i in range(self.n):
+                    if self.pending[i]:
+                        self.buf[i].append(self.prev_r[i] + self.gamma * last[i] - self.prev_v[i])
+                        self.pending[i] = False
 
     return TDCallback()
 
