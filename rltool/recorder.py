@@ -264,6 +264,8 @@ class RecordedParallelEnv:
         self.slot = slot
         self.team = team
         self.sides: dict[str, EnvSide] = {}
+        #: Team mode: each agent's own return this game (rows for them only if they differ).
+        self.agent_returns: dict[str, float] = {}
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
@@ -283,6 +285,7 @@ class RecordedParallelEnv:
                 break
         names = ["team"] if self.team else list(self.env.agents)
         self.sides = {a: EnvSide() for a in names}
+        self.agent_returns = dict.fromkeys(self.env.agents, 0.0) if self.team else {}
         return obs, infos
 
     def step(self, actions: dict) -> tuple[dict, dict, dict, dict, dict]:
@@ -294,6 +297,8 @@ class RecordedParallelEnv:
             if side is not None:
                 side.ret += float(np.mean(list(rewards.values()))) if rewards else 0.0
                 side.length += 1
+                for agent, reward in rewards.items():
+                    self.agent_returns[agent] = self.agent_returns.get(agent, 0.0) + float(reward)
                 for info in infos.values():
                     rules = info.get(INFO_RULES)
                     if rules:
@@ -305,6 +310,7 @@ class RecordedParallelEnv:
                     side.terminated = any(terms.values())
                     del self.sides["team"]
                     self.recorder.env_end("team", self.slot, side)
+                    self._agent_rows(side)
             return obs, rewards, terms, truncs, infos
         for agent, reward in rewards.items():
             side = self.sides.get(agent)
@@ -322,6 +328,16 @@ class RecordedParallelEnv:
                 del self.sides[agent]
                 self.recorder.env_end(agent, self.slot, side)
         return obs, rewards, terms, truncs, infos
+
+    def _agent_rows(self, team: EnvSide) -> None:
+        """Per-agent rows beside the team row, only for a game whose agents' returns differ."""
+        returns = self.agent_returns
+        if len(returns) < 2 or max(returns.values()) - min(returns.values()) <= 1e-9 * (1 + abs(team.ret)):
+            return
+        for agent, ret in returns.items():
+            side = EnvSide(ret=ret, length=team.length, success=team.success, terminated=team.terminated)
+            side.wall_s = team.wall_s
+            self.recorder.direct(agent, side, AlgoSide())
 
     def close(self) -> None:
         """Close the inner env."""

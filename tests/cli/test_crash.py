@@ -20,26 +20,32 @@ def _start(db: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _wait_for_episodes(db: Path, n: int, timeout: float = 60.0) -> int:
+def _wait_for_episodes(proc: subprocess.Popen, db: Path, n: int, timeout: float = 120.0) -> int:
     deadline = time.monotonic() + timeout
+    count = 0
     while time.monotonic() < deadline:
         time.sleep(0.2)
+        if proc.poll() is not None:
+            _out, err = proc.communicate()
+            raise AssertionError(f"the run ended early with {proc.returncode}: {err.decode()[-2000:]}")
         if not db.exists():
             continue
+        conn = sqlite3.connect(db, timeout=5)
         try:
-            with sqlite3.connect(db, timeout=5) as conn:
-                count = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
+            count = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
         except sqlite3.OperationalError:
             continue
+        finally:
+            conn.close()
         if count >= n:
             return count
-    raise AssertionError("the run wrote no episodes in time")
+    raise AssertionError(f"the run wrote {count} episodes in {timeout} s")
 
 
 def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
     db = tmp_path / "k.db"
     proc = _start(db)
-    seen = _wait_for_episodes(db, 50)
+    seen = _wait_for_episodes(proc, db, 50)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     with sqlite3.connect(db) as conn:
@@ -55,7 +61,7 @@ def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
 def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
     db = tmp_path / "i.db"
     proc = _start(db)
-    _wait_for_episodes(db, 20)
+    _wait_for_episodes(proc, db, 20)
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

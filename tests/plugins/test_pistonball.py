@@ -133,3 +133,60 @@ def test_team_td_pools_every_piston_of_a_game(store, monkeypatch) -> None:
         assert row["td_n"] == deltas.size
         assert row["td_mean"] == pytest.approx(deltas.mean(), rel=1e-4, abs=1e-5)
         assert row["td_std"] == pytest.approx(deltas.std(ddof=1), rel=1e-3, abs=1e-5)
+
+
+class _TwoAgents:
+    """A 3-step parallel game whose agents' rewards differ only when ``split`` is set."""
+
+    possible_agents = ["a", "b"]
+
+    def __init__(self, split: bool) -> None:
+        self.split = split
+        self.agents: list[str] = []
+        self.t = 0
+
+    def action_space(self, agent: str):
+        from gymnasium import spaces
+
+        return spaces.Discrete(2)
+
+    def reset(self, seed=None, options=None):
+        self.agents, self.t = list(self.possible_agents), 0
+        return {a: 0 for a in self.agents}, {a: {} for a in self.agents}
+
+    def step(self, actions):
+        self.t += 1
+        rew = {"a": 1.0, "b": 3.0 if self.split else 1.0}
+        done = self.t == 3
+        out = ({a: 0 for a in self.agents}, rew, dict.fromkeys(self.agents, done), dict.fromkeys(self.agents, False),
+               {a: {} for a in self.agents})  # fmt: skip
+        if done:
+            self.agents = []
+        return out
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_agent_rows_beside_the_team_row_only_when_rewards_differ(store, split: bool) -> None:
+    from rltool.recorder import EpisodeRecorder, RecordedParallelEnv
+    from rltool.store.runs import create_run
+    from rltool.store.writer import StoreWriter
+
+    run_id = create_run(store, name=None, env="fake", algo="none", seed=0, config={}, env_params={},
+                        algo_params={}, versions={}, tags=[])  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id, background=False)
+    rec = EpisodeRecorder(writer, run_id, wait_for_algo=False)
+    env = RecordedParallelEnv(_TwoAgents(split), rec, 0, team=True)
+    for _ in range(2):
+        env.reset()
+        while env.agents:
+            env.step({"a": 0, "b": 0})
+    writer.close()
+    eps = read.episodes(store, run_id)
+    assert rec.episodes_done() == 2
+    team = eps[eps["agent"] == "team"]
+    assert list(team["return"]) == ([6.0, 6.0] if split else [3.0, 3.0])
+    if split:
+        per = eps[eps["agent"] != "team"].groupby("agent")["return"].apply(list).to_dict()
+        assert per == {"a": [3.0, 3.0], "b": [9.0, 9.0]}
+    else:
+        assert set(eps["agent"]) == {"team"}

@@ -65,16 +65,16 @@ def area_resize(x: np.ndarray, axis: int, n_out: int) -> np.ndarray:
     elementwise numpy (no BLAS threads competing with the learner's).
     """
     n_in = x.shape[axis]
-    csum = np.cumsum(x, axis=axis, dtype=np.float64)
-    zero = np.zeros_like(np.take(csum, [0], axis=axis))
-    csum = np.concatenate([zero, csum], axis=axis)
+    csum = np.cumsum(x, axis=axis, dtype=np.float32)
+    csum = np.concatenate([np.zeros_like(np.take(csum, [0], axis=axis)), csum], axis=axis)
     edges = np.linspace(0.0, n_in, n_out + 1)
     lo = np.minimum(np.floor(edges).astype(np.intp), n_in - 1)
-    frac_shape = [1] * x.ndim
-    frac_shape[axis] = n_out + 1
-    frac = (edges - lo).reshape(frac_shape)
-    at = np.take(csum, lo, axis=axis) * (1 - frac) + np.take(csum, lo + 1, axis=axis) * frac
-    return (np.diff(at, axis=axis) * (n_out / n_in)).astype(np.float32)
+    shape = [1] * x.ndim
+    shape[axis] = n_out + 1
+    frac = (edges - lo).reshape(shape).astype(np.float32)
+    below = np.take(csum, lo, axis=axis)
+    at = below + (np.take(csum, lo + 1, axis=axis) - below) * frac
+    return np.diff(at, axis=axis) * np.float32(n_out / n_in)
 
 
 class Preprocessed:
@@ -115,10 +115,7 @@ class Preprocessed:
 
     def frames(self, obs: np.ndarray) -> np.ndarray:
         """Preprocessed frames of all agents at once: (N, H, W, 3) → (N, size, size, C) uint8."""
-        x = obs.astype(np.float32)
-        if self.grayscale:
-            w = GRAY_WEIGHTS
-            x = (x[..., 0] * w[0] + x[..., 1] * w[1] + x[..., 2] * w[2])[..., None]
+        x = (obs @ GRAY_WEIGHTS)[..., None] if self.grayscale else obs.astype(np.float32)
         if self.size:
             x = area_resize(area_resize(x, 1, self.size), 2, self.size)
         return np.clip(x + 0.5, 0, 255).astype(np.uint8)
