@@ -45,9 +45,11 @@ def _wait_for_episodes(proc: subprocess.Popen, db: Path, n: int, timeout: float 
 def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
     db = tmp_path / "k.db"
     proc = _start(db)
-    seen = _wait_for_episodes(proc, db, 50)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
+    try:
+        seen = _wait_for_episodes(proc, db, 50)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
     with sqlite3.connect(db) as conn:
         assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     store = open_store(str(db))
@@ -61,7 +63,11 @@ def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
 def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
     db = tmp_path / "i.db"
     proc = _start(db)
-    _wait_for_episodes(proc, db, 20)
+    try:
+        _wait_for_episodes(proc, db, 20)
+    except AssertionError:
+        proc.kill()
+        raise
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
