@@ -9,7 +9,7 @@ import pandas as pd
 
 from rltool.errors import UsageError
 
-TABLES = ("runs", "episodes", "summary", "compare", "changes", "rules")
+TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules")
 RUN_COLUMNS = (
     "id",
     "name",
@@ -138,9 +138,9 @@ def table_from_store(
         return read.episodes(store, run_ids)
     if name == "summary":
         return summary_table(runs, read.episodes(store, run_ids))
-    if name == "compare":
+    if name in ("compare", "compare-seeds"):
         result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes)
-        return result["groups"]
+        return result["groups"] if name == "compare" else result["seeds"]
     if name == "rules":
         return rules_table(pd.concat([read.rule_firings(store, r) for r in run_ids], ignore_index=True))
     frames = [

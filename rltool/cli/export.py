@@ -11,16 +11,19 @@ from rltool.cli.common import DbOption, open_db
 
 
 def export(
-    table: Annotated[str, typer.Argument(help="runs | episodes | summary | compare | changes | rules.")],
+    table: Annotated[
+        str, typer.Argument(help="runs | episodes | summary | compare | compare-seeds | changes | rules.")
+    ],
     runs: Annotated[
         list[str] | None, typer.Argument(help="Run ids or names (runs/summary/compare: default all).")
     ] = None,
     fmt: Annotated[str, typer.Option("--format", "-f", help="csv | md | latex | json | parquet.")] = "csv",
-    output: Annotated[
-        Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")
-    ] = None,
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")] = None,
     by: Annotated[str, typer.Option(help="compare: group by algo or config.KEY.")] = "algo",
     window: Annotated[int, typer.Option(help="compare: last K training episodes per seed.")] = 100,
+    mode: Annotated[
+        str, typer.Option(help="compare: train | deterministic | stochastic | both (evaluation modes side by side).")
+    ] = "train",
     series: Annotated[str, typer.Option(help="changes: the series to segment.")] = "td_std",
     detector: Annotated[str, typer.Option(help="changes: the detector.")] = "pelt",
     db: DbOption = None,
@@ -32,10 +35,14 @@ def export(
 
     check_table(table)
     tables.check_format(fmt)
+    modes = {"train": ("train",), "deterministic": ("deterministic",), "stochastic": ("stochastic",),
+             "both": ("deterministic", "stochastic")}  # fmt: skip
+    if mode not in modes:
+        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(modes)}")
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     df = table_from_store(
-        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window
+        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes[mode]
     )
     text = tables.write(df, fmt, output)
     if text is not None:

@@ -149,7 +149,8 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     eps = read.episodes(store, run_id)
     train = eps[eps["mode"] == "train"]
     out: dict[str, Any] = {
-        "run_id": run_id, "name": row["name"], "env": row["env"], "algo": row["algo"], "seed": row["seed"],
+        "run_id": run_id, "name": row["name"] if isinstance(row["name"], str) else None,
+        "env": row["env"], "algo": row["algo"], "seed": row["seed"],
         "status": row["status"], "episodes": int(row["n_episodes"]), "steps": int(row["n_steps"]),
         "wall_s": round(wall, 3),
         "return_last100": float(train["return"].tail(100).mean()) if len(train) else None,

@@ -101,7 +101,8 @@ def show(
 
     con = console()
     con.print(
-        f"[bold]run {run_id}[/] {row['name'] or ''}  {row['env']} × {row['algo']}  seed {row['seed']}  "
+        f"[bold]run {run_id}[/] {_name_cell({'name': row['name'], 'tags': []})}  {row['env']} × {row['algo']}  "
+        f"seed {row['seed']}  "
         f"status [bold]{row['status']}[/]"
     )
     con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])}  host {row['host']}")
@@ -139,7 +140,8 @@ def show(
 
 def _name_cell(r: dict) -> str:
     tags = f" [dim]\\[{','.join(r['tags'])}][/]" if r["tags"] else ""
-    return (r["name"] or "-") + tags
+    name = r["name"] if isinstance(r["name"], str) and r["name"] else "-"
+    return name + tags
 
 
 def _num(x: Any) -> str:

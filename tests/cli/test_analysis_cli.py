@@ -44,9 +44,7 @@ def _write_run(
     w.add_many("events", [(rid, *row) for row in events])
     w.add_many("rule_firings", [(rid, *row) for row in rules])
     w.close()
-    store_runs.finish_run(
-        store, rid, status="completed", n_episodes=len(episodes), n_steps=len(episodes) * 10
-    )
+    store_runs.finish_run(store, rid, status="completed", n_episodes=len(episodes), n_steps=len(episodes) * 10)
     return rid
 
 
@@ -181,7 +179,6 @@ def test_plot_writes_pngs(cli, filled, tmp_path: Path) -> None:
     assert cli("plot", "curvs", "hall", "-o", str(tmp_path / "x.png")).exit_code == 2
 
 
-@pytest.mark.slow
 def test_compare_on_real_cartpole_runs(cli) -> None:
     tiny = {
         "ppo": ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1"],
@@ -209,3 +206,20 @@ def test_compare_on_real_cartpole_runs(cli) -> None:
     assert first.exit_code == 0, first.output
     assert "per seed" in first.output and "per group" in first.output and "P(a > b)" in first.output
     assert cli("compare", "--env", "CartPole-v1", "--mode", "both").output == first.output
+
+
+def test_export_per_seed_table_of_both_evaluation_modes(cli, tmp_path) -> None:
+    for seed in (0, 1):
+        res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", str(seed), "-q",
+                  "--eval-episodes", "3", "--eval-mode", "both")  # fmt: skip
+        assert res.exit_code == 0, res.output
+    out = tmp_path / "seeds.csv"
+    res = cli("export", "compare-seeds", "--mode", "both", "--format", "csv", "-o", str(out))
+    assert res.exit_code == 0, res.output
+    import pandas as pd
+
+    table = pd.read_csv(out)
+    assert sorted(table["mode"]) == ["deterministic", "deterministic", "stochastic", "stochastic"]
+    assert (table["n"] == 3).all() and sorted(table["seed"]) == [0, 0, 1, 1]
+    res = cli("export", "compare", "--mode", "sometimes")
+    assert res.exit_code == 2 and "unknown --mode 'sometimes'" in res.output
