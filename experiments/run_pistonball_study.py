@@ -44,13 +44,7 @@ def train(seeds: list[int], db: str, logs: Path) -> None:
 
 
 def report(db: str, out: Path) -> None:
-    """``rltool compare`` of both evaluation modes (printed and kept), and its LaTeX and CSV exports."""
-    from rltool.analysis import tables
-    from rltool.analysis.comparison import seed_table
-    from rltool.analysis.export import table_from_store
-    from rltool.store import read
-    from rltool.store.db import open_store
-
+    """``rltool compare`` of both evaluation modes (printed and kept), and ``rltool export`` to LaTeX and CSV."""
     names = [f"pistonball-ppo-s{s}" for s in (0, 1, 2)] + ["pistonball-random"]
     env = {**os.environ, "COLUMNS": "200"}
     cmd = [sys.executable, "-c", "from rltool.cli.main import main; main()", "compare", *names, "--mode", "both",
@@ -58,16 +52,12 @@ def report(db: str, out: Path) -> None:
     text = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, check=True).stdout
     (out / "compare.txt").write_text(text)
     print(text)
-    # `rltool export compare` exports the training window; the evaluation modes go through the same functions
-    store = open_store(db)
-    modes = ("deterministic", "stochastic")
-    ids = [read.resolve_run(store, n) for n in names]
-    per_seed = seed_table(read.runs(store, ids=ids), read.episodes(store, ids), modes=modes)
-    groups = table_from_store(store, "compare", names, modes=modes)
-    for label, df in (("seeds", per_seed), ("groups", groups)):
+    for label, table in (("seeds", "compare-seeds"), ("groups", "compare")):
         for fmt, ext in (("latex", "tex"), ("csv", "csv")):
             path = out / f"table-{label}.{ext}"
-            tables.write(df, fmt, path)
+            export = [sys.executable, "-c", "from rltool.cli.main import main; main()", "export", table, *names,
+                      "--mode", "both", "--format", fmt, "-o", str(path), "--db", db]  # fmt: skip
+            subprocess.run(export, cwd=ROOT, env=env, check=True)
             print(f"wrote {path}")
 
 
