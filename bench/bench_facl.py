@@ -68,26 +68,31 @@ class SilentContext:
 
 
 def logging_off(episodes: int) -> tuple[float, int]:
-    """Wall time and env steps of the compiled loop without TD/rule accounting or any store."""
+    """Wall time and env steps of the compiled loop without TD/rule accounting or any store (plugin setup included)."""
     ctx = SilentContext(episodes)
     plugin = FACL()
     params = FACLParams(log_rules=False, snapshots=False)
+    t0 = time.perf_counter()
     setup = plugin.setup(ctx, params)  # type: ignore[arg-type]
     policy = plugin.initial_policy(ctx, params, setup)  # type: ignore[arg-type]
-    t0 = time.perf_counter()
     Loop(ctx, setup, policy, Fixed(True)).run()
     return time.perf_counter() - t0, ctx.steps
 
 
 def logging_on(episodes: int, engine: str = "compiled") -> tuple[float, int]:
-    """Wall time and env steps of a real run (TD, rules, episodes into an SQLite store)."""
+    """Wall time and env steps of a real run (TD, rules, episodes into an SQLite store).
+
+    Timed from the moment the run row exists (plugin setup, training, final flush and status included),
+    so that both sides time the same work: rltool's one-off plugin lookup and pairing check are left out.
+    """
     with tempfile.TemporaryDirectory() as tmp:
         store = open_store(str(Path(tmp) / "bench.db"))
         spec = runner.RunSpec(
             env="territory", algo="facl", episodes=episodes, seed=1, overrides={"engine": engine}
         )
-        t0 = time.perf_counter()
-        result = runner.execute(store, spec)
+        start: list[float] = []
+        result = runner.execute(store, spec, on_start=lambda *_: start.append(time.perf_counter()))
+        t0 = start[0]
         wall = time.perf_counter() - t0
         store.dispose()
     return wall, result.steps
