@@ -2,9 +2,10 @@
 
 Rows are written by a background thread at least every ``interval_s`` seconds, and sooner when
 a buffer holds ``batch_rows`` rows, so a ``kill -9`` loses at most the last second.  The caller
-only appends to a list (the database driver releases the GIL while it writes, so writing
-overlaps with training on a second core); it writes inline only when ``max_pending`` rows are
-waiting (back-pressure) or when there is no background thread.  The
+usually only appends to a list (the driver releases the GIL while SQLite works, so writing overlaps
+with compiled or torch code on a second core).  A caller busy in pure Python starves that thread
+(the driver re-takes the GIL for every row), so the caller writes inline when no flush has
+succeeded for ``2 * interval_s``, when ``max_pending`` rows wait, or when there is no thread.  The
 same thread refreshes the run's heartbeat, which is how a crashed run is told from a
 running one.
 """
@@ -19,6 +20,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Table, text
+from sqlalchemy.exc import OperationalError
 
 from rltool.store.db import Store
 from rltool.store.models import Episode, Event, Metric, RuleFiring
@@ -80,6 +82,7 @@ class StoreWriter:
         max_pending: int = 500_000,
         interval_s: float = 0.5,
         heartbeat_s: float = 2.0,
+        retry_for_s: float = 120.0,
         background: bool = True,
     ) -> None:
         self.store = store
@@ -89,12 +92,14 @@ class StoreWriter:
         self._wake = threading.Event()
         self.interval_s = interval_s
         self.heartbeat_s = heartbeat_s
+        self.retry_for_s = retry_for_s
         self._sql = {name: insert_sql(store, name, cols) for name, (_t, cols) in _TABLES.items()}
         self._buffers: dict[str, list[tuple]] = {name: [] for name in _TABLES}
         self._lock = threading.Lock()
         self._io_lock = threading.Lock()
         self._stop = threading.Event()
         self._last_heartbeat = 0.0
+        self._last_flush = time.monotonic()
         self.rows_written = 0
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
@@ -109,7 +114,7 @@ class StoreWriter:
             buf = self._buffers[table]
             buf.append(row)
             n = len(buf)
-        if n >= self.batch_rows:
+        if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
             self._full(n)
 
     def add_many(self, table: str, rows: Sequence[tuple]) -> None:
@@ -118,11 +123,12 @@ class StoreWriter:
             buf = self._buffers[table]
             buf.extend(rows)
             n = len(buf)
-        if n >= self.batch_rows:
+        if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
             self._full(n)
 
     def _full(self, n: int) -> None:
-        if self._thread is None or n >= self.max_pending:
+        stale = time.monotonic() - self._last_flush >= 2 * self.interval_s
+        if self._thread is None or n >= self.max_pending or stale:
             self.flush()
         else:
             self._wake.set()
@@ -136,15 +142,24 @@ class StoreWriter:
                 for name in pending:
                     self._buffers[name] = []
             if not pending:
+                self._last_flush = time.monotonic()
                 return 0
             n = 0
-            with self.store.engine.begin() as conn:
-                for name in _ORDER:
-                    rows = pending.get(name)
-                    if rows:
-                        conn.exec_driver_sql(self._sql[name], rows)
-                        n += len(rows)
+            try:
+                with self.store.engine.begin() as conn:
+                    for name in _ORDER:
+                        rows = pending.get(name)
+                        if rows:
+                            conn.exec_driver_sql(self._sql[name], rows)
+                            n += len(rows)
+            except BaseException:
+                # Nothing was committed: put the rows back in front, so a retry loses none.
+                with self._lock:
+                    for name, rows in pending.items():
+                        self._buffers[name] = rows + self._buffers[name]
+                raise
             self.rows_written += n
+            self._last_flush = time.monotonic()
             return n
 
     def heartbeat(self, **counts: int) -> None:
@@ -157,6 +172,7 @@ class StoreWriter:
         self._last_heartbeat = time.monotonic()
 
     def _loop(self) -> None:
+        failing_since: float | None = None
         while not self._stop.is_set():
             self._wake.wait(self.interval_s)
             self._wake.clear()
@@ -166,6 +182,14 @@ class StoreWriter:
                 self.flush()
                 if time.monotonic() - self._last_heartbeat >= self.heartbeat_s:
                     self.heartbeat(**self.counts())
+                failing_since = None
+            except OperationalError as exc:
+                # A busy or locked database (another writer, a reader opening it) is retried for a while.
+                now = time.monotonic()
+                failing_since = failing_since if failing_since is not None else now
+                if now - failing_since > self.retry_for_s:
+                    self._error = exc
+                    return
             except BaseException as exc:  # noqa: BLE001 - kept and re-raised in close()
                 self._error = exc
                 return

@@ -17,10 +17,13 @@ from rltool.store.db import open_store
 def _start(db: Path) -> subprocess.Popen:
     code = "from rltool.cli.main import main; main()"
     args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seed", "0", "-q", "--db", str(db)]
-    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+    )
 
 
-def _wait_for_episodes(proc: subprocess.Popen, db: Path, n: int, timeout: float = 120.0) -> int:
+def _wait_for_episodes(proc: subprocess.Popen, db: Path, n: int, timeout: float = 30.0) -> int:
     deadline = time.monotonic() + timeout
     count = 0
     while time.monotonic() < deadline:
@@ -30,7 +33,7 @@ def _wait_for_episodes(proc: subprocess.Popen, db: Path, n: int, timeout: float 
             raise AssertionError(f"the run ended early with {proc.returncode}: {err.decode()[-2000:]}")
         if not db.exists():
             continue
-        conn = sqlite3.connect(db, timeout=5)
+        conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
         try:
             count = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
         except sqlite3.OperationalError:
@@ -39,7 +42,9 @@ def _wait_for_episodes(proc: subprocess.Popen, db: Path, n: int, timeout: float 
             conn.close()
         if count >= n:
             return count
-    raise AssertionError(f"the run wrote {count} episodes in {timeout} s")
+    proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
+    _out, err = proc.communicate(timeout=30)
+    raise AssertionError(f"the run wrote {count} episodes in {timeout} s; its stacks: {err.decode()[-6000:]}")
 
 
 def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:

@@ -75,3 +75,36 @@ def test_writer_batches_and_the_background_thread_flushes_within_a_second(store)
     writer.close()
     assert writer.rows_written == 5
     assert threading.active_count() >= 1
+
+
+def test_a_failed_flush_keeps_its_rows_for_the_retry(store) -> None:
+    from sqlalchemy.exc import IntegrityError
+
+    from rltool.store.runs import create_run
+
+    run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                        versions={}, tags=[])  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id, background=False)
+    writer.add_many("episodes", _episode_rows(run_id, 3) + _episode_rows(run_id, 1))  # episode 1 twice: unique key
+    with pytest.raises(IntegrityError):
+        writer.flush()
+    assert len(writer._buffers["episodes"]) == 4 and writer.rows_written == 0
+    writer._buffers["episodes"].pop()  # drop the duplicate; the retry writes the rest
+    assert writer.flush() == 3
+
+
+def test_rows_reach_the_db_while_the_caller_is_busy_in_python(store) -> None:
+    """A caller that never sleeps starves the writer thread; it then writes inline, so rows still land."""
+    from rltool.store.runs import create_run
+
+    run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                        versions={}, tags=[])  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id, interval_s=0.2)
+    start = time.monotonic()
+    i = 0
+    while time.monotonic() - start < 1.5:
+        i += 1
+        writer.add("episodes", _episode_rows(run_id, 1)[0][:3] + (i,) + _episode_rows(run_id, 1)[0][4:])
+    written_before_close = writer.rows_written
+    writer.close()
+    assert written_before_close > 0.5 * i
