@@ -17,7 +17,7 @@ from gymnasium import spaces
 from numba.extending import register_jitable
 from pettingzoo import ParallelEnv
 
-from rltool.api import INFO_CHANGE, INFO_RULES, INFO_SUCCESS
+from rltool.api import INFO_CHANGE, INFO_RULES, INFO_SUCCESS, EnvPlugin
 from rltool.errors import ParamError
 
 RUNNING = 0
@@ -317,3 +317,18 @@ class ScheduledParams:
     def check_schedule(self) -> None:
         """Validate the schedule; called from the dataclass's ``check``."""
         self.parsed_schedule()
+
+
+class GamePlugin(EnvPlugin):
+    """Base of the game plugins: a :class:`GameEnv` from the game's dynamics and the params' schedule."""
+
+    multi_agent = True
+
+    @staticmethod
+    def dynamics(params: Any) -> GameDynamics:
+        """The game's dynamics for ``params`` (set by each game)."""
+        raise NotImplementedError
+
+    def make(self, params: Any, *, seed: int | None = None, render_mode: str | None = None) -> GameEnv:
+        """A two-agent PettingZoo parallel env with the params' nominal values and schedule."""
+        return GameEnv(self.dynamics(params), params.nominal(), params.parsed_schedule(), seed=seed)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import EnvPlugin, Params, param
+from rltool.api import Params, param
 from rltool.plugins.envs._games import (
     FLAG_RULE,
     FLAG_SUCCESS,
@@ -22,7 +22,7 @@ from rltool.plugins.envs._games import (
     TERMINATED,
     TRUNCATED,
     GameDynamics,
-    GameEnv,
+    GamePlugin,
     ScheduledParams,
 )
 
@@ -145,17 +145,11 @@ def dynamics(params: BallBalanceParams) -> GameDynamics:
     )
 
 
-class BallBalance(EnvPlugin):
-    """Env plugin ``ball-balance``."""
+class BallBalance(GamePlugin):
+    """Env plugin ``ball-balance``: agent_0 sets h1 (the −x end), agent_1 sets h2."""
 
     Params = BallBalanceParams
     description = (
         "Balancing a ball: two agents tilt a table to keep a ball on it (fuzzy RL paper, section 3.1.2)"
     )
-    multi_agent = True
-
-    def make(
-        self, params: BallBalanceParams, *, seed: int | None = None, render_mode: str | None = None
-    ) -> GameEnv:
-        """A two-agent PettingZoo parallel env: agent_0 sets h1 (the −x end), agent_1 sets h2."""
-        return GameEnv(dynamics(params), params.nominal(), params.parsed_schedule(), seed=seed)
+    dynamics = staticmethod(dynamics)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import EnvPlugin, Params, param
+from rltool.api import Params, param
 from rltool.plugins.envs._games import (
     FLAG_RULE,
     FLAG_SUCCESS,
@@ -22,7 +22,7 @@ from rltool.plugins.envs._games import (
     TERMINATED,
     TRUNCATED,
     GameDynamics,
-    GameEnv,
+    GamePlugin,
     ScheduledParams,
 )
 
@@ -170,15 +170,9 @@ def dynamics(params: HallwayParams) -> GameDynamics:
     )
 
 
-class Hallway(EnvPlugin):
+class Hallway(GamePlugin):
     """Env plugin ``hallway``."""
 
     Params = HallwayParams
     description = "Continuous hallway: two agents must reach the end together (fuzzy RL paper, section 3.1.1)"
-    multi_agent = True
-
-    def make(
-        self, params: HallwayParams, *, seed: int | None = None, render_mode: str | None = None
-    ) -> GameEnv:
-        """A two-agent PettingZoo parallel env."""
-        return GameEnv(dynamics(params), params.nominal(), params.parsed_schedule(), seed=seed)
+    dynamics = staticmethod(dynamics)

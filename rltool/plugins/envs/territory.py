@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numba.extending import register_jitable
 
-from rltool.api import EnvPlugin, Params, param
+from rltool.api import Params, param
 from rltool.plugins.envs._games import (
     FLAG_RULE,
     FLAG_SUCCESS,
@@ -25,7 +25,7 @@ from rltool.plugins.envs._games import (
     TERMINATED,
     TRUNCATED,
     GameDynamics,
-    GameEnv,
+    GamePlugin,
     ScheduledParams,
     wrap_angle,
 )
@@ -194,17 +194,11 @@ def dynamics(params: TerritoryParams) -> GameDynamics:
     )
 
 
-class Territory(EnvPlugin):
-    """Env plugin ``territory``."""
+class Territory(GamePlugin):
+    """Env plugin ``territory`` (agents ``invader``, ``defender``)."""
 
     Params = TerritoryParams
     description = (
         "Guarding a territory: invader against defender, goal hidden (fuzzy RL paper, section 3.2.1)"
     )
-    multi_agent = True
-
-    def make(
-        self, params: TerritoryParams, *, seed: int | None = None, render_mode: str | None = None
-    ) -> GameEnv:
-        """A two-agent PettingZoo parallel env (agents ``invader``, ``defender``)."""
-        return GameEnv(dynamics(params), params.nominal(), params.parsed_schedule(), seed=seed)
+    dynamics = staticmethod(dynamics)
