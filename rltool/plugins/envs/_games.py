@@ -295,7 +295,8 @@ class GameEnv(ParallelEnv):
 class ScheduledParams:
     """Mixin for a game's Params: the changeable parameters, their nominal values and the parsed schedule.
 
-    The dataclass mixing it in declares the changeable parameters as fields and a ``schedule`` dict field.
+    The dataclass mixing it in (listed before ``Params`` in its bases, so that :meth:`check` runs both)
+    declares the changeable parameters as fields and a ``schedule`` dict field.
     """
 
     #: Changeable parameter → default (lo, hi) of its periodic random draws.
@@ -315,8 +316,13 @@ class ScheduledParams:
         return parse_schedule(raw, self.CHANGEABLE)
 
     def check_schedule(self) -> None:
-        """Validate the schedule; called from the dataclass's ``check``."""
+        """Validate the schedule."""
         self.parsed_schedule()
+
+    def check(self) -> None:
+        """Ranges and choices of the fields (``Params.check``, next in the MRO), then the schedule."""
+        super().check()  # type: ignore[misc]
+        self.check_schedule()
 
 
 class GamePlugin(EnvPlugin):

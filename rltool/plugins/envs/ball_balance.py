@@ -31,7 +31,7 @@ M, C, L, G, DT, MAX_STEPS, SUCCESS_STEPS, H_MAX, START_V = range(9)
 
 
 @dataclass
-class BallBalanceParams(Params, ScheduledParams):
+class BallBalanceParams(ScheduledParams, Params):
     """Physical constants and the schedule of the ball-balancing game."""
 
     CHANGEABLE = {"m": (0.0, 1.0), "c": (0.0, 1.0), "length": (1.0, 3.0)}
@@ -57,11 +57,6 @@ class BallBalanceParams(Params, ScheduledParams):
         "changes of m, c, length: scripted {episode: {param: value}} (1-based) or periodic "
         "{every: N, seed: S, ranges|regimes: ...} (default: the paper's two alternating regimes)",
     )
-
-    def check(self) -> None:
-        """Ranges, choices and the schedule."""
-        super().check()
-        self.check_schedule()
 
 
 def physics(values: dict[str, float], params: BallBalanceParams) -> np.ndarray:

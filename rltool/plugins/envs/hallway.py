@@ -31,7 +31,7 @@ M, B, HALL, DT, MAX_STEPS, F_MAX, W, R_JOINT, R_ALONE, START_MAX, OBS_FROM_START
 
 
 @dataclass
-class HallwayParams(Params, ScheduledParams):
+class HallwayParams(ScheduledParams, Params):
     """Physical constants, rewards and the schedule of the hallway game."""
 
     CHANGEABLE = {"m": (0.1, 1.5), "b": (0.01, 0.2)}
@@ -59,11 +59,6 @@ class HallwayParams(Params, ScheduledParams):
         "changes of m, b: scripted {episode: {param: value}} (1-based) or periodic "
         "{every: N, seed: S, ranges: {m: [lo, hi], b: [lo, hi]}}",
     )
-
-    def check(self) -> None:
-        """Ranges, choices and the schedule."""
-        super().check()
-        self.check_schedule()
 
 
 def physics(values: dict[str, float], params: HallwayParams) -> np.ndarray:

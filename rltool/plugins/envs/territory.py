@@ -36,7 +36,7 @@ from rltool.plugins.envs._games import (
 
 
 @dataclass
-class TerritoryParams(Params, ScheduledParams):
+class TerritoryParams(ScheduledParams, Params):
     """Kinematics, field, reward weights and the schedule of the territory game."""
 
     CHANGEABLE = {"goal_x": (5.0, 45.0), "goal_y": (5.0, 45.0)}
@@ -63,11 +63,6 @@ class TerritoryParams(Params, ScheduledParams):
         "goal moves: scripted {episode: {goal_x: X, goal_y: Y}} (1-based) or periodic "
         "{every: N, seed: S, ranges: {goal_x: [lo, hi], goal_y: [lo, hi]}}",
     )
-
-    def check(self) -> None:
-        """Ranges, choices and the schedule."""
-        super().check()
-        self.check_schedule()
 
 
 def physics(values: dict[str, float], params: TerritoryParams) -> np.ndarray:
