@@ -7,10 +7,13 @@ Prints ratios measured in this one invocation (the machine is noisy; compare rat
 from __future__ import annotations
 
 import argparse
+import json
 import sqlite3
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 
 def bare_sb3(steps: int, seed: int, threads: int) -> float:
@@ -42,13 +45,27 @@ def episode_rows(n: int, run_id: int = 1) -> list[tuple]:
              0.05, None) for i in range(n)]  # fmt: skip
 
 
-def rule_rows(n: int, run_id: int = 1) -> list[tuple]:
-    """``n`` rule-firing rows (4 rules per episode)."""
-    return [(run_id, "train", "agent_0", i // 4 + 1, str(100 + i % 4), 37, 12.5) for i in range(n)]
+RULES_PER_EPISODE = 50
 
 
-def raw_executemany(path: Path, table: str, rows: list[tuple], columns: tuple[str, ...]) -> float:
-    """Seconds for sqlite3's own executemany of ``rows`` into an rltool schema (same pragmas)."""
+def rule_blocks(n: int, run_id: int = 1) -> list[tuple]:
+    """``n`` episodes' rule totals as a plugin reports them: (head, rule ids, counts, strength sums)."""
+    ids = np.arange(100, 100 + RULES_PER_EPISODE)
+    return [((run_id, "train", "agent_0", i + 1), ids + i % 7, np.full(RULES_PER_EPISODE, 37),
+             np.full(RULES_PER_EPISODE, 12.5)) for i in range(n)]  # fmt: skip
+
+
+def rule_rows(blocks: list[tuple]) -> list[tuple]:
+    """The ``episode_rules`` rows of ``blocks``, encoded as the writer stores them (ids JSON, arrays binary)."""
+    return [(*head, json.dumps(ids.tolist()), n.astype("<i4").tobytes(), s.astype("<f8").tobytes())
+            for head, ids, n, s in blocks]  # fmt: skip
+
+
+def raw_executemany(path: Path, table: str, rows: list[tuple], columns: tuple[str, ...], encode: bool = False) -> float:
+    """Seconds for sqlite3's own executemany of ``rows`` into an rltool schema (same pragmas).
+
+    ``encode``: ``rows`` are rule blocks, JSON-encoded inside the timed part.
+    """
     conn = sqlite3.connect(path)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=NORMAL")
@@ -56,23 +73,31 @@ def raw_executemany(path: Path, table: str, rows: list[tuple], columns: tuple[st
     sql = f"INSERT INTO {table} ({names}) VALUES ({', '.join('?' * len(columns))})"
     t0 = time.perf_counter()
     with conn:
-        conn.executemany(sql, rows)
+        conn.executemany(sql, rule_rows(rows) if encode else rows)
     dt = time.perf_counter() - t0
     conn.close()
     return dt
 
 
 def via_writer(path: Path, table: str, rows: list[tuple]) -> float:
-    """Seconds to push ``rows`` through StoreWriter (as the recorder does, row by row) and close it."""
+    """Seconds to push ``rows`` through StoreWriter (as the recorder does, one call per row) and close it.
+
+    For ``episode_rules`` the rows are rule blocks, queued with ``add_rules`` and encoded by the writer.
+    """
     from rltool.store.db import open_store
     from rltool.store.writer import StoreWriter
 
     store = open_store(str(path))
     writer = StoreWriter(store, run_id=1, background=True)
     t0 = time.perf_counter()
-    add = writer.add
-    for row in rows:
-        add(table, row)
+    if table == "episode_rules":
+        add_rules = writer.add_rules
+        for head, ids, counts, sums in rows:
+            add_rules(head, ids, counts, sums)
+    else:
+        add = writer.add
+        for row in rows:
+            add(table, row)
     writer.close()
     return time.perf_counter() - t0
 
@@ -102,13 +127,18 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="rltool-bench-"))
 
-    print(f"== store writer, {args.rows:,} rows each ==")
-    for table, cols, make in (("episodes", EPISODE_COLUMNS, episode_rows), ("rule_firings", RULE_COLUMNS, rule_rows)):
-        rows = make(args.rows)
-        raw = min(raw_executemany(fresh_db(tmp, f"raw-{table}-{k}.db"), table, rows, cols) for k in range(2))
-        ours = min(via_writer(fresh_db(tmp, f"w-{table}-{k}.db"), table, rows) for k in range(2))
-        print(f"{table:13s} raw executemany {args.rows / raw:>10,.0f} rows/s | StoreWriter {args.rows / ours:>10,.0f} "
-              f"rows/s | writer/raw = {raw / ours:.2f}")  # fmt: skip
+    print(f"== store writer, {args.rows:,} episode rows; {args.rows // 10:,} episodes of {RULES_PER_EPISODE} rules ==")
+    for table, cols in (("episodes", EPISODE_COLUMNS), ("episode_rules", RULE_COLUMNS)):
+        if table == "episodes":
+            n, ours_rows = args.rows, episode_rows(args.rows)
+            raw_t = min(raw_executemany(fresh_db(tmp, f"raw-{table}-{k}.db"), table, ours_rows, cols) for k in range(2))
+        else:  # the raw side encodes the JSON too, as the writer must
+            n, ours_rows = args.rows // 10, rule_blocks(args.rows // 10)
+            raw_t = min(raw_executemany(fresh_db(tmp, f"raw-{table}-{k}.db"), table, ours_rows, cols, encode=True)
+                        for k in range(2))  # fmt: skip
+        ours = min(via_writer(fresh_db(tmp, f"w-{table}-{k}.db"), table, ours_rows) for k in range(2))
+        print(f"{table:13s} raw executemany {n / raw_t:>10,.0f} rows/s | StoreWriter {n / ours:>10,.0f} "
+              f"rows/s | writer/raw = {raw_t / ours:.2f}")  # fmt: skip
 
     if args.skip_ppo:
         return

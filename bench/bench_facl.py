@@ -1,7 +1,10 @@
 """FACL speed on territory (3,125 rules, 5 inputs): agent-steps/s with logging on (a real run into a store)
 against the same loop with logging off, the reference engine, and the fuzzy protocol's wall times.
 
-    python bench/bench_facl.py [--episodes 300] [--append docs/BENCHMARKS.md]
+    python bench/bench_facl.py [--episodes 2000] [--repeats 5] [--append docs/BENCHMARKS.md]
+
+Logging off and on are timed in alternation, ``--repeats`` times each, and compared by their fastest
+repeat (the machine's noise only ever adds time) and by the median of the pairwise ratios.
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ def logging_off(episodes: int) -> tuple[float, int]:
     params = FACLParams(log_rules=False, snapshots=False)
     t0 = time.perf_counter()
     setup = plugin.setup(ctx, params)  # type: ignore[arg-type]
+    setup.summarize = False
     policy = plugin.initial_policy(ctx, params, setup)  # type: ignore[arg-type]
     Loop(ctx, setup, policy, Fixed(True)).run()
     return time.perf_counter() - t0, ctx.steps
@@ -101,20 +105,26 @@ def logging_on(episodes: int, engine: str = "compiled") -> tuple[float, int]:
 def main() -> None:
     """Measure, print, optionally append to docs/BENCHMARKS.md."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--episodes", type=int, default=2000)
+    p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--append", default=None, help="append the results as a section to this markdown file")
     args = p.parse_args()
     logging_off(2)  # compile (or load the cached kernel) before timing
     logging_on(2)
-    off_wall, off_steps = logging_off(args.episodes)
-    on_wall, on_steps = logging_on(args.episodes)
+    offs, ons = [], []
+    for _ in range(args.repeats):
+        offs.append(logging_off(args.episodes))
+        ons.append(logging_on(args.episodes))
+    (off_wall, off_steps), (on_wall, on_steps) = min(offs), min(ons)
+    pair_ratios = sorted(on[0] / off[0] for on, off in zip(ons, offs, strict=True))
     ref_wall, ref_steps = logging_on(3, engine="python")
     off_rate, on_rate, ref_rate = 2 * off_steps / off_wall, 2 * on_steps / on_wall, 2 * ref_steps / ref_wall
     lines = [
         "## FACL on territory (fuzzy actor-critic, 3,125 rules, 5 inputs, 2 agents)",
         "",
-        f"Measured with `python bench/bench_facl.py --episodes {args.episodes}` (compiled numba kernel: "
-        "env, FIS, actor-critic updates, TD and sparse rule accounting per episode; learning on).",
+        f"Measured with `python bench/bench_facl.py --episodes {args.episodes} --repeats {args.repeats}` "
+        "(compiled numba kernel: env, FIS, actor-critic updates, TD and sparse rule accounting per episode; "
+        "learning on). Fastest of the repeats of each side:",
         "",
         "| loop | agent-steps | wall s | agent-steps/s |",
         "|---|---|---|---|",
@@ -124,8 +134,10 @@ def main() -> None:
         f"{on_wall:.2f} | {on_rate:,.0f} |",
         f"| python reference engine, logging on | {2 * ref_steps} | {ref_wall:.2f} | {ref_rate:,.0f} |",
         "",
-        f"Logging overhead: {off_rate / on_rate:.2f}× (target ≤ 1.2×); "
-        "target ≥ 300,000 agent-steps/s with logging.",
+        f"Logging overhead: {off_rate / on_rate:.2f}× fastest against fastest, median of the {args.repeats} "
+        f"alternating pairs {pair_ratios[len(pair_ratios) // 2]:.2f}× (pairs: "
+        + ", ".join(f"{r:.2f}" for r in pair_ratios)
+        + "); target ≤ 1.2×, and ≥ 300,000 agent-steps/s with logging.",
         "",
     ]
     walls_file = ROOT / "out" / "fuzzy" / "protocol.walls.json"

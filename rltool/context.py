@@ -138,11 +138,9 @@ class Context:
             algo_side.td.add(np.asarray(td, dtype=np.float64))
         if rules is not None:
             ids, counts, sums = rules
-            algo_side.rule_totals = (
-                ids if isinstance(ids, list) else list(ids),
-                counts.tolist() if isinstance(counts, np.ndarray) else counts,
-                sums.tolist() if isinstance(sums, np.ndarray) else sums,
-            )
+            if not len(ids) == len(counts) == len(sums):
+                raise ValueError(f"rules: {len(ids)} ids, {len(counts)} counts and {len(sums)} sums")
+            algo_side.rule_totals = (ids, counts, sums)
         self.recorder.direct(agent, env_side, algo_side)
 
     def metric(self, key: str, value: float, step: int) -> None:

@@ -167,17 +167,14 @@ class EpisodeRecorder:
         rules = env.rules
         if algo.rules.fired:
             rules.merge(algo.rules)
+        totals = algo.rule_totals
         if rules.fired:
-            self.writer.add_many(
-                "rule_firings", [(self.run_id, self.mode, agent, ep, r, n, s) for r, n, s in rules.rows()]
-            )
-        if algo.rule_totals is not None:
-            ids, counts, sums = algo.rule_totals
-            run_id, mode = self.run_id, self.mode
-            self.writer.add_many(
-                "rule_firings",
-                [(run_id, mode, agent, ep, str(r), n, s) for r, n, s in zip(ids, counts, sums, strict=True) if n > 0],
-            )
+            ids, counts, sums = (list(c) for c in zip(*rules.rows(), strict=True))
+            if totals is not None:  # per-step rules and whole-episode totals in one row
+                ids, counts, sums = ids + _listed(totals[0]), counts + _listed(totals[1]), sums + _listed(totals[2])
+            totals = (ids, counts, sums)
+        if totals is not None:
+            self.writer.add_rules((self.run_id, self.mode, agent, ep), *totals)
         if self.on_episode is not None:
             self.on_episode(
                 EpisodeSummary(self.mode, agent, ep, float(env.ret), int(env.length), td, env.success, env.step)
@@ -200,6 +197,10 @@ class EpisodeRecorder:
 # ---------------------------------------------------------------------------------------------
 # Env wrappers
 # ---------------------------------------------------------------------------------------------
+def _listed(values: Sequence[Any]) -> list:
+    return values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[union-attr]
+
+
 def _bool(value: Any) -> bool | None:
     """Plain bool or None (numpy booleans would be stored as blobs by the SQLite driver)."""
     return None if value is None else bool(value)

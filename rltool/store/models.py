@@ -13,6 +13,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -20,7 +21,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 #: Bump with every alembic migration; a DB whose revision is unknown to the code is refused.
-SCHEMA_REVISION = "0001_initial"
+SCHEMA_REVISION = "0002_episode_rules"
 
 RUN_STATUSES = ("running", "completed", "failed", "interrupted", "crashed")
 MODES = ("train", "deterministic", "stochastic")
@@ -84,18 +85,24 @@ class Episode(Base):
     extra: Mapped[dict | None] = mapped_column(JSON)
 
 
-class RuleFiring(Base):
-    """A rule that fired at least once in an episode: how often and how strongly."""
+class EpisodeRules(Base):
+    """The rules that fired in one episode of one agent: parallel arrays, one row per episode.
 
-    __tablename__ = "rule_firings"
+    One row per episode rather than per rule keeps logging cheap (a FACL episode fires hundreds of rules):
+    the rule ids are a JSON array (``json_each`` in SQLite lists them), the counts and strength sums
+    little-endian int32/float64 arrays (``numpy.frombuffer``). ``rltool.store.read.rule_firings`` unpacks them.
+    """
+
+    __tablename__ = "episode_rules"
+    __table_args__ = (UniqueConstraint("run_id", "mode", "agent", "episode"),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
     mode: Mapped[str] = mapped_column(String(20))
     agent: Mapped[str] = mapped_column(String(100))
     episode: Mapped[int] = mapped_column(Integer)
-    rule: Mapped[str] = mapped_column(String(100))
-    n_fired: Mapped[int] = mapped_column(Integer)  # steps with strength > 0
-    strength_sum: Mapped[float] = mapped_column(Float)
+    rules: Mapped[list] = mapped_column(JSON)  # rule ids (numbers or names)
+    n_fired: Mapped[bytes] = mapped_column(LargeBinary)  # '<i4': steps with strength > 0, per rule
+    strength_sum: Mapped[bytes] = mapped_column(LargeBinary)  # '<f8': sum of the firing strengths, per rule
 
 
 class Event(Base):
@@ -136,7 +143,6 @@ class Artifact(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime)
 
 
-Index("ix_rules_run", RuleFiring.run_id, RuleFiring.agent, RuleFiring.episode)
 Index("ix_events_run", Event.run_id, Event.kind)
 Index("ix_metrics_run", Metric.run_id, Metric.key, Metric.step)
 Index("ix_artifacts_run", Artifact.run_id, Artifact.kind)

@@ -12,7 +12,7 @@ from sqlalchemy import Select, func, select
 
 from rltool.errors import RunNotFound
 from rltool.store.db import Store
-from rltool.store.models import Artifact, Episode, Event, Metric, RuleFiring, Run
+from rltool.store.models import Artifact, Episode, EpisodeRules, Event, Metric, Run
 from rltool.store.runs import reap_crashed
 
 RUN_COLUMNS = (
@@ -179,15 +179,29 @@ def _column(name: str, values: Sequence[Any]) -> np.ndarray:
 
 
 def rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.DataFrame:
-    """Per (agent, episode, rule): steps fired and strength sum."""
-    t = RuleFiring.__table__
-    cols = ("run_id", "mode", "agent", "episode", "rule", "n_fired", "strength_sum")
-    q = select(*[t.c[c] for c in cols]).where(t.c.run_id == run_id)
+    """Per (agent, episode, rule): steps fired and strength sum, one row per rule that fired (long format)."""
+    t = EpisodeRules.__table__
+    q = select(t.c.mode, t.c.agent, t.c.episode, t.c.rules, t.c.n_fired, t.c.strength_sum).where(
+        t.c.run_id == run_id
+    )
     if mode:
         q = q.where(t.c.mode == mode)
-    q = q.order_by(t.c.agent, t.c.episode, t.c.rule)
     with store.engine.connect() as conn:
-        return pd.read_sql(q, conn)
+        rows = conn.execute(q.order_by(t.c.agent, t.c.episode, t.c.mode)).all()
+    lengths = np.array([len(r[3]) for r in rows], dtype=np.int64)
+    parts = [np.frombuffer(r[4], dtype="<i4") for r in rows], [np.frombuffer(r[5], dtype="<f8") for r in rows]
+    df = pd.DataFrame(
+        {
+            "run_id": np.full(int(lengths.sum()), run_id, dtype=np.int64),
+            "mode": np.repeat(np.array([r[0] for r in rows], dtype=object), lengths),
+            "agent": np.repeat(np.array([r[1] for r in rows], dtype=object), lengths),
+            "episode": np.repeat(np.array([r[2] for r in rows], dtype=np.int64), lengths),
+            "rule": np.array([str(x) for r in rows for x in r[3]], dtype=object),
+            "n_fired": np.concatenate(parts[0]).astype(np.int64) if rows else np.empty(0, dtype=np.int64),
+            "strength_sum": np.concatenate(parts[1]).astype(np.float64) if rows else np.empty(0),
+        }
+    )
+    return df.sort_values(["agent", "episode", "rule"], kind="stable", ignore_index=True)
 
 
 def events(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFrame:
@@ -230,7 +244,7 @@ def counts(store: Store, run_id: int) -> dict[str, int]:
     """Row counts per table for a run."""
     out = {}
     with store.engine.connect() as conn:
-        for name, model in (("episodes", Episode), ("rule_firings", RuleFiring), ("events", Event),
+        for name, model in (("episodes", Episode), ("episode_rules", EpisodeRules), ("events", Event),
                             ("metrics", Metric), ("artifacts", Artifact)):  # fmt: skip
             out[name] = int(conn.execute(select(func.count()).where(model.run_id == run_id)).scalar() or 0)
     return out

@@ -19,28 +19,61 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
+import numpy as np
 from sqlalchemy import Table, text
 from sqlalchemy.exc import OperationalError
 
 from rltool.store.db import Store
-from rltool.store.models import Episode, Event, Metric, RuleFiring
+from rltool.store.models import Episode, EpisodeRules, Event, Metric
 
 EPISODE_COLUMNS = (
     "run_id", "mode", "agent", "episode", "step", "return", "length", "td_n", "td_mean", "td_std",
     "td_min", "td_max", "td_abs_mean", "learning", "success", "terminated", "wall_s", "extra",
 )  # fmt: skip
-RULE_COLUMNS = ("run_id", "mode", "agent", "episode", "rule", "n_fired", "strength_sum")
+RULE_COLUMNS = ("run_id", "mode", "agent", "episode", "rules", "n_fired", "strength_sum")
 EVENT_COLUMNS = ("run_id", "mode", "episode", "agent", "kind", "data")
 METRIC_COLUMNS = ("run_id", "step", "key", "value")
 
 _TABLES: dict[str, tuple[Table, tuple[str, ...]]] = {
     "episodes": (Episode.__table__, EPISODE_COLUMNS),  # type: ignore[dict-item]
-    "rule_firings": (RuleFiring.__table__, RULE_COLUMNS),  # type: ignore[dict-item]
+    "episode_rules": (EpisodeRules.__table__, RULE_COLUMNS),  # type: ignore[dict-item]
     "events": (Event.__table__, EVENT_COLUMNS),  # type: ignore[dict-item]
     "metrics": (Metric.__table__, METRIC_COLUMNS),  # type: ignore[dict-item]
 }
 # Flush order respects nothing but readability: no foreign keys between these tables.
-_ORDER = ("episodes", "rule_firings", "events", "metrics")
+_ORDER = ("episodes", "episode_rules", "events", "metrics")
+
+
+class RuleBlock:
+    """One episode's rule totals as the caller gave them; turned into an ``episode_rules`` row at flush.
+
+    Queuing one costs the caller about a microsecond; the JSON is made at flush time, usually on the writer
+    thread while the caller runs compiled code.
+    """
+
+    __slots__ = ("counts", "head", "ids", "sums")
+
+    def __init__(self, head: tuple, ids: Sequence[Any], counts: Sequence[int], sums: Sequence[float]) -> None:
+        self.head, self.ids, self.counts, self.sums = head, ids, counts, sums
+
+    def row(self) -> tuple | None:
+        """(run_id, mode, agent, episode, rules, n_fired, strength_sum) over the rules with n_fired > 0."""
+        counts = np.asarray(self.counts, dtype="<i4")
+        sums = np.asarray(self.sums, dtype="<f8")
+        ids = _listed(self.ids)
+        if not len(ids) == len(counts) == len(sums):
+            raise ValueError(f"rule totals: {len(ids)} ids, {len(counts)} counts, {len(sums)} sums")
+        fired = counts > 0
+        if not fired.all():
+            ids = [r for r, keep in zip(ids, fired.tolist(), strict=True) if keep]
+            counts, sums = counts[fired], sums[fired]
+        if not ids:
+            return None
+        return (*self.head, json.dumps(ids), counts.tobytes(), sums.tobytes())
+
+
+def _listed(values: Sequence[Any]) -> list:
+    return values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[union-attr]
 
 
 def utcnow() -> datetime:
@@ -95,6 +128,7 @@ class StoreWriter:
         self.retry_for_s = retry_for_s
         self._sql = {name: insert_sql(store, name, cols) for name, (_t, cols) in _TABLES.items()}
         self._buffers: dict[str, list[tuple]] = {name: [] for name in _TABLES}
+        self._blocks: list[RuleBlock] = []  # episode_rules rows not yet encoded
         self._lock = threading.Lock()
         self._io_lock = threading.Lock()
         self._stop = threading.Event()
@@ -126,6 +160,15 @@ class StoreWriter:
         if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
             self._full(n)
 
+    def add_rules(self, head: tuple, ids: Sequence[Any], counts: Sequence[int], sums: Sequence[float]) -> None:
+        """Queue one episode's rule totals, ``head`` = (run_id, mode, agent, episode); rules with n = 0 are dropped."""
+        block = RuleBlock(head, ids, counts, sums)
+        with self._lock:
+            self._blocks.append(block)
+            n = len(self._blocks) + len(self._buffers["episode_rules"])
+        if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
+            self._full(n)
+
     def _full(self, n: int) -> None:
         stale = time.monotonic() - self._last_flush >= 2 * self.interval_s
         if self._thread is None or n >= self.max_pending or stale:
@@ -141,6 +184,11 @@ class StoreWriter:
                 pending = {name: buf for name, buf in self._buffers.items() if buf}
                 for name in pending:
                     self._buffers[name] = []
+                blocks, self._blocks = self._blocks, []
+            if blocks:
+                rules = [row for row in (block.row() for block in blocks) if row is not None]
+                if rules:
+                    pending["episode_rules"] = pending.get("episode_rules", []) + rules
             if not pending:
                 self._last_flush = time.monotonic()
                 return 0

@@ -42,7 +42,8 @@ def _write_run(
     w = StoreWriter(store, run_id=rid, background=False)
     w.add_many("episodes", [(rid, *row) for row in episodes])
     w.add_many("events", [(rid, *row) for row in events])
-    w.add_many("rule_firings", [(rid, *row) for row in rules])
+    for mode, agent, episode, rule, n, strength in rules:
+        w.add_rules((rid, mode, agent, episode), [rule], [n], [strength])
     w.close()
     store_runs.finish_run(store, rid, status="completed", n_episodes=len(episodes), n_steps=len(episodes) * 10)
     return rid

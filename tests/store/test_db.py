@@ -108,3 +108,64 @@ def test_rows_reach_the_db_while_the_caller_is_busy_in_python(store) -> None:
     written_before_close = writer.rows_written
     writer.close()
     assert written_before_close > 0.5 * i
+
+
+def test_rule_totals_become_one_row_per_episode_of_the_fired_rules_only(store) -> None:
+    """add_rules keeps an episode's totals as given; the flush writes one row without the n = 0 rules."""
+    import numpy as np
+
+    from rltool.store import read
+    from rltool.store.runs import create_run
+
+    run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                        versions={}, tags=[])  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id, background=False)
+    head = (run_id, "train", "agent_0", 1)
+    writer.add_rules(head, np.array([3, 7, 9]), np.array([2, 0, 5]), np.array([0.5, 0.0, 1.25]))
+    writer.add_rules((run_id, "train", "agent_1", 1), [12, "wall_hit"], [1, 4], [0.25, 4.0])
+    writer.add_rules((run_id, "train", "agent_1", 2), [5], [0], [0.0])  # nothing fired: no row
+    assert writer.flush() == 2
+    with sqlite3.connect(store.engine.url.database) as raw:
+        rows = raw.execute("SELECT agent, episode, rules, n_fired, strength_sum FROM episode_rules").fetchall()
+        # the rule ids stay queryable in SQL
+        total = raw.execute("SELECT count(*) FROM episode_rules, json_each(episode_rules.rules) "
+                            "WHERE json_each.value = 9 OR json_each.value = 'wall_hit'").fetchone()
+    assert sorted((a, e, r) for a, e, r, _, _ in rows) == [("agent_0", 1, "[3, 9]"), ("agent_1", 1, '[12, "wall_hit"]')]
+    assert [np.frombuffer(r[3], "<i4").tolist() for r in sorted(rows)] == [[2, 5], [1, 4]]
+    assert [np.frombuffer(r[4], "<f8").tolist() for r in sorted(rows)] == [[0.5, 1.25], [0.25, 4.0]]
+    assert total == (2,)  # the number of rule ids
+    df = read.rule_firings(store, run_id)
+    assert df[["agent", "episode", "rule", "n_fired", "strength_sum"]].values.tolist() == [
+        ["agent_0", 1, "3", 2, 0.5], ["agent_0", 1, "9", 5, 1.25],
+        ["agent_1", 1, "12", 1, 0.25], ["agent_1", 1, "wall_hit", 4, 4.0],
+    ]  # fmt: skip
+    assert writer.flush() == 0
+
+
+def test_a_db_of_the_first_schema_is_migrated_with_its_rule_firings(tmp_path) -> None:
+    """Revision 0001 kept one row per rule; 0002 packs them per episode and reads back the same table."""
+    from alembic import command
+
+    path = tmp_path / "old.db"
+    engine = create_engine(f"sqlite:///{path}")
+    command.upgrade(store_db._alembic_config(engine), "0001_initial")
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO runs (id, env, algo, seed, status, config, env_params, algo_params, versions, "
+                          "tags, host, pid, created_at, n_episodes, n_steps) VALUES (1, 'e', 'a', 0, 'completed', "
+                          "'{}', '{}', '{}', '{}', '[]', 'h', 1, '2026-01-01', 2, 20)"))  # fmt: skip
+        for agent, ep, rule, n, s in [("a0", 1, "112", 3, 0.5), ("a0", 1, "113", 1, 0.25), ("a0", 2, "7", 2, 1.0),
+                                      ("a1", 1, "wall_hit", 4, 4.0)]:  # fmt: skip
+            conn.execute(text("INSERT INTO rule_firings (run_id, mode, agent, episode, rule, n_fired, strength_sum) "
+                              f"VALUES (1, 'train', '{agent}', {ep}, '{rule}', {n}, {s})"))  # fmt: skip
+    engine.dispose()
+    store = store_db.open_store(str(path))
+    assert store_db.current_revision(store.engine) == "0002_episode_rules"
+    from rltool.store import read
+
+    df = read.rule_firings(store, 1)
+    assert df[["agent", "episode", "rule", "n_fired", "strength_sum"]].values.tolist() == [
+        ["a0", 1, "112", 3, 0.5], ["a0", 1, "113", 1, 0.25], ["a0", 2, "7", 2, 1.0], ["a1", 1, "wall_hit", 4, 4.0],
+    ]  # fmt: skip
+    with store.engine.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM episode_rules")).scalar() == 3
+        assert not inspect(conn).has_table("rule_firings")

@@ -67,3 +67,13 @@ def test_runs_store_and_read_back_on_postgresql(pg_url: str, tmp_path, monkeypat
     row = read.run(store, result.run_id)
     assert row["algo_params"]["n_steps"] == 64 and row["status"] == "completed"
     assert read.artifacts(store, result.run_id)["kind"].tolist() == ["checkpoint"]
+    # rule firings (JSON arrays), switch outputs in `extra` and change events go through the same code
+    facl = RunSpec(env="hallway", algo="facl-adaptive", episodes=6, seed=2, name="pg-facl",
+                   env_base={"schedule": {"4": {"m": 0.5}}})  # fmt: skip
+    result = execute(store, facl)
+    assert result.status == "completed"
+    rules = read.rule_firings(store, result.run_id)
+    assert set(rules["episode"]) == set(range(1, 7)) and (rules["n_fired"] > 0).all()
+    assert read.events(store, result.run_id, kind="change")["episode"].tolist() == [4]
+    extra = read.episodes(store, result.run_id)["extra"]
+    assert extra.map(lambda e: isinstance(e, dict) and "switch_output" in e).sum() == 10

@@ -15,8 +15,10 @@ from rltool.plugins.envs.hallway import Hallway
 from rltool.plugins.envs.territory import Territory
 from rltool.store import read
 
-EPISODE_COLUMNS = ["agent", "episode", "return", "length", "td_n", "td_mean", "td_std", "td_min", "td_max",
-                   "success", "terminated", "learning"]  # fmt: skip
+EPISODE_COLUMNS = ["agent", "episode", "return", "length", "td_n", "td_min", "td_max", "success", "terminated",
+                   "learning"]  # fmt: skip
+# The kernel sums the TD errors in step order, numpy pairwise: equal to rounding, not bit for bit.
+TD_SUMS = ["td_mean", "td_std", "td_abs_mean"]
 
 
 @pytest.mark.parametrize("plugin_cls", [Hallway, BallBalance, Territory])
@@ -69,8 +71,10 @@ def test_both_engines_store_the_same_run(store) -> None:  # noqa: ANN001
         rules = (
             read.rule_firings(store, run_id).sort_values(["agent", "episode", "rule"]).reset_index(drop=True)
         )
-        rows[engine] = (eps[EPISODE_COLUMNS], rules[["agent", "episode", "rule", "n_fired", "strength_sum"]])
+        rows[engine] = (eps[EPISODE_COLUMNS], rules[["agent", "episode", "rule", "n_fired", "strength_sum"]],
+                        eps[TD_SUMS].to_numpy())  # fmt: skip
     assert len(rows["compiled"][0]) == 16
     assert rows["compiled"][0].equals(rows["python"][0])
+    np.testing.assert_allclose(rows["compiled"][2], rows["python"][2], rtol=1e-12, atol=1e-15)
     assert rows["compiled"][1].equals(rows["python"][1])
     assert len(rows["compiled"][1]) > 16 and rows["compiled"][1]["n_fired"].min() >= 1

@@ -200,3 +200,47 @@ def run_episode(
                 idx[a, j] = idx_next[a, j]
                 phi[a, j] = phi_next[a, j]
     return t, status, flags[FLAG_SUCCESS] > 0.0, flags[FLAG_SUCCESS + 1] > 0.0
+
+
+@_jit
+def summarize(td, length, n_fired, strength_sum, stats, ids, counts, sums, n_ids):  # noqa: ANN001, ANN201
+    """Per agent, after an episode: its TD statistics and the rules that fired; the counters are reset.
+
+    stats[a] = (n, mean, std with ddof=1 (nan below two steps), min, max, mean |Δ|) of td[:length, a];
+    ids/counts/sums[a, :n_ids[a]] = the 0-based rules with n_fired > 0, their step counts and strength sums.
+    Done here rather than in numpy so that logging costs the run a few microseconds per episode.
+    """
+    n_rules = n_fired.shape[1]
+    for a in range(2):
+        total = 0.0
+        abs_total = 0.0
+        lo = math.inf
+        hi = -math.inf
+        for t in range(length):
+            x = td[t, a]
+            total += x
+            abs_total += abs(x)
+            lo = min(lo, x)
+            hi = max(hi, x)
+        mean = total / length if length > 0 else math.nan
+        dev = 0.0
+        for t in range(length):
+            dx = td[t, a] - mean
+            dev += dx * dx
+        stats[a, 0] = length
+        stats[a, 1] = mean
+        stats[a, 2] = math.sqrt(dev / (length - 1)) if length > 1 else math.nan
+        stats[a, 3] = lo if length > 0 else math.nan
+        stats[a, 4] = hi if length > 0 else math.nan
+        stats[a, 5] = abs_total / length if length > 0 else math.nan
+        k = 0
+        for r in range(n_rules):
+            c = n_fired[a, r]
+            if c > 0:
+                ids[a, k] = r
+                counts[a, k] = c
+                sums[a, k] = strength_sum[a, r]
+                k += 1
+                n_fired[a, r] = 0
+                strength_sum[a, r] = 0.0
+        n_ids[a] = k

@@ -22,6 +22,7 @@ from rltool.plugins.algos.facl.games import FuzzyGame
 from rltool.plugins.algos.facl.policy import FINAL_KIND, SNAPSHOT_KIND, FACLPolicy
 from rltool.plugins.algos.facl.switch import LearningSwitch, ThresholdSwitch, td_stats
 from rltool.plugins.envs._games import TERMINATED
+from rltool.stats import TDStats
 
 TRAIN_STREAM, EVAL_STREAM = 0, 1
 
@@ -134,6 +135,7 @@ class Setup:
     max_steps: int
     snapshots: bool = True
     account: bool = True
+    summarize: bool = True  # TD statistics per episode; False only for the logging-off benchmark
 
 
 class Loop:
@@ -154,6 +156,12 @@ class Loop:
         self._n_fired = np.zeros((2, s.n_rules), dtype=np.int64)
         self._strength = np.zeros((2, s.n_rules))
         self._td = np.zeros((setup.max_steps, 2))
+        # per-episode summaries filled by kernels.summarize: TD statistics, fired rules (0-based)
+        self._stats = np.zeros((2, 6))
+        self._ids = np.zeros((2, s.n_rules), dtype=np.int64)
+        self._counts = np.zeros((2, s.n_rules), dtype=np.int64)
+        self._sums = np.zeros((2, s.n_rules))
+        self._n_ids = np.zeros(2, dtype=np.int64)
         self._env = None
         self._env_rules = np.zeros((2, 2))
         self.account = setup.account
@@ -178,8 +186,11 @@ class Loop:
             self._n_fired, self._strength, env_rules, returns,
         )  # fmt: skip
         self._env_rules = env_rules
-        td = [self._td[:length, a].copy() for a in range(2)]
-        return EpisodeOutcome(td, [float(r) for r in returns], int(length), [bool(ok0), bool(ok1)],
+        if self.setup.summarize:
+            kernels.summarize(self._td, length, self._n_fired, self._strength, self._stats, self._ids, self._counts,
+                              self._sums, self._n_ids)  # fmt: skip
+        td = [self._td[:length, a] for a in range(2)]  # views: read by the controller before the next episode
+        return EpisodeOutcome(td, returns.tolist(), int(length), [bool(ok0), bool(ok1)],
                               status == TERMINATED, change)  # fmt: skip
 
     def _python(self, episode: int, stream: int, learning: list[bool], explore: list[bool]) -> EpisodeOutcome:
@@ -218,23 +229,30 @@ class Loop:
             if engine == "python":
                 self.ctx.end_episode(agent=name, learning=bool(learning[a]), **extra)
                 continue
-            fired = np.flatnonzero(self._n_fired[a])
-            ids: list[int | str] = (fired + 1).tolist()
-            n = self._n_fired[a, fired].tolist()
-            s = self._strength[a, fired].tolist()
-            rule_name = self.setup.game.dynamics.rule_name
-            if rule_name is not None and self._env_rules[a, 0] > 0:
-                ids.append(rule_name)
-                n.append(int(self._env_rules[a, 0]))
-                s.append(float(self._env_rules[a, 1]))
-            self._n_fired[a, fired] = 0
-            self._strength[a, fired] = 0.0
+            rules = None
+            if self.account:
+                k = int(self._n_ids[a])
+                ids: list[int | str] = (self._ids[a, :k] + 1).tolist()
+                n = self._counts[a, :k].tolist()
+                s = self._sums[a, :k].tolist()
+                rule_name = self.setup.game.dynamics.rule_name
+                if rule_name is not None and self._env_rules[a, 0] > 0:
+                    ids.append(rule_name)
+                    n.append(int(self._env_rules[a, 0]))
+                    s.append(float(self._env_rules[a, 1]))
+                rules = (ids, n, s)
+            td = self._td_stats(a) if self.setup.summarize else None
             self.ctx.record_episode(
                 agent=name, ret=out.returns[a], length=out.length, success=out.success[a],
-                terminated=out.terminated, learning=bool(learning[a]), td=out.td[a],
-                rules=(ids, n, s) if self.account else None,
-                count_steps=a == 0, **extra,
+                terminated=out.terminated, learning=bool(learning[a]), td=td, rules=rules, count_steps=a == 0,
+                **extra,
             )  # fmt: skip
+
+    def _td_stats(self, a: int) -> TDStats:
+        n, mean, std, lo, hi, abs_mean = self._stats[a].tolist()
+        if n == 0:
+            return TDStats()
+        return TDStats(n=int(n), mean=mean, std=std if n > 1 else None, min=lo, max=hi, abs_mean=abs_mean)
 
     # -- driving ---------------------------------------------------------------------------------------
     def run(self, *, episodes: int | None = None, stream: int = TRAIN_STREAM, evaluate: bool = False,
