@@ -20,7 +20,7 @@ import numpy as np
 
 from rltool.api import EVENT_CHANGE, INFO_CHANGE, INFO_RULES, INFO_SUCCESS, SINGLE_AGENT
 from rltool.stats import RuleCounter, TDAccumulator, TDStats
-from rltool.store.writer import StoreWriter, dumps
+from rltool.store.writer import StoreWriter, as_list, dumps
 
 
 @dataclass
@@ -171,7 +171,7 @@ class EpisodeRecorder:
         if rules.fired:
             ids, counts, sums = (list(c) for c in zip(*rules.rows(), strict=True))
             if totals is not None:  # per-step rules and whole-episode totals in one row
-                ids, counts, sums = ids + _listed(totals[0]), counts + _listed(totals[1]), sums + _listed(totals[2])
+                ids, counts, sums = ids + as_list(totals[0]), counts + as_list(totals[1]), sums + as_list(totals[2])
             totals = (ids, counts, sums)
         if totals is not None:
             self.writer.add_rules((self.run_id, self.mode, agent, ep), *totals)
@@ -197,10 +197,6 @@ class EpisodeRecorder:
 # ---------------------------------------------------------------------------------------------
 # Env wrappers
 # ---------------------------------------------------------------------------------------------
-def _listed(values: Sequence[Any]) -> list:
-    return values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[union-attr]
-
-
 def _bool(value: Any) -> bool | None:
     """Plain bool or None (numpy booleans would be stored as blobs by the SQLite driver)."""
     return None if value is None else bool(value)

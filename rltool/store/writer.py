@@ -60,7 +60,7 @@ class RuleBlock:
         """(run_id, mode, agent, episode, rules, n_fired, strength_sum) over the rules with n_fired > 0."""
         counts = np.asarray(self.counts, dtype="<i4")
         sums = np.asarray(self.sums, dtype="<f8")
-        ids = _listed(self.ids)
+        ids = as_list(self.ids)
         if not len(ids) == len(counts) == len(sums):
             raise ValueError(f"rule totals: {len(ids)} ids, {len(counts)} counts, {len(sums)} sums")
         fired = counts > 0
@@ -72,7 +72,8 @@ class RuleBlock:
         return (*self.head, json.dumps(ids), counts.tobytes(), sums.tobytes())
 
 
-def _listed(values: Sequence[Any]) -> list:
+def as_list(values: Sequence[Any]) -> list:
+    """A plain list of a sequence or numpy array."""
     return values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[union-attr]
 
 
