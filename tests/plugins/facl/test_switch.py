@@ -66,3 +66,29 @@ def test_learning_cost_is_charged_only_to_a_decision_that_turned_learning_on() -
     assert sw.critic[0] == pytest.approx(0.3) and sw.actor[0] == pytest.approx(0.015)
     sw.decide(s, z=-1.0, train=True)  # greedy 0.015 − 0.1 < 0: off, no cost
     assert sw.observe((0.0, 0.0), train=True) == pytest.approx(2.0)
+
+
+def test_switch_cost_is_one_for_all_or_one_per_agent() -> None:
+    from types import SimpleNamespace
+
+    from rltool.errors import ParamError
+    from rltool.plugins.algos.facl.games import fuzzy_game
+    from rltool.plugins.algos.facl.plugin import FACLAdaptive, FACLAdaptiveParams
+    from rltool.plugins.algos.facl.policy import FACLPolicy
+    from rltool.plugins.envs.territory import TerritoryParams
+
+    game = fuzzy_game(TerritoryParams())
+    policy = FACLPolicy(game.dynamics.agents, np.zeros((2, 3125)), np.zeros((2, 3125)))
+
+    def costs(value: float | list[float] | None) -> list[float]:
+        params = FACLAdaptiveParams(switch_cost=value)
+        params.check()
+        ctrl = FACLAdaptive().controller(SimpleNamespace(seed=1), params, game, policy)  # type: ignore[arg-type]
+        return [sw.config.cost for sw in ctrl.switches]
+
+    assert costs(None) == [0.55, 0.8]  # territory's default: invader, defender
+    assert costs(0.3) == costs([0.3]) == [0.3, 0.3]
+    assert costs([0.1, 0.2]) == [0.1, 0.2]
+    for bad in ([0.1, 0.2, 0.3], [-0.1]):
+        with pytest.raises(ParamError, match="switch_cost"):
+            FACLAdaptiveParams(switch_cost=bad).check()

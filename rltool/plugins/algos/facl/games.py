@@ -39,7 +39,7 @@ class GameDefaults:
     switch_alpha: float
     switch_beta: float
     switch_sigma: float
-    switch_cost: float
+    switch_cost: tuple[float, ...]  # one for every switch, or one per agent
     threshold_mean: float
     threshold_std: float
 
@@ -63,7 +63,7 @@ DEFAULTS = {
         switch_alpha=0.2,
         switch_beta=0.5,
         switch_sigma=0.1,
-        switch_cost=0.0,
+        switch_cost=(0.0,),
         threshold_mean=0.2,
         threshold_std=1.0,
     ),
@@ -85,7 +85,7 @@ DEFAULTS = {
         switch_alpha=0.2,
         switch_beta=0.1,
         switch_sigma=0.1,
-        switch_cost=0.0,
+        switch_cost=(0.0,),
         threshold_mean=0.05,
         threshold_std=0.1,
     ),
@@ -107,7 +107,7 @@ DEFAULTS = {
         switch_alpha=0.2,
         switch_beta=0.1,
         switch_sigma=0.1,
-        switch_cost=0.55,
+        switch_cost=(0.55, 0.8),
         threshold_mean=0.02,
         threshold_std=0.05,
     ),

@@ -7,7 +7,7 @@ Parameters left at ``None`` take the game's default (see docs/FUZZY.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -86,11 +86,11 @@ class FACLAdaptiveParams(FACLParams):
         None, "switch actor learning rate (None: hallway 0.5, others 0.1)", range=_POS
     )
     switch_sigma: float | None = param(None, "switch exploration noise std (None: 0.1)", range=_POS)
-    switch_cost: float | None = param(
+    switch_cost: float | list[float] | None = param(
         None,
-        "cost c subtracted from the switch reward of a learning episode: R = Eq. 18 − c (None: territory "
-        "0.55, others 0; the paper has no cost)",
-        range=(0.0, None),
+        "cost c subtracted from the switch reward of a learning episode, R = Eq. 18 − c: c for every switch "
+        "or [c, c'] one per agent in the env's order (None: territory [0.55, 0.8] for invader, defender; others 0; "
+        "the paper has no cost)",
     )
     switch_train: bool = param(True, "train the switch (false: frozen, no noise, as at test time)")
     switch_from: str = param("", "load the switch from another run's final consequents: run id, name or .npz")
@@ -98,6 +98,10 @@ class FACLAdaptiveParams(FACLParams):
     def check(self) -> None:
         """Ranges, choices and the [lo, hi] pairs."""
         super().check()
+        cost = self.switch_cost
+        costs = cost if isinstance(cost, list) else [cost]
+        if cost is not None and (len(costs) not in (1, 2) or any(c < 0 for c in costs)):
+            raise ParamError(f"switch_cost={cost!r}: expected c or [c_first, c_second], each ≥ 0")
         for name in ("switch_mean_range", "switch_std_range"):
             value = getattr(self, name)
             if value is not None and (len(value) != 2 or value[0] >= value[1]):
@@ -208,11 +212,13 @@ class FACLAdaptive(FACL):
             a=_or(params.switch_a, d.switch_a), d=_or(params.switch_d, d.switch_d),
             gamma=_or(params.switch_gamma, d.switch_gamma), alpha=_or(params.switch_alpha, d.switch_alpha),
             beta=_or(params.switch_beta, d.switch_beta), sigma=_or(params.switch_sigma, d.switch_sigma),
-            cost=_or(params.switch_cost, d.switch_cost),
         )  # fmt: skip
         shared = _or(params.switch_source, d.switch_source) == "first"
         n = 1 if shared else 2
-        switches = [LearningSwitch(config) for _ in range(n)]
+        cost = _or(params.switch_cost, d.switch_cost)
+        costs = list(cost) if isinstance(cost, list | tuple) else [cost]
+        costs = costs * n if len(costs) == 1 else costs[:n]
+        switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
         if params.switch_from:
             loaded = load_consequents(final_consequents_path(ctx, params.switch_from))
             if loaded.switch_actor is None or loaded.switch_critic is None:
