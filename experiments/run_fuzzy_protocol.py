@@ -28,6 +28,10 @@ STAGES = ("pretrain", "switch", "test-adaptive", "test-never", "test-threshold")
 TESTS = ("adaptive", "never", "threshold")
 GAMES = {"hallway": "hallway", "ball": "ball-balance", "territory": "territory"}
 WINDOW = 100  # the paper's running success rate: the last 100 episodes
+# Replicates of the adaptive and `never` tests with other seeds (start states and noise), beside the
+# configs' own seed: the comparison of mean success after each change is made over all of them.
+REPLICATE_SEEDS = (101, 102, 103, 104, 105)
+REPLICATED = ("adaptive", "never")
 AFTER = 500  # episodes after a change over which mean success is compared
 
 PAPER = {
@@ -52,8 +56,13 @@ def rltool(*args: str) -> dict:
     return json.loads(out.stdout)
 
 
+def replicate_name(game: str, test: str, seed: int) -> str:
+    """Run name of a replicate test."""
+    return f"fuzzy-{game}-test-{test}-s{seed}"
+
+
 def run_game(game: str, db: str) -> dict[str, float]:
-    """Run the five stages of one game; return the wall time of each."""
+    """Run the five stages of one game and the replicate tests; return the wall time of each stage."""
     walls = {}
     for stage in STAGES:
         cfg = CONFIGS / f"{game}-{stage}.toml"
@@ -61,6 +70,15 @@ def run_game(game: str, db: str) -> dict[str, float]:
         summary = rltool("run", "--config", str(cfg), "--db", db)
         walls[stage] = time.perf_counter() - t0
         print(f"{game:9s} {stage:15s} run {summary['run_id']:4d} {walls[stage]:7.1f} s", flush=True)
+    t0 = time.perf_counter()
+    for seed in REPLICATE_SEEDS:
+        for test in REPLICATED:
+            cfg = CONFIGS / f"{game}-test-{test}.toml"
+            rltool("run", "--config", str(cfg), "--db", db, "--seed", str(seed), "--name",
+                   replicate_name(game, test, seed))  # fmt: skip
+    walls["replicate tests"] = time.perf_counter() - t0
+    print(f"{game:9s} {'replicates':15s} {len(REPLICATE_SEEDS) * len(REPLICATED)} runs "
+          f"{walls['replicate tests']:7.1f} s", flush=True)  # fmt: skip
     return walls
 
 
@@ -118,9 +136,29 @@ def budgets(game: str) -> str:
     return "Budgets (episodes): " + ", ".join(parts) + "."
 
 
-def _se_diff(p: float, q: float, n: int) -> float:
-    """Standard error of the difference of two success rates, each over ``n`` episodes."""
-    return math.sqrt((p * (1 - p) + q * (1 - q)) / n) if n > 0 else float("nan")
+def _mean_se(x: np.ndarray) -> tuple[float, float]:
+    """Mean and its standard error (ddof = 1) over seeds."""
+    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def replicate_rows(store: object, game: str, agent: str, changes: list[int], primary: dict[str, int]) -> dict:
+    """Per test, per change: mean success over the AFTER episodes after it, one value per seed."""
+    from rltool.store import read
+
+    out: dict[str, dict[int, list[float]]] = {t: {c: [] for c in changes} for t in REPLICATED}
+    seeds = []
+    for t in REPLICATED:
+        ids = [primary[t]] + [read.resolve_run(store, replicate_name(game, t, s)) for s in REPLICATE_SEEDS]
+        if t == REPLICATED[0]:
+            seeds = [int(read.run(store, i)["seed"]) for i in ids]
+        for run_id in ids:
+            e = read.episodes(store, run_id)
+            e = e[e["agent"] == agent]
+            success = e["success"].astype(bool).to_numpy()
+            learning = e["learning"].fillna(False).astype(bool).to_numpy()
+            for row in change_metrics(success, learning, changes):
+                out[t][row["change"]].append(row["mean_success_after"])
+    return {"seeds": seeds, **out}
 
 
 def _fmt(x: object) -> str:
@@ -193,20 +231,33 @@ def game_report(store: object, game: str, walls: dict[str, float] | None) -> tup
         checks.append(f"- {game}/{a}: learning on in {frac:.1%} of the episodes before the first change "
             "(≤ 10 %): "
                       f"**{'yes' if frac <= 0.10 else 'NO'}**")  # fmt: skip
+        rep = replicate_rows(store, game, a, changes, {"adaptive": ids["test-adaptive"], "never": ids["test-never"]})
+        lines.append(f"**{a}** — mean success over the {AFTER} episodes after each change, over "
+                     f"{len(rep['seeds'])} test seeds ({', '.join(map(str, rep['seeds']))}; the first is the "
+                     "run above): mean ± standard error over seeds")  # fmt: skip
+        lines.append("")
+        lines.append("| change at | adaptive | never | adaptive − never (paired) | seeds with adaptive ≥ never |")
+        lines.append("|---|---|---|---|---|")
         for row, base in zip(rows_ad, per["never"][0], strict=True):
+            c = row["change"]
+            ad, nv = np.array(rep["adaptive"][c]), np.array(rep["never"][c])
+            (ma, sa), (mn, sn), (md, sd) = _mean_se(ad), _mean_se(nv), _mean_se(ad - nv)
+            wins = int((ad >= nv - 1e-12).sum())
+            lines.append(f"| {c} | {ma:.3f} ± {sa:.3f} | {mn:.3f} ± {sn:.3f} | {md:+.3f} ± {sd:.3f} | "
+                         f"{wins} of {len(ad)} |")  # fmt: skip
             if row["dropped"]:
                 fl = row["first_learning"]
                 ok = fl is not None and fl <= 20
                 checks.append(f"- {game}/{a}: change {row['change']} dropped success; learning on after "
                               f"{_fmt(fl)} episodes (≤ 20): **{'yes' if ok else 'NO'}**")  # fmt: skip
-            ok = row["mean_success_after"] >= base["mean_success_after"] - 1e-12
+            ok = ma >= mn - 1e-12
             p, q = row["mean_success_after"], base["mean_success_after"]
-            se = _se_diff(p, q, row["n_after"])
             checks.append(
-                f"- {game}/{a}: change {row['change']}: adaptive mean success "
-                f"{p:.3f} ≥ never {q:.3f}: **{'yes' if ok else 'NO'}** "
-                f"(difference {p - q:+.3f}, standard error {se:.3f})"
+                f"- {game}/{a}: change {c}: adaptive mean success {ma:.3f} ≥ never {mn:.3f} over "
+                f"{len(ad)} test seeds: **{'yes' if ok else 'NO'}** (paired difference {md:+.3f} ± {sd:.3f}; "
+                f"seed {rep['seeds'][0]} alone {p:.3f} against {q:.3f})"
             )
+        lines.append("")
     lines.append(f"Paper (section 6): {PAPER[game]}")
     lines.append("")
     if walls:
@@ -252,28 +303,32 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "",
         "## Reading the results",
         "",
-        "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ per "
-        'game\"). Ball: learning episodes have the larger TD std, so with the paper\'s a = d = 0.1 the switch '
-        "stays off while nothing changes and turns on after the change that matters, as in the paper. "
-        "Hallway: the same with this project's a, d and γ. Territory: learning episodes score higher in every "
-        "regime (the critic, α = 0.5, tracks the TD within the episode), so the switch is charged a learning "
-        "cost (`switch_cost`, 0.55, not in the paper): the invader's switch then stays off while nothing "
-        "changes and turns on within a few episodes of each goal move; the defender's, trained while the goal "
-        "moves every 500 episodes, turns on early in its training and is never tried off again (its gain "
-        "from learning while the goal stays put, about 0.50, is close to the cost); the defender's success "
-        "is higher for it, the invader's lower after the first goal move.",
-        "- Hallway adaptation explores with σ = 0.1 N instead of the pre-training's 1.0 (`sigma` in the "
-        "switch and test configs): with σ = 1 a learning episode succeeds about 0.3 less often than a greedy "
-        "one and the adaptive agent lost 0.09-0.22 of mean success to `never`. With σ = 0.1 the differences "
-        "are within about one standard error either way: the changes cost the pre-trained policy up to "
-        "0.16 of success (the `never` rows), and 500 episodes of gentle learning recover no measurable part "
-        "of it (the paper's agents were back at 100 % within 184 games).",
+        "- The comparison of mean success after each change is made over six test seeds (the configs' seed "
+        "and 101-105: other start states and noise, the same pre-trained policy and frozen switch); the "
+        "detailed tables above are the configs' seed. Adaptive and `never` differ by at most about 0.01 "
+        "after any change, within two standard errors of their paired difference: over 500 episodes, "
+        "switching learning on when the TD statistics say so neither costs nor gains measurable success in "
+        "these games, and `≥` is decided by the third decimal.",
+        "- Why learning gains so little: hallway, learning in every episode after a change (σ = 0.1, "
+        "β = 0.03) gains 0.01-0.03 on `never` and costs about 0.02 where nothing needs learning "
+        "(docs/FUZZY.md, \"Hallway adaptation\"); ball, the change at 1500 costs `never` about 5 % of "
+        "success and learning in every episode recovers it within about 100 episodes, but Eq. 18 scores a "
+        "learning episode's larger TD std (the exploration noise) lower, so the switch learns in about 57 of "
+        "the 500 episodes, which recovers none of it; territory, learning does not change the capture or "
+        "goal rates within 500 episodes of a goal move.",
+        "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ "
+        'per game\"). Ball: with the paper\'s a = d = 0.1 it stays off while nothing changes and turns on '
+        "after the change that matters, as in the paper. Hallway: the same with this project's a, d, γ and a "
+        "learning cost of 0.03. Territory: learning episodes score higher in every regime (the critic, "
+        "α = 0.5, tracks the TD within the episode), so each switch is charged a learning cost "
+        "(`switch_cost`, not in the paper): 0.55 for the invader, 0.8 for the defender, whose gain from "
+        "learning is larger; both then stay off while the goal stays put and turn on within 7 episodes of "
+        "each goal move. The costs are tunings from a sweep, reported as such.",
         "- The hallway pre-training stays below 0.9. Every greedy failure is one agent arriving alone (none "
         "runs out of time), almost all within one step's travel of the partner: a near miss of the "
         "same-step rule, which needs the agents within a few centimetres while the partner-position MFs "
         "are 4 m wide (measurements and the settings tried: docs/FUZZY.md, \"Hallway pre-training\"). No "
         "reward, termination or range bug was found.",
-        "- Ball, change at 1500: the adaptive agents succeed in one episode fewer of 500 than `never`.",
         "",
     ]
     if walls:

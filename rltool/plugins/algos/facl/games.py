@@ -63,7 +63,7 @@ DEFAULTS = {
         switch_alpha=0.2,
         switch_beta=0.5,
         switch_sigma=0.1,
-        switch_cost=(0.0,),
+        switch_cost=(0.03,),
         threshold_mean=0.2,
         threshold_std=1.0,
     ),

@@ -89,7 +89,8 @@ class FACLAdaptiveParams(FACLParams):
     switch_cost: float | list[float] | None = param(
         None,
         "cost c subtracted from the switch reward of a learning episode, R = Eq. 18 − c: c for every switch "
-        "or [c, c'] one per agent in the env's order (None: territory [0.55, 0.8] for invader, defender; others 0; "
+        "or [c, c'] one per agent in the env's order (None: hallway 0.03, territory [0.55, 0.8] for invader, "
+        "defender, ball 0; "
         "the paper has no cost)",
     )
     switch_train: bool = param(True, "train the switch (false: frozen, no noise, as at test time)")
