@@ -141,6 +141,11 @@ def migrate(engine: Engine) -> None:
     from alembic import command
 
     command.upgrade(_alembic_config(engine), "head")
+    if rev is not None and engine.dialect.name == "sqlite":
+        # a migration that moved data (0002 packs rule firings) leaves the old pages free: give them back
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+            conn.exec_driver_sql("VACUUM")
+            conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
 
 
 _OPEN: dict[str, Store] = {}

@@ -158,14 +158,21 @@ def test_a_db_of_the_first_schema_is_migrated_with_its_rule_firings(tmp_path) ->
             conn.execute(text("INSERT INTO rule_firings (run_id, mode, agent, episode, rule, n_fired, strength_sum) "
                               f"VALUES (1, 'train', '{agent}', {ep}, '{rule}', {n}, {s})"))  # fmt: skip
     engine.dispose()
+    with sqlite3.connect(path) as raw:  # the migration gives the old table's pages back
+        raw.executemany("INSERT INTO rule_firings (run_id, mode, agent, episode, rule, n_fired, strength_sum) "
+                        "VALUES (1, 'train', 'a2', ?, ?, 1, 0.5)", [(e, str(r)) for e in range(3, 203)
+                                                                     for r in range(50)])  # fmt: skip
+    size_before = path.stat().st_size
     store = store_db.open_store(str(path))
     assert store_db.current_revision(store.engine) == "0002_episode_rules"
+    assert path.stat().st_size < size_before
     from rltool.store import read
 
     df = read.rule_firings(store, 1)
-    assert df[["agent", "episode", "rule", "n_fired", "strength_sum"]].values.tolist() == [
+    assert df[df["agent"] != "a2"][["agent", "episode", "rule", "n_fired", "strength_sum"]].values.tolist() == [
         ["a0", 1, "112", 3, 0.5], ["a0", 1, "113", 1, 0.25], ["a0", 2, "7", 2, 1.0], ["a1", 1, "wall_hit", 4, 4.0],
     ]  # fmt: skip
+    assert (df["agent"] == "a2").sum() == 200 * 50
     with store.engine.connect() as conn:
-        assert conn.execute(text("SELECT count(*) FROM episode_rules")).scalar() == 3
+        assert conn.execute(text("SELECT count(*) FROM episode_rules")).scalar() == 3 + 200
         assert not inspect(conn).has_table("rule_firings")
