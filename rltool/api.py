@@ -398,6 +398,13 @@ class AlgoPlugin:
     supports: ClassVar[Supports] = Supports()
     #: True when the algorithm calls ``ctx.td``/``ctx.end_episode`` for every episode it plays.
     reports_td: ClassVar[bool] = False
+    #: Tables this plugin builds from a stored run for ``rltool export NAME RUN``: name → one-line description.
+    tables: ClassVar[dict[str, str]] = {}
+
+    def table(self, name: str, run: Mapping[str, Any], artifacts: Any, options: Mapping[str, str]) -> Any:
+        """Table ``name`` (a pandas DataFrame) of a stored ``run`` (its row) from its ``artifacts`` (kind, episode,
+        path per file); ``options`` are the ``--opt KEY=VALUE`` of the export command."""
+        raise NotImplementedError(f"{type(self).__name__} builds no table '{name}'")
 
     def train(self, ctx: RunContext, params: Params) -> Any:
         """Train within ``ctx.budget``; return the trained policy (anything :meth:`evaluate` takes)."""

@@ -1,8 +1,12 @@
-"""The tables ``rltool export`` writes: runs, episodes, summary, compare, changes, rules."""
+"""The tables ``rltool export`` writes: runs, episodes, summary, compare, changes, rules, and plugin tables.
+
+A name that is not one of :data:`TABLES` is looked up in the tables of the runs' algo plugins
+(``AlgoPlugin.tables``), so an algorithm can export what only it can read (FACL: ``consequents``).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import pandas as pd
@@ -120,14 +124,17 @@ def table_from_store(
     by: str = "algo",
     window: int | None = 100,
     modes: Sequence[str] = ("train",),
+    options: Mapping[str, str] | None = None,
 ) -> pd.DataFrame:
     """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare)."""
     from rltool.analysis.comparison import compare
     from rltool.analysis.report import run_report
     from rltool.store import read
 
-    check_table(name)
     ids = [read.resolve_run(store, r) for r in refs] if refs else None
+    if name not in TABLES and ids:
+        return plugin_table(store, name, ids, options or {})
+    check_table(name)
     if name in ("changes", "rules", "episodes") and not ids:
         raise UsageError(f"the {name} table needs at least one run (id, name or 'latest')")
     runs = read.runs(store, ids=ids).sort_values("id").reset_index(drop=True)
@@ -147,4 +154,28 @@ def table_from_store(
         changes_table(run_report(store, str(r), series=series, detector=detector, tolerance=tolerance))
         for r in run_ids
     ]
+    return pd.concat(frames, ignore_index=True)
+
+
+def plugin_table(store: Any, name: str, run_ids: Sequence[int], options: Mapping[str, str]) -> pd.DataFrame:
+    """Table ``name`` built by the algo plugin of each run (rows of all runs, with a ``run_id`` column)."""
+    import difflib
+
+    from rltool import registry
+    from rltool.store import read
+
+    frames = []
+    for run_id in run_ids:
+        run = read.run(store, run_id)
+        plugin = registry.get("algo", str(run["algo"])).instance()
+        offered = dict(getattr(plugin, "tables", {}) or {})
+        if name not in offered:
+            valid = list(TABLES) + list(offered)
+            close = difflib.get_close_matches(name, valid, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise UsageError(
+                f"unknown table '{name}' for run {run_id} ({run['algo']}){hint} (valid: {', '.join(valid)})"
+            )
+        df = plugin.table(name, run, read.artifacts(store, run_id), options)
+        frames.append(df.assign(run_id=run_id)[["run_id", *[c for c in df.columns if c != "run_id"]]])
     return pd.concat(frames, ignore_index=True)

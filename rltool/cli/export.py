@@ -12,7 +12,11 @@ from rltool.cli.common import DbOption, open_db
 
 def export(
     table: Annotated[
-        str, typer.Argument(help="runs | episodes | summary | compare | compare-seeds | changes | rules.")
+        str,
+        typer.Argument(
+            help="runs | episodes | summary | compare | compare-seeds | changes | rules, or a table of the runs' "
+            "algo plugin (facl: consequents)."
+        ),
     ],
     runs: Annotated[
         list[str] | None, typer.Argument(help="Run ids or names (runs/summary/compare: default all).")
@@ -26,6 +30,9 @@ def export(
     ] = "train",
     series: Annotated[str, typer.Option(help="changes: the series to segment.")] = "td_std",
     detector: Annotated[str, typer.Option(help="changes: the detector.")] = "pelt",
+    opt: Annotated[
+        list[str] | None, typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113).")
+    ] = None,
     db: DbOption = None,
 ) -> None:
     """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '."""
@@ -33,8 +40,15 @@ def export(
     from rltool.analysis.export import check_table, table_from_store
     from rltool.errors import UsageError
 
-    check_table(table)
+    if not runs:
+        check_table(table)
     tables.check_format(fmt)
+    options = {}
+    for item in opt or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--opt '{item}': expected KEY=VALUE")
+        options[key.strip()] = value.strip()
     modes = {"train": ("train",), "deterministic": ("deterministic",), "stochastic": ("stochastic",),
              "both": ("deterministic", "stochastic")}  # fmt: skip
     if mode not in modes:
@@ -42,7 +56,8 @@ def export(
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     df = table_from_store(
-        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes[mode]
+        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes[mode],
+        options=options,
     )
     text = tables.write(df, fmt, output)
     if text is not None:

@@ -91,6 +91,8 @@ def show(
     if sup is not None:
         con.print(f"supports: action spaces {', '.join(sup.action_spaces)}; single-agent {sup.single_agent}; "
                   f"multi-agent {sup.multi_agent}")  # fmt: skip
+    for name, what in (getattr(plugin, "tables", None) or {}).items():
+        con.print(f"export table: {name} — {what} (rltool export {name} RUN)")
     table = Table(title="parameters")
     for c in ("name", "type", "default", "doc"):
         table.add_column(c, overflow="fold")

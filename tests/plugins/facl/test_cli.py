@@ -108,3 +108,53 @@ def test_switch_reward_logged_is_eq18_less_the_learning_cost(cli, store) -> None
     cost = np.where(eps["learning"].astype(bool), 0.25, 0.0)
     np.testing.assert_allclose(logged.to_numpy(), (eq18 - cost).to_numpy(), rtol=1e-9)
     assert eps["learning"].any() and not eps["learning"].all()
+
+
+def test_export_consequents_pairs_each_change_snapshot_with_the_next(cli, store, tmp_path) -> None:  # noqa: ANN001
+    """The paper's Table 3: rule MFs and consequents before a change and at the next snapshot (here the end)."""
+    schedule = json.dumps({"11": {"m": 0.5}, "21": {"m": 1.4}})
+    result = cli("run", "hallway", "facl", "--episodes", "30", "--seed", "3", "-q", "--set", f"schedule={schedule}")
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "t.csv"
+    result = cli("export", "consequents", "1", "--opt", "rules=2230,1830", "--opt", "agent=agent_0", "-o", str(out))
+    assert result.exit_code == 0, result.output
+    import pandas as pd
+
+    df = pd.read_csv(out)
+    assert df[["change_at", "next_snapshot", "rule"]].values.tolist() == [[11, 20, 2230], [11, 20, 1830],
+                                                                          [21, 30, 2230], [21, 30, 1830]]  # fmt: skip
+    # rule 2230 is the paper's rule 1887: MFs [12, 14, 16], [1, 2.5, 4], [-4, 0, 4], [1, 2.5, 4]
+    assert df["mfs"].iloc[0] == "[12, 14, 16] [1, 2.5, 4] [-4, 0, 4] [1, 2.5, 4]"
+    snaps = read.artifacts(store, 1, kind=SNAPSHOT_KIND).sort_values("episode")
+    final = read.artifacts(store, 1, kind=FINAL_KIND)
+    first, second = (load_consequents(p) for p in snaps["path"])
+    end = load_consequents(final["path"].iloc[0])
+    assert df["actor_before"].tolist() == pytest.approx([first.actor[0, 2229], first.actor[0, 1829],
+                                                         second.actor[0, 2229], second.actor[0, 1829]])  # fmt: skip
+    assert df["actor_after"].tolist() == pytest.approx([second.actor[0, 2229], second.actor[0, 1829],
+                                                        end.actor[0, 2229], end.actor[0, 1829]])  # fmt: skip
+    assert df["critic_after"].iloc[3] == pytest.approx(end.critic[0, 1829])
+    # default: the rules whose actor moved most, per change and agent
+    top = cli("export", "consequents", "1", "--opt", "top=3", "-f", "json")
+    rows = json.loads(top.output)
+    assert len(rows) == 2 * 2 * 3
+    moved = np.abs(second.actor[1] - first.actor[1])
+    assert [r["rule"] for r in rows if r["agent"] == "agent_1" and r["change_at"] == 11] == list(
+        np.argsort(-moved, kind="stable")[:3] + 1
+    )
+    for args, message in (
+        (["--opt", "rule=5"], "unknown option(s) rule; valid: rules, top, agent"),
+        (["--opt", "agent=bob"], "agent='bob': valid: agent_0, agent_1"),
+        (["--opt", "rules=0"], "out of range 1..2401"),
+        (["--opt", "rules"], "expected KEY=VALUE"),
+    ):
+        bad = cli("export", "consequents", "1", *args)
+        assert bad.exit_code == 2 and message in bad.output, bad.output
+    typo = cli("export", "consequent", "1")
+    assert typo.exit_code == 2 and "did you mean 'consequents'" in typo.output
+
+
+def test_export_consequents_of_a_run_without_changes_says_why(cli, store) -> None:  # noqa: ANN001
+    assert cli("run", "ball-balance", "facl", "--episodes", "3", "--seed", "1", "-q").exit_code == 0
+    result = cli("export", "consequents", "1")
+    assert result.exit_code == 2 and "no consequents snapshots" in result.output

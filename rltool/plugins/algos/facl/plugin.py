@@ -7,6 +7,7 @@ Parameters left at ``None`` take the game's default (see docs/FUZZY.md).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
@@ -136,6 +137,15 @@ class FACL(AlgoPlugin):
     supports = Supports(action_spaces=("Box",), single_agent=False, multi_agent=True, pixels=False)
     reports_td = True
     default_budget = Budget(episodes=1000)
+    tables: ClassVar[dict[str, str]] = {
+        "consequents": "rule consequents before and after each change of the dynamics (the paper's Table 3)"
+    }
+
+    def table(self, name: str, run: Mapping[str, Any], artifacts: Any, options: Mapping[str, str]) -> Any:
+        """The ``consequents`` table of a stored FACL run (see :mod:`tables`)."""
+        from rltool.plugins.algos.facl.tables import consequents_table
+
+        return consequents_table(run, artifacts, options)
 
     # -- building blocks ---------------------------------------------------------------------------------
     def setup(self, ctx: RunContext, params: FACLParams) -> Setup:
