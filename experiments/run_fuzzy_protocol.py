@@ -24,14 +24,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "experiments" / "fuzzy"
-STAGES = ("pretrain", "switch", "test-adaptive", "test-never", "test-threshold")
-TESTS = ("adaptive", "never", "threshold")
+STAGES = ("pretrain", "switch", "test-adaptive", "test-never", "test-threshold", "test-always")
+TESTS = ("adaptive", "never", "threshold", "always")
 GAMES = {"hallway": "hallway", "ball": "ball-balance", "territory": "territory"}
 WINDOW = 100  # the paper's running success rate: the last 100 episodes
 # Replicates of the adaptive and `never` tests with other seeds (start states and noise), beside the
 # configs' own seed: the comparison of mean success after each change is made over all of them.
 REPLICATE_SEEDS = (101, 102, 103, 104, 105)
-REPLICATED = ("adaptive", "never")
+REPLICATED = ("adaptive", "never", "always")  # always: what learning in every episode gains, for reference
 AFTER = 500  # episodes after a change over which mean success is compared
 
 PAPER = {
@@ -231,20 +231,22 @@ def game_report(store: object, game: str, walls: dict[str, float] | None) -> tup
         checks.append(f"- {game}/{a}: learning on in {frac:.1%} of the episodes before the first change "
             "(≤ 10 %): "
                       f"**{'yes' if frac <= 0.10 else 'NO'}**")  # fmt: skip
-        rep = replicate_rows(store, game, a, changes, {"adaptive": ids["test-adaptive"], "never": ids["test-never"]})
+        rep = replicate_rows(store, game, a, changes, {t: ids[f"test-{t}"] for t in REPLICATED})
         lines.append(f"**{a}** — mean success over the {AFTER} episodes after each change, over "
                      f"{len(rep['seeds'])} test seeds ({', '.join(map(str, rep['seeds']))}; the first is the "
                      "run above): mean ± standard error over seeds")  # fmt: skip
         lines.append("")
-        lines.append("| change at | adaptive | never | adaptive − never (paired) | seeds with adaptive ≥ never |")
-        lines.append("|---|---|---|---|---|")
+        lines.append("| change at | adaptive | never | adaptive − never (paired) | seeds with adaptive ≥ never | "
+                     "always (reference) | always − never (paired) |")  # fmt: skip
+        lines.append("|---|---|---|---|---|---|---|")
         for row, base in zip(rows_ad, per["never"][0], strict=True):
             c = row["change"]
-            ad, nv = np.array(rep["adaptive"][c]), np.array(rep["never"][c])
+            ad, nv, al = (np.array(rep[t][c]) for t in ("adaptive", "never", "always"))
             (ma, sa), (mn, sn), (md, sd) = _mean_se(ad), _mean_se(nv), _mean_se(ad - nv)
+            (mal, sal), (mdl, sdl) = _mean_se(al), _mean_se(al - nv)
             wins = int((ad >= nv - 1e-12).sum())
             lines.append(f"| {c} | {ma:.3f} ± {sa:.3f} | {mn:.3f} ± {sn:.3f} | {md:+.3f} ± {sd:.3f} | "
-                         f"{wins} of {len(ad)} |")  # fmt: skip
+                         f"{wins} of {len(ad)} | {mal:.3f} ± {sal:.3f} | {mdl:+.3f} ± {sdl:.3f} |")  # fmt: skip
             if row["dropped"]:
                 fl = row["first_learning"]
                 ok = fl is not None and fl <= 20
@@ -292,7 +294,8 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "test the pre-trained policy on the paper's scripted changes with the frozen trained switch "
         "(`*-test-adaptive.toml`), with learning never on (`*-test-never.toml`) and with the "
         "threshold switch "
-        '(`*-test-threshold.toml`). "first learning after" counts episodes from the change (0 = the changed '
+        '(`*-test-threshold.toml`), and, for reference, with learning in every episode (`*-test-always.toml`). '
+        '"first learning after" counts episodes from the change (0 = the changed '
         'episode itself); "episodes to regain" counts from the change to the first episode whose '
         "running rate is "
         "back at the rate before the change (– when it never dropped or never came back).",
@@ -309,13 +312,17 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "after any change, within two standard errors of their paired difference: over 500 episodes, "
         "switching learning on when the TD statistics say so neither costs nor gains measurable success in "
         "these games, and `≥` is decided by the third decimal.",
-        "- Why learning gains so little: hallway, learning in every episode after a change (σ = 0.1, "
-        "β = 0.03) gains 0.01-0.03 on `never` and costs about 0.02 where nothing needs learning "
-        "(docs/FUZZY.md, \"Hallway adaptation\"); ball, the change at 1500 costs `never` about 5 % of "
-        "success and learning in every episode recovers it within about 100 episodes, but Eq. 18 scores a "
-        "learning episode's larger TD std (the exploration noise) lower, so the switch learns in about 57 of "
-        "the 500 episodes, which recovers none of it; territory, learning does not change the capture or "
-        "goal rates within 500 episodes of a goal move.",
+        "- What learning could gain at all is the `always` column (learning in every episode, same seeds). "
+        "Hallway: nothing measurable (always − never −0.006 ± 0.008, +0.006 ± 0.009, +0.004 ± 0.016 after "
+        "the three changes), so no switch can do better than tie with `never` there. Ball: +0.035 ± 0.004 "
+        "after the change at 1500, and the switch captures none of it: it learns in about 57 of the 500 "
+        "episodes, because Eq. 18 scores a learning episode's larger TD std (the exploration noise) lower; "
+        "a learning bonus (a negative cost, tried at −0.02, −0.05, −0.1, −0.3) does not help: −0.02 changes "
+        "nothing, from −0.05 on a switch stays on in (nearly) every episode. Territory: with both agents "
+        "learning in every episode the "
+        "invader gains (+0.021 ± 0.007 after the first goal move) and the defender loses (−0.048, −0.196): "
+        "learning pays for whoever learns against a fixed opponent; the switches learn in few episodes and "
+        "neither gain nor lose.",
         "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ "
         'per game\"). Ball: with the paper\'s a = d = 0.1 it stays off while nothing changes and turns on '
         "after the change that matters, as in the paper. Hallway: the same with this project's a, d, γ and a "

@@ -14,7 +14,7 @@ CONFIGS = sorted((Path(__file__).resolve().parents[3] / "experiments" / "fuzzy")
 
 def test_there_is_a_config_per_stage_and_game() -> None:
     names = {p.stem for p in CONFIGS}
-    stages = ("pretrain", "switch", "test-adaptive", "test-never", "test-threshold")
+    stages = ("pretrain", "switch", "test-adaptive", "test-never", "test-threshold", "test-always")
     assert {f"{g}-{s}" for g in ("hallway", "ball", "territory") for s in stages} | {"demo"} == names
 
 
