@@ -321,8 +321,8 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "nothing, from −0.05 on a switch stays on in (nearly) every episode. Territory: with both agents "
         "learning in every episode the "
         "invader gains (+0.021 ± 0.007 after the first goal move) and the defender loses (−0.048, −0.196): "
-        "learning pays for whoever learns against a fixed opponent; the switches learn in few episodes and "
-        "neither gain nor lose.",
+        "when both learn, the invader's learning wins over the defender's; the switches learn in few episodes "
+        "and neither gain nor lose.",
         "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ "
         'per game\"). Ball: with the paper\'s a = d = 0.1 it stays off while nothing changes and turns on '
         "after the change that matters, as in the paper. Hallway: the same with this project's a, d, γ and a "
