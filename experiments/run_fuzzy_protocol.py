@@ -308,21 +308,24 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "",
         "- The comparison of mean success after each change is made over six test seeds (the configs' seed "
         "and 101-105: other start states and noise, the same pre-trained policy and frozen switch); the "
-        "detailed tables above are the configs' seed. Adaptive and `never` differ by at most about 0.01 "
-        "after any change, within two standard errors of their paired difference: over 500 episodes, "
-        "switching learning on when the TD statistics say so neither costs nor gains measurable success in "
-        "these games, and `≥` is decided by the third decimal.",
+        "detailed tables above are the configs' seed. The one clear gain is hallway's after the change at "
+        "1001 (m → 0.5, b → 0.05): +0.022 ± 0.008, better than `never` with all six seeds. Elsewhere adaptive "
+        "and `never` differ by less than two standard errors of their paired difference, and `≥` is decided "
+        "by the third decimal.",
         "- What learning could gain at all is the `always` column (learning in every episode, same seeds). "
-        "Hallway: nothing measurable (always − never −0.006 ± 0.008, +0.006 ± 0.009, +0.004 ± 0.016 after "
-        "the three changes), so no switch can do better than tie with `never` there. Ball: +0.035 ± 0.004 "
+        "Hallway: learning costs 0.022 ± 0.006 after the harmless change at 501 and gains little after the "
+        "others (+0.007 ± 0.012, −0.000 ± 0.014); the switch does better than both `always` and `never`: it "
+        "learns in 40 of the 500 episodes after 501, in 276 after 1001 (from the next episode on) and in 44 "
+        "after 1501 (configs' seed). Ball: +0.035 ± 0.004 "
         "after the change at 1500, and the switch captures none of it: it learns in about 57 of the 500 "
         "episodes, because Eq. 18 scores a learning episode's larger TD std (the exploration noise) lower; "
         "a learning bonus (a negative cost, tried at −0.02, −0.05, −0.1, −0.3) does not help: −0.02 changes "
         "nothing, from −0.05 on a switch stays on in (nearly) every episode. Territory: with both agents "
-        "learning in every episode the "
-        "invader gains (+0.021 ± 0.007 after the first goal move) and the defender loses (−0.048, −0.196): "
-        "when both learn, the invader's learning wins over the defender's; the switches learn in few episodes "
-        "and neither gain nor lose.",
+        "learning in every episode the invader gains (+0.021 ± 0.007 after the first goal move) and the "
+        "defender loses (−0.048, −0.196): a capture the invader learns to avoid is the defender's loss, so "
+        "the defender's comparison after 2001 (−0.002 ± 0.003) also carries the invader's 61 learning "
+        "episodes; a defender cost of 0.82 instead of 0.8 made its switch react only 56 episodes after 2001 "
+        "and lose more (−0.006).",
         "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ "
         'per game\"). Ball: with the paper\'s a = d = 0.1 it stays off while nothing changes and turns on '
         "after the change that matters, as in the paper. Hallway: the same with this project's a, d, γ and a "

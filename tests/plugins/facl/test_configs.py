@@ -38,3 +38,8 @@ def test_hallway_adaptation_learns_with_the_small_noise_pretraining_does_not() -
         "switch": 0.1, "test-adaptive": 0.1, "test-threshold": 0.1,
     }
     assert sigma["hallway-pretrain"] is None  # the game's default, 1.0
+    beta = {p.stem: load_config(str(p)).get("params", {}).get("algo", {}).get("beta") for p in CONFIGS}
+    assert {s: beta[f"hallway-{s}"] for s in ("switch", "test-adaptive", "test-threshold", "test-always")} == {
+        "switch": 0.1, "test-adaptive": 0.1, "test-threshold": 0.1, "test-always": 0.1,
+    }
+    assert beta["hallway-pretrain"] is None  # the game's default, 0.3
