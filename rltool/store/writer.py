@@ -69,7 +69,7 @@ class RuleBlock:
             counts, sums = counts[fired], sums[fired]
         if not ids:
             return None
-        return (*self.head, json.dumps(ids), counts.tobytes(), sums.tobytes())
+        return (*self.head, json.dumps(ids, default=_json_default), counts.tobytes(), sums.tobytes())
 
 
 def as_list(values: Sequence[Any]) -> list:

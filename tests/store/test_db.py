@@ -124,20 +124,22 @@ def test_rule_totals_become_one_row_per_episode_of_the_fired_rules_only(store) -
     writer.add_rules(head, np.array([3, 7, 9]), np.array([2, 0, 5]), np.array([0.5, 0.0, 1.25]))
     writer.add_rules((run_id, "train", "agent_1", 1), [12, "wall_hit"], [1, 4], [0.25, 4.0])
     writer.add_rules((run_id, "train", "agent_1", 2), [5], [0], [0.0])  # nothing fired: no row
-    assert writer.flush() == 2
+    writer.add_rules((run_id, "train", "agent_1", 3), [np.int64(4)], [np.int32(2)], [np.float32(0.5)])  # numpy scalars
+    assert writer.flush() == 3
     with sqlite3.connect(store.engine.url.database) as raw:
         rows = raw.execute("SELECT agent, episode, rules, n_fired, strength_sum FROM episode_rules").fetchall()
         # the rule ids stay queryable in SQL
         total = raw.execute("SELECT count(*) FROM episode_rules, json_each(episode_rules.rules) "
                             "WHERE json_each.value = 9 OR json_each.value = 'wall_hit'").fetchone()
-    assert sorted((a, e, r) for a, e, r, _, _ in rows) == [("agent_0", 1, "[3, 9]"), ("agent_1", 1, '[12, "wall_hit"]')]
-    assert [np.frombuffer(r[3], "<i4").tolist() for r in sorted(rows)] == [[2, 5], [1, 4]]
-    assert [np.frombuffer(r[4], "<f8").tolist() for r in sorted(rows)] == [[0.5, 1.25], [0.25, 4.0]]
+    assert sorted((a, e, r) for a, e, r, _, _ in rows) == [("agent_0", 1, "[3, 9]"), ("agent_1", 1, '[12, "wall_hit"]'),
+                                                          ("agent_1", 3, "[4]")]  # fmt: skip
+    assert [np.frombuffer(r[3], "<i4").tolist() for r in sorted(rows)] == [[2, 5], [1, 4], [2]]
+    assert [np.frombuffer(r[4], "<f8").tolist() for r in sorted(rows)] == [[0.5, 1.25], [0.25, 4.0], [0.5]]
     assert total == (2,)  # the number of rule ids
     df = read.rule_firings(store, run_id)
     assert df[["agent", "episode", "rule", "n_fired", "strength_sum"]].values.tolist() == [
         ["agent_0", 1, "3", 2, 0.5], ["agent_0", 1, "9", 5, 1.25],
-        ["agent_1", 1, "12", 1, 0.25], ["agent_1", 1, "wall_hit", 4, 4.0],
+        ["agent_1", 1, "12", 1, 0.25], ["agent_1", 1, "wall_hit", 4, 4.0], ["agent_1", 3, "4", 2, 0.5],
     ]  # fmt: skip
     assert writer.flush() == 0
 
