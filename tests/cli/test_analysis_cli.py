@@ -224,3 +224,13 @@ def test_export_per_seed_table_of_both_evaluation_modes(cli, tmp_path) -> None:
     assert (table["n"] == 3).all() and sorted(table["seed"]) == [0, 0, 1, 1]
     res = cli("export", "compare", "--mode", "sometimes")
     assert res.exit_code == 2 and "unknown --mode 'sometimes'" in res.output
+
+
+def test_a_table_no_core_or_plugin_offers_is_a_usage_error(cli, filled) -> None:
+    """ppo offers no plugin tables: the error lists the core ones; without a run the name is checked alone."""
+    res = cli("export", "consequents", "ppo-0")
+    assert res.exit_code == 2
+    assert "unknown table 'consequents' for run" in res.output and "(ppo)" in res.output
+    assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules)" in res.output
+    res = cli("export", "rulez")
+    assert res.exit_code == 2 and "did you mean 'rules'" in res.output
