@@ -3,23 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
 from typing import Annotated, Any
 
 import typer
 
 from rltool.cli.common import DbOption, JsonOption, open_db
-from rltool.cli.compare import wide_console
-
-
-def _num(value: Any, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    if isinstance(value, float):
-        if value != 0 and abs(value) < 10 ** (1 - digits):
-            return f"{value:.{digits}g}"
-        return f"{value:.{digits}f}"
-    return str(value)
+from rltool.cli.compare import fmt_number, wide_console
 
 
 def analyze(
@@ -96,7 +85,7 @@ def render(report: dict[str, Any]) -> None:
         for name, t in sec["trends"].items():
             if t["spark"]:
                 label = f"{name} (rolling 100)" if name == "success" else name
-                trends.add_row(label, t["spark"], _num(t["first"]), _num(t["last"]))
+                trends.add_row(label, t["spark"], fmt_number(t["first"]), fmt_number(t["last"]))
         out.print(trends)
         _render_changes(out, sec["changes"])
         if "switch" in sec:
@@ -112,7 +101,7 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
     res = f", resolution {ch['resolution']} episodes" if ch["resolution"] > 1 else ""
     out.print(
         f"\n[bold]changes[/] in {'+'.join(ch['series'])} by {ch['detector']} ({kind}; "
-        f"penalty/threshold {_num(ch['penalty'], 2)}{res}; {ch['n_used']} episodes with data)"
+        f"penalty/threshold {fmt_number(ch['penalty'], 2)}{res}; {ch['n_used']} episodes with data)"
     )
     if ch["n_used"] < 10:
         out.print("  too few episodes with this series to segment")
@@ -126,11 +115,12 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
     for c in ("true change", "detected", "delay"):
         table.add_column(c, justify="right", overflow="fold")
     for m in score["matches"]:
-        table.add_row(str(m["true"]), _num(m["detected"]), _num(m["delay"]))
+        table.add_row(str(m["true"]), fmt_number(m["detected"]), fmt_number(m["delay"]))
     out.print(table)
     out.print(
-        f"  precision {_num(score['precision'])}  recall {_num(score['recall'])}  F1 {_num(score['f1'])}  "
-        f"mean delay {_num(score['mean_delay'], 1)} episodes  (tolerance {score['tolerance']}"
+        f"  precision {fmt_number(score['precision'])}  recall {fmt_number(score['recall'])}  "
+        f"F1 {fmt_number(score['f1'])}  "
+        f"mean delay {fmt_number(score['mean_delay'], 1)} episodes  (tolerance {score['tolerance']}"
         f"{', early ' + str(score['early']) if score['early'] else ''})"
     )
 
@@ -162,12 +152,12 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
         table.add_row(
             str(c["change"]),
             str(c["until"]),
-            _num(c.get("first_learning_delay")),
-            _num(c.get("learning_episodes")),
-            _num(c.get("pre_success"), 2),
-            _num(c.get("min_success"), 2),
-            _num(c.get("recovery_episodes")),
-            _num(c.get("late_learning")),
+            fmt_number(c.get("first_learning_delay")),
+            fmt_number(c.get("learning_episodes")),
+            fmt_number(c.get("pre_success"), 2),
+            fmt_number(c.get("min_success"), 2),
+            fmt_number(c.get("recovery_episodes")),
+            fmt_number(c.get("late_learning")),
         )
     out.print(table)
 
@@ -188,7 +178,7 @@ def _render_rules(out: Any, rules: dict[str, Any]) -> None:
         for c in ("rule", "before", "after", "change"):
             table.add_column(c, justify="right", overflow="fold")
         for s in around["shifts"]:
-            table.add_row(s["rule"], _num(s["before"], 2), _num(s["after"], 2), f"{s['delta']:+.2f}")
+            table.add_row(s["rule"], fmt_number(s["before"], 2), fmt_number(s["after"], 2), f"{s['delta']:+.2f}")
         out.print(table)
 
 

@@ -26,7 +26,8 @@ def wide_console() -> Any:
     return out
 
 
-def _f(value: Any, digits: int = 3) -> str:
+def fmt_number(value: Any, digits: int = 3) -> str:
+    """A table cell: '-' for missing, small floats in significant digits, others with ``digits`` decimals."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
     if isinstance(value, float):
@@ -129,12 +130,12 @@ def render(result: dict[str, Any]) -> None:
             str(r["run_id"]),
             str(r["seed"]),
             str(r["n"]),
-            _f(r["mean"]),
-            _f(r["std"]),
-            _f(r["median"]),
-            _f(r["p25"]),
-            _f(r["mean_length"], 1),
-            _f(r["success_rate"], 2),
+            fmt_number(r["mean"]),
+            fmt_number(r["std"]),
+            fmt_number(r["median"]),
+            fmt_number(r["p25"]),
+            fmt_number(r["mean_length"], 1),
+            fmt_number(r["success_rate"], 2),
         )
     out.print(t)
     t = Table(title="per group (over seed means; SD ddof=1; IQM 95% CI: stratified bootstrap)")
@@ -148,13 +149,13 @@ def render(result: dict[str, Any]) -> None:
             r["mode"],
             r["group"],
             str(r["n_seeds"]),
-            _f(r["mean"]),
-            _f(r["sd"]),
-            _f(r["median"]),
-            _f(r["iqm"]),
-            f"[{_f(r['iqm_low'])}, {_f(r['iqm_high'])}]",
+            fmt_number(r["mean"]),
+            fmt_number(r["sd"]),
+            fmt_number(r["median"]),
+            fmt_number(r["iqm"]),
+            f"[{fmt_number(r['iqm_low'])}, {fmt_number(r['iqm_high'])}]",
         ]
-        cells += [_f(r[c]) for c in extra]
+        cells += [fmt_number(r[c]) for c in extra]
         t.add_row(*cells)
     out.print(t)
     if not pairs.empty:
@@ -172,18 +173,18 @@ def render(result: dict[str, Any]) -> None:
                 r["mode"],
                 r["a"],
                 r["b"],
-                _f(r["diff"]),
-                _f(r["p_improve"]),
-                f"[{_f(r['p_improve_low'])}, {_f(r['p_improve_high'])}]",
-                _f(r["welch_t"]),
-                _f(r["welch_p"], 4),
-                _f(r["mwu_u"], 1),
-                _f(r["mwu_p"], 4),
+                fmt_number(r["diff"]),
+                fmt_number(r["p_improve"]),
+                f"[{fmt_number(r['p_improve_low'])}, {fmt_number(r['p_improve_high'])}]",
+                fmt_number(r["welch_t"]),
+                fmt_number(r["welch_p"], 4),
+                fmt_number(r["mwu_u"], 1),
+                fmt_number(r["mwu_p"], 4),
             ]
             if holm:
-                cells += [_f(r["welch_p_holm"], 4), _f(r["mwu_p_holm"], 4)]
+                cells += [fmt_number(r["welch_p_holm"], 4), fmt_number(r["mwu_p_holm"], 4)]
             if "seeds_needed" in r:
-                cells.append(_f(r["seeds_needed"]))
+                cells.append(fmt_number(r["seeds_needed"]))
             t.add_row(*cells)
         out.print(t)
     out.print(f"curves: {result['alignment']}", highlight=False)
