@@ -70,10 +70,13 @@ def consequents_table(run: Mapping[str, Any], artifacts: pd.DataFrame, options: 
     points = [(int(r.episode), str(r.path)) for r in snaps.itertuples()]
     if not final.empty:
         points.append((int(final["episode"].iloc[-1]), str(final["path"].iloc[-1])))
+    policies = [(episode, load_consequents(path)) for episode, path in points]  # each file read once
+    agents = policies[0][1].agents
+    if agent_opt is not None and agent_opt not in agents:
+        raise UsageError(f"consequents: agent={agent_opt!r}: valid: {', '.join(agents)}")
     rows = []
-    for (ep_before, path_before), (ep_after, path_after) in zip(points, points[1:], strict=False):
-        before, after = load_consequents(path_before), load_consequents(path_after)
-        for a, agent in enumerate(before.agents):
+    for (ep_before, before), (ep_after, after) in zip(policies, policies[1:], strict=False):
+        for a, agent in enumerate(agents):
             if agent_opt is not None and agent != agent_opt:
                 continue
             moved = after.actor[a] - before.actor[a]
@@ -91,8 +94,5 @@ def consequents_table(run: Mapping[str, Any], artifacts: pd.DataFrame, options: 
                     "actor_change": float(moved[i]),
                     "critic_before": float(before.critic[a, i]), "critic_after": float(after.critic[a, i]),
                 })  # fmt: skip
-    agents = load_consequents(points[0][1]).agents
-    if agent_opt is not None and agent_opt not in agents:
-        raise UsageError(f"consequents: agent={agent_opt!r}: valid: {', '.join(agents)}")
     return pd.DataFrame(rows, columns=["change_at", "next_snapshot", "agent", "rule", "mfs", "actor_before",
                                        "actor_after", "actor_change", "critic_before", "critic_after"])  # fmt: skip
