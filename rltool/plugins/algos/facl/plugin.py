@@ -7,7 +7,7 @@ Parameters left at ``None`` take the game's default (see docs/FUZZY.md).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
@@ -100,10 +100,9 @@ class FACLAdaptiveParams(FACLParams):
     def check(self) -> None:
         """Ranges, choices and the [lo, hi] pairs."""
         super().check()
-        cost = self.switch_cost
-        costs = cost if isinstance(cost, list) else [cost]
-        if cost is not None and (len(costs) not in (1, 2) or any(c < 0 for c in costs)):
-            raise ParamError(f"switch_cost={cost!r}: expected c or [c_first, c_second], each ≥ 0")
+        costs = as_costs(self.switch_cost)
+        if self.switch_cost is not None and (len(costs) not in (1, 2) or any(c < 0 for c in costs)):
+            raise ParamError(f"switch_cost={self.switch_cost!r}: expected c or [c_first, c_second], each ≥ 0")
         for name in ("switch_mean_range", "switch_std_range"):
             value = getattr(self, name)
             if value is not None and (len(value) != 2 or value[0] >= value[1]):
@@ -121,6 +120,11 @@ class FACLThresholdParams(FACLParams):
         None, "learn when |TD mean| exceeds this (None: per game)", range=_POS
     )
     threshold_std: float | None = param(None, "learn when TD std exceeds this (None: per game)", range=_POS)
+
+
+def as_costs(cost: float | Sequence[float] | None) -> list[float]:
+    """``switch_cost`` as a list: one cost for every switch, or one per agent."""
+    return list(cost) if isinstance(cost, list | tuple) else [cost]  # type: ignore[list-item]
 
 
 def _or(value: Any, default: Any) -> Any:
@@ -226,8 +230,7 @@ class FACLAdaptive(FACL):
         )  # fmt: skip
         shared = _or(params.switch_source, d.switch_source) == "first"
         n = 1 if shared else 2
-        cost = _or(params.switch_cost, d.switch_cost)
-        costs = list(cost) if isinstance(cost, list | tuple) else [cost]
+        costs = as_costs(_or(params.switch_cost, d.switch_cost))
         costs = costs * n if len(costs) == 1 else costs[:n]
         switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
         if params.switch_from:
