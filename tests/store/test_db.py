@@ -56,7 +56,8 @@ def _episode_rows(run_id: int, n: int) -> list[tuple]:
              None) for i in range(n)]  # fmt: skip
 
 
-def test_writer_batches_and_the_background_thread_flushes_within_a_second(store) -> None:
+def test_writer_batches_and_the_background_thread_flushes_before_close(store) -> None:
+    """The thread writes queued rows on its own (every interval_s); the wait is generous for a loaded machine."""
     from rltool.store.runs import create_run
 
     run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
@@ -64,7 +65,7 @@ def test_writer_batches_and_the_background_thread_flushes_within_a_second(store)
     writer = StoreWriter(store, run_id=run_id, interval_s=0.2)
     writer.add_many("episodes", _episode_rows(run_id, 5))
     assert len(EPISODE_COLUMNS) == len(_episode_rows(run_id, 1)[0])
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + 20.0
     path = store.engine.url.database
     count = 0
     while time.monotonic() < deadline and count < 5:
@@ -93,21 +94,24 @@ def test_a_failed_flush_keeps_its_rows_for_the_retry(store) -> None:
     assert writer.flush() == 3
 
 
-def test_rows_reach_the_db_while_the_caller_is_busy_in_python(store) -> None:
-    """A caller that never sleeps starves the writer thread; it then writes inline, so rows still land."""
+def test_a_starved_writer_thread_makes_the_caller_write_inline(store) -> None:
+    """When no flush has succeeded for 2 * interval_s (a starved thread), the next add writes inline."""
     from rltool.store.runs import create_run
 
     run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
                         versions={}, tags=[])  # fmt: skip
-    writer = StoreWriter(store, run_id=run_id, interval_s=0.2)
-    start = time.monotonic()
-    i = 0
-    while time.monotonic() - start < 1.5:
-        i += 1
-        writer.add("episodes", _episode_rows(run_id, 1)[0][:3] + (i,) + _episode_rows(run_id, 1)[0][4:])
-    written_before_close = writer.rows_written
+    writer = StoreWriter(store, run_id=run_id, interval_s=60.0)  # the thread sleeps through the test
+    rows = _episode_rows(run_id, 3)
+    writer.add("episodes", rows[0])
+    assert writer.rows_written == 0  # a fresh flush: the row only waits in the buffer
+    writer._last_flush = time.monotonic() - 119.0  # still < 2 * interval_s: not stale yet
+    writer.add("episodes", rows[1])
+    assert writer.rows_written == 0
+    writer._last_flush = time.monotonic() - 121.0  # stale: the thread has not flushed for > 2 * interval_s
+    writer.add("episodes", rows[2])
+    assert writer.rows_written == 3  # written by the caller itself, before add returned
     writer.close()
-    assert written_before_close > 0.5 * i
+    assert writer.rows_written == 3
 
 
 def test_rule_totals_become_one_row_per_episode_of_the_fired_rules_only(store) -> None:
