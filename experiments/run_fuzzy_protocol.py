@@ -336,9 +336,11 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "each goal move. The costs are tunings from a sweep, reported as such.",
         "- The hallway pre-training stays below 0.9. Every greedy failure is one agent arriving alone (none "
         "runs out of time), almost all within one step's travel of the partner: a near miss of the "
-        "same-step rule, which needs the agents within a few centimetres while the partner-position MFs "
-        "are 4 m wide (measurements and the settings tried: docs/FUZZY.md, \"Hallway pre-training\"). No "
-        "reward, termination or range bug was found.",
+        "same-step rule. The FIS can carry a 0.98 policy (a hand-set PD controller on the partner gap, "
+        "`experiments/hallway_reference_policy.py`), but the return discounted at γ = 0.99 ranks the "
+        "learned fast policy above that slow, precise one, and FACL learning moves the PD policy towards "
+        "the fast one (docs/FUZZY.md, \"Hallway pre-training\"). No reward, termination or range bug was "
+        "found.",
         "",
     ]
     if walls:
