@@ -373,6 +373,10 @@ class RunContext(Protocol):
     def steps_done(self) -> int:
         """Environment steps taken so far."""
 
+    def count_agent_steps(self) -> None:
+        """Count a multi-agent env's step once per acting agent from now on, for algorithms whose step
+        budget is in agent-steps (shared-policy SB3), so that budget, progress and ``n_steps`` agree."""
+
 
 # ---------------------------------------------------------------------------------------
 # Plugins

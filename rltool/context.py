@@ -175,6 +175,10 @@ class Context:
         """Training env steps taken."""
         return self.recorder.steps_done("train")
 
+    def count_agent_steps(self) -> None:
+        """A multi-agent env's step counts once per acting agent from now on (see the protocol)."""
+        self.recorder.agent_steps = True
+
     def budget_spent(self) -> bool:
         """True when the training budget is reached."""
         b = self.budget

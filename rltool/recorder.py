@@ -83,6 +83,8 @@ class EpisodeRecorder:
         self.mode = "train"
         self.counters: dict[tuple[str, str], int] = {}
         self.steps: dict[str, int] = {}
+        #: False: a step of a multi-agent env counts once; True: once per acting agent (agent-steps).
+        self.agent_steps = False
         self._env_done: dict[tuple[str, int, str], deque[EnvSide]] = {}
         self._algo_done: dict[tuple[str, int, str], deque[AlgoSide]] = {}
         self._algo_open: dict[tuple[str, int, str], AlgoSide] = {}
@@ -268,6 +270,11 @@ class RecordedParallelEnv:
         return getattr(self.env, name)
 
     @property
+    def render_mode(self) -> str | None:
+        """The env's render mode (None when it has none), which vectorised wrappers ask for."""
+        return getattr(self.env, "render_mode", None)
+
+    @property
     def unwrapped(self) -> Any:
         """The innermost env."""
         return getattr(self.env, "unwrapped", self.env)
@@ -288,7 +295,7 @@ class RecordedParallelEnv:
     def step(self, actions: dict) -> tuple[dict, dict, dict, dict, dict]:
         """Step the game and account rewards, ends, success and scripted rules."""
         obs, rewards, terms, truncs, infos = self.env.step(actions)
-        self.recorder.add_steps(1)
+        self.recorder.add_steps(len(actions) if self.recorder.agent_steps else 1)
         if self.team:
             side = self.sides.get("team")
             if side is not None:

@@ -70,6 +70,8 @@ def test_ci_run_stores_team_games_of_both_modes_with_td(cli, db_path) -> None:
     counts = eps.groupby("mode").size().to_dict()
     assert counts["deterministic"] == 2 and counts["stochastic"] == 2
     assert counts["train"] == summary["episodes"] >= 1
+    # --steps counts agent-steps: 2 rollouts of 256 steps × 4 pistons, and the run's step count says so
+    assert summary["steps"] == 2048 and eps.loc[eps["mode"] == "train", "step"].max() <= 2048
     # every piston's δ of a game is pooled into its one team row
     assert (eps["td_n"] == 4 * eps["length"]).all()
     assert eps["td_std"].notna().all() and eps["return"].notna().all()

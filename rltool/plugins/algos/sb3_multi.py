@@ -2,10 +2,11 @@
 
 One policy acts for every agent: the vectorised env has one slot per agent and per game copy
 (``n_envs`` copies side by side), so a rollout of ``n_steps`` holds ``n_steps × agents × copies``
-agent-steps and ``--steps`` counts agent-steps (SB3's ``total_timesteps``).  A game is one episode:
-with a team reward every slot of a copy reports its TD errors into that copy's ``team`` row, which
-is closed once per game.  Periodic evaluation keeps a ``best`` checkpoint beside ``final``; a run
-started with ``--from`` begins from its parent's weights (and optimiser state for a surgical stage).
+agent-steps and ``--steps`` counts agent-steps (SB3's ``total_timesteps``; the run's step count
+too).  A game is one episode: with a team reward every slot of a copy reports its TD errors into
+that copy's ``team`` row, which is closed once per game.  Periodic evaluation keeps a ``best``
+checkpoint beside ``final``; a run started with ``--from`` begins from its parent's weights (and
+optimiser state for a surgical stage).
 """
 
 from __future__ import annotations
@@ -325,6 +326,7 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
 
     from rltool.plugins.algos.sb3 import _make_callback, _metric_logger
 
+    ctx.count_agent_steps()  # --steps is SB3's total_timesteps: agent-steps
     model = build(plugin, ctx, params)
     model.set_logger(_metric_logger(ctx))
     init_from_parent(ctx, model, lambda path: plugin.load(ctx, params, path))
