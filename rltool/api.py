@@ -110,7 +110,8 @@ class Params:
             if rng is not None and value is not None:
                 lo, hi = rng
                 if (lo is not None and value < lo) or (hi is not None and value > hi):
-                    raise ParamError(f"{f.name}={value!r} is out of range [{lo}, {hi}]")
+                    valid = f"≥ {lo}" if hi is None else f"≤ {hi}" if lo is None else f"in [{lo}, {hi}]"
+                    raise ParamError(f"{f.name}={value!r} is out of range; it must be {valid}")
 
     def to_dict(self) -> dict[str, Any]:
         """Every field (defaults included) as JSON-ready values."""

@@ -31,9 +31,11 @@ def plot(
     mode: Annotated[str, typer.Option(help="profile: train | deterministic | stochastic | both.")] = "train",
     db: DbOption = None,
 ) -> None:
-    """Draw a PNG: curves (mean over seeds with a ±1 SD band, true changes dashed, detections as
-    markers, learning-on shaded), rules (firing heatmap, rules x episode bins) or profile
-    (fraction of seeds above each score, 95% bootstrap band)."""
+    """Draw a PNG: curves, rules or profile.
+
+    curves: mean over seeds with a ±1 SD band, true changes dashed, detections as markers, learning-on
+    shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds above each score with
+    a 95% bootstrap band."""
     from rltool.analysis.figures import plot as draw
     from rltool.errors import UsageError
 

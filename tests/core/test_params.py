@@ -13,7 +13,7 @@ from rltool.errors import ParamError
 @dataclass
 class Demo(Params):
     lr: float = param(3e-4, "learning rate", range=(0.0, 1.0))
-    n: int = param(8, "count")
+    n: int = param(8, "count", range=(1, None))
     flag: bool = param(False, "a switch")
     mode: str = param("a", "mode", choices=("a", "b"))
     limit: int | None = param(None, "optional limit")
@@ -38,7 +38,8 @@ def test_unknown_key_names_the_closest_and_the_valid_keys() -> None:
         ({"lr": "abc"}, r"lr='abc'.*expected a number"),
         ({"n": "2.5"}, r"n='2.5'.*expected an integer"),
         ({"flag": "maybe"}, r"expected a boolean"),
-        ({"lr": "2"}, r"lr=2.0 is out of range \[0.0, 1.0\]"),
+        ({"lr": "2"}, r"lr=2.0 is out of range; it must be in \[0.0, 1.0\]"),
+        ({"n": "0"}, r"n=0 is out of range; it must be ≥ 1$"),
         ({"mode": "c"}, r"mode='c' is not allowed; choose one of a, b"),
     ],
 )
