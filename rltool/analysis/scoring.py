@@ -155,6 +155,7 @@ def adaptation(
     out: dict[str, Any] = {
         "window": window,
         "settle": settle,
+        "episodes": int(len(ep)),
         "changes": rows,
         "stationary_episodes": int(stationary.sum()),
     }

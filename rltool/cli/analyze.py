@@ -128,6 +128,11 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
 def _render_switch(out: Any, sw: dict[str, Any]) -> None:
     from rich.table import Table
 
+    if sw["learning_episodes"] in (0, sw["episodes"]):
+        # No switch acted (learning always or never): counts of "false alarms" would mislead.
+        state = "off" if sw["learning_episodes"] == 0 else "on"
+        out.print(f"\n[bold]learning[/] {state} in all {sw['episodes']} episodes (no switch acted)")
+        return
     out.print(
         f"\n[bold]learning switch[/] {sw['learning_spark']}  {sw['learning_episodes']} learning episodes; "
         f"{sw['false_alarms']} in stationary stretches (false alarms) of {sw['stationary_episodes']}; "

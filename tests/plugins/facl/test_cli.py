@@ -27,6 +27,11 @@ def test_rltool_run_game_facl_20_episodes(cli, store, game: str, n_rules: int) -
     np.testing.assert_allclose(per_episode.sort_index(), lengths.sort_index().astype(float), rtol=1e-9)
     final = read.artifacts(store, 1, kind=FINAL_KIND)
     assert load_consequents(final["path"].iloc[0]).actor.shape == (2, n_rules)
+    if game == "hallway":  # learning in every episode: analyze says so instead of counting false alarms
+        report = cli("analyze", "1")
+        assert report.exit_code == 0, report.output
+        assert report.output.count("learning on in all 20 episodes (no switch acted)") == 2
+        assert "false alarms" not in report.output
 
 
 def test_adaptive_run_with_a_scripted_change(cli, store) -> None:  # noqa: ANN001
