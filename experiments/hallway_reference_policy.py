@@ -4,7 +4,8 @@ Writes the consequents of a PD controller on the partner gap, F = clip(3 + kp·m
 −3, 3) evaluated at every rule's centre (the FIS then interpolates it), to an ``.npz`` that ``init_from``
 reads, and runs through the CLI:
 
-1. the hand policy greedy (``learning = never``): the success the 7-MF FIS can carry;
+1. the hand policy greedy (``learning = never``): the success the 7-MF FIS can carry; beside it a faster
+   hand policy that matches the agents' times to go at full force, F = clip(3 + k·(T_own − T_partner), −3, 3);
 2. FACL learning from it with the default settings (``learning = always``), critic from zero, then greedy;
 3. the same after the critic was learned first with the actor frozen (β = 0), then greedy again;
 4. the protocol's pre-trained policy greedy, for comparison (when the store holds it).
@@ -22,6 +23,7 @@ import itertools
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,16 +52,24 @@ def hallway_fis() -> FIS:
     return FIS(d.lows, d.highs, d.mf_counts)
 
 
-def pd_policy(fis: FIS, kp: float, kd: float) -> FACLPolicy:
-    """Both agents' actor = the PD controller at the rule centres; critics zero."""
+def hand_policy(fis: FIS, force: Callable[[float, float, float, float], float]) -> FACLPolicy:
+    """Both agents' actor = ``force(to_end, v, gap, v_partner)`` at the rule centres, clipped; critics zero."""
     centres = [fis.first_centres[i] + fis.widths[i] * np.arange(fis.counts[i]) for i in range(len(fis.counts))]
     actor = np.zeros(fis.n_rules)
     for ks in itertools.product(*[range(c) for c in fis.counts]):
-        _d, v, gap, v_partner = (centres[i][k] for i, k in enumerate(ks))
         rule = int(sum(k * s for k, s in zip(ks, fis.strides, strict=True)))
-        actor[rule] = float(np.clip(3.0 + kp * min(gap, 0.0) + kd * (v_partner - v), -3.0, 3.0))
+        actor[rule] = float(np.clip(force(*(centres[i][k] for i, k in enumerate(ks))), -3.0, 3.0))
     return FACLPolicy(agents=("agent_0", "agent_1"), actor=np.vstack([actor, actor]),
                       critic=np.zeros((2, fis.n_rules)))  # fmt: skip
+
+
+def time_to_go(distance: float, v: float) -> float:
+    """Seconds to cover ``distance`` at full force from velocity ``v`` (the nominal dynamics, explicit Euler)."""
+    p = hallway.HallwayParams()
+    x = t = 0.0
+    while x < distance and t < p.duration:
+        x, v, t = x + p.dt * v, v + p.dt * (p.force_max - p.b * v) / p.m, t + p.dt
+    return t
 
 
 def discounted_return(policy: FACLPolicy, fis: FIS, gamma: float, episodes: int = 300, seed: int = 7) -> tuple:
@@ -111,12 +121,16 @@ def main() -> None:
     ap.add_argument("--learn", type=int, default=20000, help="episodes of each learning stage")
     ap.add_argument("--kp", type=float, default=3.0)
     ap.add_argument("--kd", type=float, default=2.0)
+    ap.add_argument("--k-time", type=float, default=10.0, help="gain of the time-to-go policy, N per s")
     a = ap.parse_args()
     Path(a.db).parent.mkdir(parents=True, exist_ok=True)
     fis = hallway_fis()
     gamma = DEFAULTS[HALLWAY].gamma
     hand = Path(a.db).with_name("hallway-pd-policy.npz")
-    pd_policy(fis, a.kp, a.kd).save(str(hand))
+    hand_policy(fis, lambda d, v, gap, vp: 3.0 + a.kp * min(gap, 0.0) + a.kd * (vp - v)).save(str(hand))
+    timed = Path(a.db).with_name("hallway-time-to-go-policy.npz")
+    hand_policy(fis, lambda d, v, gap, vp: 3.0 + a.k_time * (time_to_go(d, v) - time_to_go(d - gap, vp))).save(
+        str(timed))
     rows = []
 
     def row(label: str, greedy_success: float, policy: FACLPolicy, during: float | None = None) -> None:
@@ -126,6 +140,8 @@ def main() -> None:
 
     row(f"PD on the FIS (kp {a.kp:g}, kd {a.kd:g})", greedy(a.db, str(hand), "ref-pd-greedy"),
         load_consequents(str(hand)))  # fmt: skip
+    row(f"time-to-go matching on the FIS (k {a.k_time:g})", greedy(a.db, str(timed), "ref-time-greedy"),
+        load_consequents(str(timed)))
     common = ("--db", a.db, "--episodes", str(a.learn), "--seed", "3", "--set", "log_rules=false")
     rltool("run", "hallway", "facl", *common, "--name", "ref-pd-learn", "--set", f"init_from={hand}")
     row(f"PD, then {a.learn} FACL episodes (critic from 0)", greedy(a.db, "ref-pd-learn", "ref-pd-learn-greedy"),
