@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, open_db
+from rltool.cli.common import DbOption, JsonOption, open_db, print_table
 from rltool.cli.compare import fmt_number, wide_console
 
 
@@ -86,7 +86,7 @@ def render(report: dict[str, Any]) -> None:
             if t["spark"]:
                 label = f"{name} (rolling 100)" if name == "success" else name
                 trends.add_row(label, t["spark"], fmt_number(t["first"]), fmt_number(t["last"]))
-        out.print(trends)
+        print_table(out, trends)
         _render_changes(out, sec["changes"])
         if "switch" in sec:
             _render_switch(out, sec["switch"])
@@ -116,7 +116,7 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
         table.add_column(c, justify="right", overflow="fold")
     for m in score["matches"]:
         table.add_row(str(m["true"]), fmt_number(m["detected"]), fmt_number(m["delay"]))
-    out.print(table)
+    print_table(out, table)
     out.print(
         f"  precision {fmt_number(score['precision'])}  recall {fmt_number(score['recall'])}  "
         f"F1 {fmt_number(score['f1'])}  "
@@ -164,7 +164,7 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
             fmt_number(c.get("recovery_episodes")),
             fmt_number(c.get("late_learning")),
         )
-    out.print(table)
+    print_table(out, table)
 
 
 def _render_rules(out: Any, rules: dict[str, Any]) -> None:
@@ -184,7 +184,7 @@ def _render_rules(out: Any, rules: dict[str, Any]) -> None:
             table.add_column(c, justify="right", overflow="fold")
         for s in around["shifts"]:
             table.add_row(s["rule"], fmt_number(s["before"], 2), fmt_number(s["after"], 2), f"{s['delta']:+.2f}")
-        out.print(table)
+        print_table(out, table)
 
 
 def register(app: typer.Typer) -> None:

@@ -38,3 +38,17 @@ def console(stderr: bool = False) -> Any:
     from rich.console import Console
 
     return Console(stderr=stderr)
+
+
+def print_table(con: Any, table: Any) -> None:
+    """Print ``table`` at its natural width when the terminal (or a pipe, 80 columns) is narrower: long
+    lines wrap in the terminal, but rich never drops or crops a column of ids or numbers."""
+    from rich.measure import Measurement
+
+    natural = Measurement.get(con, con.options.update_width(10_000), table).maximum
+    width = con.width
+    con.width = max(width, natural)  # print() caps its own width argument at the console's
+    try:
+        con.print(table, crop=False)
+    finally:
+        con.width = width

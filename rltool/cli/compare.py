@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, console, open_db, parse_sets
+from rltool.cli.common import DbOption, JsonOption, console, open_db, parse_sets, print_table
 
 _MODES = {
     "train": ("train",),
@@ -137,7 +137,7 @@ def render(result: dict[str, Any]) -> None:
             fmt_number(r["mean_length"], 1),
             fmt_number(r["success_rate"], 2),
         )
-    out.print(t)
+    print_table(out, t)
     t = Table(title="per group (over seed means; SD ddof=1; IQM 95% CI: stratified bootstrap)")
     gcols = ["mode", "group", "seeds", "mean", "SD", "median", "IQM", "IQM 95% CI"]
     extra = [c for c in ("optimality_gap", "auc", "seeds_needed") if c in groups]
@@ -157,7 +157,7 @@ def render(result: dict[str, Any]) -> None:
         ]
         cells += [fmt_number(r[c]) for c in extra]
         t.add_row(*cells)
-    out.print(t)
+    print_table(out, t)
     if not pairs.empty:
         t = Table(title="between groups (P(a > b): probability of improvement, 95% bootstrap CI)")
         holm = "welch_p_holm" in pairs
@@ -186,7 +186,7 @@ def render(result: dict[str, Any]) -> None:
             if "seeds_needed" in r:
                 cells.append(fmt_number(r["seeds_needed"]))
             t.add_row(*cells)
-        out.print(t)
+        print_table(out, t)
     out.print(f"curves: {result['alignment']}", highlight=False)
     out.print(f"method: {result['method']}; bootstrap seed {result['seed']}, {result['n_boot']} resamples")
 

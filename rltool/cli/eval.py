@@ -38,7 +38,7 @@ def eval_run(
         return
     from rich.table import Table
 
-    from rltool.cli.common import console
+    from rltool.cli.common import console, print_table
 
     table = Table(title=f"run {result.run_id}: {checkpoint} checkpoint of run {read.resolve_run(store, run)}")
     for c in ("mode", "games", "mean", "std", "median", "mean length", "success"):
@@ -47,7 +47,7 @@ def eval_run(
         numbers = (f"{r[k]:.2f}" for k in ("mean", "std", "median", "mean_length"))
         success = "-" if r["success"] is None else f"{r['success']:.2f}"
         table.add_row(r["mode"], str(r["games"]), *numbers, success)
-    console().print(table)
+    print_table(console(), table)
 
 
 def summarise(episodes: Any) -> list[dict[str, Any]]:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from rltool.cli.common import JsonOption, console
+from rltool.cli.common import JsonOption, console, print_table
 
 plugins_app = typer.Typer(help="List, check and show plugins.", invoke_without_command=True, no_args_is_help=False)
 
@@ -51,7 +51,7 @@ def plugins(
         if check and row["status"] == "broken":
             cells[4] = "[red]broken[/]"
         table.add_row(*cells)
-    console().print(table)
+    print_table(console(), table)
 
 
 @plugins_app.command("show")

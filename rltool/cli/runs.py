@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, console, open_db
+from rltool.cli.common import DbOption, JsonOption, console, open_db, print_table
 
 
 def _ts(value: Any, short: bool = False) -> str:
@@ -59,8 +59,7 @@ def runs(
         table.add_column(
             c,
             justify="right" if c in ("id", "seed", "eps", "steps", "parent") else "left",
-            no_wrap=c != "name [tags]",
-            overflow="fold",
+            no_wrap=True,
         )
     colours = {"completed": "green", "running": "cyan", "failed": "red", "crashed": "red", "interrupted": "yellow"}
     for r in df.to_dict(orient="records"):
@@ -73,7 +72,7 @@ def runs(
         if has_parent:
             cells.append("-" if parent is None or parent != parent else str(int(parent)))
         table.add_row(*cells)
-    console().print(table)
+    print_table(console(), table)
 
 
 def show(
@@ -135,7 +134,7 @@ def show(
             *(_num(r[k]) for k in ("td_mean", "td_std", "td_min", "td_max")),
             "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
         )  # fmt: skip
-    con.print(table)
+    print_table(con, table)
 
 
 def _name_cell(r: dict) -> str:

@@ -97,3 +97,17 @@ def test_runs_and_show_list_what_was_stored(cli) -> None:
     assert rows[0]["name"] == "r0" and rows[0]["status"] == "completed" and rows[0]["n_episodes"] == 3
     res = cli("show", "r0")
     assert res.exit_code == 0 and "CartPole-v1 × random" in res.output and "last 3 episodes" in res.output
+
+
+def test_tables_in_an_80_column_pipe_keep_every_id_and_number_whole(cli) -> None:
+    """A narrow output (the test runner's 80 columns) widens the table instead of cropping its cells."""
+    name = "a-run-name-long-enough-to-push-the-table-past-eighty-columns"
+    res = cli("run", "CartPole-v1", "random", "--episodes", "12", "--seed", "123456", "-q", "--name", name,
+              "--tag", "some-tag")  # fmt: skip
+    assert res.exit_code == 0
+    row = json.loads(cli("runs", "--json").output)[0]
+    listing = cli("runs").output
+    line = next(ln for ln in listing.splitlines() if name in ln)
+    assert len(line) > 80 and f" {row['id']} " in line and " 123456 " in line and f" {row['n_steps']} " in line
+    shown = cli("show", name, "--last", "12").output
+    assert "…" not in shown and " 12 " in shown
