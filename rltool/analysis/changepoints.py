@@ -7,8 +7,12 @@ Page-Hinkley, BOCPD) reads the signal one sample at a time and returns the index
 
 Default penalty of the offline detectors: each column is first divided by a robust noise
 estimate (MAD of first differences, :func:`robust_sigma`), then the penalty per change is
-BIC-style, ``(d + 1) * log(n)`` for the l2 cost (``d`` means and one location per change) and
-``log(n)`` for the rbf kernel cost (bounded by 1 per sample).  Long series are averaged into at
+BIC-style, ``(d + 1) * log(n)`` for the l2 cost (``d`` means and one location per change),
+``(2d + 1) * log(n)`` for the Gaussian cost of ``pelt`` (a mean and a variance per column) and
+``log(n)`` for the rbf kernel cost (bounded by 1 per sample).  ``pelt`` models a change of mean
+*or* spread: an episode series such as TD std is far noisier while an agent adapts than while it
+is settled, and a mean-only (l2) cost cuts such a noisy stretch into dozens of segments
+(``pelt-l2`` keeps that cost).  Long series are averaged into at
 most ``max_points`` equal bins before segmentation; indices are mapped back to the first
 sample of the bin, so their resolution is ``resolution_`` samples.
 """
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Callable
 from typing import ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
@@ -142,31 +147,75 @@ class _Offline:
 
 
 class Pelt(_Offline):
-    """PELT (Killick et al. 2012) with the l2 cost: the exact optimal segmentation for a penalty.
+    """PELT (Killick et al. 2012) with a Gaussian cost (mean and variance per segment): the exact
+    optimal segmentation for a penalty.
 
-    Vectorised numpy over the pruned set of candidate starts (no ruptures import on the default
-    path); with ``n_changes`` it solves the exact dynamic program for that many changes with
-    ruptures' compiled kernel implementation (linear kernel, the same cost).
+    Vectorised numpy over the pruned set of candidate starts (no ruptures import); with
+    ``n_changes`` it solves the exact dynamic program for that many changes.
     """
 
-    def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
-        if self.n_changes is not None:
-            import ruptures as rpt
+    #: Segment cost: ``normal`` (−2 log-likelihood of a Gaussian with the segment's own mean and
+    #: variance) or ``l2`` (squared deviations from the segment mean).
+    cost: ClassVar[str] = "normal"
 
-            algo = rpt.KernelCPD(kernel="linear", min_size=min_size).fit(z)
-            return _predict_n(algo, self.n_changes, len(z), min_size)
+    def default_penalty(self, n: int, d: int) -> float:
+        """BIC: one location and, per column, a mean (and a variance for the Gaussian cost)."""
+        per_change = (2 * d + 1) if self.cost == "normal" else (d + 1)
+        return per_change * math.log(max(n, 2))
+
+    def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
+        cost = segment_cost(z, self.cost)
+        if self.n_changes is not None:
+            most = max(0, len(z) // min_size - 1)
+            return optimal_partition(cost, len(z), min(self.n_changes, most), min_size)
         assert self.penalty_ is not None
-        return pelt_l2(z, self.penalty_, min_size)
+        return pelt(cost, len(z), self.penalty_, min_size)
+
+
+class PeltL2(Pelt):
+    """PELT with the l2 cost: changes of the mean only, the noise taken as constant."""
+
+    cost: ClassVar[str] = "l2"
+
+
+#: Cost of the segments z[s:t] for an array of starts s and one end t.
+SegmentCost = Callable[[np.ndarray, int], np.ndarray]
+
+#: Smallest variance of a segment under the Gaussian cost, on the standardised series (noise ≈ 1):
+#: keeps a run of identical values from having a cost of −∞.
+_VAR_FLOOR = 1e-6
+
+
+def segment_cost(z: np.ndarray, kind: str) -> SegmentCost:
+    """``cost(starts, t)``: the cost of the segments ``z[s:t]`` for an array of starts ``s``."""
+    s1 = np.vstack([np.zeros((1, z.shape[1])), np.cumsum(z, axis=0)])
+    s2 = np.vstack([np.zeros((1, z.shape[1])), np.cumsum(z**2, axis=0)])
+
+    def l2(starts: np.ndarray, t: int) -> np.ndarray:
+        m = (t - starts)[:, None]
+        return (s2[t] - s2[starts] - (s1[t] - s1[starts]) ** 2 / m).sum(axis=1)
+
+    def normal(starts: np.ndarray, t: int) -> np.ndarray:
+        m = (t - starts)[:, None]
+        mean = (s1[t] - s1[starts]) / m
+        var = np.maximum((s2[t] - s2[starts]) / m - mean**2, _VAR_FLOOR)
+        return (m * np.log(var)).sum(axis=1)
+
+    if kind not in ("l2", "normal"):
+        raise UsageError(f"cost={kind!r} is not allowed; choose one of l2, normal")
+    return l2 if kind == "l2" else normal
 
 
 def pelt_l2(z: np.ndarray, penalty: float, min_size: int) -> list[int]:
-    """Segment ends (exclusive, the last is ``n``) minimising l2 cost + ``penalty`` per change.
+    """Segment ends (exclusive, the last is ``n``) minimising l2 cost + ``penalty`` per change."""
+    return pelt(segment_cost(z, "l2"), len(z), penalty, min_size)
 
-    ``z`` is (n, d); every segment holds at least ``min_size`` samples.
+
+def pelt(cost: SegmentCost, n: int, penalty: float, min_size: int) -> list[int]:
+    """Segment ends (exclusive, the last is ``n``) minimising ``cost`` + ``penalty`` per change.
+
+    Every segment holds at least ``min_size`` samples; ``cost(starts, t)`` as from :func:`segment_cost`.
     """
-    n = len(z)
-    s1 = np.vstack([np.zeros((1, z.shape[1])), np.cumsum(z, axis=0)])
-    s2 = np.concatenate([[0.0], np.cumsum((z**2).sum(axis=1))])
     best = np.full(n + 1, np.inf)
     best[0] = -penalty
     last = np.zeros(n + 1, dtype=int)
@@ -176,17 +225,37 @@ def pelt_l2(z: np.ndarray, penalty: float, min_size: int) -> list[int]:
         ok, young = starts[mature], starts[~mature]
         if ok.size == 0:
             continue
-        cost = s2[t] - s2[ok] - ((s1[t] - s1[ok]) ** 2 / (t - ok)[:, None]).sum(axis=1)
-        total = best[ok] + cost + penalty
+        c = cost(ok, t)
+        total = best[ok] + c + penalty
         k = int(np.argmin(total))
         best[t], last[t] = total[k], ok[k]
         # Prune starts that can never be optimal again (Killick et al. 2012, eq. 4.1).
-        kept = ok[best[ok] + cost <= best[t]]
+        kept = ok[best[ok] + c <= best[t]]
         starts = np.concatenate([kept, young, [t]] if t <= n - min_size else [kept, young])
     ends = [n]
     while ends[-1] > 0:
         ends.append(int(last[ends[-1]]))
     return sorted(ends[:-1])
+
+
+def optimal_partition(cost: SegmentCost, n: int, n_changes: int, min_size: int) -> list[int]:
+    """Segment ends of the exact least-cost split into ``n_changes + 1`` segments (dynamic programming)."""
+    # best[k, t]: least cost of z[:t] in k + 1 segments; arg[k, t]: the start of the last of them.
+    best = np.full((n_changes + 1, n + 1), np.inf)
+    arg = np.zeros((n_changes + 1, n + 1), dtype=int)
+    for t in range(min_size, n + 1):
+        best[0, t] = cost(np.array([0]), t)[0]
+    for k in range(1, n_changes + 1):
+        for t in range((k + 1) * min_size, n + 1):
+            starts = np.arange(k * min_size, t - min_size + 1)
+            total = best[k - 1, starts] + cost(starts, t)
+            j = int(np.argmin(total))
+            best[k, t], arg[k, t] = total[j], starts[j]
+    ends, t = [n], n
+    for k in range(n_changes, 0, -1):
+        t = int(arg[k, t])
+        ends.append(t)
+    return sorted(ends)
 
 
 class Binseg(_Offline):

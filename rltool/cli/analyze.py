@@ -17,7 +17,7 @@ def analyze(
         str, typer.Option(help="Per-episode column(s) to segment, comma-separated for a joint series.")
     ] = "td_std",
     detector: Annotated[
-        str, typer.Option(help="pelt | binseg | kernel (offline), cusum | page-hinkley | bocpd (online).")
+        str, typer.Option(help="pelt | pelt-l2 | binseg | kernel (offline), cusum | page-hinkley | bocpd (online).")
     ] = "pelt",
     penalty: Annotated[
         float | None,

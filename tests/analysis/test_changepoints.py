@@ -12,6 +12,7 @@ from rltool.analysis.changepoints import (
     KernelCPD,
     PageHinkley,
     Pelt,
+    PeltL2,
     bin_signal,
     robust_sigma,
 )
@@ -28,7 +29,7 @@ def piecewise(seed: int = 7, n_scale: int = 1) -> np.ndarray:
     return levels + rng.normal(0.0, 0.5, len(levels))
 
 
-@pytest.mark.parametrize("cls", [Pelt, KernelCPD, Binseg])
+@pytest.mark.parametrize("cls", [Pelt, PeltL2, KernelCPD, Binseg])
 def test_offline_detectors_segment_at_the_true_changes(cls: type) -> None:
     found = cls().fit(piecewise()).predict()
     assert len(found) == 2
@@ -63,8 +64,8 @@ def test_pelt_with_n_changes_and_penalty_overrides() -> None:
 
 
 def test_default_penalty_is_bic_on_the_standardised_series() -> None:
-    det = Pelt().fit(piecewise())
-    assert det.penalty_ == pytest.approx(2 * np.log(1000))
+    assert Pelt().fit(piecewise()).penalty_ == pytest.approx(3 * np.log(1000))  # location, mean, variance
+    assert PeltL2().fit(piecewise()).penalty_ == pytest.approx(2 * np.log(1000))  # location, mean
     assert KernelCPD().fit(piecewise()).penalty_ == pytest.approx(np.log(1000))
 
 
@@ -132,3 +133,65 @@ def test_bocpd_on_a_binned_series_dates_alarms_at_the_bin_end() -> None:
     assert all((d + 1) % 4 == 0 for d in found)  # the last sample of a bin
     for t in (1200, 2800):
         assert any(t <= d <= t + 30 for d in found), found
+
+
+def _adapting() -> np.ndarray:
+    """A TD-std-like series: settled (level 1, SD 0.1), then 400 noisy episodes while adapting (level 1.6,
+    SD 0.6) from 500, then settled again at 1.05 from 900."""
+    rng = np.random.default_rng(11)
+    return np.r_[rng.normal(1.0, 0.1, 500), rng.normal(1.6, 0.6, 400), rng.normal(1.05, 0.1, 600)]
+
+
+def test_gaussian_pelt_takes_a_noisy_adaptation_stretch_as_one_segment() -> None:
+    """The mean-only cost cuts the noisy stretch into many pieces; the Gaussian cost finds its two ends."""
+    assert Pelt().fit(_adapting()).predict() == [500, 900]
+    assert len(PeltL2().fit(_adapting()).predict()) > 10
+
+
+def test_gaussian_pelt_finds_a_change_of_spread_alone() -> None:
+    rng = np.random.default_rng(5)
+    x = np.r_[rng.normal(0.0, 1.0, 400), rng.normal(0.0, 4.0, 400)]
+    assert Pelt().fit(x).predict() == [400]
+    assert len(PeltL2().fit(x).predict()) > 10  # the mean-only cost reads the wider noise as many shifts
+
+
+def _optimal_partitioning(cost, n: int, penalty: float, min_size: int) -> list[int]:  # noqa: ANN001
+    """The unpruned O(n²) dynamic program (Jackson et al. 2005) that PELT must reproduce."""
+    best = np.full(n + 1, np.inf)
+    best[0], last = -penalty, np.zeros(n + 1, dtype=int)
+    for t in range(min_size, n + 1):
+        starts = np.array([s for s in range(0, t - min_size + 1) if s == 0 or s >= min_size])
+        total = best[starts] + cost(starts, t) + penalty
+        best[t], last[t] = total.min(), starts[int(np.argmin(total))]
+    ends = [n]
+    while ends[-1] > 0:
+        ends.append(int(last[ends[-1]]))
+    return sorted(ends[:-1])
+
+
+@pytest.mark.parametrize("kind", ["normal", "l2"])
+def test_pelt_pruning_and_the_fixed_count_program_are_exact(kind: str) -> None:
+    """PELT equals the unpruned program for a penalty; the fixed-count program equals brute force."""
+    from itertools import combinations
+
+    from rltool.analysis.changepoints import optimal_partition, pelt, segment_cost
+
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(40, 160))
+        cuts = np.sort(rng.choice(np.arange(8, n - 8), size=int(rng.integers(0, 4)), replace=False))
+        sizes = np.diff(np.r_[0, cuts, n])
+        z = (np.repeat(rng.normal(0, 2, len(sizes)), sizes) + rng.normal(0, 1, n) * np.repeat(
+            rng.uniform(0.3, 3, len(sizes)), sizes))[:, None]  # fmt: skip
+        cost = segment_cost(z, kind)
+        for min_size in (2, 5):
+            pen = 3 * np.log(n)
+            assert pelt(cost, n, pen, min_size) == _optimal_partitioning(cost, n, pen, min_size)
+        small = z[:30]
+        c = segment_cost(small, kind)
+        brute = min(
+            (sum(float(c(np.array([a]), b)[0]) for a, b in zip((0, *k), (*k, 30), strict=True)), k)
+            for k in combinations(range(3, 28), 2)
+            if min(np.diff((0, *k, 30))) >= 3
+        )
+        assert optimal_partition(c, 30, 2, 3) == [*brute[1], 30]
