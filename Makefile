@@ -18,6 +18,8 @@ $(STAMP): $(BIN)/python pyproject.toml
 venv: $(STAMP)
 
 run: $(STAMP)
+	$(BIN)/rltool run --config experiments/fuzzy/demo-pretrain.toml
+	$(BIN)/rltool run --config experiments/fuzzy/demo-switch.toml
 	$(BIN)/rltool run --config experiments/fuzzy/demo.toml
 	$(BIN)/rltool analyze fuzzy-demo
 

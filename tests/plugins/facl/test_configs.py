@@ -15,7 +15,8 @@ CONFIGS = sorted((Path(__file__).resolve().parents[3] / "experiments" / "fuzzy")
 def test_there_is_a_config_per_stage_and_game() -> None:
     names = {p.stem for p in CONFIGS}
     stages = ("pretrain", "switch", "test-adaptive", "test-never", "test-threshold", "test-always")
-    assert {f"{g}-{s}" for g in ("hallway", "ball", "territory") for s in stages} | {"demo"} == names
+    demo = {"demo-pretrain", "demo-switch", "demo"}
+    assert {f"{g}-{s}" for g in ("hallway", "ball", "territory") for s in stages} | demo == names
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.stem)
@@ -30,6 +31,8 @@ def test_config_resolves(path: Path) -> None:
         assert schedule.scripted and not schedule.every
     elif "switch" in path.stem:
         assert schedule.every in (500, 1000)
+    else:
+        assert not schedule.scripted and not schedule.every  # pre-training: the nominal dynamics
 
 
 def test_hallway_adaptation_learns_with_the_small_noise_pretraining_does_not() -> None:
