@@ -193,6 +193,7 @@ def spaces_box() -> type:
 
 def evaluate(ctx: RunContext, policy: Any, *, episodes: int, deterministic: bool) -> None:
     """Play ``episodes`` recorded games; each closes its team row (or per-agent rows) with its δ."""
+    ctx.count_agent_steps()  # the same step unit as training (a stored run's eval child too)
     env = ctx.make_env(slot=0)
     team = bool(getattr(ctx, "team", False))
     for k in range(episodes):
