@@ -72,12 +72,15 @@ def time_to_go(distance: float, v: float) -> float:
     return t
 
 
-def discounted_return(policy: FACLPolicy, fis: FIS, gamma: float, episodes: int = 300, seed: int = 7) -> tuple:
-    """Mean discounted return (agents averaged), success rate and mean length of greedy episodes."""
+def discounted_return(
+    policy: FACLPolicy, fis: FIS, gammas: tuple[float, ...], episodes: int = 300, seed: int = 7
+) -> tuple[np.ndarray, float, float]:
+    """Mean return discounted at each γ (agents averaged), success rate and mean length of greedy episodes."""
     params = hallway.HallwayParams()
     phys = hallway.physics({"m": params.m, "b": params.b}, params)
     rng = np.random.default_rng(seed)
-    total = succ = length = 0.0
+    total, succ, length = np.zeros(len(gammas)), 0.0, 0.0
+    discount = np.asarray(gammas)
     obs, rewards, flags = np.zeros((2, 4)), np.zeros(2), np.zeros(4)
     for _ in range(episodes):
         state = hallway.start(rng, phys)
@@ -86,7 +89,7 @@ def discounted_return(policy: FACLPolicy, fis: FIS, gamma: float, episodes: int 
             hallway.observe(state, phys, obs)
             actions = np.array([fis.output(policy.actor[i], obs[i]) for i in range(2)])
             status = hallway.step(state, actions, phys, rewards, flags)
-            total += gamma**t * rewards.mean()
+            total += discount**t * rewards.mean()
             t += 1
             if status:
                 break
@@ -125,7 +128,7 @@ def main() -> None:
     a = ap.parse_args()
     Path(a.db).parent.mkdir(parents=True, exist_ok=True)
     fis = hallway_fis()
-    gamma = DEFAULTS[HALLWAY].gamma
+    gammas = (DEFAULTS[HALLWAY].gamma, 0.999)  # FACL's default, and one that weighs the +15 over speed
     hand = Path(a.db).with_name("hallway-pd-policy.npz")
     hand_policy(fis, lambda d, v, gap, vp: 3.0 + a.kp * min(gap, 0.0) + a.kd * (vp - v)).save(str(hand))
     timed = Path(a.db).with_name("hallway-time-to-go-policy.npz")
@@ -134,7 +137,7 @@ def main() -> None:
     rows = []
 
     def row(label: str, greedy_success: float, policy: FACLPolicy, during: float | None = None) -> None:
-        ret, _s, length = discounted_return(policy, fis, gamma)
+        ret, _s, length = discounted_return(policy, fis, gammas)
         rows.append((label, during, greedy_success, ret, length))
         print(f"{label}: greedy {greedy_success:.3f}", flush=True)
 
@@ -157,11 +160,13 @@ def main() -> None:
         row("protocol pre-training (100,000 episodes)", greedy(a.db, pre, "ref-pretrained-greedy"),
             load_consequents(pre), success(a.protocol_db, "fuzzy-hallway-pretrain", 100))
     print()
-    print(f"| policy | success, last 100 learning episodes | greedy success ({EVAL_EPISODES}) "
-          f"| discounted return (γ = {gamma:g}) | mean length (steps) |")  # fmt: skip
-    print("|---|---|---|---|---|")
+    returns = " | ".join(f"return, γ = {g:g}" for g in gammas)
+    print(f"| policy | success, last 100 learning episodes | greedy success ({EVAL_EPISODES}) | {returns} "
+          "| mean length (steps) |")
+    print("|---|---|---|" + "---|" * len(gammas) + "---|")
     for label, during, g, ret, length in rows:
-        print(f"| {label} | {'' if during is None else f'{during:.2f}'} | {g:.3f} | {ret:.2f} | {length:.1f} |")
+        cells = " | ".join(f"{r:.2f}" for r in ret)
+        print(f"| {label} | {'' if during is None else f'{during:.2f}'} | {g:.3f} | {cells} | {length:.1f} |")
 
 
 def _final(db: str, name: str) -> str:
