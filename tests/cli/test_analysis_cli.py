@@ -140,6 +140,13 @@ def test_compare_prints_both_tables_and_repeats_exactly(cli, filled) -> None:
     assert groups["ppo"]["n_seeds"] == 3 and groups["ppo"]["mean"] > groups["a2c"]["mean"]
     (pair,) = data["pairs"]
     assert (pair["a"], pair["b"], pair["p_improve"]) == ("a2c", "ppo", 0.0)
+    assert "fewer than 3 seeds" not in first.output  # three seeds per group: no warning
+
+
+def test_compare_warns_when_a_group_has_fewer_than_three_seeds(cli, filled) -> None:
+    res = cli("compare", "ppo-0", "a2c-0", "a2c-1")
+    assert res.exit_code == 0, res.output
+    assert "note: fewer than 3 seeds in a2c (train): 2, ppo (train): 1" in " ".join(res.output.split())
 
 
 @pytest.mark.parametrize("table", ["runs", "episodes", "summary", "compare", "changes", "rules"])
