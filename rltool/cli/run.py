@@ -50,7 +50,10 @@ def run(
     env: Annotated[str | None, typer.Argument(help="Env plugin or gymnasium id (e.g. CartPole-v1, hallway).")] = None,
     algo: Annotated[str | None, typer.Argument(help="Algo plugin (e.g. ppo, td3, facl-adaptive).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", "-e", help="Training budget in episodes.")] = None,
-    steps: Annotated[int | None, typer.Option("--steps", "-n", help="Training budget in env steps.")] = None,
+    steps: Annotated[
+        int | None,
+        typer.Option("--steps", "-n", help="Training budget in env steps (agent-steps for shared-policy PPO/A2C)."),
+    ] = None,
     seed: Annotated[int | None, typer.Option(help="Seed (default: drawn at random and recorded).")] = None,
     set_: Annotated[
         list[str] | None,
