@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -78,6 +78,8 @@ def show(
     plugin = info.instance()
     params_cls = getattr(plugin, "Params", None)
     fields = params_cls.describe() if params_cls is not None and hasattr(params_cls, "describe") else []
+    if info.kind == "detector" and not fields:
+        fields = _detector_fields(info.load())
     if as_json:
         typer.echo(json.dumps({"name": info.name, "kind": info.kind, "package": info.package,
                                "version": info.version, "description": info.description(), "params": fields},
@@ -103,7 +105,29 @@ def show(
         if f.get("range"):
             doc += f" (range {f['range']})"
         table.add_row(f["name"], f["type"], json.dumps(f["default"], default=str), doc)
-    con.print(table)
+    if fields:
+        con.print(table)
+    else:
+        con.print("parameters: none")
+
+
+#: Which command-line option sets a detector's keyword parameter (the others are for the Python API).
+_DETECTOR_OPTIONS = {"penalty": "--penalty", "threshold": "--penalty", "n_changes": "--n-changes"}
+
+
+def _detector_fields(cls: type) -> list[dict[str, Any]]:
+    """A detector's keyword parameters (its constructor's) in the shape of ``Params.describe()``."""
+    import inspect
+
+    out = []
+    for p in inspect.signature(cls).parameters.values():
+        if p.kind is not inspect.Parameter.KEYWORD_ONLY:
+            continue
+        option = _DETECTOR_OPTIONS.get(p.name)
+        doc = f"set with {option}" if option else "Python API (the detector class's keyword argument)"
+        annotation = p.annotation if isinstance(p.annotation, str) else getattr(p.annotation, "__name__", "")
+        out.append({"name": p.name, "type": annotation, "default": p.default, "doc": doc})
+    return out
 
 
 def register(app: typer.Typer) -> None:

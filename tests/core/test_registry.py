@@ -75,3 +75,13 @@ def test_any_gymnasium_id_is_an_env() -> None:
     plugin = registry.get("env", "Pendulum-v1").instance()
     env = plugin.make(plugin.Params(), seed=0)
     assert env.spec.id == "Pendulum-v1"
+
+
+def test_plugins_show_lists_a_detectors_keyword_parameters(cli) -> None:  # noqa: ANN001
+    import json
+
+    shown = json.loads(cli("plugins", "show", "pelt", "--json").output)
+    params = {p["name"]: (p["default"], p["doc"]) for p in shown["params"]}
+    assert params["penalty"] == (None, "set with --penalty") and params["n_changes"][1] == "set with --n-changes"
+    assert params["min_size"][0] == 5 and params["max_points"][0] == 2000
+    assert "parameters: none" in cli("plugins", "show", "random").output
