@@ -130,7 +130,7 @@ def not_found_message(kind: str, name: str, candidates: list[str]) -> str:
     if kind == "env":
         msg += " (rltool env plugins, or any registered gymnasium id; see 'rltool plugins')"
     else:
-        msg += f"; valid: {', '.join(candidates)}"
+        msg += f" (valid: {', '.join(candidates)})"
     return msg
 
 
