@@ -135,10 +135,14 @@ def run(
         from rltool.cli.common import console
 
         console().print(
-            f"run [bold]{result.run_id}[/] {result.status}: {summary['episodes']} episodes, "
-            f"{summary['steps']} steps in {wall:.1f} s; mean return (last 100) "
+            f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['episodes'], 'episode')}, "
+            f"{_count(summary['steps'], 'step')} in {wall:.1f} s; mean return (last 100) "
             f"{_fmt(summary['return_last100'])}; see 'rltool show {result.run_id}'"
         )
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 def _fmt(x: float | None) -> str:
