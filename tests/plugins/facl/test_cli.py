@@ -163,3 +163,22 @@ def test_export_consequents_of_a_run_without_changes_says_why(cli, store) -> Non
     assert cli("run", "ball-balance", "facl", "--episodes", "3", "--seed", "1", "-q").exit_code == 0
     result = cli("export", "consequents", "1")
     assert result.exit_code == 2 and "no consequents snapshots" in result.output
+
+
+def test_a_frozen_agent_never_learns_while_the_other_does(cli, store) -> None:  # noqa: ANN001
+    result = cli("run", "territory", "facl", "--episodes", "10", "--seed", "3", "-q", "--set", "frozen=invader")
+    assert result.exit_code == 0, result.output
+    eps = read.episodes(store, 1)
+    learned = eps.groupby("agent")["learning"].agg(list).to_dict()
+    assert learned == {"defender": [True] * 10, "invader": [False] * 10}
+    policy = load_consequents(read.artifacts(store, 1, kind=FINAL_KIND)["path"].iloc[0])
+    invader, defender = policy.agents.index("invader"), policy.agents.index("defender")
+    assert not policy.actor[invader].any() and not policy.critic[invader].any()  # still the zero start
+    assert policy.critic[defender].any()
+
+
+def test_frozen_must_name_an_agent_of_the_game(cli, store) -> None:  # noqa: ANN001
+    result = cli("run", "territory", "facl", "--episodes", "3", "--set", "frozen=attacker")
+    assert result.exit_code == 2
+    assert "no agent attacker in this game; its agents are invader, defender" in result.output
+    assert read.runs(store).empty  # refused before a run row was written

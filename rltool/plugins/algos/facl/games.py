@@ -135,8 +135,8 @@ def fuzzy_game(env_params: Params) -> FuzzyGame:
         game_id, dyn = TERRITORY, territory.dynamics(env_params)
     else:
         raise IncompatiblePair(
-            "FACL plays the games hallway, ball-balance and territory; "
-            f"got env params {type(env_params).__name__}"
+            "FACL plays only the two-agent games hallway, ball-balance and territory (its kernel compiles their "
+            f"dynamics); this env's params are {type(env_params).__name__}"
         )
     return FuzzyGame(
         game_id=game_id,

@@ -20,7 +20,17 @@ from rltool.plugins.algos.facl.fis import FIS
 from rltool.plugins.algos.facl.games import FuzzyGame, fuzzy_game
 from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, final_consequents_path, load_consequents
 from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch
-from rltool.plugins.algos.facl.trainer import EVAL_STREAM, Adaptive, Controller, Fixed, Loop, Setup, Threshold
+from rltool.plugins.algos.facl.trainer import (
+    EVAL_STREAM,
+    Adaptive,
+    Controller,
+    Fixed,
+    Frozen,
+    Loop,
+    Setup,
+    Threshold,
+    frozen_mask,
+)
 
 _POS = (0.0, None)
 
@@ -53,6 +63,9 @@ class FACLParams(Params):
     )
     log_rules: bool = param(
         True, "store every episode's rule firings (~10 KB per episode; off for long pre-training)"
+    )
+    frozen: list[str] = param(
+        [], "agents that never learn whatever the learning mode says (a fixed opponent), e.g. invader"
     )
 
     def check(self) -> None:
@@ -151,6 +164,11 @@ class FACL(AlgoPlugin):
 
         return consequents_table(run, artifacts, options)
 
+    def check_pairing(self, env_params: Params, params: Params) -> None:
+        """One of the fuzzy games, and ``frozen`` names its agents."""
+        game = fuzzy_game(env_params)
+        frozen_mask(list(getattr(params, "frozen", [])), game.dynamics.agents)
+
     # -- building blocks ---------------------------------------------------------------------------------
     def setup(self, ctx: RunContext, params: FACLParams) -> Setup:
         """Resolve the game, the FIS and the hyperparameters."""
@@ -190,7 +208,10 @@ class FACL(AlgoPlugin):
         """Play and learn until the budget is spent; consequents snapshots at changes and at the end."""
         setup = self.setup(ctx, params)
         policy = self.initial_policy(ctx, params, setup)
-        Loop(ctx, setup, policy, self.controller(ctx, params, setup.game, policy)).run()
+        controller = self.controller(ctx, params, setup.game, policy)
+        if params.frozen:
+            controller = Frozen(controller, frozen_mask(params.frozen, setup.game.dynamics.agents))
+        Loop(ctx, setup, policy, controller).run()
         return policy
 
     def evaluate(

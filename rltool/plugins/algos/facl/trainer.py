@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from rltool.api import EVENT_CHANGE, EVENT_SWITCH
+from rltool.errors import ParamError
 from rltool.plugins.algos.facl import kernels
 from rltool.plugins.algos.facl.facl import EpisodeOutcome, FACLAgent, Hyper, play_episode
 from rltool.plugins.algos.facl.fis import FIS
@@ -64,6 +65,32 @@ class Fixed:
     def feedback(self, td: list[np.ndarray]) -> list[float | None]:
         """Nothing to learn."""
         return [None, None]
+
+
+class Frozen:
+    """Another controller with some agents never learning (a fixed opponent); their switches still run."""
+
+    def __init__(self, inner: Controller, frozen: list[bool]) -> None:
+        self.inner = inner
+        self.frozen = frozen
+
+    def plan(self) -> tuple[list[bool], list[float | None]]:
+        """The inner controller's flags, off for the frozen agents."""
+        flags, outputs = self.inner.plan()
+        return [f and not z for f, z in zip(flags, self.frozen, strict=True)], outputs
+
+    def feedback(self, td: list[np.ndarray]) -> list[float | None]:
+        """What the inner controller makes of the episode."""
+        return self.inner.feedback(td)
+
+
+def frozen_mask(names: list[str], agents: tuple[str, ...]) -> list[bool]:
+    """Per agent, whether ``names`` freezes it; an unknown name is a usage error naming the agents."""
+    unknown = sorted(set(names) - set(agents))
+    if unknown:
+        raise ParamError(f"frozen={names}: no agent {', '.join(unknown)} in this game; its agents are "
+                         f"{', '.join(agents)}")  # fmt: skip
+    return [a in names for a in agents]
 
 
 class Adaptive:
