@@ -6,6 +6,7 @@ learning never on, and with the threshold switch. Usage (from the repository roo
 
     python experiments/run_fuzzy_protocol.py [--games hallway ball territory] [--db out/fuzzy/protocol.db]
     python experiments/run_fuzzy_protocol.py --report-only      # rewrite the report from a finished store
+    python experiments/run_fuzzy_protocol.py --extras-only      # add only the diagnostic tests (EXTRAS)
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ WINDOW = 100  # the paper's running success rate: the last 100 episodes
 REPLICATE_SEEDS = (101, 102, 103, 104, 105)
 REPLICATED = ("adaptive", "never", "always")  # always: what learning in every episode gains, for reference
 AFTER = 500  # episodes after a change over which mean success is compared
+# Diagnostic tests beside the protocol: (game, name, config stage, extra CLI args, the agent it is about).
+# Territory: the defender's adaptive test against an invader that does not learn (frozen), to tell the
+# defender's own adaptation from the invader's, which costs the defender captures.
+EXTRAS = {
+    "territory": [("test-adaptive-invader-frozen", "test-adaptive", ("--set", "frozen=invader"), "defender")],
+}
 
 PAPER = {
     "hallway": "b → 0.01 at 501: first learning at 514 (13 episodes), 3 learning episodes. m → 0.5, "
@@ -79,7 +86,64 @@ def run_game(game: str, db: str) -> dict[str, float]:
     walls["replicate tests"] = time.perf_counter() - t0
     print(f"{game:9s} {'replicates':15s} {len(REPLICATE_SEEDS) * len(REPLICATED)} runs "
           f"{walls['replicate tests']:7.1f} s", flush=True)  # fmt: skip
+    walls.update(run_extras(game, db))
     return walls
+
+
+def run_extras(game: str, db: str) -> dict[str, float]:
+    """The game's diagnostic tests (EXTRAS), on the configs' seed and the replicate seeds."""
+    walls = {}
+    for name, stage, extra, _agent in EXTRAS.get(game, []):
+        t0 = time.perf_counter()
+        cfg = CONFIGS / f"{game}-{stage}.toml"
+        seed = int(tomllib.loads(cfg.read_text())["seed"])
+        for s in (seed, *REPLICATE_SEEDS):
+            run_name = f"fuzzy-{game}-{name}" if s == seed else f"fuzzy-{game}-{name}-s{s}"
+            rltool("run", "--config", str(cfg), "--db", db, "--seed", str(s), "--name", run_name, *extra)
+        walls[name] = time.perf_counter() - t0
+        print(f"{game:9s} {name:15s} {1 + len(REPLICATE_SEEDS)} runs {walls[name]:7.1f} s", flush=True)
+    return walls
+
+
+def extra_rows(store: object, game: str, changes: list[int], never_id: int) -> list[str]:
+    """Markdown of each diagnostic test of the game: mean success after each change against `never`."""
+    from rltool.store import read
+
+    lines = []
+    for name, stage, extra, agent in EXTRAS.get(game, []):
+        try:
+            primary = read.resolve_run(store, f"fuzzy-{game}-{name}")
+        except Exception:  # noqa: BLE001 - not run yet (an older store): no section
+            continue
+        seeds = [int(read.run(store, primary)["seed"]), *REPLICATE_SEEDS]
+        pairs = []
+        for s, ref in zip(seeds, [None, *REPLICATE_SEEDS], strict=True):
+            test = primary if ref is None else read.resolve_run(store, f"fuzzy-{game}-{name}-s{s}")
+            base = never_id if ref is None else read.resolve_run(store, replicate_name(game, "never", s))
+            pairs.append([_after(store, test, agent, changes), _after(store, base, agent, changes)])
+        lines += [f"**{agent}**, diagnostic `{name}` (`{game}-{stage}.toml` with `{' '.join(extra)}`): mean "
+                  f"success over the {AFTER} episodes after each change, {len(seeds)} test seeds", "",
+                  "| change at | this test | never | difference (paired) | seeds with this test ≥ never |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for k, c in enumerate(changes):
+            x = np.array([p[0][k] for p in pairs])
+            y = np.array([p[1][k] for p in pairs])
+            (mx, sx), (my, sy), (md, sd) = _mean_se(x), _mean_se(y), _mean_se(x - y)
+            lines.append(f"| {c} | {mx:.3f} ± {sx:.3f} | {my:.3f} ± {sy:.3f} | {md:+.3f} ± {sd:.3f} | "
+                         f"{int((x >= y - 1e-12).sum())} of {len(x)} |")  # fmt: skip
+        lines.append("")
+    return lines
+
+
+def _after(store: object, run_id: int, agent: str, changes: list[int]) -> list[float]:
+    """Mean success of ``agent`` over the AFTER episodes after each change."""
+    from rltool.store import read
+
+    e = read.episodes(store, run_id)
+    e = e[e["agent"] == agent]
+    success = e["success"].astype(bool).to_numpy()
+    learning = e["learning"].fillna(False).astype(bool).to_numpy()
+    return [row["mean_success_after"] for row in change_metrics(success, learning, changes)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -260,6 +324,7 @@ def game_report(store: object, game: str, walls: dict[str, float] | None) -> tup
                 f"seed {rep['seeds'][0]} alone {p:.3f} against {q:.3f})"
             )
         lines.append("")
+    lines += extra_rows(store, game, changes, ids["test-never"])
     lines.append(f"Paper (section 6): {PAPER[game]}")
     lines.append("")
     if walls:
@@ -325,7 +390,9 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         "defender loses (−0.048, −0.196): a capture the invader learns to avoid is the defender's loss, so "
         "the defender's comparison after 2001 (−0.002 ± 0.003) also carries the invader's 61 learning "
         "episodes; a defender cost of 0.82 instead of 0.8 made its switch react only 56 episodes after 2001 "
-        "and lose more (−0.006).",
+        "and lose more (−0.006). Measured directly (the diagnostic `test-adaptive-invader-frozen` in the "
+        "territory section): against an invader that does not learn, the adaptive defender is ahead of "
+        "`never` after both goal moves (5 of 6 seeds each).",
         "- The switch learns whatever Eq. 18 scores higher (docs/FUZZY.md, \"Why the switch settings differ "
         'per game\"). Ball: with the paper\'s a = d = 0.1 it stays off while nothing changes and turns on '
         "after the change that matters, as in the paper. Hallway: the same with this project's a, d, γ and a "
@@ -357,11 +424,17 @@ def main() -> None:
     p.add_argument("--db", default=str(ROOT / "out" / "fuzzy" / "protocol.db"))
     p.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-fuzzy.md"))
     p.add_argument("--report-only", action="store_true", help="only rewrite the report from the store")
+    p.add_argument("--extras-only", action="store_true",
+                   help="run only the diagnostic tests (EXTRAS) into a finished store, then rewrite the report")
     args = p.parse_args()
     os.makedirs(os.path.dirname(args.db), exist_ok=True)
     walls_file = Path(args.db).with_suffix(".walls.json")
     walls = json.loads(walls_file.read_text()) if walls_file.exists() else {}
-    if not args.report_only:
+    if args.extras_only:
+        for game in args.games:
+            walls.setdefault(game, {}).update(run_extras(game, args.db))
+            walls_file.write_text(json.dumps(walls, indent=1))
+    elif not args.report_only:
         for game in args.games:
             walls[game] = run_game(game, args.db)
             walls_file.write_text(json.dumps(walls, indent=1))
