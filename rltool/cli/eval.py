@@ -31,7 +31,8 @@ def eval_run(
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     store = open_db(db)
-    result = runner.evaluate_run(store, run, checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed)
+    parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
+    result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed)
     rows = summarise(read.episodes(store, result.run_id))
     if as_json:
         typer.echo(json.dumps({"run_id": result.run_id, "modes": rows}, indent=2))
@@ -40,31 +41,36 @@ def eval_run(
 
     from rltool.cli.common import console, print_table
 
-    table = Table(title=f"run {result.run_id}: {checkpoint} checkpoint of run {read.resolve_run(store, run)}")
-    for c in ("mode", "games", "mean", "std", "median", "mean length", "success"):
-        table.add_column(c, justify="left" if c == "mode" else "right")
+    table = Table(title=f"run {result.run_id}: {checkpoint} checkpoint of run {parent}")
+    several = len({r["agent"] for r in rows}) > 1
+    cols = ("mode", *(("agent",) if several else ()), "games", "mean", "std", "median", "mean length", "success")
+    for c in cols:
+        table.add_column(c, justify="left" if c in ("mode", "agent") else "right")
     for r in rows:
         numbers = (f"{r[k]:.2f}" for k in ("mean", "std", "median", "mean_length"))
         success = "-" if r["success"] is None else f"{r['success']:.2f}"
-        table.add_row(r["mode"], str(r["games"]), *numbers, success)
+        table.add_row(r["mode"], *((r["agent"],) if several else ()), str(r["games"]), *numbers, success)
     print_table(console(), table)
 
 
 def summarise(episodes: Any) -> list[dict[str, Any]]:
-    """Per evaluation mode: games, mean/std/median return, mean length, success rate."""
+    """Per evaluation mode and agent: games, mean/std/median return, mean length, success rate."""
     out = []
     for mode in ("deterministic", "stochastic"):
-        ev = episodes[episodes["mode"] == mode]
-        if len(ev) == 0:
-            continue
-        succ = ev["success"].dropna()
-        out.append({
-            "mode": mode, "games": int(len(ev)), "mean": float(ev["return"].mean()),
-            "std": float(ev["return"].std(ddof=1)) if len(ev) > 1 else 0.0,
-            "median": float(ev["return"].median()),
-            "mean_length": float(ev["length"].mean()), "success": float(succ.mean()) if len(succ) else None,
-        })  # fmt: skip
+        for agent in dict.fromkeys(episodes.loc[episodes["mode"] == mode, "agent"]):
+            ev = episodes[(episodes["mode"] == mode) & (episodes["agent"] == agent)]
+            out.append(_summary(mode, str(agent), ev))
     return out
+
+
+def _summary(mode: str, agent: str, ev: Any) -> dict[str, Any]:
+    """Games, return statistics, mean length and success rate of one mode's episodes of one agent."""
+    succ = ev["success"].dropna()
+    return {
+        "mode": mode, "agent": agent, "games": int(len(ev)), "mean": float(ev["return"].mean()),
+        "std": float(ev["return"].std(ddof=1)) if len(ev) > 1 else 0.0, "median": float(ev["return"].median()),
+        "mean_length": float(ev["length"].mean()), "success": float(succ.mean()) if len(succ) else None,
+    }  # fmt: skip
 
 
 def register(app: typer.Typer) -> None:

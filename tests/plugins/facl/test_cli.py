@@ -182,3 +182,17 @@ def test_frozen_must_name_an_agent_of_the_game(cli, store) -> None:  # noqa: ANN
     assert result.exit_code == 2
     assert "no agent attacker in this game; its agents are invader, defender" in result.output
     assert read.runs(store).empty  # refused before a run row was written
+
+
+def test_rltool_eval_replays_a_facl_runs_final_consequents(cli, store) -> None:  # noqa: ANN001
+    assert cli("run", "ball-balance", "facl", "--episodes", "5", "--seed", "4", "-q").exit_code == 0
+    res = cli("eval", "1", "--episodes", "2", "--mode", "both", "--json")
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.output)["modes"]
+    assert [(r["mode"], r["agent"], r["games"]) for r in rows] == [
+        ("deterministic", "agent_0", 2), ("deterministic", "agent_1", 2),
+        ("stochastic", "agent_0", 2), ("stochastic", "agent_1", 2),
+    ]
+    child = read.episodes(store, 2)
+    assert not child["learning"].any() and set(child["mode"]) == {"deterministic", "stochastic"}
+    assert read.run(store, 2)["config"]["evaluation"]["of_run"] == 1

@@ -309,11 +309,15 @@ class Loop:
         self.finish(evaluate)
 
     def finish(self, evaluate: bool) -> None:
-        """Save the final consequents (training only) and close the env."""
+        """Save the final consequents (training only) and close the env.
+
+        The file is registered twice: as the FACL kind ``init_from`` reads, and as the run's ``final``
+        checkpoint, which ``rltool eval`` replays like any other algorithm's."""
         if not evaluate:
-            path = self.ctx.artifact_path("consequents-final.npz")
+            path = self.ctx.artifact_path("final.npz")
             self.policy.save(path)
             self.ctx.save_artifact(FINAL_KIND, path)
+            self.ctx.save_artifact("checkpoint", path)
         if self._env is not None:
             self._env.close()
             self._env = None
