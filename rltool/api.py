@@ -406,9 +406,10 @@ class AlgoPlugin:
     #: Tables this plugin builds from a stored run for ``rltool export NAME RUN``: name → one-line description.
     tables: ClassVar[dict[str, str]] = {}
 
-    def check_pairing(self, env_params: Params, params: Params) -> None:
+    def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
         """Raise :class:`rltool.errors.ParamError` when ``params`` cannot run with ``env_params`` (checks that need
-        both sides); called before the run row exists, so bad input is a usage error, not a failed run."""
+        both sides, or stored runs that params refer to, looked up in ``store``); called before the run row
+        exists, so bad input is a usage error, not a failed run."""
 
     def table(self, name: str, run: Mapping[str, Any], artifacts: Any, options: Mapping[str, str]) -> Any:
         """Table ``name`` (a pandas DataFrame) of a stored ``run`` (its row) from its ``artifacts`` (kind, episode,

@@ -130,10 +130,11 @@ def check_pairing(
     env_name: str,
     algo_name: str,
     algo_params: Params | None = None,
+    store: Store | None = None,
 ) -> None:
     """Fail before the run starts when the algorithm cannot train on the env (or with these params)."""
     if algo_params is not None:
-        algo_plugin.check_pairing(env_params, algo_params)
+        algo_plugin.check_pairing(env_params, algo_params, store=store)
     sup = algo_plugin.supports
     env = env_plugin.make(env_params, seed=0)
     try:
@@ -246,7 +247,7 @@ def execute(
     With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated.
     """
     res = resolve(spec)
-    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params)
+    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
     config.update(extra_config or {})

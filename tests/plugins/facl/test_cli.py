@@ -77,6 +77,15 @@ def test_init_from_a_run_loads_its_final_consequents(cli, store) -> None:  # noq
     np.testing.assert_array_equal(pre.actor, after.actor)
     np.testing.assert_array_equal(pre.critic, after.critic)
     assert not read.episodes(store, 2)["learning"].any()
+    # references that cannot be loaded are refused before a run row is written
+    for args, message in [
+        (["ball-balance", "facl", "--set", "init_from=nosuchrun"], "init_from='nosuchrun': no run 'nosuchrun'"),
+        (["ball-balance", "facl", "--set", "init_from=gone.npz"], "init file 'gone.npz' does not exist"),
+        (["ball-balance", "facl-adaptive", "--set", "switch_from=pre"], "switch_from='pre': that run saved no"),
+    ]:
+        refused = cli("run", *args, "--episodes", "2")
+        assert refused.exit_code == 2 and message in refused.output, refused.output
+    assert len(read.runs(store)) == 2
 
 
 def test_facl_refuses_other_envs_and_bad_values(cli) -> None:  # noqa: ANN001

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import numpy as np
 
 from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
-from rltool.errors import ParamError
+from rltool.errors import ParamError, UsageError
 from rltool.plugins.algos.facl.facl import Hyper
 from rltool.plugins.algos.facl.fis import FIS
 from rltool.plugins.algos.facl.games import FuzzyGame, fuzzy_game
@@ -164,10 +165,22 @@ class FACL(AlgoPlugin):
 
         return consequents_table(run, artifacts, options)
 
-    def check_pairing(self, env_params: Params, params: Params) -> None:
-        """One of the fuzzy games, and ``frozen`` names its agents."""
+    def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
+        """One of the fuzzy games, ``frozen`` names its agents, and the runs or files that ``init_from`` and
+        ``switch_from`` name exist and hold FACL consequents."""
         game = fuzzy_game(env_params)
         frozen_mask(list(getattr(params, "frozen", [])), game.dynamics.agents)
+        lookup = SimpleNamespace(store=store)
+        for key in ("init_from", "switch_from"):
+            ref = str(getattr(params, key, "") or "")
+            if ref and (store is not None or ref.endswith(".npz")):
+                try:
+                    path = final_consequents_path(lookup, ref)
+                except UsageError as exc:
+                    raise ParamError(f"{key}={ref!r}: {exc}") from None
+                if key == "switch_from" and load_consequents(path).switch_actor is None:
+                    raise ParamError(f"switch_from={ref!r}: that run saved no learning switch (a facl-adaptive "
+                                     "run that trained one is needed)")  # fmt: skip
 
     # -- building blocks ---------------------------------------------------------------------------------
     def setup(self, ctx: RunContext, params: FACLParams) -> Setup:
