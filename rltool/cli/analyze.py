@@ -78,7 +78,8 @@ def render(report: dict[str, Any]) -> None:
         return
     for sec in report["sections"]:
         first, last = sec["episodes"]
-        out.rule(f"{sec['agent']} · {sec['mode']} · {sec['n_episodes']} episodes ({first}–{last})")
+        n = sec["n_episodes"]
+        out.rule(f"{sec['agent']} · {sec['mode']} · {n} episode{'' if n == 1 else 's'} ({first}–{last})")
         trends = Table(show_header=True, box=None, pad_edge=False)
         for c in ("series", "trend", "first 10%", "last 10%"):
             trends.add_column(c, justify="right" if "%" in c else "left", overflow="fold")
