@@ -130,6 +130,7 @@ class _Offline:
         z = (binned - np.median(binned, axis=0)) / robust_sigma(binned)
         n, d = z.shape
         min_size = max(2, math.ceil(self.min_size / self.resolution_))
+        self._choose_cost(x)
         if n < 2 * min_size or (self.n_changes == 0):
             self._changes = []
             return self
@@ -137,6 +138,9 @@ class _Offline:
         bkps = self._segment(z, min_size)
         self._changes = [int(starts[b]) for b in bkps[:-1]]
         return self
+
+    def _choose_cost(self, x: np.ndarray) -> None:
+        """Hook: pick the segment cost for the (unbinned) series ``x`` before the penalty is set."""
 
     def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
         raise NotImplementedError
@@ -157,14 +161,21 @@ class Pelt(_Offline):
     #: Segment cost: ``normal`` (−2 log-likelihood of a Gaussian with the segment's own mean and
     #: variance) or ``l2`` (squared deviations from the segment mean).
     cost: ClassVar[str] = "normal"
+    #: The cost used on the last fitted series: ``l2`` for a two-valued one (success, learning flags),
+    #: whose runs of one value have no spread for a Gaussian to fit, else :attr:`cost`.
+    cost_: str = "normal"
+
+    def _choose_cost(self, x: np.ndarray) -> None:
+        two_valued = all(len(np.unique(x[:, j])) <= 2 for j in range(x.shape[1]))
+        self.cost_ = "l2" if self.cost == "normal" and two_valued else self.cost
 
     def default_penalty(self, n: int, d: int) -> float:
         """BIC: one location and, per column, a mean (and a variance for the Gaussian cost)."""
-        per_change = (2 * d + 1) if self.cost == "normal" else (d + 1)
+        per_change = (2 * d + 1) if self.cost_ == "normal" else (d + 1)
         return per_change * math.log(max(n, 2))
 
     def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
-        cost = segment_cost(z, self.cost)
+        cost = segment_cost(z, self.cost_)
         if self.n_changes is not None:
             most = max(0, len(z) // min_size - 1)
             return optimal_partition(cost, len(z), min(self.n_changes, most), min_size)

@@ -195,3 +195,18 @@ def test_pelt_pruning_and_the_fixed_count_program_are_exact(kind: str) -> None:
             if min(np.diff((0, *k, 30))) >= 3
         )
         assert optimal_partition(c, 30, 2, 3) == [*brute[1], 30]
+
+
+def test_a_two_valued_series_is_segmented_by_its_mean() -> None:
+    """Success flags: runs of one value have no spread, so pelt falls back to the l2 cost for them."""
+    from rltool.analysis.changepoints import pelt, segment_cost
+
+    rng = np.random.default_rng(2)
+    x = np.r_[rng.random(400) < 0.95, rng.random(400) < 0.5].astype(float)
+    det = Pelt().fit(x)
+    assert det.cost_ == "l2" and det.penalty_ == pytest.approx(2 * np.log(800))
+    assert det.predict() == PeltL2().fit(x).predict()
+    assert len(det.predict()) == 1 and abs(det.predict()[0] - 400) <= 10
+    z = ((x - np.median(x)) / x.std(ddof=1))[:, None]  # what a Gaussian cost would make of the flags
+    assert len(pelt(segment_cost(z, "normal"), len(z), 3 * np.log(800), 5)) > 10
+    assert Pelt().fit(_adapting()).cost_ == "normal"
