@@ -187,6 +187,7 @@ class PeltL2(Pelt):
     """PELT with the l2 cost: changes of the mean only, the noise taken as constant."""
 
     cost: ClassVar[str] = "l2"
+    cost_: str = "l2"
 
 
 #: Cost of the segments z[s:t] for an array of starts s and one end t.
