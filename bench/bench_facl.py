@@ -143,16 +143,14 @@ def main() -> None:
     walls_file = ROOT / "out" / "fuzzy" / "protocol.walls.json"
     if walls_file.exists():
         walls = json.loads(walls_file.read_text())
+        stages = list(dict.fromkeys(s for w in walls.values() for s in w))  # games may have extra stages
         lines += ["Whole fuzzy protocol (`python experiments/run_fuzzy_protocol.py`), wall time per game:",
                   "",
-                  "| game | " + " | ".join(next(iter(walls.values()))) + " | total |",
-                  "|---|" + "---|" * (len(next(iter(walls.values()))) + 1)]  # fmt: skip
+                  "| game | " + " | ".join(stages) + " | total |",
+                  "|---|" + "---|" * (len(stages) + 1)]  # fmt: skip
         for game, w in walls.items():
-            lines.append(
-                f"| {game} | "
-                + " | ".join(f"{v:.0f} s" for v in w.values())
-                + f" | {sum(w.values()):.0f} s |"
-            )
+            cells = " | ".join(f"{w[s]:.0f} s" if s in w else "–" for s in stages)
+            lines.append(f"| {game} | {cells} | {sum(w.values()):.0f} s |")
         total = sum(sum(w.values()) for w in walls.values())
         lines += ["", f"All games: {total:.0f} s ({total / 60:.1f} min; target < 15 min).", ""]
     text = "\n".join(lines)
