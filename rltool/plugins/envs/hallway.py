@@ -50,7 +50,7 @@ class HallwayParams(ScheduledParams, Params):
     )
     first_input: str = param(
         "to_end",
-        "first observation: to_end (distance left to the end, the issue's reading) | position (distance "
+        "first observation: to_end (distance left to the end, the specification's reading) | position (distance "
         "travelled from the start, the reading of the paper's rule analysis, section 6.2.1)",
         choices=("to_end", "position"),
     )
