@@ -149,8 +149,7 @@ class StoreWriter:
             buf = self._buffers[table]
             buf.append(row)
             n = len(buf)
-        if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
-            self._full(n)
+        self._after_add(n)
 
     def add_many(self, table: str, rows: Sequence[tuple]) -> None:
         """Queue many rows at once."""
@@ -158,8 +157,7 @@ class StoreWriter:
             buf = self._buffers[table]
             buf.extend(rows)
             n = len(buf)
-        if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
-            self._full(n)
+        self._after_add(n)
 
     def add_rules(self, head: tuple, ids: Sequence[Any], counts: Sequence[int], sums: Sequence[float]) -> None:
         """Queue one episode's rule totals, ``head`` = (run_id, mode, agent, episode); rules with n = 0 are dropped."""
@@ -167,11 +165,14 @@ class StoreWriter:
         with self._lock:
             self._blocks.append(block)
             n = len(self._blocks) + len(self._buffers["episode_rules"])
-        if n >= self.batch_rows or time.monotonic() - self._last_flush >= 2 * self.interval_s:
-            self._full(n)
+        self._after_add(n)
 
-    def _full(self, n: int) -> None:
+    def _after_add(self, n: int) -> None:
+        """``n`` rows wait in the buffer just added to: wake the thread at a full batch, write inline when
+        the backlog is too long, there is no thread, or no flush has succeeded for ``2 * interval_s``."""
         stale = time.monotonic() - self._last_flush >= 2 * self.interval_s
+        if n < self.batch_rows and not stale:
+            return
         if self._thread is None or n >= self.max_pending or stale:
             self.flush()
         else:
