@@ -20,6 +20,24 @@ def open_db(db: str | None) -> Any:
     return open_store(db)
 
 
+#: ``--mode`` of compare, export and plot: the stored episode modes each value reads.
+MODES = {
+    "train": ("train",),
+    "deterministic": ("deterministic",),
+    "stochastic": ("stochastic",),
+    "both": ("deterministic", "stochastic"),
+}
+
+
+def episode_modes(mode: str) -> tuple[str, ...]:
+    """The episode modes a ``--mode`` value reads; an unknown value is a usage error listing the valid ones."""
+    from rltool.errors import UsageError
+
+    if mode not in MODES:
+        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(MODES)}")
+    return MODES[mode]
+
+
 def parse_sets(values: list[str] | None) -> dict[str, str]:
     """``key=value`` pairs from repeated ``--set``; a malformed one is a usage error."""
     from rltool.errors import UsageError

@@ -8,14 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, console, open_db, parse_sets, print_table
-
-_MODES = {
-    "train": ("train",),
-    "deterministic": ("deterministic",),
-    "stochastic": ("stochastic",),
-    "both": ("deterministic", "stochastic"),
-}
+from rltool.cli.common import DbOption, JsonOption, console, episode_modes, open_db, parse_sets, print_table
 
 
 def wide_console() -> Any:
@@ -82,10 +75,9 @@ def compare(
     from rltool.analysis.comparison import compare_from_store
     from rltool.errors import UsageError
 
-    if mode not in _MODES:
-        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(_MODES)}")
     if window < 1:
         raise UsageError(f"--window {window} must be >= 1")
+    modes = episode_modes(mode)
     result = compare_from_store(
         open_db(db),
         runs or [],
@@ -96,7 +88,7 @@ def compare(
         sets=parse_sets(sets),
         by=by,
         window=window,
-        modes=_MODES[mode],
+        modes=modes,
         target=target,
         power_diff=power,
         align=align,

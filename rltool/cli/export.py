@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from rltool.cli.common import DbOption, open_db
+from rltool.cli.common import DbOption, episode_modes, open_db
 
 
 def export(
@@ -49,14 +49,11 @@ def export(
         if not sep or not key:
             raise UsageError(f"--opt '{item}': expected KEY=VALUE")
         options[key.strip()] = value.strip()
-    modes = {"train": ("train",), "deterministic": ("deterministic",), "stochastic": ("stochastic",),
-             "both": ("deterministic", "stochastic")}  # fmt: skip
-    if mode not in modes:
-        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(modes)}")
+    modes = episode_modes(mode)
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     df = table_from_store(
-        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes[mode],
+        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
         options=options,
     )
     text = tables.write(df, fmt, output)

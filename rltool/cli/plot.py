@@ -7,14 +7,7 @@ from typing import Annotated
 
 import typer
 
-from rltool.cli.common import DbOption, open_db
-
-_MODES = {
-    "train": ("train",),
-    "deterministic": ("deterministic",),
-    "stochastic": ("stochastic",),
-    "both": ("deterministic", "stochastic"),
-}
+from rltool.cli.common import DbOption, episode_modes, open_db
 
 
 def plot(
@@ -37,10 +30,8 @@ def plot(
     shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds above each score with
     a 95% bootstrap band."""
     from rltool.analysis.figures import plot as draw
-    from rltool.errors import UsageError
 
-    if mode not in _MODES:
-        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(_MODES)}")
+    modes = episode_modes(mode)
     path = draw(
         open_db(db),
         kind,
@@ -51,7 +42,7 @@ def plot(
         detector=None if detector == "none" else detector,
         x=x,
         window=window,
-        modes=_MODES[mode],
+        modes=modes,
     )
     typer.echo(f"wrote {path}")
 
