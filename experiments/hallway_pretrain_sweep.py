@@ -22,8 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rltool.plugins.algos.facl import kernels  # noqa: E402
-from rltool.plugins.algos.facl.fis import FIS  # noqa: E402
-from rltool.plugins.algos.facl.games import DEFAULTS, HALLWAY  # noqa: E402
+from rltool.plugins.algos.facl.games import DEFAULTS, HALLWAY, game_fis  # noqa: E402
 from rltool.plugins.algos.facl.plugin import FACL, FACLParams  # noqa: E402
 from rltool.plugins.algos.facl.trainer import episode_seed, noise_for  # noqa: E402
 from rltool.plugins.envs.hallway import HallwayParams  # noqa: E402
@@ -56,10 +55,9 @@ def main() -> None:
                                     gamma=a.gamma))  # fmt: skip
     game, fis, h = setup.game, setup.fis, setup.hyper
     if a.gap_mfs is not None:
-        d = DEFAULTS[HALLWAY]
-        counts = list(d.mf_counts)
+        counts = list(DEFAULTS[HALLWAY].mf_counts)
         counts[2] = a.gap_mfs
-        fis = FIS(d.lows, d.highs, counts)
+        fis = game_fis(DEFAULTS[HALLWAY], counts)
     fis_arrays = np.vstack([fis.first_centres, fis.widths, fis.counts.astype(np.float64)])
     phys = game.dynamics.physics(game.nominal)
     actor, critic = np.zeros((2, fis.n_rules)), np.zeros((2, fis.n_rules))

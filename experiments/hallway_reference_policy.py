@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rltool.plugins.algos.facl.fis import FIS  # noqa: E402
-from rltool.plugins.algos.facl.games import DEFAULTS, HALLWAY  # noqa: E402
+from rltool.plugins.algos.facl.games import DEFAULTS, HALLWAY, game_fis  # noqa: E402
 from rltool.plugins.algos.facl.policy import FACLPolicy, final_consequents_path, load_consequents  # noqa: E402
 from rltool.plugins.envs import hallway  # noqa: E402
 
@@ -48,8 +48,7 @@ def rltool(*args: str) -> dict:
 
 def hallway_fis() -> FIS:
     """The hallway FIS of FACL's defaults (7 MFs per input)."""
-    d = DEFAULTS[HALLWAY]
-    return FIS(d.lows, d.highs, d.mf_counts)
+    return game_fis(DEFAULTS[HALLWAY])
 
 
 def hand_policy(fis: FIS, force: Callable[[float, float, float, float], float]) -> FACLPolicy:

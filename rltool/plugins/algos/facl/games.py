@@ -8,10 +8,12 @@ thresholds) are this project's choices, documented in docs/FUZZY.md.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from rltool.api import Params
 from rltool.errors import IncompatiblePair
+from rltool.plugins.algos.facl.fis import FIS
 from rltool.plugins.envs import ball_balance, hallway, territory
 from rltool.plugins.envs._games import GameDynamics, Schedule
 
@@ -145,3 +147,14 @@ def fuzzy_game(env_params: Params) -> FuzzyGame:
         nominal=env_params.nominal(),
         defaults=DEFAULTS[game_id],
     )
+
+
+def game_fis(defaults: GameDefaults, mfs: int | Sequence[int] | None = None) -> FIS:
+    """The game's FIS over its MF ranges: the default MF counts, one count for every input, or one per input."""
+    if mfs is None:
+        counts = list(defaults.mf_counts)
+    elif isinstance(mfs, int):
+        counts = [mfs] * len(defaults.mf_counts)
+    else:
+        counts = [int(c) for c in mfs]
+    return FIS(defaults.lows, defaults.highs, counts)

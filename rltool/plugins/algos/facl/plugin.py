@@ -17,8 +17,7 @@ import numpy as np
 from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
 from rltool.errors import ParamError, UsageError
 from rltool.plugins.algos.facl.facl import Hyper
-from rltool.plugins.algos.facl.fis import FIS
-from rltool.plugins.algos.facl.games import FuzzyGame, fuzzy_game
+from rltool.plugins.algos.facl.games import FuzzyGame, fuzzy_game, game_fis
 from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, final_consequents_path, load_consequents
 from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch
 from rltool.plugins.algos.facl.trainer import (
@@ -187,8 +186,7 @@ class FACL(AlgoPlugin):
         """Resolve the game, the FIS and the hyperparameters."""
         game = fuzzy_game(ctx.env_params)
         d = game.defaults
-        counts = [params.mfs] * len(d.mf_counts) if params.mfs is not None else list(d.mf_counts)
-        fis = FIS(d.lows, d.highs, counts)
+        fis = game_fis(d, params.mfs)
         dyn = game.dynamics
         hyper = Hyper(
             alpha=_or(params.alpha, d.alpha), beta=_or(params.beta, d.beta), sigma=_or(params.sigma, d.sigma),

@@ -18,7 +18,7 @@ import pandas as pd
 
 from rltool.errors import UsageError
 from rltool.plugins.algos.facl.fis import FIS
-from rltool.plugins.algos.facl.games import fuzzy_game
+from rltool.plugins.algos.facl.games import fuzzy_game, game_fis
 from rltool.plugins.algos.facl.policy import FINAL_KIND, SNAPSHOT_KIND, load_consequents
 
 OPTIONS = ("rules", "top", "agent")
@@ -29,10 +29,8 @@ def run_fis(run: Mapping[str, Any]) -> FIS:
     from rltool import registry
 
     env_params = registry.get("env", str(run["env"])).load().Params.from_dict(dict(run["env_params"] or {}))
-    d = fuzzy_game(env_params).defaults
     mfs = (run["algo_params"] or {}).get("mfs")
-    counts = [int(mfs)] * len(d.mf_counts) if mfs is not None else list(d.mf_counts)
-    return FIS(d.lows, d.highs, counts)
+    return game_fis(fuzzy_game(env_params).defaults, None if mfs is None else int(mfs))
 
 
 def _options(options: Mapping[str, str], n_rules: int) -> tuple[list[int] | None, int, str | None]:
