@@ -216,12 +216,8 @@ def replicate_rows(store: object, game: str, agent: str, changes: list[int], pri
         if t == REPLICATED[0]:
             seeds = [int(read.run(store, i)["seed"]) for i in ids]
         for run_id in ids:
-            e = read.episodes(store, run_id)
-            e = e[e["agent"] == agent]
-            success = e["success"].astype(bool).to_numpy()
-            learning = e["learning"].fillna(False).astype(bool).to_numpy()
-            for row in change_metrics(success, learning, changes):
-                out[t][row["change"]].append(row["mean_success_after"])
+            for c, value in zip(changes, _after(store, run_id, agent, changes), strict=True):
+                out[t][c].append(value)
     return {"seeds": seeds, **out}
 
 
