@@ -57,7 +57,9 @@ def rule_blocks(n: int, run_id: int = 1) -> list[tuple]:
 
 def rule_rows(blocks: list[tuple]) -> list[tuple]:
     """The ``episode_rules`` rows of ``blocks``, encoded as the writer stores them (ids JSON, arrays binary)."""
-    return [(*head, json.dumps(ids.tolist()), n.astype("<i4").tobytes(), s.astype("<f8").tobytes())
+    from rltool.store.models import N_FIRED_DTYPE, STRENGTH_DTYPE
+
+    return [(*head, json.dumps(ids.tolist()), n.astype(N_FIRED_DTYPE).tobytes(), s.astype(STRENGTH_DTYPE).tobytes())
             for head, ids, n, s in blocks]  # fmt: skip
 
 

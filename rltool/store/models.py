@@ -85,6 +85,11 @@ class Episode(Base):
     extra: Mapped[dict | None] = mapped_column(JSON)
 
 
+#: Element types of ``EpisodeRules.n_fired`` and ``.strength_sum``: little-endian int32 and float64.
+N_FIRED_DTYPE = "<i4"
+STRENGTH_DTYPE = "<f8"
+
+
 class EpisodeRules(Base):
     """The rules that fired in one episode of one agent: parallel arrays, one row per episode.
 

@@ -12,7 +12,7 @@ from sqlalchemy import Select, func, select
 
 from rltool.errors import RunNotFound
 from rltool.store.db import Store
-from rltool.store.models import Artifact, Episode, EpisodeRules, Event, Metric, Run
+from rltool.store.models import N_FIRED_DTYPE, STRENGTH_DTYPE, Artifact, Episode, EpisodeRules, Event, Metric, Run
 from rltool.store.runs import reap_crashed
 
 RUN_COLUMNS = (
@@ -189,7 +189,8 @@ def rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.Da
     with store.engine.connect() as conn:
         rows = conn.execute(q.order_by(t.c.agent, t.c.episode, t.c.mode)).all()
     lengths = np.array([len(r[3]) for r in rows], dtype=np.int64)
-    parts = [np.frombuffer(r[4], dtype="<i4") for r in rows], [np.frombuffer(r[5], dtype="<f8") for r in rows]
+    parts = ([np.frombuffer(r[4], dtype=N_FIRED_DTYPE) for r in rows],
+             [np.frombuffer(r[5], dtype=STRENGTH_DTYPE) for r in rows])  # fmt: skip
     df = pd.DataFrame(
         {
             "run_id": np.full(int(lengths.sum()), run_id, dtype=np.int64),

@@ -24,7 +24,7 @@ from sqlalchemy import Table, text
 from sqlalchemy.exc import OperationalError
 
 from rltool.store.db import Store
-from rltool.store.models import Episode, EpisodeRules, Event, Metric
+from rltool.store.models import N_FIRED_DTYPE, STRENGTH_DTYPE, Episode, EpisodeRules, Event, Metric
 
 EPISODE_COLUMNS = (
     "run_id", "mode", "agent", "episode", "step", "return", "length", "td_n", "td_mean", "td_std",
@@ -58,8 +58,8 @@ class RuleBlock:
 
     def row(self) -> tuple | None:
         """(run_id, mode, agent, episode, rules, n_fired, strength_sum) over the rules with n_fired > 0."""
-        counts = np.asarray(self.counts, dtype="<i4")
-        sums = np.asarray(self.sums, dtype="<f8")
+        counts = np.asarray(self.counts, dtype=N_FIRED_DTYPE)
+        sums = np.asarray(self.sums, dtype=STRENGTH_DTYPE)
         ids = as_list(self.ids)
         if not len(ids) == len(counts) == len(sums):
             raise ValueError(f"rule totals: {len(ids)} ids, {len(counts)} counts, {len(sums)} sums")
