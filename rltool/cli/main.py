@@ -6,6 +6,7 @@ import sys
 from typing import Any
 
 import typer
+from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
 from typer.core import TyperGroup
 
 from rltool.errors import RltoolError
@@ -13,6 +14,29 @@ from rltool.errors import RltoolError
 
 class RltoolGroup(TyperGroup):
     """Converts rltool errors into one line on stderr and an exit code (2 bad input, 1 failure, 130 Ctrl-C)."""
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        """Parse and run; a usage error (unknown command or option, bad value) is one line, not a framed box."""
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            code = super().main(*args, standalone_mode=False, **kwargs)
+        except NoArgsIsHelpError as exc:  # the help was printed when the error was made
+            sys.exit(exc.exit_code)
+        except UsageError as exc:
+            message, ctx = _one_line(exc.format_message()), exc.ctx
+            if ctx is not None and message.startswith("No such command") and "Did you mean" not in message:
+                message += f" Valid: {', '.join(ctx.command.list_commands(ctx))}."  # type: ignore[attr-defined]
+            where = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            typer.echo(f"error: {message}{where}", err=True)
+            sys.exit(exc.exit_code)
+        except ClickException as exc:
+            typer.echo(f"error: {_one_line(exc.format_message())}", err=True)
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            typer.echo("aborted", err=True)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
     def invoke(self, ctx: typer.Context) -> Any:
         """Run the subcommand; never let a known error print a traceback."""
@@ -24,6 +48,11 @@ class RltoolGroup(TyperGroup):
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             raise typer.Exit(130) from None
+
+
+def _one_line(message: str) -> str:
+    """Join a multi-line message (click's choice lists, wrapped hints) into one line."""
+    return " ".join(part.strip() for part in message.splitlines() if part.strip())
 
 
 app = typer.Typer(

@@ -21,6 +21,11 @@ from rltool.cli.main import app
         (["show", "nosuchrun"], "no run 'nosuchrun'"),
         (["runs", "--status", "donee"], "unknown status 'donee'"),
         (["plugins", "show", "ppoo"], "unknown env 'ppoo'"),
+        (["rn"], "No such command 'rn'. Did you mean 'run', 'runs'? (see 'rltool --help')"),
+        (["plugins", "list"], "No such command 'list'. Valid: show. (see 'rltool plugins --help')"),
+        (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
+        (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
+        (["export"], "Missing argument 'table'"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args: list[str], expected: str) -> None:
