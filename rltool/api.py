@@ -313,11 +313,14 @@ class RunContext(Protocol):
     ) -> None:
         """Report one step's fired rules (fuzzy rule indices or scripted rule names) and strengths."""
 
-    def end_episode(self, *, agent: str = SINGLE_AGENT, slot: int = 0, **extra: Any) -> None:
-        """Close the algorithm's side of the current episode: TD, rules and ``extra`` columns are attached.
+    def end_episode(
+        self, *, agent: str = SINGLE_AGENT, slot: int = 0, learning: bool | None = None, **extra: Any
+    ) -> None:
+        """Close the algorithm's side of the current episode: TD, rules, ``learning`` and ``extra`` are attached.
 
         Only needed when the algorithm declares ``reports_td = True``; the row is written when both
-        the env has ended the episode and the algorithm has closed it, in either order.
+        the env has ended the episode and the algorithm has closed it, in either order. ``learning``
+        is the episode's learning-switch state (None: the algorithm has no switch).
         """
 
     def rule_totals(

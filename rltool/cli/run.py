@@ -14,7 +14,7 @@ from rltool.errors import UsageError
 
 
 def load_config(path: str) -> dict[str, Any]:
-    """Read a run config (TOML): env, algo, budget, seed, eval, and [env]/[algo] parameter tables."""
+    """Read a run config (TOML): env, algo, budget, seed, name, tags, sweep, eval, [params.*] and [set] tables."""
     import tomllib
 
     p = Path(path)

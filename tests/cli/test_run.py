@@ -90,6 +90,23 @@ def test_config_file(cli, db_path, tmp_path) -> None:
     assert len(eps) == 7 and eps["td_n"].eq(0).all()
 
 
+def test_the_readme_config_example_runs_as_documented(cli, db_path, tmp_path) -> None:
+    """Every key of README.md's config example is accepted and lands where the comments say."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    start = text.index("```toml\n") + len("```toml\n")
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(text[start : text.index("```", start)].replace("episodes = 500", "episodes = 3"))
+    assert cli("run", "--config", str(cfg), "-q", "--seed", "2").exit_code == 0
+    store = open_store(str(db_path))
+    row = read.run(store, read.resolve_run(store, "hallway-pretrain"))
+    assert (row["seed"], row["sweep_id"], row["tags"]) == (2, "hallway-lr", ["fuzzy", "pretrain"])
+    assert row["algo_params"]["beta"] == 0.1 and row["algo_params"]["sigma"] == 0.5
+    assert row["env_params"]["first_input"] == "position" and row["env_params"]["schedule"] == {"301": {"m": 0.5}}
+    assert len(_episodes(db_path)) == 6  # 3 episodes × 2 agents
+
+
 def test_runs_and_show_list_what_was_stored(cli) -> None:
     assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "-q", "--name", "r0").exit_code == 0
     res = cli("runs", "--json")

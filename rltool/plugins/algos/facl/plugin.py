@@ -62,7 +62,7 @@ class FACLParams(Params):
         True, "save the consequents at each change of the dynamics (artifact 'consequents')"
     )
     log_rules: bool = param(
-        True, "store every episode's rule firings (~10 KB per episode; off for long pre-training)"
+        True, "store every episode's rule firings (~1.5 KB per agent and episode in hallway; off for long pre-training)"
     )
     frozen: list[str] = param(
         [], "agents that never learn whatever the learning mode says (a fixed opponent), e.g. invader"
