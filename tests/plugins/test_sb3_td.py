@@ -61,3 +61,14 @@ def test_ppo_td_matches_the_rollout_buffer(store) -> None:
         assert row["td_std"] == pytest.approx(d.std(ddof=1), abs=1e-5)
         assert row["td_min"] == pytest.approx(d.min(), abs=1e-5)
         assert row["td_max"] == pytest.approx(d.max(), abs=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "a2c"])
+def test_truncated_episodes_of_a_discrete_observation_env_bootstrap_from_the_final_state(store, algo) -> None:
+    """FrozenLake's observation is a bare int: the time-limit bootstrap must batch it, not index it."""
+    spec = RunSpec(env="FrozenLake-v1", algo=algo, steps=64, seed=0,
+                   overrides={"n_steps": "16", "max_episode_steps": "3"})  # fmt: skip
+    result = execute(store, spec)
+    eps = read.episodes(store, result.run_id)
+    assert result.status == "completed" and len(eps) >= 64 // 3 - 1
+    assert (eps["td_n"] == eps["length"]).all() and eps["length"].max() <= 3

@@ -114,6 +114,13 @@ def _policy_kwargs(raw: dict | None) -> dict | None:
 # ---------------------------------------------------------------------------------------------
 # TD errors
 # ---------------------------------------------------------------------------------------------
+def batch_of_one(obs: Any) -> Any:
+    """One observation as a batch of one: arrays and scalars (Discrete spaces give a bare int) or dicts of them."""
+    if isinstance(obs, dict):
+        return {k: np.asarray(v)[None] for k, v in obs.items()}
+    return np.asarray(obs)[None]
+
+
 def value_of(model: Any, obs: np.ndarray) -> np.ndarray:
     """V(s) of an on-policy model for a batch of observations."""
     import torch as th
@@ -211,7 +218,7 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
                         info = infos[i]
                         next_v = 0.0
                         if info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None:
-                            next_v = float(value_of(self.model, info["terminal_observation"][None])[0])
+                            next_v = float(value_of(self.model, batch_of_one(info["terminal_observation"]))[0])
                         buf[i].append(rewards[i] + g * next_v - values[i])
                         pending[i] = False
                         done_now.append(i)
