@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import math
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -92,7 +93,8 @@ class Params:
                 close = difflib.get_close_matches(key, names, n=1)
                 hint = f"; did you mean '{close[0]}'?" if close else ""
                 raise ParamError(
-                    f"unknown parameter '{key}'{' for ' + owner if owner else ''}{hint} valid keys: {', '.join(names)}"
+                    f"unknown parameter '{key}'{' for ' + owner if owner else ''}{hint} "
+                    f"(valid keys: {', '.join(names) or 'none'})"
                 )
             kwargs[key] = coerce(raw, hints.get(key, Any), key=key, owner=owner)
         obj = cls(**kwargs)
@@ -175,13 +177,17 @@ def coerce(raw: Any, tp: Any, *, key: str, owner: str = "") -> Any:
         if isinstance(raw, bool):
             raise fail("a number")
         if isinstance(raw, int | float):
-            return float(raw)
-        if isinstance(raw, str):
+            value = float(raw)
+        elif isinstance(raw, str):
             try:
-                return float(raw)
+                value = float(raw)
             except ValueError:
                 raise fail("a number (e.g. 3e-4)") from None
-        raise fail("a number")
+        else:
+            raise fail("a number")
+        if not math.isfinite(value):
+            raise fail("a finite number")
+        return value
     if tp is str:
         return str(raw)
     if origin in (dict, Mapping) or tp is dict:

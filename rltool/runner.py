@@ -63,6 +63,9 @@ class Resolved:
 # ---------------------------------------------------------------------------------------------
 # Resolution
 # ---------------------------------------------------------------------------------------------
+MAX_SEED = 2**32 - 1  # numpy's and SB3's seeds are unsigned 32-bit
+
+
 def split_overrides(
     overrides: Mapping[str, Any], env_cls: type[Params], algo_cls: type[Params], env: str, algo: str
 ) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -86,8 +89,8 @@ def split_overrides(
             close = difflib.get_close_matches(key, valid, n=1)
             hint = f"; did you mean '{close[0]}'?" if close else ""
             raise ParamError(
-                f"unknown parameter '{key}'{hint} valid keys for {algo}: {', '.join(sorted(algo_keys)) or '-'}; "
-                f"for {env}: {', '.join(sorted(env_keys)) or '-'}"
+                f"unknown parameter '{key}'{hint} (valid keys for {algo}: {', '.join(sorted(algo_keys)) or 'none'}; "
+                f"for {env}: {', '.join(sorted(env_keys)) or 'none'})"
             )
     return env_vals, algo_vals
 
@@ -110,6 +113,8 @@ def resolve(spec: RunSpec) -> Resolved:
         raise ParamError(f"--episodes must be >= 1, got {spec.episodes}")
     if spec.steps is not None and spec.steps < 1:
         raise ParamError(f"--steps must be >= 1, got {spec.steps}")
+    if spec.seed is not None and not 0 <= spec.seed <= MAX_SEED:
+        raise ParamError(f"--seed must be in [0, {MAX_SEED}], got {spec.seed}")
     if spec.eval_mode not in EVAL_MODES:
         raise ParamError(f"--eval-mode '{spec.eval_mode}' is not valid; choose {', '.join(EVAL_MODES)}")
     if spec.episodes is None and spec.steps is None:
@@ -136,7 +141,10 @@ def check_pairing(
     if algo_params is not None:
         algo_plugin.check_pairing(env_params, algo_params, store=store)
     sup = algo_plugin.supports
-    env = env_plugin.make(env_params, seed=0)
+    try:
+        env = env_plugin.make(env_params, seed=0)
+    except (TypeError, ValueError) as exc:  # e.g. a gymnasium id given keyword arguments it does not take
+        raise ParamError(f"{env_name} cannot be made with these parameters: {type(exc).__name__}: {exc}") from None
     try:
         if is_parallel_env(env):
             if not sup.multi_agent:

@@ -48,6 +48,11 @@ class RltoolGroup(TyperGroup):
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             raise typer.Exit(130) from None
+        except OSError as exc:
+            if exc.filename is None:  # not about a path the user gave: a real failure, keep its traceback
+                raise
+            typer.echo(f"error: cannot use '{exc.filename}': {exc.strerror or exc}", err=True)
+            raise typer.Exit(2) from None
 
 
 def _one_line(message: str) -> str:

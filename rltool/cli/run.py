@@ -24,14 +24,36 @@ def load_config(path: str) -> dict[str, Any]:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"config file '{path}' is not valid TOML: {exc}") from None
-    known = {"env", "algo", "episodes", "steps", "seed", "name", "tags", "eval_episodes", "eval_mode", "set",
-             "params", "sweep"}  # fmt: skip
-    unknown = set(data) - known
+    unknown = set(data) - set(CONFIG_KEYS)
     if unknown:
         raise UsageError(
-            f"config file '{path}': unknown keys {', '.join(sorted(unknown))}; valid: {', '.join(sorted(known))}"
+            f"config file '{path}': unknown keys {', '.join(sorted(unknown))}; valid: {', '.join(sorted(CONFIG_KEYS))}"
+        )
+    for key, (kind, what) in CONFIG_KEYS.items():
+        value = data.get(key)
+        ok = value is None or (
+            isinstance(value, kind) and not isinstance(value, bool)
+            and (key != "tags" or all(isinstance(t, str) for t in value))
+        )  # fmt: skip
+        if not ok:
+            raise UsageError(f"config file '{path}': {key} = {value!r} should be {what}")
+    params = data.get("params", {})
+    bad = set(params) - {"env", "algo"}
+    if bad or not all(isinstance(v, dict) for v in params.values()):
+        raise UsageError(
+            f"config file '{path}': [params] holds only the tables [params.env] and [params.algo]"
+            + (f"; found {', '.join(sorted(bad))}" if bad else "")
         )
     return data
+
+
+CONFIG_KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
+    "env": (str, "a string"), "algo": (str, "a string"), "episodes": (int, "an integer"),
+    "steps": (int, "an integer"), "seed": (int, "an integer"), "name": (str, "a string"),
+    "tags": (list, "a list of strings, e.g. [\"a\", \"b\"]"), "eval_episodes": (int, "an integer"),
+    "eval_mode": (str, "a string"), "sweep": (str, "a string"), "set": (dict, "a table"),
+    "params": (dict, "a table"),
+}  # fmt: skip
 
 
 def config_to_overrides(cfg: dict[str, Any]) -> dict[str, Any]:

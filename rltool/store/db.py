@@ -8,7 +8,7 @@ from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, inspect, text
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import ArgumentError, DatabaseError, SQLAlchemyError
 
 from rltool.errors import StoreError
 from rltool.store.models import SCHEMA_REVISION
@@ -163,7 +163,7 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
         else:
             with engine.connect():
                 pass
-    except OperationalError as exc:
+    except DatabaseError as exc:  # OperationalError (cannot open) or a file that is not an SQLite database
         engine.dispose()
         raise StoreError(f"cannot open database '{_display(url)}': {exc.orig}") from None
     store = Store(engine=engine, url=url)

@@ -26,6 +26,17 @@ from rltool.cli.main import app
         (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
         (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
         (["export"], "Missing argument 'table'"),
+        (["run", "CartPole-v1", "random", "--seed", "99999999999999999999"], "--seed must be in [0, 4294967295]"),
+        (["run", "CartPole-v1", "random", "--seed", "-1"], "--seed must be in [0, 4294967295], got -1"),
+        (["run", "CartPole-v1", "ppo", "--set", 'kwargs={"foo": 1}'], "CartPole-v1 cannot be made with these"),
+        (["run", "hallway", "facl", "--set", "m=nan"], "m='nan' for hallway: expected a finite number"),
+        (["run", "CartPole-v1", "random", "--set", "x=1"], "(valid keys for random: none; for CartPole-v1: kwargs"),
+        (["run", "CartPole-v1", "ppo", "--set", "gamma=1.5"], "gamma=1.5 is out of range; it must be in [0.0, 1.0]"),
+        (["run", "CartPole-v1", "ppo", "--set", "n_steps=0"], "n_steps=0 is out of range; it must be ≥ 1"),
+        (["run", "CartPole-v1", "ppo", "--set", "policy=FooPolicy"], "policy='FooPolicy' is not allowed; choose"),
+        (["run", "CartPole-v1", "ppo", "--set", "device=tpu"], "device='tpu' is not a torch device"),
+        (["export", "runs", "-o", "/proc/no/such/dir/x.csv"], "folder /proc/no/such/dir does not exist"),
+        (["export", "runs", "-o", "/proc/x.csv"], "error: cannot use '/proc/x.csv': No such file or directory"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args: list[str], expected: str) -> None:
@@ -41,3 +52,30 @@ def test_unwritable_db_path_names_the_path(tmp_path) -> None:
     bad = tmp_path / "file" / "x.db"
     res = CliRunner().invoke(app, ["run", "CartPole-v1", "ppo", "--db", str(bad)])
     assert res.exit_code == 2 and str(bad) in res.output and "Traceback" not in res.output
+
+
+def test_a_file_that_is_not_a_database_is_named(tmp_path) -> None:
+    bad = tmp_path / "notes.db"
+    bad.write_text("these are my notes, not a database\n")
+    res = CliRunner().invoke(app, ["runs", "--db", str(bad)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert res.output.strip() == f"error: cannot open database 'sqlite:///{bad}': file is not a database"
+
+
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        ('steps = "300"', "steps = '300' should be an integer"),
+        ('tags = "single"', "tags = 'single' should be a list of strings"),
+        ("[params.agl]\nn_steps = 128", "[params] holds only the tables [params.env] and [params.algo]; found agl"),
+        ("[params]\nn_epochs = 2", "found n_epochs"),
+        ("colour = 1", "unknown keys colour; valid: algo, env"),
+    ],
+)
+def test_bad_config_files_are_usage_errors(tmp_path, line: str, expected: str) -> None:
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(f'env = "CartPole-v1"\nalgo = "random"\n{line}\n')
+    res = CliRunner().invoke(app, ["run", "--config", str(cfg), "-q"])
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln]
+    assert len(lines) == 1 and expected in lines[0], res.output

@@ -24,6 +24,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from rltool.api import SINGLE_AGENT, AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.errors import ParamError
 from rltool.plugins.algos import sb3_multi
 
 _SKIP = {
@@ -70,6 +71,25 @@ def _simplify(tp: Any) -> Any:
     return tp
 
 
+POLICIES = ("auto", "MlpPolicy", "CnnPolicy", "MultiInputPolicy")
+#: Valid ranges of SB3 hyperparameters (inclusive), checked before a run starts instead of failing inside SB3.
+SB3_RANGES: dict[str, tuple[float | None, float | None]] = {
+    "gamma": (0.0, 1.0), "gae_lambda": (0.0, 1.0), "tau": (0.0, 1.0), "learning_rate": (0.0, None),
+    "n_steps": (1, None), "batch_size": (1, None), "n_epochs": (1, None), "buffer_size": (1, None),
+    "learning_starts": (0, None), "train_freq": (1, None), "gradient_steps": (-1, None),
+    "target_update_interval": (1, None), "policy_delay": (1, None), "clip_range": (0.0, None),
+    "vf_coef": (0.0, None), "max_grad_norm": (0.0, None), "exploration_fraction": (0.0, 1.0),
+    "exploration_initial_eps": (0.0, 1.0), "exploration_final_eps": (0.0, 1.0), "target_policy_noise": (0.0, None),
+    "target_noise_clip": (0.0, None), "rms_prop_eps": (0.0, None),
+}  # fmt: skip
+
+
+def _numeric(tp: Any) -> bool:
+    """int, float, or an optional/union of them (a range check applies to the number)."""
+    args = typing.get_args(tp) or (tp,)
+    return any(a in (int, float) for a in args) and all(a in (int, float, type(None)) for a in args)
+
+
 def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]) -> type[Params]:
     """A Params dataclass mirroring ``algo_cls.__init__`` (defaults and docs from SB3) plus rltool fields."""
     docs = _param_docs(algo_cls)
@@ -88,11 +108,15 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
         if pname == "device":
             tp, default = str, str(default)
         doc = docs.get(pname, "")
+        meta: dict[str, Any] = {"doc": doc}
         if pname == "policy":
-            doc = "policy class: MlpPolicy, CnnPolicy, MultiInputPolicy, or auto (CnnPolicy for images)"
-        fields.append((pname, tp, dataclasses.field(default=default, metadata={"doc": doc})))
+            meta["doc"] = "policy class: MlpPolicy, CnnPolicy, MultiInputPolicy, or auto (CnnPolicy for images)"
+            meta["choices"] = POLICIES
+        if pname in SB3_RANGES and _numeric(tp):
+            meta["range"] = SB3_RANGES[pname]
+        fields.append((pname, tp, dataclasses.field(default=default, metadata=meta)))
     for fname, tp, default, doc in extra:
-        fields.append((fname, tp, param(default, doc)))
+        fields.append((fname, tp, param(default, doc, **({"range": (1, None)} if fname == "n_envs" else {}))))
     cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,))
     cls.__doc__ = f"Hyperparameters of Stable-Baselines3 {algo_cls.__name__} (SB3 defaults)."
     cls.__module__ = __name__
@@ -307,6 +331,17 @@ class SB3Plugin(AlgoPlugin):
         {"learning_rate", "ent_coef", "vf_coef", "max_grad_norm", "clip_range", "clip_range_vf", "target_kl",
          "eval_freq", "eval_games", "eval_modes", "best_by", "save_checkpoint", "device"}
     )  # fmt: skip
+
+    def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
+        """Checks SB3 would only make inside the run: a torch device that exists on this machine."""
+        device = getattr(params, "device", "auto")
+        if device != "auto":
+            import torch
+
+            try:
+                torch.device(device)
+            except RuntimeError:
+                raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
 
     @staticmethod
     def resolve_policy(policy: str, observation_space: Any) -> str:
