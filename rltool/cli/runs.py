@@ -24,34 +24,48 @@ def runs(
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
     lineage: Annotated[str | None, typer.Option(help="Show the chain of parents of this run.")] = None,
-    limit: Annotated[int, typer.Option(help="At most this many runs.")] = 50,
+    limit: Annotated[int, typer.Option(help="At most this many (≥ 1) of the newest matching runs.")] = 50,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
     """List stored runs, newest first (a run whose process died shows as crashed)."""
+    from rltool.errors import UsageError
     from rltool.store import read
     from rltool.store.models import RUN_STATUSES
 
     if status is not None and status not in RUN_STATUSES:
-        from rltool.errors import UsageError
-
         raise UsageError(f"unknown status '{status}'; valid: {', '.join(RUN_STATUSES)}")
+    if limit < 1:
+        raise UsageError(f"--limit must be ≥ 1, got {limit}")
     store = open_db(db)
     if lineage is not None:
         chain = read.lineage(store, read.resolve_run(store, lineage))
         df = read.runs(store, ids=[r["id"] for r in chain]).sort_values("id")
+        total = len(df)
     else:
-        df = read.runs(store, env=env, algo=algo, status=status, tag=tag, sweep=sweep, limit=limit)
+        df = read.runs(store, env=env, algo=algo, status=status, tag=tag, sweep=sweep)
+        total = len(df)
+        df = df.head(limit)
+    notes = _no_match_notes(store, env=env, algo=algo) if lineage is None and df.empty else []
     cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id"]
     if as_json:
-        typer.echo(json.dumps(df[cols].to_dict(orient="records"), indent=2, default=str))
+        records = [_plain(r) for r in df[cols].to_dict(orient="records")]
+        for r in records:
+            r["parent_id"] = None if r["parent_id"] is None else int(r["parent_id"])
+        typer.echo(json.dumps(records, indent=2, default=str, allow_nan=False))
+        for note in notes:  # stdout stays valid JSON
+            typer.echo(note, err=True)
         return
     from rich import box
     from rich.table import Table
 
-    table = Table(
-        title=f"{len(df)} runs" if lineage is None else f"lineage of run {lineage}", box=box.SIMPLE_HEAD, pad_edge=False
-    )
+    if lineage is not None:
+        title = f"lineage of run {lineage}"
+    elif total > len(df):
+        title = f"{len(df)} of {total} runs (newest first; --limit to see more)"
+    else:
+        title = f"{total} run{'' if total == 1 else 's'}"
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
     has_parent = bool(df["parent_id"].notna().any()) if len(df) else False
     headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created"]
     headers += ["parent"] if has_parent else []
@@ -73,28 +87,83 @@ def runs(
             cells.append("-" if parent is None or parent != parent else str(int(parent)))
         table.add_row(*cells)
     print_table(console(), table)
+    for note in notes:
+        typer.echo(note)
+
+
+def _no_match_notes(store: Any, **filters: str | None) -> list[str]:
+    """One line per env/algo filter whose value no stored run has, naming the stored values and the closest."""
+    import difflib
+
+    from rltool.store import read
+
+    notes = []
+    for field, value in filters.items():
+        if not value:
+            continue
+        stored = read.stored_values(store, field)
+        if value in stored:
+            continue
+        if not stored:
+            notes.append(f"no runs with {field} '{value}'; no runs are stored yet")
+            continue
+        shown = ", ".join(stored[:_MAX_LISTED]) + (f", … ({len(stored)} in all)" if len(stored) > _MAX_LISTED else "")
+        close = difflib.get_close_matches(value, stored, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        notes.append(f"no runs with {field} '{value}'; stored {field}s: {shown}{hint}")
+    return notes
+
+
+#: How many stored values a no-match note lists before it abbreviates.
+_MAX_LISTED = 10
+
+
+def _plain(value: Any) -> Any:
+    """A JSON-ready copy of ``value``: NaN, NaT and pd.NA become None (``null``), numpy scalars Python ones."""
+    import math
+
+    import numpy as np
+    import pandas as pd
+
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if value is None or value is pd.NA or value is pd.NaT:
+        return None
+    if isinstance(value, np.datetime64):
+        value = pd.Timestamp(value)
+        return None if value is pd.NaT else str(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def show(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
-    last: Annotated[int, typer.Option(help="How many of the last episodes to list.")] = 10,
+    last: Annotated[int, typer.Option(help="List the last N (≥ 1) episodes of each mode, with all agents.")] = 10,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
-    """One run: its config, status, row counts and last episodes."""
+    """One run: its config, status, row counts and the last episodes of each mode (train, then evaluation)."""
+    from rltool.errors import UsageError
     from rltool.store import read
 
+    if last < 1:
+        raise UsageError(f"--last must be ≥ 1, got {last}")
     store = open_db(db)
     run_id = read.resolve_run(store, run)
     row = read.run(store, run_id)
     counts = read.counts(store, run_id)
-    eps = read.episodes(store, run_id)
-    tail = eps.tail(last)
+    tail = read.last_episodes(store, run_id, last)
     if as_json:
-        payload = {k: row[k] for k in row}
+        payload = _plain({k: row[k] for k in row})
+        payload["parent_id"] = None if payload["parent_id"] is None else int(payload["parent_id"])
         payload["counts"] = counts
-        payload["last_episodes"] = tail.drop(columns=["extra"]).to_dict(orient="records")
-        typer.echo(json.dumps(payload, indent=2, default=str))
+        payload["last_episodes"] = _plain(tail.drop(columns=["extra"]).to_dict(orient="records"))
+        typer.echo(json.dumps(payload, indent=2, default=str, allow_nan=False))
         return
     from rich.table import Table
 
@@ -113,7 +182,7 @@ def show(
         con.print(f"parent run: {int(row['parent_id'])}; overrides: {json.dumps(row['config'].get('overrides', {}))}")
     if row["error"]:
         con.print("[red]error:[/]\n" + str(row["error"]).rstrip())
-    table = Table(title=f"last {len(tail)} episodes")
+    table = Table(title=_episodes_title(tail))
     for c in (
         "mode",
         "agent",
@@ -135,6 +204,16 @@ def show(
             "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
         )  # fmt: skip
     print_table(con, table)
+
+
+def _episodes_title(tail: Any) -> str:
+    """What the episode table holds: per mode (in table order) how many of its last episodes, and the agents."""
+    if tail.empty:
+        return "no episodes stored"
+    modes = list(dict.fromkeys(tail["mode"]))
+    parts = [f"last {tail.loc[tail['mode'] == m, 'episode'].nunique()} episodes ({m})" for m in modes]
+    agents = sorted(set(tail["agent"]))
+    return ", ".join(parts) + (f"; {len(agents)} agents each: {', '.join(agents)}" if len(agents) > 1 else "")
 
 
 def _name_cell(r: dict) -> str:

@@ -12,7 +12,17 @@ from sqlalchemy import Select, func, select
 
 from rltool.errors import RunNotFound
 from rltool.store.db import Store
-from rltool.store.models import N_FIRED_DTYPE, STRENGTH_DTYPE, Artifact, Episode, EpisodeRules, Event, Metric, Run
+from rltool.store.models import (
+    MODES,
+    N_FIRED_DTYPE,
+    STRENGTH_DTYPE,
+    Artifact,
+    Episode,
+    EpisodeRules,
+    Event,
+    Metric,
+    Run,
+)
 from rltool.store.runs import reap_crashed
 
 RUN_COLUMNS = (
@@ -66,7 +76,12 @@ def runs(
     sweep: str | None = None,
     limit: int | None = None,
 ) -> pd.DataFrame:
-    """Runs matching the filters, newest first; stale ``running`` rows are first marked ``crashed``."""
+    """Runs matching the filters, newest first, at most ``limit`` (``None`` = all) of them.
+
+    Stale ``running`` rows are first marked ``crashed``; a negative ``limit`` is a ``ValueError``.
+    """
+    if limit is not None and limit < 0:
+        raise ValueError(f"limit must be >= 0 or None, got {limit}")
     reap_crashed(store)
     q: Select = select(*[getattr(Run, c) for c in RUN_COLUMNS]).order_by(Run.id.desc())
     if ids:
@@ -89,6 +104,20 @@ def runs(
     if limit is not None:
         rows = rows[:limit]
     return pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+
+
+#: Run columns whose distinct values :func:`stored_values` lists (for "did you mean" hints).
+_VALUE_COLUMNS = ("name", "env", "algo", "status", "sweep_id")
+
+
+def stored_values(store: Store, column: str) -> list[str]:
+    """Distinct non-null values of a run column (env, algo, name, status, sweep_id), sorted: for hints on a
+    filter that matches nothing."""
+    if column not in _VALUE_COLUMNS:
+        raise ValueError(f"unknown run column '{column}'; valid: {', '.join(_VALUE_COLUMNS)}")
+    col = getattr(Run, column)
+    with store.engine.connect() as conn:
+        return sorted(str(v) for (v,) in conn.execute(select(col).where(col.is_not(None)).distinct()))
 
 
 def run(store: Store, run_id: int) -> dict[str, Any]:
@@ -167,6 +196,27 @@ def episodes(
         elif c == "extra" and len(df) and df[c].map(lambda v: isinstance(v, str)).any():
             df[c] = df[c].map(_json)
     return df
+
+
+def last_episodes(store: Store, run_id: int, n: int, *, columns: Sequence[str] | None = None) -> pd.DataFrame:
+    """The last ``n`` episode numbers of each mode of a run, with the rows of every agent of those episodes.
+
+    Modes come train first, then the evaluation modes (then any other, by name); rows within a mode by
+    episode, then agent, so a two-agent run gives ``n`` × 2 rows per mode.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    cols = list(columns) if columns is not None else list(_EPISODE_COLUMNS)
+    fetch = cols + [c for c in ("mode", "agent", "episode") if c not in cols]
+    eps = episodes(store, run_id, columns=fetch)
+    order = {m: i for i, m in enumerate(MODES)}
+    parts = []
+    for mode in sorted(eps["mode"].unique(), key=lambda m: (order.get(m, len(order)), m)):
+        rows = eps[eps["mode"] == mode]
+        keep = np.sort(rows["episode"].unique())[-n:]
+        parts.append(rows[rows["episode"].isin(keep)].sort_values(["episode", "agent"], kind="stable"))
+    out = pd.concat(parts) if parts else eps
+    return out[cols].reset_index(drop=True)
 
 
 def _column(name: str, values: Sequence[Any]) -> np.ndarray:

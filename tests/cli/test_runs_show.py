@@ -1,0 +1,109 @@
+"""``rltool runs`` and ``rltool show``: limits, the last episodes of each mode and agent, hints, valid JSON."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+def _strict(text: str):
+    """JSON that refuses NaN and Infinity (which json.loads accepts by default)."""
+
+    def refuse(constant: str):
+        raise ValueError(f"not valid JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _table_rows(output: str) -> list[tuple[str, str, int]]:
+    """(mode, agent, episode) of each row of show's episode table."""
+    rows = []
+    for line in output.splitlines():
+        cells = [c.strip() for c in line.split("│")[1:-1]]
+        if cells and cells[2].isdigit():
+            rows.append((cells[0], cells[1], int(cells[2])))
+    return rows
+
+
+def _cartpole(cli, *extra: str) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "5", "--seed", "0", "-q", *extra)
+    assert res.exit_code == 0, res.output
+
+
+def test_show_last_lists_the_last_episodes_of_every_agent(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "5", "--seed", "0", "-q").exit_code == 0
+    want = [("train", agent, ep) for ep in (2, 3, 4, 5) for agent in ("agent_0", "agent_1")]
+    res = cli("show", "latest", "--last", "4")
+    assert res.exit_code == 0
+    assert "last 4 episodes (train); 2 agents each: agent_0, agent_1" in res.output
+    assert _table_rows(res.output) == want
+    shown = _strict(cli("show", "latest", "--last", "4", "--json").output)["last_episodes"]
+    assert [(r["mode"], r["agent"], r["episode"]) for r in shown] == want
+
+
+def test_show_last_lists_the_evaluation_episodes_after_the_training_ones(cli) -> None:
+    _cartpole(cli, "--eval-episodes", "3")
+    want = [("train", "agent", 4), ("train", "agent", 5), ("deterministic", "agent", 2), ("deterministic", "agent", 3)]
+    res = cli("show", "latest", "--last", "2")
+    assert res.exit_code == 0 and "last 2 episodes (train), last 2 episodes (deterministic)" in res.output
+    assert _table_rows(res.output) == want
+    res = cli("show", "latest")  # fewer episodes than --last: all of them, and the title says how many
+    assert "last 5 episodes (train), last 3 episodes (deterministic)" in res.output
+    assert len(_table_rows(res.output)) == 8
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["show", "--last", "-38"], "error: --last must be ≥ 1, got -38"),
+        (["show", "--last", "0"], "error: --last must be ≥ 1, got 0"),
+        (["runs", "--limit", "-1"], "error: --limit must be ≥ 1, got -1"),
+        (["runs", "--limit", "0", "--json"], "error: --limit must be ≥ 1, got 0"),
+    ],
+)
+def test_last_and_limit_below_one_are_usage_errors(cli, args: list[str], message: str) -> None:
+    _cartpole(cli)
+    res = cli(*args)
+    assert res.exit_code == 2 and res.output.strip() == message
+
+
+def test_runs_title_says_when_the_limit_cut_the_listing(cli) -> None:
+    for _ in range(3):
+        _cartpole(cli)
+    res = cli("runs", "--limit", "2")
+    assert res.exit_code == 0 and "2 of 3 runs (newest first; --limit to see more)" in res.output
+    assert [r["id"] for r in _strict(cli("runs", "--limit", "2", "--json").output)] == [3, 2]
+    assert " 3 runs " in cli("runs").output and " 3 runs " in cli("runs", "--limit", "3").output
+
+
+def test_a_filter_matching_nothing_names_the_closest_stored_value(cli) -> None:
+    _cartpole(cli)
+    assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
+    res = cli("runs", "--env", "CartPol-v1")
+    assert res.exit_code == 0 and " 0 runs " in res.output
+    assert res.output.splitlines()[-1] == (
+        "no runs with env 'CartPol-v1'; stored envs: CartPole-v1, hallway (did you mean 'CartPole-v1'?)"
+    )
+    res = cli("runs", "--algo", "ppoo", "--json")  # the note goes to stderr: stdout stays JSON
+    assert res.exit_code == 0 and _strict(res.stdout) == []
+    assert res.stderr == "no runs with algo 'ppoo'; stored algos: facl, random\n"
+    res = cli("runs", "--algo", "rndom", "--env", "hallway")  # hallway is stored: only the algo gets a note
+    note = "no runs with algo 'rndom'; stored algos: facl, random (did you mean 'random'?)"
+    assert res.output.splitlines()[-1] == note
+    res = cli("runs", "--env", "hallway", "--algo", "random")  # both stored, no such pair: no note
+    assert res.exit_code == 0 and " 0 runs " in res.output and "no runs with" not in res.output
+    assert " 1 run " in cli("runs", "--env", "hallway").output
+
+
+def test_runs_and_show_json_have_null_for_missing_values(cli) -> None:
+    _cartpole(cli, "--eval-episodes", "2", "--name", "parent")
+    assert cli("run", "--from", "parent", "--episodes", "2", "-q").exit_code == 0
+    rows = _strict(cli("runs", "--json").output)
+    assert [(r["id"], r["name"], r["parent_id"]) for r in rows] == [(2, None, 1), (1, "parent", None)]
+    child = _strict(cli("show", "2", "--json").output)
+    assert child["parent_id"] == 1 and child["finished_at"] is not None
+    parent = _strict(cli("show", "parent", "--json").output)
+    assert parent["parent_id"] is None and parent["name"] == "parent"
+    ep = parent["last_episodes"][-1]
+    assert (ep["mode"], ep["episode"], ep["td_mean"], ep["success"]) == ("deterministic", 2, None, None)
