@@ -36,6 +36,6 @@ def test_a_key_of_both_needs_a_prefix() -> None:
 
 
 def test_an_unknown_key_lists_both_plugins_keys() -> None:
-    with pytest.raises(ParamError, match=r"unknown parameter 'siz'; did you mean 'size'\? \(valid keys for q: gamma, lr; "
-                                         r"for grid: gamma, size\)"):  # fmt: skip
+    expected = r"unknown parameter 'siz'; did you mean 'size'\? \(valid keys for q: gamma, lr; for grid: gamma, size\)"
+    with pytest.raises(ParamError, match=expected):
         split_overrides({"siz": "1"}, EnvP, AlgoP, "grid", "q")
