@@ -93,7 +93,9 @@ def run(
     from_run: Annotated[
         str | None, typer.Option("--from", help="Repeat a stored run (id, name or latest), with --set overrides.")
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress bar and no summary (the exit code tells the status).")
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the finished run's summary as JSON.")] = False,
     db: DbOption = None,
 ) -> None:
@@ -138,7 +140,7 @@ def run(
     if spec.eval_episodes < 0:
         raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
 
-    progress = None if (quiet or as_json) else _Progress()
+    progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None)
     t0 = time.perf_counter()
     try:
         result = runner.execute(
@@ -156,11 +158,22 @@ def run(
     elif not quiet:
         from rltool.cli.common import console
 
-        console().print(
+        out = console()
+        per_agent = summary.get("return_last100_by_agent")
+        returns = (", ".join(f"{a} {_fmt(v)}" for a, v in per_agent.items()) if per_agent
+                   else _fmt(summary["return_last100"]))  # fmt: skip
+        out.print(
             f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['episodes'], 'episode')}, "
-            f"{_count(summary['steps'], 'step')} in {wall:.1f} s; mean return (last 100) "
-            f"{_fmt(summary['return_last100'])}; see 'rltool show {result.run_id}'"
+            f"{_count(summary['steps'], 'step')} in {wall:.1f} s; mean return (last {summary['window']}) "
+            f"{returns}; see 'rltool show {result.run_id}'",
+            soft_wrap=True,
         )
+        for mode in ("deterministic", "stochastic"):
+            ev = summary.get(f"eval_{mode}")
+            if ev:
+                spread = f" ± {ev['std_return']:.3f} (SD)" if ev["std_return"] is not None else ""
+                out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {ev['mean_return']:.3f}{spread}",
+                          soft_wrap=True)  # fmt: skip
 
 
 def _count(n: int, word: str) -> str:
@@ -182,11 +195,15 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
         "env": row["env"], "algo": row["algo"], "seed": row["seed"],
         "status": row["status"], "episodes": int(row["n_episodes"]), "steps": int(row["n_steps"]),
         "wall_s": round(wall, 3),
-        "return_last100": float(train["return"].tail(100).mean()) if len(train) else None,
-        "td_std_last100": (
-            float(train["td_std"].tail(100).mean()) if len(train) and train["td_std"].notna().any() else None
-        ),
     }  # fmt: skip
+    # The last 100 episodes of each agent (a multi-agent run's rows come sorted by agent, not by time).
+    last = train.sort_values(["agent", "episode"]).groupby("agent", sort=True).tail(100)
+    by_agent = last.groupby("agent", sort=True)["return"].mean()
+    out["window"] = int(last.groupby("agent").size().max()) if len(last) else 0
+    out["return_last100"] = float(by_agent.mean()) if len(by_agent) else None  # mean over agents
+    if len(by_agent) > 1:
+        out["return_last100_by_agent"] = {str(k): float(v) for k, v in by_agent.items()}
+    out["td_std_last100"] = float(last["td_std"].mean()) if len(last) and last["td_std"].notna().any() else None
     for mode in ("deterministic", "stochastic"):
         ev = eps[eps["mode"] == mode]
         if len(ev):
@@ -198,7 +215,7 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
 class _Progress:
     """Rich progress bar: episodes or steps, last return, TD std, ETA."""
 
-    def __init__(self) -> None:
+    def __init__(self, eval_total: int | None = None) -> None:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
         self.progress = Progress(
@@ -214,34 +231,65 @@ class _Progress:
         self.task: Any = None
         self.by_steps = False
         self.last = 0.0
+        self.latest: Any = None
+        self.eval_task: Any = None
+        self.eval_mode = ""
+        self.eval_done = 0
+        self.eval_total = eval_total
 
     def start(self, run_id: int, res: Any) -> None:
-        """Open the bar once the run row exists."""
+        """Open the bar once the run row exists; say when SB3's whole rollouts will overrun a step budget."""
         b = res.budget
         self.by_steps = b.episodes is None
         total = b.steps if self.by_steps else b.episodes
+        rollout = getattr(res.algo_plugin, "rollout_steps", lambda _p: None)(res.algo_params)
+        if self.by_steps and b.steps and rollout and -(-b.steps // rollout) * rollout > 1.1 * b.steps:
+            self.progress.console.print(
+                f"note: {res.algo_plugin.algo_name.lower()} learns in whole rollouts of n_steps × n_envs = {rollout} "
+                f"steps (× agents for a shared policy), so --steps {b.steps} runs to the end of a rollout",
+                soft_wrap=True,
+            )
+        if self.by_steps and b.steps and rollout:
+            total = -(-b.steps // rollout) * rollout
         self.progress.start()
         self.task = self.progress.add_task(
             f"run {run_id}", total=total, unit="steps" if self.by_steps else "episodes", ret="-", td="-"
         )
 
     def episode(self, s: Any) -> None:
-        """Advance on each finished episode."""
+        """Advance on each finished episode (at most every 0.1 s; the last one is shown by :meth:`stop`)."""
         if self.task is None:
             return
-        if s.mode != "train":
-            return
+        self.latest = s
         now = time.perf_counter()
-        if now - self.last < 0.1:
+        if s.mode == "train" and now - self.last < 0.1:
             return
         self.last = now
-        done = s.step if self.by_steps else s.episode
+        self._show(s)
+
+    def _show(self, s: Any) -> None:
         td = "-" if s.td.std is None else f"{s.td.std:.3g}"
+        if s.mode != "train":  # the final evaluation: its own bar, counted in games
+            if self.eval_task is None or self.eval_mode != s.mode:
+                self.eval_mode = s.mode
+                self.eval_task = self.progress.add_task(
+                    f"eval {s.mode}", total=self.eval_total, unit="games", ret="-", td="-"
+                )
+                self.eval_done = 0
+            self.eval_done = max(self.eval_done, s.episode)
+            self.progress.update(self.eval_task, completed=self.eval_done, ret=f"{s.ret:.3g}", td=td)
+            return
+        done = s.step if self.by_steps else s.episode
+        task = self.progress.tasks[self.task]
+        if task.total is not None and done > task.total:  # SB3 finishing its last rollout past the budget
+            self.progress.update(self.task, total=done)
         self.progress.update(self.task, completed=done, ret=f"{s.ret:.3g}", td=td, description="train")
 
     def stop(self) -> None:
-        """Close the bar."""
+        """Show the last episode, then close the bar."""
         if self.task is not None:
+            if self.latest is not None:
+                self._show(self.latest)
             self.progress.stop()
 
 

@@ -128,3 +128,22 @@ def test_tables_in_an_80_column_pipe_keep_every_id_and_number_whole(cli) -> None
     assert len(line) > 80 and f" {row['id']} " in line and " 123456 " in line and f" {row['n_steps']} " in line
     shown = cli("show", name, "--last", "12").output
     assert "…" not in shown and " 12 " in shown
+
+
+def test_the_summary_reports_each_agent_and_each_evaluation_mode(cli) -> None:
+    res = cli("run", "territory", "facl", "--episodes", "3", "--seed", "1")
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("run 1 completed"))
+    assert "3 episodes" in line and "mean return (last 3) defender " in line and ", invader " in line
+    res = cli("run", "CartPole-v1", "random", "--episodes", "4", "--seed", "0", "--eval-episodes", "2",
+              "--eval-mode", "both")  # fmt: skip
+    lines = res.output.splitlines()
+    assert any(ln.startswith("eval deterministic: 2 games, mean return ") for ln in lines), res.output
+    assert any(ln.startswith("eval stochastic: 2 games, mean return ") for ln in lines), res.output
+
+
+def test_a_step_budget_inside_one_rollout_is_announced_and_overrun(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "ppo", "--steps", "40", "--seed", "0", "--set", "n_steps=32",
+              "--set", "batch_size=32", "--set", "n_epochs=1")  # fmt: skip
+    assert "note: ppo learns in whole rollouts of n_steps × n_envs = 32 steps" in res.output
+    store = open_store(str(db_path))
+    assert read.run(store, read.resolve_run(store, "latest"))["n_steps"] == 64

@@ -343,6 +343,13 @@ class SB3Plugin(AlgoPlugin):
             except RuntimeError:
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
 
+    def rollout_steps(self, params: Params) -> int | None:
+        """Env steps of one on-policy rollout (n_steps × n_envs; × agents for a shared policy): SB3 learns in whole
+        rollouts, so a step budget is rounded up to a multiple of it. None for off-policy algorithms."""
+        if not self.on_policy or getattr(params, "n_steps", None) is None:
+            return None
+        return int(params.n_steps) * int(getattr(params, "n_envs", 1))
+
     @staticmethod
     def resolve_policy(policy: str, observation_space: Any) -> str:
         """``auto`` → CnnPolicy for image observations, MlpPolicy otherwise; other names pass through."""
