@@ -113,6 +113,9 @@ def resolve(spec: RunSpec) -> Resolved:
         raise ParamError(f"--episodes must be >= 1, got {spec.episodes}")
     if spec.steps is not None and spec.steps < 1:
         raise ParamError(f"--steps must be >= 1, got {spec.steps}")
+    bare = (spec.name or "").strip()
+    if spec.name is not None and (bare == "latest" or bare.isdigit() or not bare):
+        raise ParamError(f"--name {spec.name!r} could never be looked up (it reads as an id or 'latest'); use a word")
     if spec.seed is not None and not 0 <= spec.seed <= MAX_SEED:
         raise ParamError(f"--seed must be in [0, {MAX_SEED}], got {spec.seed}")
     if spec.eval_mode not in EVAL_MODES:
@@ -328,6 +331,11 @@ def spec_from_run(store: Store, ref: str, overrides: Mapping[str, Any]) -> RunSp
     run_id = read.resolve_run(store, ref)
     row = read.run(store, run_id)
     cfg = row["config"]
+    if cfg.get("evaluation"):
+        of = cfg["evaluation"].get("of_run")
+        raise UsageError(
+            f"run {run_id} is an evaluation (rltool eval) of run {of}, not a training run; use --from {of}"
+        )
     return RunSpec(
         env=row["env"], algo=row["algo"], overrides=dict(overrides),
         episodes=cfg["budget"]["episodes"], steps=cfg["budget"]["steps"], seed=row["seed"],

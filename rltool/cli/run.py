@@ -140,6 +140,8 @@ def run(
     if spec.eval_episodes < 0:
         raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
 
+    if spec.name and not quiet:
+        _note_reused_name(store, spec.name)
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None)
     t0 = time.perf_counter()
     try:
@@ -174,6 +176,20 @@ def run(
                 spread = f" ± {ev['std_return']:.3f} (SD)" if ev["std_return"] is not None else ""
                 out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {ev['mean_return']:.3f}{spread}",
                           soft_wrap=True)  # fmt: skip
+
+
+def _note_reused_name(store: Any, name: str) -> None:
+    """Names resolve to the newest run that has them: say so when this run takes a name over."""
+    from rltool.errors import RunNotFound
+    from rltool.store import read
+
+    if name.strip().isdigit() or name.strip() == "latest":
+        return  # refused when the run is resolved
+    try:
+        old = read.resolve_run(store, name)
+    except RunNotFound:
+        return
+    typer.echo(f"note: run {old} is also named '{name}'; '{name}' will mean this new run (the newest)", err=True)
 
 
 def _count(n: int, word: str) -> str:

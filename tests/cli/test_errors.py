@@ -26,6 +26,8 @@ from rltool.cli.main import app
         (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
         (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
         (["export"], "Missing argument 'table'"),
+        (["run", "CartPole-v1", "random", "--name", "42"], "--name '42' could never be looked up"),
+        (["run", "CartPole-v1", "random", "--name", "latest"], "--name 'latest' could never be looked up"),
         (["run", "CartPole-v1", "random", "--seed", "99999999999999999999"], "--seed must be in [0, 4294967295]"),
         (["run", "CartPole-v1", "random", "--seed", "-1"], "--seed must be in [0, 4294967295], got -1"),
         (["run", "CartPole-v1", "ppo", "--set", 'kwargs={"foo": 1}'], "CartPole-v1 cannot be made with these"),

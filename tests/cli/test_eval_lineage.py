@@ -91,3 +91,12 @@ def test_stages_record_kind_and_exactly_the_overrides(parent) -> None:
     assert (r_lin["stage"], r_lin["kind"]) == (2, "rebuild")
     assert r_lin["changed"] == {"algo": {"n_steps": [64, 32]}}
     assert [r["id"] for r in read.lineage(store, rebuild)] == [rid, surgical, rebuild]
+
+
+def test_from_an_evaluation_run_points_to_the_run_it_evaluated(parent) -> None:
+    db, rid = parent
+    child = _run(db, "eval", str(rid), "--checkpoint", "final", "--episodes", "1", "--mode", "deterministic")
+    res = CliRunner().invoke(app, ["run", "--from", str(child), "--db", db])
+    assert res.exit_code == 2
+    assert res.output.strip() == (f"error: run {child} is an evaluation (rltool eval) of run {rid}, "
+                                  f"not a training run; use --from {rid}")  # fmt: skip

@@ -147,3 +147,9 @@ def test_a_step_budget_inside_one_rollout_is_announced_and_overrun(cli, db_path)
     assert "note: ppo learns in whole rollouts of n_steps × n_envs = 32 steps" in res.output
     store = open_store(str(db_path))
     assert read.run(store, read.resolve_run(store, "latest"))["n_steps"] == 64
+
+
+def test_a_reused_name_is_announced(cli) -> None:
+    assert cli("run", "CartPole-v1", "random", "--episodes", "1", "--name", "again", "-q").exit_code == 0
+    res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--name", "again")
+    assert "note: run 1 is also named 'again'; 'again' will mean this new run (the newest)" in res.output
