@@ -1,8 +1,15 @@
-"""``rltool compare`` as data: per-seed table, per-group table and pairwise tests over stored runs."""
+"""``rltool compare`` as data: per-seed table, per-group table and pairwise tests over stored runs.
+
+Only ``completed`` runs are compared unless asked otherwise.  Returns of different environments
+are not comparable: the IQM bootstrap and P(a > b) are stratified by env, the pairwise tests use
+only the envs both groups have (none shared: no test), and :func:`compare` returns notes that name
+groups spanning several envs or configs, duplicate seeds, and the run that shortens the curves.
+"""
 
 from __future__ import annotations
 
 import difflib
+import json
 import math
 from collections.abc import Sequence
 from itertools import combinations
@@ -26,12 +33,23 @@ METHOD = (
 
 
 def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
-    """The label of each run under ``by``: a run column (algo, env, name) or ``config.KEY`` (dotted)."""
+    """The label of each run under ``by``: a run column (algo, env, name) or ``config.KEY`` (dotted).
+
+    Several keys joined by commas (``algo,env``) give labels joined by '/' (``ppo/CartPole-v1``).
+    """
+    if "," in by:
+        parts = [p.strip() for p in by.split(",")]
+        if not all(parts):
+            raise UsageError(f"--by {by!r}: an empty key between commas")
+        keys = [group_key(runs, p) for p in parts]
+        return pd.Series(["/".join(v) for v in zip(*keys, strict=True)], index=runs.index, dtype=object)
     if by in ("algo", "env", "name", "seed", "sweep_id", "status"):
         return runs[by].astype(str)
     head, _, path = by.partition(".")
     if head not in ("config", "algo_params", "env_params") or not path:
-        raise UsageError(f"--by {by!r}: use algo, env, name or config.KEY / algo_params.KEY / env_params.KEY")
+        raise UsageError(
+            f"--by {by!r}: use algo, env, name or config.KEY / algo_params.KEY / env_params.KEY (several: algo,env)"
+        )
     labels = []
     for blob in runs[head]:
         value: Any = blob or {}
@@ -155,7 +173,10 @@ def pair_table(
     seed: int = seeds.DEFAULT_SEED,
     power_diff: float | None = None,
 ) -> pd.DataFrame:
-    """One row per (mode, a, b): P(a > b) with CI, Welch and Mann-Whitney p (Holm-corrected if > 2 groups)."""
+    """One row per (mode, a, b): P(a > b) with CI, Welch and Mann-Whitney p (Holm-corrected if > 1 pair).
+
+    Only the seeds of the envs both groups have enter a pair; groups sharing no env get no row.
+    """
     rows = []
     for mode, m in per_seed.groupby("mode", sort=True):
         groups = sorted(m["group"].unique())
@@ -166,14 +187,15 @@ def pair_table(
             xa = [ga.loc[ga["env"] == e, "mean"].to_numpy() for e in envs]
             xb = [gb.loc[gb["env"] == e, "mean"].to_numpy() for e in envs]
             keep = [i for i in range(len(envs)) if len(xa[i]) and len(xb[i])]
+            if not keep:
+                continue  # no env in common: returns of different envs say nothing about a vs b
             row: dict[str, Any] = {"mode": mode, "a": a, "b": b}
-            if keep:
-                p, lo, hi = seeds.probability_of_improvement(
-                    [xa[i] for i in keep], [xb[i] for i in keep], n_boot=n_boot, seed=seed
-                )
-            else:
-                p = lo = hi = math.nan
-            va, vb = ga["mean"].to_numpy(), gb["mean"].to_numpy()
+            p, lo, hi = seeds.probability_of_improvement(
+                [xa[i] for i in keep], [xb[i] for i in keep], n_boot=n_boot, seed=seed
+            )
+            shared = [envs[i] for i in keep]
+            va = ga.loc[ga["env"].isin(shared), "mean"].to_numpy()
+            vb = gb.loc[gb["env"].isin(shared), "mean"].to_numpy()
             t, p_t = seeds.welch(va, vb)
             u, p_u = seeds.mann_whitney(va, vb)
             row.update(
@@ -191,13 +213,180 @@ def pair_table(
                 sdb = float(vb.std(ddof=1)) if len(vb) > 1 else math.nan
                 row["seeds_needed"] = seeds.seeds_needed(sda, sdb, power_diff)
             mode_rows.append(row)
-        if len(groups) > 2:
+        if len(mode_rows) > 1:
             for key in ("welch_p", "mwu_p"):
                 adjusted = seeds.holm([r[key] for r in mode_rows])
                 for r, q in zip(mode_rows, adjusted, strict=True):
                     r[key + "_holm"] = q
         rows.extend(mode_rows)
     return pd.DataFrame(rows)
+
+
+#: Runs with this status are compared by default; the others stopped early or are still running.
+COMPLETED = "completed"
+#: A note names the run that limits the curves when the common range is below this share of the longest.
+SHORT_RANGE = 0.5
+
+
+def _ids(ids: Sequence[Any], limit: int = 8) -> str:
+    shown = ", ".join(str(int(i)) for i in ids[:limit])
+    return shown + (f", … (+{len(ids) - limit})" if len(ids) > limit else "")
+
+
+def completed_runs(runs: pd.DataFrame, *, include_incomplete: bool = False) -> tuple[pd.DataFrame, str | None]:
+    """The runs to compare (``completed`` only unless ``include_incomplete``) and a note on the others.
+
+    Failed, interrupted, crashed and still-running runs stopped short of their budget: as seeds they
+    would drag a group's mean towards early-training returns.  Runs without a status column all count.
+    """
+    if "status" not in runs or runs.empty:
+        return runs, None
+    other = runs[runs["status"].astype(str) != COMPLETED]
+    if other.empty:
+        return runs, None
+    by_status = "; ".join(
+        f"{status}: run{'s' if len(g) > 1 else ''} {_ids(sorted(g['id'].astype(int)))}"
+        for status, g in other.groupby("status", sort=True)
+    )
+    n = len(other)
+    plural = "s" if n != 1 else ""
+    if include_incomplete:
+        return runs, f"kept {n} run{plural} not completed ({by_status}) as seeds (--include-incomplete)"
+    if len(other) == len(runs):
+        raise UsageError(
+            f"none of the {n} selected run{plural} completed ({by_status}); --include-incomplete to compare them anyway"
+        )
+    note = f"left out {n} run{plural} not completed ({by_status}); --include-incomplete to keep them"
+    return runs[runs["status"].astype(str) == COMPLETED], note
+
+
+def _flat(blob: Any, prefix: str) -> dict[str, str]:
+    """Dotted key -> JSON text of each leaf of a parameter blob (an empty dict is a leaf)."""
+    if not isinstance(blob, dict) or (not blob and prefix):
+        return {prefix.rstrip("."): json.dumps(blob, sort_keys=True, default=str)} if prefix else {}
+    out: dict[str, str] = {}
+    for k, v in blob.items():
+        out.update(_flat(v, f"{prefix}{k}."))
+    return out
+
+
+def _params(run: pd.Series) -> dict[str, str]:
+    """A run's algo and env parameters as ``algo_params.KEY`` / ``env_params.KEY`` -> JSON text."""
+    out: dict[str, str] = {}
+    for head in ("algo_params", "env_params"):
+        blob = run[head] if head in run.index else None
+        if isinstance(blob, dict) and blob:
+            out.update(_flat(blob, head + "."))
+    return out
+
+
+def _shown(value: str | None) -> str:
+    """A parameter value as ``group_key`` labels it (``None``, ``64``); JSON text for dicts and lists."""
+    if value is None:
+        return "unset"
+    loaded = json.loads(value)
+    return value if isinstance(loaded, dict | list) else str(loaded)
+
+
+def _value_order(text: str) -> tuple[int, float, str]:
+    try:
+        return (0, float(text), text)
+    except ValueError:
+        return (1, 0.0, text)
+
+
+def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list[str]:
+    """Notes on what a group pools silently: several envs, several configs, runs repeating a seed."""
+    notes: list[str] = []
+    labels = group_key(runs, by)
+    used = set(per_seed["run_id"].astype(int))
+    runs = runs.assign(_group=labels.to_numpy())
+    runs = runs[runs["id"].astype(int).isin(used)]
+    for group, g in runs.groupby("_group", sort=True):
+        envs = sorted({str(e) for e in g["env"]})
+        if len(envs) > 1:
+            notes.append(
+                f"group {group} spans {len(envs)} envs ({', '.join(envs)}); raw returns of different envs "
+                f"are pooled in its statistics and AUC — select one env with --env or group by {by},env"
+            )
+        params = [_params(r) for _, r in g.iterrows()]
+        keys = sorted(set().union(*params)) if params else []
+        differ = {}
+        for k in keys:
+            values = {p.get(k) for p in params}
+            if len(values) > 1:
+                differ[k] = values
+        if differ:
+            parts = []
+            for k, values in list(differ.items())[:3]:
+                shown = sorted({_shown(v) for v in values}, key=_value_order)
+                listed = ", ".join(shown[:6]) + (", …" if len(shown) > 6 else "")
+                parts.append(f"{k} ∈ {{{listed}}}")
+            more = f" (+{len(differ) - 3} more keys)" if len(differ) > 3 else ""
+            first = next(iter(differ))
+            notes.append(f"group {group} mixes configs: {', '.join(parts)}{more}; --by {by},{first} to split")
+        same: dict[tuple, list[int]] = {}
+        for (_, r), p in zip(g.iterrows(), params, strict=True):
+            key = (str(r["env"]), str(r["seed"]), json.dumps(p, sort_keys=True))
+            same.setdefault(key, []).append(int(r["id"]))
+        dups = [(k[1], ids) for k, ids in same.items() if len(ids) > 1]
+        if dups:
+            listed = "; ".join(f"runs {_ids(sorted(ids))} (seed {s})" for s, ids in dups)
+            notes.append(
+                f"group {group} repeats a seed with an identical config: {listed}; "
+                "they count as separate seeds but are not independent"
+            )
+    return notes
+
+
+def pair_notes(per_seed: pd.DataFrame) -> list[str]:
+    """Notes on the pairwise tests: pairs skipped for sharing no env, pairs restricted to shared envs."""
+    skipped: dict[str, None] = {}
+    partial: dict[str, None] = {}
+    for _, m in per_seed.groupby("mode", sort=True):
+        envs = {g: set(map(str, v)) for g, v in m.groupby("group")["env"]}
+        for a, b in combinations(sorted(envs), 2):
+            shared = envs[a] & envs[b]
+            if not shared:
+                skipped[f"{a} vs {b}"] = None
+            elif shared != envs[a] or shared != envs[b]:
+                partial[f"{a} vs {b} ({', '.join(sorted(shared))})"] = None
+    notes = []
+    if skipped:
+        notes.append(f"no tests between groups that share no env: {', '.join(skipped)}")
+    if partial:
+        notes.append(f"tests use only the seeds of the envs both groups have: {', '.join(partial)}")
+    return notes
+
+
+def range_note(curves: pd.DataFrame, *, x: str = "episode", y: str = "return") -> str | None:
+    """Which run limits the curves' common range, when it is under :data:`SHORT_RANGE` of the longest run."""
+    spans = curves.dropna(subset=[y]).groupby("run_id")[x].agg(["min", "max"])
+    if len(spans) < 2:
+        return None
+    start, stop = float(spans["min"].max()), float(spans["max"].min())
+    width = spans["max"] - spans["min"]
+    longest = int(width.idxmax())
+    if width[longest] <= 0 or stop < start or (stop - start) >= SHORT_RANGE * width[longest]:
+        return None
+    limits, culprits = [], set()
+    ends = sorted(int(r) for r in spans.index[spans["max"] == stop])
+    if stop < spans["max"].max():
+        culprits.update(ends)
+        word = "ends" if len(ends) == 1 else "end"
+        limits.append(f"run{'s' if len(ends) > 1 else ''} {_ids(ends, 4)} {word} at {x} {stop:g}")
+    starts = sorted(int(r) for r in spans.index[spans["min"] == start])
+    if start > spans["min"].min():
+        culprits.update(starts)
+        word = "starts" if len(starts) == 1 else "start"
+        limits.append(f"run{'s' if len(starts) > 1 else ''} {_ids(starts, 4)} {word} at {x} {start:g}")
+    share = 100 * (stop - start) / width[longest]
+    lo, hi = spans.loc[longest, "min"], spans.loc[longest, "max"]
+    them = "it" if len(culprits) == 1 else "them"
+    return (
+        f"curves cut to the common range {start:g}–{stop:g} of '{x}', {share:.0f}% of the longest run "
+        f"(run {longest}: {lo:g}–{hi:g}): {' and '.join(limits)}; leave {them} out for longer curves"
+    )
 
 
 def compare(
@@ -212,18 +401,30 @@ def compare(
     align: str = "episode",
     n_boot: int = seeds.DEFAULT_BOOT,
     seed: int = seeds.DEFAULT_SEED,
+    include_incomplete: bool = False,
 ) -> dict[str, Any]:
-    """Every table of ``rltool compare``: seeds, groups, pairs, and how the learning curves were aligned."""
+    """Every table of ``rltool compare``: seeds, groups, pairs, how the curves were aligned, and notes.
+
+    Only completed runs count unless ``include_incomplete``; ``notes`` says what was left out or pooled.
+    """
     if runs.empty:
         raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
+    runs, status_note = completed_runs(runs, include_incomplete=include_incomplete)
+    notes = [status_note] if status_note else []
+    episodes = episodes[episodes["run_id"].isin(runs["id"].astype(int))]
     per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes)
     if per_seed.empty:
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
+    notes += mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed)
     auc: dict[str, tuple[float, float]] | None = None
     how = "no training episodes: no learning curve"
     train = episodes[episodes["mode"] == "train"]
     if not train.empty:
-        curves = align_curves(team_episodes(train), x=align)
+        team = team_episodes(train)
+        curves = align_curves(team, x=align)
+        short = range_note(team, x=align)
+        if short:
+            notes.append(short)
         labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
         per_run = pd.DataFrame({"group": [labels[r] for r in curves.run_ids], "auc": curves.auc()})
         auc = {
@@ -245,6 +446,7 @@ def compare(
         "seeds": per_seed,
         "groups": groups,
         "pairs": pairs,
+        "notes": notes,
     }
 
 
@@ -306,6 +508,7 @@ def compare_from_store(
     align: str = "episode",
     n_boot: int = seeds.DEFAULT_BOOT,
     seed: int = seeds.DEFAULT_SEED,
+    include_incomplete: bool = False,
 ) -> dict[str, Any]:
     """Select runs by ids/names and filters through the read API, then :func:`compare` them."""
     from rltool.store import read
@@ -330,4 +533,5 @@ def compare_from_store(
         align=align,
         n_boot=n_boot,
         seed=seed,
+        include_incomplete=include_incomplete,
     )

@@ -11,7 +11,7 @@ import pandas as pd
 
 from rltool.analysis import plots, seeds
 from rltool.analysis.changepoints import make_detector
-from rltool.analysis.comparison import group_key, seed_table
+from rltool.analysis.comparison import group_key, range_note, seed_table
 from rltool.analysis.curves import align_curves, team_episodes
 from rltool.analysis.report import parse_series
 from rltool.errors import UsageError
@@ -29,8 +29,12 @@ def curves_figure(
     series: str = "td_std",
     detector: str | None = "pelt",
     x: str = "episode",
+    notes: list[str] | None = None,
 ) -> Path:
-    """Training curves per group (mean ± SD band), the detected series below, changes and learning marked."""
+    """Training curves per group (mean ± SD band), the detected series below, changes and learning marked.
+
+    When one run cuts the common range short, the figure says which, and so does ``notes`` (appended to).
+    """
     train = episodes[episodes["mode"] == "train"]
     if train.empty:
         raise UsageError("the selected runs have no training episodes to plot")
@@ -38,6 +42,9 @@ def curves_figure(
     labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
     team = team_episodes(train)
     ret = align_curves(team, x=x, n_points=400)
+    short = range_note(team, x=x)
+    if short and notes is not None:
+        notes.append(short)
     # The lower panel follows one agent (the first), as a learning switch reads one agent's TD.
     first_agent = sorted(train["agent"].unique())[0]
     lead = train[train["agent"] == first_agent]
@@ -80,7 +87,7 @@ def curves_figure(
         true_changes=truth,
         learning=learning,
         title=title,
-        note=ret.how,
+        note=ret.how + (f"\n{short}" if short else ""),
     )
 
 
@@ -156,8 +163,12 @@ def plot(
     x: str = "episode",
     window: int | None = 100,
     modes: Sequence[str] = ("train",),
+    notes: list[str] | None = None,
 ) -> Path:
-    """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile) to ``path``."""
+    """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile) to ``path``.
+
+    Remarks for the user (e.g. the run that shortens the curves) are appended to ``notes``.
+    """
     from rltool.store import read
 
     if kind not in KINDS:
@@ -178,4 +189,6 @@ def plot(
         return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path)
     if kind == "profile":
         return profile_figure(runs, episodes, path, by=by, window=window, modes=modes)
-    return curves_figure(runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x)
+    return curves_figure(
+        runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes
+    )

@@ -113,9 +113,14 @@ def adaptation(
     Per change: ``first_learning_delay`` (episodes from the change to the first learning
     episode), ``learning_episodes`` until the next change, ``pre_success`` (rolling rate just
     before), ``min_success``, ``recovery_episodes`` (from the change until the rolling rate is
-    back at ``pre_success`` after its minimum) and ``late_learning`` (learning episodes once
-    adapted).  ``false_alarms`` counts learning episodes in stationary stretches: before the
-    first change, and after each recovery (or ``settle`` episodes) until the next change.
+    back at ``pre_success`` after its minimum; 0 when it never fell), ``adapted_after`` (episodes
+    from the change until the stretch counts as stationary: the later of the recovery and
+    ``window - 1``, when the rolling rate first covers post-change episodes only; ``settle``
+    without a success rate; None when the rate never recovers), ``reaction_learning`` (learning
+    episodes before that) and ``late_learning`` (learning episodes from then on).  A rate that
+    never drops says nothing about how long adapting took, so learning right after a change is
+    reaction, not a false alarm.  ``false_alarms`` counts learning episodes in stationary
+    stretches: before the first change plus every change's ``late_learning``.
     """
     ep = np.asarray(episode, dtype=int)
     learn = None if learning is None else np.asarray(learning, dtype=bool)
@@ -145,11 +150,14 @@ def adaptation(
             if seg_rate[low] >= pre - 1e-12:
                 recovery = 0
             row.update(pre_success=pre, min_success=float(seg_rate[low]), recovery_episodes=recovery)
-            settled_from = None if recovery is None else c + recovery
+            # Until its window holds post-change episodes only, the rate mixes in the old dynamics.
+            settled_from = None if recovery is None else c + max(recovery, window - 1)
+        row["adapted_after"] = None if settled_from is None else settled_from - c
         if settled_from is not None:
             stationary |= seg & (ep >= settled_from)
         if learn is not None:
             late = seg & stationary & learn
+            row["reaction_learning"] = int((seg & ~stationary & learn).sum())
             row["late_learning"] = int(late.sum())
         rows.append(row)
     out: dict[str, Any] = {

@@ -43,7 +43,7 @@ def compare(
         typer.Option("--set", help="Only runs with this parameter value (KEY=VALUE, as in run)."),
     ] = None,
     by: Annotated[
-        str, typer.Option(help="Group by algo, env, name or config.KEY / algo_params.KEY.")
+        str, typer.Option(help="Group by algo, env, name or config.KEY / algo_params.KEY; several: algo,env.")
     ] = "algo",
     window: Annotated[
         int, typer.Option(help="Last K training episodes per seed (eval modes use all).")
@@ -58,6 +58,9 @@ def compare(
     ] = None,
     align: Annotated[str, typer.Option(help="Align learning curves on 'episode' or 'step'.")] = "episode",
     seed: Annotated[int, typer.Option(help="Seed of every bootstrap.")] = 0,
+    include_incomplete: Annotated[
+        bool, typer.Option("--include-incomplete", help="Also count failed, interrupted, crashed and running runs.")
+    ] = False,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
@@ -71,6 +74,9 @@ def compare(
     improvement with its bootstrap CI, Welch's t-test and Mann-Whitney U (two-sided; Holm
     correction with more than two groups); --power gives the seeds needed for Welch's test at
     alpha 0.05 and power 0.8 (Colas et al. 2018, "How many random seeds?").
+
+    Only completed runs count unless --include-incomplete; pairs of groups sharing no env are not
+    tested, and notes name groups that pool several envs or configs.
     """
     from rltool.analysis.comparison import compare_from_store
     from rltool.errors import UsageError
@@ -93,6 +99,7 @@ def compare(
         power_diff=power,
         align=align,
         seed=seed,
+        include_incomplete=include_incomplete,
     )
     if as_json:
         from rltool.analysis.tables import jsonable
@@ -188,6 +195,10 @@ def render(result: dict[str, Any]) -> None:
         listed = ", ".join(f"{r['group']} ({r['mode']}): {r['n_seeds']}" for r in few.to_dict(orient="records"))
         out.print(f"[yellow]note[/]: fewer than {MIN_SEEDS} seeds in {listed}; their CIs collapse and the "
                   "tests have little or no power: run more seeds ('--power DIFF' says how many)", highlight=False)
+    from rich.markup import escape
+
+    for note in result.get("notes", []):
+        out.print(f"[yellow]note[/]: {escape(note)}", highlight=False)
     out.print(f"curves: {result['alignment']}", highlight=False)
     out.print(f"method: {result['method']}; bootstrap seed {result['seed']}, {result['n_boot']} resamples")
 

@@ -28,10 +28,11 @@ def plot(
 
     curves: mean over seeds with a ±1 SD band, true changes dashed, detections as markers, learning-on
     shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds above each score with
-    a 95% bootstrap band."""
+    a 95% bootstrap band.  Curves are cut to the runs' common range; a note names a run that cuts it short."""
     from rltool.analysis.figures import plot as draw
 
     modes = episode_modes(mode)
+    notes: list[str] = []
     path = draw(
         open_db(db),
         kind,
@@ -43,7 +44,10 @@ def plot(
         x=x,
         window=window,
         modes=modes,
+        notes=notes,
     )
+    for note in notes:
+        typer.echo(f"note: {note}")
     typer.echo(f"wrote {path}")
 
 

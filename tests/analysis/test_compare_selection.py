@@ -1,0 +1,201 @@
+"""What compare pools: incomplete runs, several envs, several configs, duplicate seeds, short curves."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rltool.store import runs as store_runs
+from rltool.store.writer import StoreWriter
+
+LEFT_OUT = "left out 4 runs not completed (crashed: run 4; failed: run 2; interrupted: run 3; running: run 5)"
+
+
+def _run(
+    store,
+    *,
+    algo: str,
+    env: str,
+    seed: int,
+    returns: list[float],
+    status: str = "completed",
+    algo_params: dict | None = None,
+) -> int:
+    """A run written through the store writer, with one training episode per return."""
+    params = {"lr": 0.001} if algo_params is None else algo_params
+    rid = store_runs.create_run(
+        store, name=None, env=env, algo=algo, seed=seed, config={"algo_params": params}, env_params={},
+        algo_params=params, versions={}, tags=[],
+    )  # fmt: skip
+    w = StoreWriter(store, run_id=rid, background=False)
+    rows = [
+        (rid, "train", "agent", i, 10 * i, r, 10, 10, 0.0, 0.5, -1.0, 1.0, 0.3, None, None, True, 0.01, None)
+        for i, r in enumerate(returns, start=1)
+    ]
+    w.add_many("episodes", rows)
+    w.close()
+    store_runs.finish_run(store, rid, status=status, n_episodes=len(returns), n_steps=10 * len(returns))
+    return rid
+
+
+def _compare(cli, *args: str) -> dict:
+    res = cli("compare", *args, "--json")
+    assert res.exit_code == 0, res.output
+    return json.loads(res.output)
+
+
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+@pytest.fixture
+def mixed_status(cli, store) -> object:
+    """Five real CartPole runs (seeds 0-4): 1 completed, then failed, interrupted, crashed, running."""
+    for seed in range(5):
+        res = cli("run", "CartPole-v1", "random", "--episodes", "5", "--seed", str(seed), "-q")
+        assert res.exit_code == 0, res.output
+    for rid, status in ((2, "failed"), (3, "interrupted"), (4, "crashed"), (5, "running")):
+        # run 5 keeps this (live) process's pid and a fresh heartbeat: it stays 'running'
+        store_runs.finish_run(store, rid, status=status, n_episodes=5, n_steps=50)
+    return store
+
+
+def test_compare_counts_only_completed_runs_and_says_which_it_left_out(cli, mixed_status) -> None:
+    data = _compare(cli)
+    assert [s["run_id"] for s in data["seeds"]] == [1]
+    assert data["groups"][0]["n_seeds"] == 1
+    assert data["notes"][0] == LEFT_OUT + "; --include-incomplete to keep them"
+    text = _flat(cli("compare").output)
+    assert "note: " + LEFT_OUT + "; --include-incomplete to keep them" in text
+    kept = _compare(cli, "--include-incomplete")
+    assert sorted(s["run_id"] for s in kept["seeds"]) == [1, 2, 3, 4, 5]
+    assert kept["groups"][0]["n_seeds"] == 5
+    assert kept["notes"][0] == (
+        "kept 4 runs not completed (crashed: run 4; failed: run 2; interrupted: run 3; running: run 5) "
+        "as seeds (--include-incomplete)"
+    )
+
+
+def test_compare_of_incomplete_runs_only_is_a_usage_error(cli, mixed_status) -> None:
+    res = cli("compare", "2", "3")
+    assert res.exit_code == 2
+    assert _flat(res.output).endswith(
+        "none of the 2 selected runs completed (failed: run 2; interrupted: run 3); "
+        "--include-incomplete to compare them anyway"
+    )
+    assert _compare(cli, "2", "3", "--include-incomplete")["groups"][0]["n_seeds"] == 2
+
+
+def test_export_compare_reads_completed_runs_only(cli, mixed_status) -> None:
+    res = cli("export", "compare-seeds", "--format", "json")
+    assert res.exit_code == 0, res.output
+    assert [r["run_id"] for r in json.loads(res.output)] == [1]
+
+
+@pytest.fixture
+def envs(store) -> object:
+    """ppo on CartPole (1-3) and Pendulum (4-6), a2c on CartPole (7-9), facl on ball-balance (10-12)."""
+    for algo, env, base in (
+        ("ppo", "CartPole-v1", 100.0),
+        ("ppo", "Pendulum-v1", -500.0),
+        ("a2c", "CartPole-v1", 40.0),
+        ("facl", "ball-balance", 5.0),
+    ):
+        for seed in range(3):
+            _run(store, algo=algo, env=env, seed=seed, returns=[base + seed] * 4)
+    return store
+
+
+def test_groups_spanning_envs_get_a_note_and_only_shared_envs_are_tested(cli, envs) -> None:
+    data = _compare(cli)
+    assert data["notes"] == [
+        "group ppo spans 2 envs (CartPole-v1, Pendulum-v1); raw returns of different envs are pooled in its "
+        "statistics and AUC — select one env with --env or group by algo,env",
+        "no tests between groups that share no env: a2c vs facl, facl vs ppo",
+        "tests use only the seeds of the envs both groups have: a2c vs ppo (CartPole-v1)",
+    ]
+    (pair,) = data["pairs"]  # one tested pair: no Holm columns
+    assert (pair["a"], pair["b"]) == ("a2c", "ppo")
+    assert pair["diff"] == pytest.approx(41.0 - 101.0)  # ppo's CartPole seeds only, not its Pendulum ones
+    assert pair["p_improve"] == 0.0 and "welch_p_holm" not in pair
+    groups = {g["group"]: g for g in data["groups"]}
+    assert groups["ppo"]["n_seeds"] == 6 and groups["ppo"]["mean"] == pytest.approx((101.0 - 499.0) / 2)
+
+
+def test_group_by_algo_and_env_splits_them(cli, envs) -> None:
+    data = _compare(cli, "--by", "algo,env")
+    assert [g["group"] for g in data["groups"]] == [
+        "a2c/CartPole-v1", "facl/ball-balance", "ppo/CartPole-v1", "ppo/Pendulum-v1",
+    ]  # fmt: skip
+    assert [(p["a"], p["b"]) for p in data["pairs"]] == [("a2c/CartPole-v1", "ppo/CartPole-v1")]
+    assert data["pairs"][0]["diff"] == pytest.approx(-60.0)
+    assert data["notes"] == [
+        "no tests between groups that share no env: a2c/CartPole-v1 vs facl/ball-balance, "
+        "a2c/CartPole-v1 vs ppo/Pendulum-v1, facl/ball-balance vs ppo/CartPole-v1, "
+        "facl/ball-balance vs ppo/Pendulum-v1, ppo/CartPole-v1 vs ppo/Pendulum-v1",
+    ]
+
+
+def test_two_runs_of_different_envs_print_no_tests(cli, envs) -> None:
+    """The review's case: ``compare 1 10`` (CartPole ppo, ball-balance facl) used to run Welch on them."""
+    res = cli("compare", "1", "10")
+    assert res.exit_code == 0, res.output
+    assert "P(a > b)" not in res.output  # no between-groups table
+    assert "note: no tests between groups that share no env: facl vs ppo" in _flat(res.output)
+    assert _compare(cli, "1", "10")["pairs"] == []
+
+
+def test_mixed_configs_and_repeated_seeds_are_noted(cli, store) -> None:
+    for seed, n_steps in ((0, 64), (1, 64), (2, 2048), (0, 64)):
+        _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[1.0, 2.0],
+             algo_params={"n_steps": n_steps, "gamma": 0.99, "policy_kwargs": None})  # fmt: skip
+    assert _compare(cli)["notes"] == [
+        "group ppo mixes configs: algo_params.n_steps ∈ {64, 2048}; --by algo,algo_params.n_steps to split",
+        "group ppo repeats a seed with an identical config: runs 1, 4 (seed 0); they count as separate seeds "
+        "but are not independent",
+    ]
+    split = _compare(cli, "--by", "algo,algo_params.n_steps")
+    assert [(g["group"], g["n_seeds"]) for g in split["groups"]] == [("ppo/n_steps=2048", 1), ("ppo/n_steps=64", 3)]
+    assert split["notes"] == [
+        "group ppo/n_steps=64 repeats a seed with an identical config: runs 1, 4 (seed 0); they count as "
+        "separate seeds but are not independent",
+    ]
+
+
+def test_a_clean_comparison_has_no_notes(cli, envs) -> None:
+    assert _compare(cli, "--env", "CartPole-v1")["notes"] == []
+
+
+def test_compare_names_the_run_that_cuts_the_curves_short(cli, store) -> None:
+    for seed, n in enumerate((94, 90, 3)):
+        _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[float(i) for i in range(n)])
+    data = _compare(cli)
+    assert data["notes"] == [
+        "curves cut to the common range 1–3 of 'episode', 2% of the longest run (run 1: 1–94): "
+        "run 3 ends at episode 3; leave it out for longer curves"
+    ]
+    assert "from 1 to 3" in data["alignment"]
+    assert _compare(cli, "1", "2")["notes"] == []  # 90 of 94 episodes: no note
+    by_step = _compare(cli, "--align", "step")["notes"]
+    assert by_step == [
+        "curves cut to the common range 10–30 of 'step', 2% of the longest run (run 1: 10–940): "
+        "run 3 ends at step 30; leave it out for longer curves"
+    ]
+
+
+def test_plot_curves_names_the_run_that_cuts_the_curves_short(cli, tmp_path: Path) -> None:
+    for seed, n in ((0, 40), (1, 3)):
+        res = cli("run", "CartPole-v1", "random", "--episodes", str(n), "--seed", str(seed), "-q")
+        assert res.exit_code == 0, res.output
+    out = tmp_path / "curves.png"
+    res = cli("plot", "curves", "1", "2", "-o", str(out))
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines() == [
+        "note: curves cut to the common range 1–3 of 'episode', 5% of the longest run (run 1: 1–40): "
+        "run 2 ends at episode 3; leave it out for longer curves",
+        f"wrote {out}",
+    ]
+    res = cli("plot", "curves", "1", "-o", str(out))
+    assert res.output.splitlines() == [f"wrote {out}"]
