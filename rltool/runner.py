@@ -7,6 +7,7 @@ import platform
 import random
 import signal
 import sys
+import tempfile
 import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -244,6 +245,19 @@ def _plain(v: Any) -> Any:
     return v if isinstance(v, str | int | float | bool | type(None) | list | dict) else str(v)
 
 
+def _check_artifacts_root(store: Store) -> None:
+    """Create the artifacts directory now, so that an unusable one is bad input, not a failure after training."""
+    root = store.artifacts_root
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=root):
+            pass
+    except OSError as exc:
+        raise UsageError(
+            f"cannot write checkpoints to '{root}': {exc.strerror or exc}; set RLTOOL_ARTIFACTS to a writable directory"
+        ) from None
+
+
 def execute(
     store: Store,
     spec: RunSpec,
@@ -259,6 +273,7 @@ def execute(
     """
     res = resolve(spec)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
+    _check_artifacts_root(store)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
     config.update(extra_config or {})

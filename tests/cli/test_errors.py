@@ -26,6 +26,10 @@ from rltool.cli.main import app
         (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
         (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
         (["export"], "Missing argument 'table'"),
+        (["run", "hallway", "facl", "--set", 'schedule={"2": {"m": -2}}'],
+         "schedule[2].m=-2.0 is out of range; m must be ≥ 0.001"),
+        (["run", "hallway", "facl", "--set", 'schedule={"every": 10, "ranges": {"b": [-1, 1]}}'],
+         "schedule range b=-1.0 is out of range; b must be ≥ 0.0"),
         (["run", "CartPole-v1", "random", "--name", "42"], "--name '42' could never be looked up"),
         (["run", "CartPole-v1", "random", "--name", "latest"], "--name 'latest' could never be looked up"),
         (["run", "CartPole-v1", "random", "--seed", "99999999999999999999"], "--seed must be in [0, 4294967295]"),
@@ -81,3 +85,13 @@ def test_bad_config_files_are_usage_errors(tmp_path, line: str, expected: str) -
     assert res.exit_code == 2, res.output
     lines = [ln for ln in res.output.strip().splitlines() if ln]
     assert len(lines) == 1 and expected in lines[0], res.output
+
+
+def test_an_unusable_artifacts_directory_is_refused_before_the_run(tmp_path) -> None:
+    (tmp_path / "file").write_text("")
+    bad = tmp_path / "file" / "artifacts"
+    res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--db", str(tmp_path / "a.db")],
+                             env={"RLTOOL_ARTIFACTS": str(bad)})  # fmt: skip
+    assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}'"), res.output
+    listing = CliRunner().invoke(app, ["runs", "--json", "--db", str(tmp_path / "a.db")])
+    assert listing.output.strip() == "[]"

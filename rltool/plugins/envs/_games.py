@@ -7,6 +7,7 @@ fast FACL kernel. A step function returns one of :data:`RUNNING`, :data:`TERMINA
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -316,8 +317,19 @@ class ScheduledParams:
         return parse_schedule(raw, self.CHANGEABLE)
 
     def check_schedule(self) -> None:
-        """Validate the schedule."""
-        self.parsed_schedule()
+        """Validate the schedule; its values must lie in the changed field's declared range, as a --set would."""
+        sched = self.parsed_schedule()
+        user_ranges = any(k in getattr(self, "schedule") for k in ("ranges", "regimes"))  # noqa: B009
+        limits = {f.name: f.metadata.get("range") for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        values = [(f"schedule[{ep}].{name}", name, v) for ep, items in sched.scripted for name, v in items]
+        if user_ranges:
+            values += [(f"schedule range {name}", name, b) for regime in sched.regimes for name, *bs in regime
+                       for b in bs]  # fmt: skip
+        for where, name, value in values:
+            lo, hi = limits.get(name) or (None, None)
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                valid = f"≥ {lo}" if hi is None else f"≤ {hi}" if lo is None else f"in [{lo}, {hi}]"
+                raise ParamError(f"{where}={value!r} is out of range; {name} must be {valid}")
 
     def check(self) -> None:
         """Ranges and choices of the fields (``Params.check``, next in the MRO), then the schedule."""
