@@ -125,6 +125,8 @@ def table_from_store(
     window: int | None = 100,
     modes: Sequence[str] = ("train",),
     options: Mapping[str, str] | None = None,
+    include_incomplete: bool = False,
+    notes: list[str] | None = None,
 ) -> pd.DataFrame:
     """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare)."""
     from rltool.analysis.comparison import compare
@@ -146,7 +148,10 @@ def table_from_store(
     if name == "summary":
         return summary_table(runs, read.episodes(store, run_ids))
     if name in ("compare", "compare-seeds"):
-        result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes)
+        result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes,
+                         include_incomplete=include_incomplete)  # fmt: skip
+        if notes is not None:
+            notes.extend(result.get("notes", []))
         return result["groups"] if name == "compare" else result["seeds"]
     if name == "rules":
         return rules_table(pd.concat([read.rule_firings(store, r) for r in run_ids], ignore_index=True))

@@ -20,6 +20,7 @@ import pandas as pd
 from rltool.errors import UsageError
 
 FORMATS = ("csv", "md", "latex", "json", "parquet")
+FORMAT_ALIASES = {"markdown": "md", "tex": "latex", "pq": "parquet"}
 _FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
 _LATEX = {
     "\\": r"\textbackslash{}",
@@ -37,9 +38,10 @@ _LATEX = {
 
 def check_format(fmt: str) -> str:
     """The format name, or a :class:`UsageError` naming the closest valid one."""
-    if fmt in FORMATS:
-        return fmt
-    close = difflib.get_close_matches(fmt, FORMATS, n=1)
+    name = FORMAT_ALIASES.get(fmt.lower(), fmt.lower())
+    if name in FORMATS:
+        return name
+    close = difflib.get_close_matches(name, FORMATS, n=1)
     hint = f"; did you mean '{close[0]}'?" if close else ""
     raise UsageError(f"unknown format '{fmt}'{hint} (valid: {', '.join(FORMATS)})")
 

@@ -23,13 +23,18 @@ def export(
     ] = None,
     fmt: Annotated[str, typer.Option("--format", "-f", help="csv | md | latex | json | parquet.")] = "csv",
     output: Annotated[Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")] = None,
-    by: Annotated[str, typer.Option(help="compare: group by algo or config.KEY.")] = "algo",
+    by: Annotated[
+        str, typer.Option(help="compare: group by algo, env, name, config.KEY or algo_params.KEY; several: algo,env.")
+    ] = "algo",
     window: Annotated[int, typer.Option(help="compare: last K training episodes per seed.")] = 100,
     mode: Annotated[
         str, typer.Option(help="compare: train | deterministic | stochastic | both (evaluation modes side by side).")
     ] = "train",
     series: Annotated[str, typer.Option(help="changes: the series to segment.")] = "td_std",
     detector: Annotated[str, typer.Option(help="changes: the detector.")] = "pelt",
+    include_incomplete: Annotated[
+        bool, typer.Option("--include-incomplete", help="compare: also count runs that did not complete.")
+    ] = False,
     opt: Annotated[
         list[str] | None, typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113).")
     ] = None,
@@ -42,7 +47,9 @@ def export(
 
     if not runs:
         check_table(table)
-    tables.check_format(fmt)
+    fmt = tables.check_format(fmt)
+    if window < 1:
+        raise UsageError(f"--window {window} must be >= 1")
     options = {}
     for item in opt or []:
         key, sep, value = item.partition("=")
@@ -52,10 +59,13 @@ def export(
     modes = episode_modes(mode)
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
+    notes: list[str] = []
     df = table_from_store(
         open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
-        options=options,
+        options=options, include_incomplete=include_incomplete, notes=notes,
     )
+    for note in notes:  # on stderr: stdout holds the table
+        typer.echo(f"note: {note}", err=True)
     text = tables.write(df, fmt, output)
     if text is not None:
         typer.echo(text, nl=False)
