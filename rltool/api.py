@@ -107,7 +107,11 @@ class Params:
             value = getattr(self, f.name)
             choices = f.metadata.get("choices")
             if choices is not None and value not in choices:
-                raise ParamError(f"{f.name}={value!r} is not allowed; choose one of {', '.join(map(str, choices))}")
+                close = difflib.get_close_matches(str(value).lower(), [str(c) for c in choices], n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise ParamError(
+                    f"{f.name}={value!r} is not allowed; choose one of {', '.join(map(str, choices))}{hint}"
+                )
             rng = f.metadata.get("range")
             if rng is not None and value is not None:
                 lo, hi = rng
@@ -149,6 +153,13 @@ def coerce(raw: Any, tp: Any, *, key: str, owner: str = "") -> Any:
         for a in args:
             if raw == a or (isinstance(raw, str) and str(a) == raw):
                 return a
+        if isinstance(raw, str):  # 'Always' for 'always': one case-blind match is what was meant
+            same = [a for a in args if str(a).lower() == raw.lower()]
+            if len(same) == 1:
+                return same[0]
+            close = difflib.get_close_matches(raw, [str(a) for a in args], n=1)
+            if close:
+                raise fail(f"one of {', '.join(map(str, args))}; did you mean '{close[0]}'?")
         raise fail("one of " + ", ".join(map(str, args)))
     if tp is bool:
         if isinstance(raw, bool):

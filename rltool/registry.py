@@ -134,6 +134,11 @@ def not_found_message(kind: str, name: str, candidates: list[str]) -> str:
     return msg
 
 
+def gym_ids() -> list[str]:
+    """Every registered gymnasium environment id (the names a plain gymnasium env is run by)."""
+    return list(_gym_ids())
+
+
 def gym_plugin_info(env_id: str) -> PluginInfo:
     """A PluginInfo for a plain gymnasium id, served by :class:`rltool.gym_env.GymEnv`."""
     from importlib.metadata import version
@@ -142,4 +147,11 @@ def gym_plugin_info(env_id: str) -> PluginInfo:
 
     info = PluginInfo(name=env_id, kind="env", value="gymnasium", package="gymnasium", version=version("gymnasium"))
     info._obj = lambda: GymEnv(env_id)
+
+    def description() -> str:
+        import gymnasium as gym
+
+        return f"gymnasium environment {env_id} ({gym.spec(env_id).entry_point})"
+
+    info.description = description  # type: ignore[method-assign]
     return info

@@ -30,6 +30,8 @@ def eval_run(
         raise UsageError(f"--checkpoint '{checkpoint}' is not valid; choose {', '.join(CHECKPOINTS)}")
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
+    if mode not in runner.EVAL_MODES:
+        raise UsageError(f"--mode '{mode}' is not valid; choose {', '.join(runner.EVAL_MODES)}")
     store = open_db(db)
     parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
     result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import json
 from typing import Annotated, Any
 
@@ -26,7 +27,7 @@ def plugins(
     from rltool.errors import PluginBroken, UsageError
 
     if kind is not None and kind not in registry.GROUPS:
-        raise UsageError(f"unknown kind '{kind}'; valid: {', '.join(registry.GROUPS)}")
+        raise UsageError(registry.not_found_message("kind", kind, list(registry.GROUPS)))
     infos = [i for i in registry.discover_all() if kind is None or i.kind == kind]
     rows = []
     for info in infos:
@@ -71,8 +72,20 @@ def show(
             info = registry.get(k, name)
             break
     if info is None:
-        if kind in (None, "env"):
+        if kind == "env":
             info = registry.get("env", name)  # gymnasium id, or a did-you-mean error
+        elif kind is None:
+            try:
+                info = registry.get("env", name)  # a gymnasium id
+            except PluginNotFound:
+                names = [n for k in ("algo", "env", "detector") for n in registry.discover(k)] + registry.gym_ids()
+                close = difflib.get_close_matches(name, names, n=1) or difflib.get_close_matches(
+                    name.lower(), [n.lower() for n in names], n=1
+                )
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise PluginNotFound(
+                    f"unknown plugin '{name}'{hint} (plugins: see 'rltool plugins'; envs may also be gymnasium ids)"
+                ) from None
         else:
             raise PluginNotFound(registry.not_found_message(kind, name, list(registry.discover(kind))))
     plugin = info.instance()

@@ -154,16 +154,16 @@ def test_export_every_table_round_trips(cli, filled, table, tmp_path: Path) -> N
     refs = ["hall"] if table in ("episodes", "changes", "rules") else []
     as_json = cli("export", table, *refs, "--format", "json")
     assert as_json.exit_code == 0, as_json.output
-    records = json.loads(as_json.output)
+    records = json.loads(as_json.stdout)  # stdout: notes (compare) go to stderr
     assert records
-    csv_text = cli("export", table, *refs, "--format", "csv").output
+    csv_text = cli("export", table, *refs, "--format", "csv").stdout
     back = pd.read_csv(io.StringIO(csv_text), keep_default_na=False)
     assert list(back.columns) == list(records[0])
     assert len(back) == len(records)
-    tex = cli("export", table, *refs, "--format", "latex").output
+    tex = cli("export", table, *refs, "--format", "latex").stdout
     assert tex.startswith("\\begin{tabular}") and tex.rstrip().endswith("\\end{tabular}")
     assert "\\toprule" in tex and "\\bottomrule" in tex
-    md = cli("export", table, *refs, "--format", "md").output
+    md = cli("export", table, *refs, "--format", "md").stdout
     assert md.count("\n") == len(records) + 2
     out = tmp_path / f"{table}.parquet"
     assert cli("export", table, *refs, "--format", "parquet", "-o", str(out)).exit_code == 0
