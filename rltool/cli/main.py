@@ -71,6 +71,23 @@ app = typer.Typer(
 )
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"rltool {version('rltool')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """Run reinforcement-learning experiments from plugins and analyse them from the experiment database."""
+
+
 def _register() -> None:
     import importlib
     import importlib.util

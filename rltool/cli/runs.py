@@ -173,15 +173,18 @@ def show(
         f"seed {row['seed']}  "
         f"status [bold]{row['status']}[/]"
     )
-    con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])}  host {row['host']}")
-    con.print("rows: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    con.print("env params: " + json.dumps(row["env_params"], default=str))
-    con.print("algo params: " + json.dumps(row["algo_params"], default=str))
-    con.print("versions: " + ", ".join(f"{k} {v}" for k, v in row["versions"].items() if k != "platform"))
+    plain = {"markup": False, "highlight": False, "soft_wrap": True}  # stored text: no markup, one line each
+    con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])}  host {row['host']}", **plain)
+    con.print("rows: " + ", ".join(f"{k} {v}" for k, v in counts.items()), **plain)
+    con.print("env params: " + json.dumps(row["env_params"], default=str), **plain)
+    con.print("algo params: " + json.dumps(row["algo_params"], default=str), **plain)
+    con.print("versions: " + ", ".join(f"{k} {v}" for k, v in row["versions"].items() if k != "platform"), **plain)
     if row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
-        con.print(f"parent run: {int(row['parent_id'])}; overrides: {json.dumps(row['config'].get('overrides', {}))}")
+        overrides = json.dumps(row["config"].get("overrides", {}))
+        con.print(f"parent run: {int(row['parent_id'])}; overrides: {overrides}", **plain)
     if row["error"]:
-        con.print("[red]error:[/]\n" + str(row["error"]).rstrip())
+        con.print("[red]error:[/]")
+        con.print(str(row["error"]).rstrip(), **plain)
     table = Table(title=_episodes_title(tail))
     for c in (
         "mode",

@@ -100,3 +100,10 @@ def test_an_unusable_artifacts_directory_is_refused_before_the_run(tmp_path) -> 
     assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}'"), res.output
     listing = CliRunner().invoke(app, ["runs", "--json", "--db", str(tmp_path / "a.db")])
     assert listing.output.strip() == "[]"
+
+
+def test_version() -> None:
+    from importlib.metadata import version
+
+    res = CliRunner().invoke(app, ["--version"])
+    assert res.exit_code == 0 and res.output.strip() == f"rltool {version('rltool')}"
