@@ -91,7 +91,7 @@ def test_compare_of_incomplete_runs_only_is_a_usage_error(cli, mixed_status) -> 
 def test_export_compare_reads_completed_runs_only(cli, mixed_status) -> None:
     res = cli("export", "compare-seeds", "--format", "json")
     assert res.exit_code == 0, res.output
-    assert [r["run_id"] for r in json.loads(res.output)] == [1]
+    assert [r["run_id"] for r in json.loads(res.stdout)] == [1]
 
 
 @pytest.fixture
