@@ -150,6 +150,8 @@ def run(
             on_start=progress.start if progress else None,
             on_episode=progress.episode if progress else None,
         )  # fmt: skip
+        if progress:
+            progress.finish(store, result.run_id)
     finally:
         if progress:
             progress.stop()
@@ -300,6 +302,20 @@ class _Progress:
         if task.total is not None and done > task.total:  # SB3 finishing its last rollout past the budget
             self.progress.update(self.task, total=done)
         self.progress.update(self.task, completed=done, ret=f"{s.ret:.3g}", td=td, description="train")
+
+    def finish(self, store: Any, run_id: int) -> None:
+        """Set the training bar to the run's final count (steps past the last finished episode included)."""
+        from rltool.store import read
+
+        if self.task is None:
+            return
+        if self.latest is not None:
+            self._show(self.latest)
+        row = read.run(store, run_id)
+        done = int(row["n_steps"] if self.by_steps else row["n_episodes"])
+        task = self.progress.tasks[self.task]
+        self.progress.update(self.task, completed=done, total=max(done, task.total or 0), description="train")
+        self.latest = None
 
     def stop(self) -> None:
         """Show the last episode, then close the bar."""
