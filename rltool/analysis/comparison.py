@@ -56,8 +56,11 @@ def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
         for part in path.split("."):
             if not isinstance(value, dict) or part not in value:
                 known = sorted(_keys(blob or {}))
-                close = difflib.get_close_matches(path, known, n=1)
-                hint = f"; did you mean '{head}.{close[0]}'?" if close else f"; keys: {', '.join(known[:20])}"
+                nested = [k for k in known if k.rsplit(".", 1)[-1] == path]  # config.n_steps → algo_params.n_steps
+                close = nested or difflib.get_close_matches(path, known, n=1)
+                more = ", …" if len(known) > 20 else ""
+                hint = (f"; did you mean '{head}.{close[0]}'?" if close
+                        else f"; keys: {', '.join(known[:20])}{more} ({len(known)} in all)")  # fmt: skip
                 raise UsageError(f"--by {by!r}: a run has no {head} key '{path}'{hint}")
             value = value[part]
         labels.append(f"{path}={value}")

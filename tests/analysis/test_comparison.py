@@ -118,6 +118,8 @@ def test_group_by_config_key_and_its_errors() -> None:
     assert group_key(runs, "config.algo.lr").tolist() == ["algo.lr=0.001", "algo.lr=0.002"]
     with pytest.raises(UsageError, match="did you mean 'config.algo.lr'"):
         group_key(runs, "config.algo.lrr")
+    with pytest.raises(UsageError, match="no config key 'lr'; did you mean 'config.algo.lr'"):
+        group_key(runs, "config.lr")  # the key one level down
 
 
 def test_align_curves_on_the_common_range() -> None:
