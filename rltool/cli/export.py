@@ -9,6 +9,11 @@ import typer
 
 from rltool.cli.common import DbOption, episode_modes, open_db
 
+EMPTY_HINTS = {
+    "rules": "no rule firings stored for these runs; only fuzzy or rule-reporting runs have them",
+    "changes": "no true or detected changes for these runs",
+}
+
 
 def export(
     table: Annotated[
@@ -64,6 +69,8 @@ def export(
         open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
         options=options, include_incomplete=include_incomplete, notes=notes,
     )
+    if df.empty:
+        notes.append(EMPTY_HINTS.get(table, f"the {table} table has no rows for these runs"))
     for note in notes:  # on stderr: stdout holds the table
         typer.echo(f"note: {note}", err=True)
     text = tables.write(df, fmt, output)

@@ -23,3 +23,12 @@ def test_format_names_are_case_blind_and_markdown_is_md(cli) -> None:
     assert cli("export", "runs", "-f", "Markdown").stdout.startswith("| id |")
     res = cli("export", "compare", "--window", "0")
     assert res.exit_code == 2 and res.output.strip() == "error: --window 0 must be >= 1"
+
+
+def test_an_empty_table_says_why_on_stderr(cli) -> None:
+    assert cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
+    res = cli("export", "rules", "latest")
+    assert res.exit_code == 0 and res.stdout.strip() == "run_id,mode,agent,rule,n_fired,strength_sum,episodes"
+    assert res.stderr.strip() == (
+        "note: no rule firings stored for these runs; only fuzzy or rule-reporting runs have them"
+    )
