@@ -398,8 +398,9 @@ def _cusum_first_alarm(z: np.ndarray, drift: float, threshold: float) -> int:
 class PageHinkley:
     """Two-sided Page-Hinkley test on the series in warm-up noise units, against its running mean.
 
-    Signals when the cumulative deviation from the running mean, less ``delta`` per sample,
-    rises more than ``threshold`` above its minimum (or falls below its maximum); then restarts.
+    Signals when the cumulative deviation from the running mean (both from the end of the warm-up),
+    less ``delta`` per sample, rises more than ``threshold`` above its minimum (or falls below its
+    maximum); then restarts.
     """
 
     online: ClassVar[bool] = True
@@ -441,13 +442,15 @@ def _ph_first_alarm(z: np.ndarray, warmup: int, delta: float, threshold: float) 
     up = down = 0.0
     up_min = down_max = 0.0
     for i, v in enumerate(z.tolist()):
+        if i < warmup:  # the warm-up sets the noise scale only: a trend inside it is no alarm
+            continue
         total += v
-        mean = total / (i + 1)
+        mean = total / (i + 1 - warmup)
         up += v - mean - delta
         down += v - mean + delta
         up_min = min(up_min, up)
         down_max = max(down_max, down)
-        if i >= warmup and (up - up_min > threshold or down_max - down > threshold):
+        if up - up_min > threshold or down_max - down > threshold:
             return i
     return -1
 
@@ -514,6 +517,8 @@ class Bocpd:
         log_norm = gammaln(alpha + 0.5) - gammaln(alpha)
         mean = np.full(r_max + 1, mu0)
         beta = np.full(r_max + 1, beta0)
+        cum = np.concatenate([[0.0], np.cumsum(z)])
+        cum2 = np.concatenate([[0.0], np.cumsum(z * z)])
         log_p = np.full(r_max + 1, -np.inf)
         log_p[0] = 0.0
         alarms: list[int] = []
@@ -536,17 +541,19 @@ class Bocpd:
             new[0] = cp
             new[1:] = grown
             new -= np.logaddexp.reduce(new)
-            # Posterior update of the sufficient statistics, shifted by one run length.
-            new_mean = np.empty(m + 1)
-            new_beta = np.empty(m + 1)
-            new_mean[0], new_beta[0] = mu0, beta0
-            new_beta[1:] = beta[:m] + kappa[:m] * (v - mean[:m]) ** 2 / (2.0 * (kappa[:m] + 1))
-            new_mean[1:] = (kappa[:m] * mean[:m] + v) / (kappa[:m] + 1)
             if m + 1 > r_max:  # the longest run absorbs the one beyond the cap
                 new[r_max - 1] = np.logaddexp(new[r_max - 1], new[r_max])
-                new_mean[r_max - 1], new_beta[r_max - 1] = new_mean[r_max], new_beta[r_max]
             k = min(m + 1, r_max)
-            log_p[:k], mean[:k], beta[:k] = new[:k], new_mean[:k], new_beta[:k]
+            # Posterior of run length r = the last r samples (batch normal-gamma update from running sums), so
+            # the capped run is a sliding window of r_max - 1 samples whose kappa, alpha and beta agree.
+            rr = r[1:k]
+            s1 = cum[t + 1] - cum[t + 1 - rr]
+            s2 = cum2[t + 1] - cum2[t + 1 - rr]
+            xbar = s1 / rr
+            mean[0], beta[0] = mu0, beta0
+            mean[1:k] = (kappa0 * mu0 + s1) / (kappa0 + rr)
+            beta[1:k] = beta0 + 0.5 * (s2 - s1 * xbar) + kappa0 * rr * (xbar - mu0) ** 2 / (2.0 * (kappa0 + rr))
+            log_p[:k] = new[:k]
             map_run[t] = int(np.argmax(log_p[:k]))
             recent = np.logaddexp.reduce(log_p[1 : min(lag + 1, k)]) if k > 1 else -np.inf
             if t >= self.warmup:

@@ -210,3 +210,22 @@ def test_a_two_valued_series_is_segmented_by_its_mean() -> None:
     z = ((x - np.median(x)) / x.std(ddof=1))[:, None]  # what a Gaussian cost would make of the flags
     assert len(pelt(segment_cost(z, "normal"), len(z), 3 * np.log(800), 5)) > 10
     assert Pelt().fit(_adapting()).cost_ == "normal"
+
+
+@pytest.mark.parametrize(("seed", "expected"), [(1, [2008]), (2, [2001])])
+def test_bocpd_still_sees_a_change_long_after_its_run_length_cap(seed: int, expected: list[int]) -> None:
+    """The noise doubles at 2000, far past max_run = 300: the capped run must not inflate its variance."""
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.normal(0, 1, 2000), rng.normal(0, 2, 500)])
+    assert Bocpd().fit(x).predict() == expected
+
+
+def test_page_hinkley_ignores_a_trend_inside_its_warm_up() -> None:
+    """An early decay (TD spread settling) within the 50 warm-up episodes is no change; a later shift is."""
+    from rltool.analysis.changepoints import PageHinkley
+
+    rng = np.random.default_rng(0)
+    settling = np.concatenate([np.linspace(2, 0, 50) + rng.normal(0, 0.3, 50), rng.normal(0, 0.3, 450)])
+    assert PageHinkley().fit(settling).predict() == []
+    shifted = np.concatenate([rng.normal(0, 0.3, 300), rng.normal(1.5, 0.3, 200)])
+    assert PageHinkley().fit(shifted).predict() == [302]
