@@ -392,6 +392,23 @@ def range_note(curves: pd.DataFrame, *, x: str = "episode", y: str = "return") -
     )
 
 
+MIN_SEEDS = 3  # below this a group's bootstrap CI collapses and the tests have (almost) no power
+
+
+def window_notes(per_seed: pd.DataFrame, window: int | None) -> list[str]:
+    """Say when the training window is longer than some runs: their rows then average early training in."""
+    if window is None:
+        return []
+    train = per_seed[per_seed["mode"] == "train"]
+    short = train[train["n"] < window]
+    if short.empty:
+        return []
+    first = short.sort_values("n").iloc[0]
+    return [f"{len(short)} of {len(train)} runs have fewer than {window} training episodes (shortest: run "
+            f"{int(first['run_id'])}, {int(first['n'])}); their rows cover the whole run, early training "
+            "included"]  # fmt: skip
+
+
 def compare(
     runs: pd.DataFrame,
     episodes: pd.DataFrame,
@@ -418,10 +435,11 @@ def compare(
     per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes)
     if per_seed.empty:
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
-    notes += mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed)
+    notes += mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed) + window_notes(per_seed, window)
     auc: dict[str, tuple[float, float]] | None = None
     how = "no training episodes: no learning curve"
-    train = episodes[episodes["mode"] == "train"]
+    # Curves and AUC over the runs the tables compare (with --mode both, runs without evaluations are not).
+    train = episodes[(episodes["mode"] == "train") & episodes["run_id"].isin(per_seed["run_id"])]
     if not train.empty:
         team = team_episodes(train)
         curves = align_curves(team, x=align)
@@ -437,6 +455,11 @@ def compare(
         how = curves.how
     groups = group_table(per_seed, target=target, auc=auc, n_boot=n_boot, seed=seed, power_diff=power_diff)
     pairs = pair_table(per_seed, n_boot=n_boot, seed=seed, power_diff=power_diff)
+    few = groups[groups["n_seeds"] < MIN_SEEDS] if len(groups) else groups
+    if len(few):
+        listed = ", ".join(f"{r['group']} ({r['mode']}): {r['n_seeds']}" for r in few.to_dict(orient="records"))
+        notes.append(f"fewer than {MIN_SEEDS} seeds in {listed}; their CIs collapse and the tests have little "
+                        "or no power: run more seeds ('--power DIFF' says how many)")  # fmt: skip
     return {
         "by": by,
         "window": window,

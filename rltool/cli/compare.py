@@ -110,10 +110,6 @@ def compare(
     render(result)
 
 
-#: Below this many seeds per group, compare says its statistics mean little.
-MIN_SEEDS = 3
-
-
 def render(result: dict[str, Any]) -> None:
     """Print the seed, group and pair tables."""
     from rich.table import Table
@@ -190,11 +186,6 @@ def render(result: dict[str, Any]) -> None:
                 cells.append(fmt_number(r["seeds_needed"]))
             t.add_row(*cells)
         print_table(out, t)
-    few = groups[groups["n_seeds"] < MIN_SEEDS] if len(groups) else groups
-    if len(few):
-        listed = ", ".join(f"{r['group']} ({r['mode']}): {r['n_seeds']}" for r in few.to_dict(orient="records"))
-        out.print(f"[yellow]note[/]: fewer than {MIN_SEEDS} seeds in {listed}; their CIs collapse and the "
-                  "tests have little or no power: run more seeds ('--power DIFF' says how many)", highlight=False)
     from rich.markup import escape
 
     for note in result.get("notes", []):

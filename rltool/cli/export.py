@@ -71,9 +71,9 @@ def export(
     )
     if df.empty:
         notes.append(EMPTY_HINTS.get(table, f"the {table} table has no rows for these runs"))
+    text = tables.write(df, fmt, output)
     for note in notes:  # on stderr: stdout holds the table
         typer.echo(f"note: {note}", err=True)
-    text = tables.write(df, fmt, output)
     if text is not None:
         typer.echo(text, nl=False)
     else:

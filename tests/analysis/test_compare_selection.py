@@ -40,8 +40,19 @@ def _run(
     return rid
 
 
+def _eval(store, rid: int, mode: str, returns: list[float]) -> None:
+    """Evaluation episodes of run ``rid`` in ``mode``, one per return."""
+    w = StoreWriter(store, run_id=rid, background=False)
+    w.add_many("episodes", [
+        (rid, mode, "agent", i, 0, r, 10, 10, 0.0, 0.5, -1.0, 1.0, 0.3, None, None, True, 0.01, None)
+        for i, r in enumerate(returns, start=1)
+    ])  # fmt: skip
+    w.close()
+
+
 def _compare(cli, *args: str) -> dict:
-    res = cli("compare", *args, "--json")
+    """compare --json; a window of 2 episodes, inside every run here (a longer one adds the window note)."""
+    res = cli("compare", *args, *(() if "--window" in args else ("--window", "2")), "--json")
     assert res.exit_code == 0, res.output
     return json.loads(res.output)
 
@@ -161,6 +172,8 @@ def test_mixed_configs_and_repeated_seeds_are_noted(cli, store) -> None:
     assert split["notes"] == [
         "group ppo/n_steps=64 repeats a seed with an identical config: runs 1, 4 (seed 0); they count as "
         "separate seeds but are not independent",
+        "fewer than 3 seeds in ppo/n_steps=2048 (train): 1; their CIs collapse and the tests have little or no "
+        "power: run more seeds ('--power DIFF' says how many)",
     ]
 
 
@@ -177,7 +190,7 @@ def test_compare_names_the_run_that_cuts_the_curves_short(cli, store) -> None:
         "run 3 ends at episode 3; leave it out for longer curves"
     ]
     assert "from 1 to 3" in data["alignment"]
-    assert _compare(cli, "1", "2")["notes"] == []  # 90 of 94 episodes: no note
+    assert not any(n.startswith("curves cut") for n in _compare(cli, "1", "2")["notes"])  # 90 of 94: no note
     by_step = _compare(cli, "--align", "step")["notes"]
     assert by_step == [
         "curves cut to the common range 10–30 of 'step', 2% of the longest run (run 1: 10–940): "
@@ -199,3 +212,24 @@ def test_plot_curves_names_the_run_that_cuts_the_curves_short(cli, tmp_path: Pat
     ]
     res = cli("plot", "curves", "1", "-o", str(out))
     assert res.output.splitlines() == [f"wrote {out}"]
+
+
+def test_a_window_longer_than_some_runs_is_noted(cli, store) -> None:
+    for seed, n in enumerate((120, 80, 150)):
+        _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[1.0] * n)
+    assert _compare(cli, "--window", "100")["notes"] == [
+        "1 of 3 runs have fewer than 100 training episodes (shortest: run 2, 80); their rows cover the whole "
+        "run, early training included"
+    ]
+    assert _compare(cli, "--window", "80")["notes"] == []
+
+
+def test_with_both_modes_the_curves_come_from_the_compared_runs_only(cli, store) -> None:
+    """A run without evaluation episodes is in no table, so it must not cut the curves of the others."""
+    for seed, n in enumerate((50, 60, 70)):
+        rid = _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[1.0] * n)
+        _eval(store, rid, "deterministic", [2.0, 3.0])
+    _run(store, algo="ppo", env="CartPole-v1", seed=9, returns=[1.0] * 5)  # trained, never evaluated
+    data = _compare(cli, "--mode", "deterministic")
+    assert sorted(s["run_id"] for s in data["seeds"]) == [1, 2, 3]
+    assert "from 1 to 50" in data["alignment"]
