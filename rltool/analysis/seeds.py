@@ -147,17 +147,25 @@ def welch(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Welch's t-test (unequal variances, two-sided): (t, p); NaN with fewer than 2 seeds a side."""
     if len(x) < 2 or len(y) < 2:
         return math.nan, math.nan
+    if np.var(x) == 0 and np.var(y) == 0:  # no spread on either side: no t distribution to test against
+        return math.nan, math.nan
     with warnings.catch_warnings():  # constant groups: NaN, not a console warning
         warnings.simplefilter("ignore", RuntimeWarning)
         res = stats.ttest_ind(x, y, equal_var=False)
     return float(res.statistic), float(res.pvalue)
 
 
+EXACT_MWU_MAX = 50_000  # rank splits enumerated for an exact p (9 seeds against 9: 48,620)
+
+
 def mann_whitney(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Mann-Whitney U test (two-sided): (U of x, p)."""
+    """Mann-Whitney U test (two-sided): (U of x, p). Exact over all rank splits for the few seeds of RL groups
+    (scipy's normal approximation, used with ties, gives 3 seeds against 3 a p below the exact minimum 0.1)."""
     if len(x) < 1 or len(y) < 1:
         return math.nan, math.nan
-    res = stats.mannwhitneyu(x, y, alternative="two-sided")
+    exact = min(len(x), len(y)) >= 2 and math.comb(len(x) + len(y), len(x)) <= EXACT_MWU_MAX
+    method: Any = stats.PermutationMethod(n_resamples=np.inf) if exact else "auto"
+    res = stats.mannwhitneyu(x, y, alternative="two-sided", method=method)
     return float(res.statistic), float(res.pvalue)
 
 
@@ -194,9 +202,9 @@ def seeds_needed(
         return None
     lo, hi = 2, 2
     while welch_power(sd_x, sd_y, diff, hi, alpha=alpha) < power:
-        lo, hi = hi, hi * 2
-        if hi > most:
+        if hi >= most:
             return None
+        lo, hi = hi, min(hi * 2, most)
     while lo < hi:  # power grows with n: bisect for the first n that reaches it
         mid = (lo + hi) // 2
         if welch_power(sd_x, sd_y, diff, mid, alpha=alpha) >= power:

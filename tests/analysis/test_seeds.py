@@ -78,3 +78,19 @@ def test_optimality_gap_and_performance_profile() -> None:
     frac, lo, hi = seeds.performance_profile(np.array([1.0, 2, 3, 4]), np.array([0.0, 2.5, 5.0]))
     assert frac.tolist() == [1.0, 0.5, 0.0]
     assert np.all(lo <= frac) and np.all(frac <= hi)
+
+
+def test_mann_whitney_is_exact_for_small_groups_with_ties() -> None:
+    """3 seeds against 3, all tied within a side: the exact two-sided p is 2/20, not the normal approximation's."""
+    from rltool.analysis.seeds import mann_whitney
+
+    u, p = mann_whitney(np.array([1.0, 1.0, 1.0]), np.array([2.0, 2.0, 2.0]))
+    assert u == 0.0 and p == pytest.approx(0.1)
+
+
+def test_welch_has_no_answer_without_spread_and_power_searches_up_to_its_cap() -> None:
+    from rltool.analysis.seeds import seeds_needed, welch
+
+    assert all(math.isnan(v) for v in welch(np.array([1.0, 1.0, 1.0]), np.array([2.0, 2.0, 2.0])))
+    assert seeds_needed(5.0, 5.0, 0.2) == 9813  # between 8,192 and the 10,000 cap
+    assert seeds_needed(5.0, 5.0, 0.1) is None
