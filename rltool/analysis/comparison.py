@@ -43,8 +43,8 @@ def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
             raise UsageError(f"--by {by!r}: an empty key between commas")
         keys = [group_key(runs, p) for p in parts]
         return pd.Series(["/".join(v) for v in zip(*keys, strict=True)], index=runs.index, dtype=object)
-    if by in ("algo", "env", "name", "seed", "sweep_id", "status"):
-        return runs[by].astype(str)
+    if by in ("algo", "env", "name", "seed", "sweep_id", "status"):  # a run without a name or sweep: "-"
+        return pd.Series(["-" if pd.isna(v) else str(v) for v in runs[by]], index=runs.index, dtype=object)
     head, _, path = by.partition(".")
     if head not in ("config", "algo_params", "env_params") or not path:
         raise UsageError(

@@ -233,3 +233,10 @@ def test_with_both_modes_the_curves_come_from_the_compared_runs_only(cli, store)
     data = _compare(cli, "--mode", "deterministic")
     assert sorted(s["run_id"] for s in data["seeds"]) == [1, 2, 3]
     assert "from 1 to 50" in data["alignment"]
+
+
+def test_grouping_by_name_puts_unnamed_runs_in_one_group(cli, store) -> None:
+    for seed in range(3):
+        _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[1.0 + seed] * 4)
+    data = _compare(cli, "--by", "name")
+    assert [(g["group"], g["n_seeds"]) for g in data["groups"]] == [("-", 3)]
