@@ -384,7 +384,8 @@ class RunContext(Protocol):
         """Where to write an artifact file called ``name`` for this run."""
 
     def should_stop(self) -> bool:
-        """True when the budget is spent or the user asked to stop (Ctrl-C): return soon."""
+        """True when the budget is spent or the user asked to stop (Ctrl-C): return soon. In an evaluation mode
+        (``ctx.mode`` deterministic/stochastic) only Ctrl-C counts: evaluation loops check it per episode."""
 
     @property
     def episodes_done(self) -> int:

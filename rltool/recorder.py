@@ -85,9 +85,20 @@ class EpisodeRecorder:
         self.steps: dict[str, int] = {}
         #: False: a step of a multi-agent env counts once; True: once per acting agent (agent-steps).
         self.agent_steps = False
+        #: True once the user asked to stop (the runner sets it): an evaluation then ends at its next reset.
+        self.stop_requested: Callable[[], bool] = lambda: False
         self._env_done: dict[tuple[str, int, str], deque[EnvSide]] = {}
         self._algo_done: dict[tuple[str, int, str], deque[AlgoSide]] = {}
         self._algo_open: dict[tuple[str, int, str], AlgoSide] = {}
+
+    def stop_if_evaluating(self) -> None:
+        """Ctrl-C during an evaluation: stop before the next episode, whatever loop the plugin runs.
+
+        Training loops check ``ctx.should_stop()`` themselves; an evaluation loop that plays its N games
+        regardless is stopped here, at the reset that would start the next one.
+        """
+        if self.mode != "train" and self.stop_requested():
+            raise KeyboardInterrupt
 
     # -- counters ---------------------------------------------------------------------------------
     def episodes_done(self, mode: str | None = None) -> int:
@@ -221,6 +232,7 @@ class RecordedEnv(gym.Wrapper):
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict]:
         """Reset; a reported change of dynamics becomes a change event."""
+        self._recorder.stop_if_evaluating()
         obs, info = self.env.reset(**kwargs)
         self._on_reset(info)
         return obs, info
@@ -281,6 +293,7 @@ class RecordedParallelEnv:
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Reset the game; a change reported in any agent's info becomes one change event."""
+        self.recorder.stop_if_evaluating()
         obs, infos = self.env.reset(seed=seed, options=options)
         for info in infos.values():
             change = info.get(INFO_CHANGE)

@@ -223,6 +223,23 @@ class _StopOnSignal:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+class _Shielded:
+    """Ignore Ctrl-C and SIGTERM while the buffered episodes are written and the run row is closed (seconds at
+    most; a locked database is retried for the writer's ``retry_for_s``, and ``kill -9`` still ends it)."""
+
+    def __enter__(self) -> _Shielded:
+        try:
+            self.saved = (signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM, signal.SIG_IGN))
+        except ValueError:  # not the main thread: nothing to shield
+            self.saved = None
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.saved is not None:
+            signal.signal(signal.SIGINT, self.saved[0])
+            signal.signal(signal.SIGTERM, self.saved[1])
+
+
 def config_of(spec: RunSpec, res: Resolved) -> dict[str, Any]:
     """The stored, complete description of a run: enough for ``rltool run --from``."""
     return {
@@ -291,6 +308,7 @@ def execute(
         parent_id=spec.parent_id,
     )  # fmt: skip
     ctx.lineage = config["lineage"]
+    recorder.stop_requested = lambda: ctx.stop_requested
 
     def counts() -> dict[str, int]:
         try:
@@ -311,6 +329,8 @@ def execute(
             if not ctx.stop_requested and spec.eval_episodes > 0:
                 modes = ["deterministic", "stochastic"] if spec.eval_mode == "both" else [spec.eval_mode]
                 for mode in modes:
+                    if ctx.stop_requested:
+                        break
                     ctx.set_mode(mode)  # type: ignore[arg-type]
                     res.algo_plugin.evaluate(
                         ctx, res.algo_params, policy, episodes=spec.eval_episodes,
@@ -323,16 +343,18 @@ def execute(
         status = "interrupted"
     except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
         status, error = "failed", traceback.format_exc()
-        failure = f"{type(exc).__name__}: {exc}"
+        first = (str(exc).strip().splitlines() or [""])[0]  # SQLAlchemy appends the SQL and its parameters
+        failure = f"{type(exc).__name__}: {first[:300]}"
     finally:
-        ctx.close_envs()
-        recorder.drain()
-        try:
-            writer.close()
-        finally:
-            store_runs.finish_run(
-                store, run_id, status=status, n_episodes=ctx.episodes_done, n_steps=ctx.steps_done, error=error
-            )
+        with _Shielded():  # a further Ctrl-C must not cut the final write short
+            ctx.close_envs()
+            recorder.drain()
+            try:
+                writer.close()
+            finally:
+                store_runs.finish_run(
+                    store, run_id, status=status, n_episodes=ctx.episodes_done, n_steps=ctx.steps_done, error=error
+                )
     result = RunResult(run_id, status, ctx.episodes_done, ctx.steps_done, error)
     if status == "failed":
         raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,6 +149,19 @@ def migrate(engine: Engine) -> None:
             conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
 
 
+def _migrate_racing(engine: Engine, attempts: int = 6) -> None:
+    """:func:`migrate`, tolerating another process creating the same new database at the same moment (a seed
+    sweep started into a fresh file): its tables then exist when ours are made, and a retry finds them."""
+    for attempt in range(attempts):
+        try:
+            migrate(engine)
+            return
+        except DatabaseError as exc:
+            if "already exists" not in str(exc.orig) or attempt == attempts - 1:
+                raise
+            time.sleep(0.2 * (attempt + 1))
+
+
 _OPEN: dict[str, Store] = {}
 
 
@@ -159,7 +173,7 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
     engine = make_engine(url)
     try:
         if migrate_schema:
-            migrate(engine)
+            _migrate_racing(engine)
         else:
             with engine.connect():
                 pass

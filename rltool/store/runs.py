@@ -8,10 +8,10 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import insert, select, update
+from sqlalchemy import func, insert, select, update
 
 from rltool.store.db import Store
-from rltool.store.models import Artifact, Run
+from rltool.store.models import Artifact, Episode, Run
 from rltool.store.writer import utcnow
 
 #: A running run whose heartbeat is older than this (and whose process is not known alive) is crashed.
@@ -114,12 +114,17 @@ def reap_crashed(store: Store) -> list[int]:
                 dead = beat is None or (now - beat).total_seconds() > STALE_AFTER_S
             if dead:
                 crashed.append(run_id)
-        if crashed:
-            conn.execute(
-                update(Run)
-                .where(Run.id.in_(crashed))
-                .values(status="crashed", error="process ended without finishing the run (killed or crashed)")
-            )
+        for run_id in crashed:
+            # The counts the last heartbeat stored can be seconds old: take them from the rows that made it.
+            n_eps, n_steps = conn.execute(
+                select(func.max(Episode.episode), func.max(Episode.step))
+                .where(Episode.run_id == run_id, Episode.mode == "train")
+            ).one()
+            values: dict[str, Any] = {"status": "crashed",
+                                      "error": "process ended without finishing the run (killed or crashed)"}
+            if n_eps is not None:
+                values.update(n_episodes=int(n_eps), n_steps=int(n_steps or 0))
+            conn.execute(update(Run).where(Run.id == run_id).values(**values))
     return crashed
 
 

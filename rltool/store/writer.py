@@ -174,49 +174,74 @@ class StoreWriter:
         if n < self.batch_rows and not stale:
             return
         if self._thread is None or n >= self.max_pending or stale:
-            self.flush()
+            try:
+                self.flush()
+            except OperationalError:  # locked by another writer: the rows stay queued, the thread retries
+                if self._thread is None or time.monotonic() - self._last_flush > self.retry_for_s:
+                    raise
         else:
             self._wake.set()
 
     # -- flushing -------------------------------------------------------------------------------
     def flush(self) -> int:
-        """Write every queued row in one transaction; returns the number of rows written."""
+        """Write every queued row in one transaction; returns the number of rows written.
+
+        Any exception before the commit (a locked database, a Ctrl-C while rule rows are encoded) puts
+        every taken row back in front of the queue, so a later flush writes them; none is lost or doubled.
+        """
         with self._io_lock:
             with self._lock:
                 pending = {name: buf for name, buf in self._buffers.items() if buf}
                 for name in pending:
                     self._buffers[name] = []
                 blocks, self._blocks = self._blocks, []
-            if blocks:
-                rules = [row for row in (block.row() for block in blocks) if row is not None]
-                if rules:
-                    pending["episode_rules"] = pending.get("episode_rules", []) + rules
-            if not pending:
-                self._last_flush = time.monotonic()
-                return 0
-            n = 0
+            committed = False
             try:
+                if blocks:
+                    rules = [row for row in (block.row() for block in blocks) if row is not None]
+                    if rules:
+                        pending["episode_rules"] = pending.get("episode_rules", []) + rules
+                        blocks = []  # encoded: from here on they travel as rows
+                if not pending:
+                    self._last_flush = time.monotonic()
+                    return 0
+                n = 0
                 with self.store.engine.begin() as conn:
                     for name in _ORDER:
                         rows = pending.get(name)
                         if rows:
                             conn.exec_driver_sql(self._sql[name], rows)
                             n += len(rows)
+                committed = True
             except BaseException:
-                # Nothing was committed: put the rows back in front, so a retry loses none.
-                with self._lock:
-                    for name, rows in pending.items():
-                        self._buffers[name] = rows + self._buffers[name]
+                if not committed:
+                    with self._lock:
+                        for name, rows in pending.items():
+                            self._buffers[name] = rows + self._buffers[name]
+                        self._blocks = blocks + self._blocks
                 raise
             self.rows_written += n
             self._last_flush = time.monotonic()
             return n
 
+    def flush_retrying(self) -> int:
+        """:meth:`flush`, retried for ``retry_for_s`` while the database is busy or locked by another writer."""
+        started = time.monotonic()
+        while True:
+            try:
+                return self.flush()
+            except OperationalError:
+                if time.monotonic() - started > self.retry_for_s:
+                    raise
+                time.sleep(min(0.5, self.interval_s))
+
     def heartbeat(self, **counts: int) -> None:
         """Mark the run alive now (and store its episode/step counts)."""
         if self.run_id is None:
             return
-        sets = ", ".join(["heartbeat_at = :now"] + [f"{k} = :{k}" for k in counts])
+        # A run shown as crashed (stopped with Ctrl-Z past the stale limit) that beats again is running.
+        sets = ", ".join(["heartbeat_at = :now", "status = CASE WHEN status = 'crashed' THEN 'running' ELSE status END"]
+                         + [f"{k} = :{k}" for k in counts])  # fmt: skip
         with self._io_lock, self.store.engine.begin() as conn:
             conn.execute(text(f"UPDATE runs SET {sets} WHERE id = :id"), {"now": utcnow(), "id": self.run_id, **counts})
         self._last_heartbeat = time.monotonic()
@@ -254,6 +279,6 @@ class StoreWriter:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
-        self.flush()
+        self.flush_retrying()
         if self._error is not None:
             raise self._error

@@ -63,6 +63,8 @@ def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
     eps = read.episodes(store, int(runs["id"].iloc[0]))
     assert len(eps) >= seen
     assert eps["episode"].tolist() == list(range(1, len(eps) + 1))
+    # the counts come from the stored rows, not from the last heartbeat (up to 2 s old)
+    assert (runs["n_episodes"].iloc[0], runs["n_steps"].iloc[0]) == (len(eps), eps["step"].max())
 
 
 def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
@@ -81,3 +83,25 @@ def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
     row = read.runs(store).iloc[0]
     assert row["status"] == "interrupted"
     assert len(read.episodes(store, int(row["id"]))) == row["n_episodes"] > 0
+
+
+def test_ctrl_c_during_the_final_evaluation_stops_it(tmp_path: Path) -> None:
+    """The evaluation loop of a plugin plays its N games regardless; Ctrl-C must still end it at the next game."""
+    db = tmp_path / "e.db"
+    code = "from rltool.cli.main import main; main()"
+    args = ["run", "CartPole-v1", "random", "--episodes", "2", "--eval-episodes", "100000000", "--seed", "0", "-q",
+            "--db", str(db)]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        _wait_for_episodes(proc, db, 30)
+    except AssertionError:
+        proc.kill()
+        raise
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and b"Traceback" not in err, err
+    store = open_store(str(db))
+    row = read.runs(store).iloc[0]
+    eps = read.episodes(store, int(row["id"]))
+    assert row["status"] == "interrupted" and (eps["mode"] == "train").sum() == 2
+    assert 28 <= (eps["mode"] == "deterministic").sum() < 100000000

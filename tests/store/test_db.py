@@ -182,3 +182,48 @@ def test_a_db_of_the_first_schema_is_migrated_with_its_rule_firings(tmp_path) ->
     with store.engine.connect() as conn:
         assert conn.execute(text("SELECT count(*) FROM episode_rules")).scalar() == 3 + 200
         assert not inspect(conn).has_table("rule_firings")
+
+
+def test_a_flush_cut_short_before_its_commit_loses_and_doubles_nothing(store, monkeypatch) -> None:
+    """A second Ctrl-C while rule rows are encoded, or a locked database: the taken rows go back in the queue."""
+    from sqlalchemy import text
+
+    from rltool.store import writer as writer_mod
+    from rltool.store.runs import create_run
+
+    run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                        versions={}, tags=[])  # fmt: skip
+    writer = StoreWriter(store, run_id=run_id, background=False)
+    writer.add_many("episodes", _episode_rows(run_id, 3))
+    writer.add_rules((run_id, "train", "agent", 1), [1, 2], [3, 4], [0.5, 1.5])
+    real_row = writer_mod.RuleBlock.row
+
+    def interrupted(self):  # noqa: ANN001, ANN202
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(writer_mod.RuleBlock, "row", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        writer.flush()
+    monkeypatch.setattr(writer_mod.RuleBlock, "row", real_row)
+    assert writer.flush() == 4
+    writer.close()
+    with store.engine.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM episodes")).scalar() == 3
+        assert conn.execute(text("SELECT count(*) FROM episode_rules")).scalar() == 1
+
+
+def test_a_run_shown_as_crashed_that_beats_again_is_running(store) -> None:
+    """Ctrl-Z past the stale limit marks a live run crashed; its next heartbeat (after fg) takes that back."""
+    from sqlalchemy import text
+
+    from rltool.store.runs import create_run
+
+    run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                        versions={}, tags=[])  # fmt: skip
+    with store.engine.begin() as conn:
+        conn.execute(text("UPDATE runs SET status = 'crashed' WHERE id = :id"), {"id": run_id})
+    writer = StoreWriter(store, run_id=run_id, background=False)
+    writer.heartbeat(n_episodes=3)
+    with store.engine.connect() as conn:
+        assert conn.execute(text("SELECT status, n_episodes FROM runs")).one() == ("running", 3)
+    writer.close()

@@ -423,6 +423,8 @@ class SB3Plugin(AlgoPlugin):
             return sb3_multi.evaluate(ctx, policy, episodes=episodes, deterministic=deterministic)
         env = ctx.make_env(slot=0)
         for k in range(episodes):
+            if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
+                break
             obs, _ = env.reset(seed=ctx.seed + 1_000_000 + k)
             traj: list[tuple] = []
             done = False

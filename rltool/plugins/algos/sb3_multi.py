@@ -197,6 +197,8 @@ def evaluate(ctx: RunContext, policy: Any, *, episodes: int, deterministic: bool
     env = ctx.make_env(slot=0)
     team = bool(getattr(ctx, "team", False))
     for k in range(episodes):
+        if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
+            break
         game = play_game(policy, env, seed=ctx.seed + EVAL_SEED_OFFSET + k, deterministic=deterministic)
         names = [TEAM] if team else list(env.possible_agents)
         per_agent = game["td"].reshape(game["length"], -1)

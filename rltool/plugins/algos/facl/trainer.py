@@ -290,7 +290,8 @@ class Loop:
         """
         episode = 0
         previous = [False, False]
-        while not (self.ctx.should_stop() if episodes is None else episode >= episodes):
+        # In an evaluation mode should_stop() is Ctrl-C only (the budget is the training's).
+        while not (self.ctx.should_stop() or (episodes is not None and episode >= episodes)):
             episode += 1
             if evaluate:
                 learning, outputs, noisy = [False, False], [None, None], [explore, explore]
