@@ -12,6 +12,7 @@ import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 from typing import Any
 
 from rltool import registry
@@ -356,6 +357,9 @@ def execute(
                     store, run_id, status=status, n_episodes=ctx.episodes_done, n_steps=ctx.steps_done, error=error
                 )
     result = RunResult(run_id, status, ctx.episodes_done, ctx.steps_done, error)
+    db_file = store.engine.url.database if store.is_sqlite else None
+    if db_file and db_file != ":memory:" and not Path(db_file).exists():  # removed while the run wrote to it
+        raise RunFailed(f"the database file '{db_file}' was deleted during run {run_id}: none of the run is stored")
     if status == "failed":
         raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
     if status == "interrupted":
