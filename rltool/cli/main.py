@@ -6,7 +6,6 @@ import sys
 from typing import Any
 
 import typer
-from sqlalchemy.exc import SQLAlchemyError
 from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
 from typer.core import TyperGroup
 
@@ -49,15 +48,20 @@ class RltoolGroup(TyperGroup):
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             raise typer.Exit(130) from None
-        except SQLAlchemyError as exc:  # a locked, full or vanished database: one line, not a traceback
-            reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
-            typer.echo(f"error: database error: {reason}", err=True)
-            raise typer.Exit(1) from None
         except OSError as exc:
             if exc.filename is None:  # not about a path the user gave: a real failure, keep its traceback
                 raise
             typer.echo(f"error: cannot use '{exc.filename}': {exc.strerror or exc}", err=True)
             raise typer.Exit(2) from None
+        except Exception as exc:
+            # A locked, full or vanished database: one line, not a traceback. sqlalchemy is looked up, not
+            # imported, so that --help and plugins start without it.
+            sa = sys.modules.get("sqlalchemy.exc")
+            if sa is None or not isinstance(exc, sa.SQLAlchemyError):
+                raise
+            reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+            typer.echo(f"error: database error: {reason}", err=True)
+            raise typer.Exit(1) from None
 
 
 def _one_line(message: str) -> str:

@@ -14,9 +14,10 @@ from rltool.store import read
 from rltool.store.db import open_store
 
 
-def _start(db: Path) -> subprocess.Popen:
+def _start(db: Path, *budget: str) -> subprocess.Popen:
     code = "from rltool.cli.main import main; main()"
-    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seed", "0", "-q", "--db", str(db)]
+    budget = budget or ("--episodes", "100000000")
+    args = ["run", "CartPole-v1", "random", *budget, "--seed", "0", "-q", "--db", str(db)]
     env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
     return subprocess.Popen(
         [sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
@@ -67,16 +68,22 @@ def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
     assert (runs["n_episodes"].iloc[0], runs["n_steps"].iloc[0]) == (len(eps), eps["step"].max())
 
 
-def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
-    db = tmp_path / "i.db"
-    proc = _start(db)
+def _interrupt_after(proc: subprocess.Popen, db: Path, n: int) -> bytes:
+    """Ctrl-C once ``n`` episodes are stored; the process's stderr once it has ended."""
     try:
-        _wait_for_episodes(proc, db, 20)
+        _wait_for_episodes(proc, db, n)
     except AssertionError:
         proc.kill()
         raise
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
+    return err
+
+
+def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
+    db = tmp_path / "i.db"
+    proc = _start(db)
+    err = _interrupt_after(proc, db, 20)
     assert proc.returncode == 130, err
     assert b"interrupted" in err and b"Traceback" not in err
     store = open_store(str(db))
@@ -88,17 +95,8 @@ def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
 def test_ctrl_c_during_the_final_evaluation_stops_it(tmp_path: Path) -> None:
     """The evaluation loop of a plugin plays its N games regardless; Ctrl-C must still end it at the next game."""
     db = tmp_path / "e.db"
-    code = "from rltool.cli.main import main; main()"
-    args = ["run", "CartPole-v1", "random", "--episodes", "2", "--eval-episodes", "100000000", "--seed", "0", "-q",
-            "--db", str(db)]  # fmt: skip
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        _wait_for_episodes(proc, db, 30)
-    except AssertionError:
-        proc.kill()
-        raise
-    proc.send_signal(signal.SIGINT)
-    _out, err = proc.communicate(timeout=30)
+    proc = _start(db, "--episodes", "2", "--eval-episodes", "100000000")
+    err = _interrupt_after(proc, db, 30)
     assert proc.returncode == 130 and b"Traceback" not in err, err
     store = open_store(str(db))
     row = read.runs(store).iloc[0]

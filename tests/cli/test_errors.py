@@ -107,3 +107,16 @@ def test_version() -> None:
 
     res = CliRunner().invoke(app, ["--version"])
     assert res.exit_code == 0 and res.output.strip() == f"rltool {version('rltool')}"
+
+
+def test_a_database_error_is_one_line_and_exit_1(tmp_path) -> None:
+    """A damaged database (a table dropped by hand) fails the command in one line, without a traceback."""
+    import sqlite3
+
+    db = str(tmp_path / "broken.db")
+    assert CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "-q", "--db", db]).exit_code == 0
+    with sqlite3.connect(db) as conn:
+        conn.execute("DROP TABLE episode_rules")
+        conn.execute("DROP TABLE episodes")
+    res = CliRunner().invoke(app, ["show", "1", "--db", db])
+    assert res.exit_code == 1 and res.output.strip() == "error: database error: no such table: episodes"
