@@ -436,6 +436,10 @@ def compare(
     if per_seed.empty:
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
     notes += mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed) + window_notes(per_seed, window)
+    agents = sorted(map(str, episodes["agent"].unique()))
+    if len(agents) > 1:
+        notes.append(f"returns are averaged over the agents {', '.join(agents)} of each game; --agent NAME "
+                     "compares one (for a competitive game, the only meaningful choice)")  # fmt: skip
     auc: dict[str, tuple[float, float]] | None = None
     how = "no training episodes: no learning curve"
     # Curves and AUC over the runs the tables compare (with --mode both, runs without evaluations are not).
@@ -535,8 +539,10 @@ def compare_from_store(
     n_boot: int = seeds.DEFAULT_BOOT,
     seed: int = seeds.DEFAULT_SEED,
     include_incomplete: bool = False,
+    agent: str | None = None,
 ) -> dict[str, Any]:
-    """Select runs by ids/names and filters through the read API, then :func:`compare` them."""
+    """Select runs by ids/names and filters through the read API, then :func:`compare` them (one ``agent``'s
+    episodes when given: the players of a competitive game should not be averaged)."""
     from rltool.store import read
 
     ids = [read.resolve_run(store, r) for r in refs] if refs else None
@@ -548,6 +554,11 @@ def compare_from_store(
         store, runs["id"].astype(int).tolist(),
         columns=("run_id", "mode", "agent", "episode", "step", "return", "length", "success"),
     )  # fmt: skip
+    if agent is not None:
+        stored = sorted(map(str, episodes["agent"].unique()))
+        if agent not in stored:
+            raise UsageError(f"--agent {agent!r}: the selected runs have agents {', '.join(stored) or 'none'}")
+        episodes = episodes[episodes["agent"] == agent]
     return compare(
         runs,
         episodes,

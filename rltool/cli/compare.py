@@ -58,6 +58,9 @@ def compare(
     ] = None,
     align: Annotated[str, typer.Option(help="Align learning curves on 'episode' or 'step'.")] = "episode",
     seed: Annotated[int, typer.Option(help="Seed of every bootstrap.")] = 0,
+    agent: Annotated[
+        str | None, typer.Option(help="Only this agent's episodes (multi-agent runs; default: mean over agents).")
+    ] = None,
     include_incomplete: Annotated[
         bool, typer.Option("--include-incomplete", help="Also count failed, interrupted, crashed and running runs.")
     ] = False,
@@ -100,6 +103,7 @@ def compare(
         align=align,
         seed=seed,
         include_incomplete=include_incomplete,
+        agent=agent,
     )
     if as_json:
         from rltool.analysis.tables import jsonable

@@ -240,3 +240,16 @@ def test_grouping_by_name_puts_unnamed_runs_in_one_group(cli, store) -> None:
         _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[1.0 + seed] * 4)
     data = _compare(cli, "--by", "name")
     assert [(g["group"], g["n_seeds"]) for g in data["groups"]] == [("-", 3)]
+
+
+def test_players_of_a_game_are_averaged_with_a_note_or_compared_one_at_a_time(cli) -> None:
+    for seed in (1, 2):
+        assert cli("run", "territory", "facl", "--episodes", "3", "--seed", str(seed), "-q").exit_code == 0
+    both = _compare(cli)
+    assert ("returns are averaged over the agents defender, invader of each game; --agent NAME compares one "
+            "(for a competitive game, the only meaningful choice)") in both["notes"]  # fmt: skip
+    per = {a: _compare(cli, "--agent", a)["seeds"] for a in ("defender", "invader")}
+    means = [[s["mean"] for s in per[a]] for a in ("defender", "invader")]
+    assert [s["mean"] for s in both["seeds"]] == pytest.approx([(d + i) / 2 for d, i in zip(*means, strict=True)])
+    res = cli("compare", "--agent", "def")
+    assert res.exit_code == 2 and "the selected runs have agents defender, invader" in res.output
