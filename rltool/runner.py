@@ -408,10 +408,10 @@ def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | N
     surgical = getattr(res.algo_plugin, "surgical_params", frozenset())
     is_surgical = "env" not in changed and set(changed.get("algo", {})) <= set(surgical)
     ckpts = read.artifacts(store, spec.parent_id, kind="checkpoint")
-    finals = [p for p in ckpts["path"] if str(p).rsplit("/", 1)[-1].startswith("final")]
+    finals = ckpts[[str(p).rsplit("/", 1)[-1].startswith("final") for p in ckpts["path"]]]
     return {
         "parent_id": spec.parent_id, "stage": stage, "kind": "surgical" if is_surgical else "rebuild",
-        "changed": changed, "checkpoint": finals[-1] if finals else None,
+        "changed": changed, "checkpoint": read.verified_file(finals.iloc[-1]) if len(finals) else None,
     }  # fmt: skip
 
 
@@ -426,7 +426,8 @@ def evaluate_run(
     """
     run_id = read.resolve_run(store, ref)
     row = read.run(store, run_id)
-    paths = [str(p) for p in read.artifacts(store, run_id, kind="checkpoint")["path"]]
+    rows = read.artifacts(store, run_id, kind="checkpoint")
+    paths = [str(p) for p in rows["path"]]
     matching = [p for p in paths if p.rsplit("/", 1)[-1].split(".")[0] == checkpoint]
     if not matching:
         have = ", ".join(sorted({p.rsplit("/", 1)[-1].split(".")[0] for p in paths})) or "none"
@@ -436,6 +437,7 @@ def evaluate_run(
         tags=list(dict.fromkeys(list(row["tags"] or []) + ["eval"])), eval_episodes=episodes, eval_mode=mode,
         parent_id=run_id, env_base=dict(row["env_params"]), algo_base=dict(row["algo_params"]),
     )  # fmt: skip
+    read.verified_file(rows[[p == matching[-1] for p in paths]].iloc[-1])  # the file is the one stored
     evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": matching[-1]}
     return execute(
         store, spec, on_start=on_start, load_from=matching[-1], extra_config={"evaluation": evaluation}

@@ -44,15 +44,28 @@ class Store:
 
     @property
     def artifacts_root(self) -> Path:
-        """Directory for checkpoints and snapshots: beside an SQLite file, else ``$RLTOOL_ARTIFACTS``."""
+        """Directory for checkpoints and snapshots: beside an SQLite file, else ``./rltool-artifacts``; under
+        ``$RLTOOL_ARTIFACTS`` when set. A shared directory gets one subfolder per database, so that two
+        databases' run N never write the same files."""
         env = os.environ.get("RLTOOL_ARTIFACTS")
-        if env:
-            return Path(env)
         db_path = self.engine.url.database
-        if self.is_sqlite and db_path and db_path != ":memory:":
+        local = self.is_sqlite and db_path and db_path != ":memory:"
+        if local and not env:
             p = Path(db_path)
             return p.with_name(p.stem + "-artifacts")
-        return Path("rltool-artifacts")
+        return Path(env or "rltool-artifacts") / self.key
+
+    @property
+    def key(self) -> str:
+        """A short name unique to this database: its file or database name and a hash of its URL."""
+        import hashlib
+
+        url = make_url(self.url)
+        name = Path(url.database or "memory").stem or "db"
+        plain = url.render_as_string(hide_password=True)
+        if self.is_sqlite and url.database:
+            plain = str(Path(url.database).resolve())
+        return f"{name}-{hashlib.sha256(plain.encode()).hexdigest()[:8]}"
 
     def dispose(self) -> None:
         """Close all pooled connections."""

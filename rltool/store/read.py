@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from sqlalchemy import Select, func, select
 
-from rltool.errors import RunNotFound
+from rltool.errors import RunNotFound, StoreError
 from rltool.store.db import Store
 from rltool.store.models import (
     MODES,
@@ -23,7 +24,7 @@ from rltool.store.models import (
     Metric,
     Run,
 )
-from rltool.store.runs import reap_crashed
+from rltool.store.runs import reap_crashed, sha256_of
 
 RUN_COLUMNS = (
     "id", "name", "env", "algo", "seed", "status", "config", "env_params", "algo_params", "versions",
@@ -289,6 +290,24 @@ def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataF
         q = q.where(t.c.kind == kind)
     with store.engine.connect() as conn:
         return pd.read_sql(q.order_by(t.c.id), conn)
+
+
+def verified_file(row: Mapping[str, Any]) -> str:
+    """The path of an artifact row, once its file is known to be the one stored (same sha256).
+
+    Raises :class:`StoreError` for a missing or replaced file: loading another run's weights silently is
+    worse than stopping.
+    """
+    path = str(row["path"])
+    if not Path(path).is_file():
+        raise StoreError(f"run {row['run_id']}'s {row['kind']} file '{path}' is missing")
+    stored = row.get("sha256")
+    if stored and sha256_of(path) != stored:
+        raise StoreError(
+            f"run {row['run_id']}'s {row['kind']} file '{path}' changed after it was stored (sha256 differs): "
+            "was it overwritten, e.g. by another database sharing RLTOOL_ARTIFACTS?"
+        )
+    return path
 
 
 def counts(store: Store, run_id: int) -> dict[str, int]:

@@ -66,9 +66,22 @@ def test_ppo_td_matches_the_rollout_buffer(store) -> None:
 @pytest.mark.parametrize("algo", ["ppo", "a2c"])
 def test_truncated_episodes_of_a_discrete_observation_env_bootstrap_from_the_final_state(store, algo) -> None:
     """FrozenLake's observation is a bare int: the time-limit bootstrap must batch it, not index it."""
-    spec = RunSpec(env="FrozenLake-v1", algo=algo, steps=64, seed=0,
+    spec = RunSpec(env="FrozenLake-v1", algo=algo, steps=64, seed=0, eval_episodes=2,
                    overrides={"n_steps": "16", "max_episode_steps": "3"})  # fmt: skip
     result = execute(store, spec)
-    eps = read.episodes(store, result.run_id)
+    eps = read.episodes(store, result.run_id, mode="train")
     assert result.status == "completed" and len(eps) >= 64 // 3 - 1
+    assert len(read.episodes(store, result.run_id, mode="deterministic")) == 2  # predict's 0-d array as an int
     assert (eps["td_n"] == eps["length"]).all() and eps["length"].max() <= 3
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_a_surgical_stage_of_an_actor_critic_algorithm_keeps_both_optimisers(store, algo) -> None:
+    """SAC/TD3/DDPG have an optimiser per network, not policy.optimizer: --from must carry both."""
+    from rltool.runner import spec_from_run
+
+    parent = execute(store, RunSpec(env="Pendulum-v1", algo=algo, steps=120, seed=0, name="p",
+                                    overrides={"learning_starts": "50"}))  # fmt: skip
+    child = execute(store, spec_from_run(store, "p", {"learning_rate": "1e-4"}))
+    assert (parent.status, child.status) == ("completed", "completed")
+    assert read.run(store, child.run_id)["config"]["lineage"]["kind"] == "surgical"

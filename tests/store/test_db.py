@@ -227,3 +227,31 @@ def test_a_run_shown_as_crashed_that_beats_again_is_running(store) -> None:
     with store.engine.connect() as conn:
         assert conn.execute(text("SELECT status, n_episodes FROM runs")).one() == ("running", 3)
     writer.close()
+
+
+def test_databases_sharing_an_artifacts_directory_get_their_own_subfolders(tmp_path, monkeypatch) -> None:
+    """Run 1 of a.db and run 1 of b.db must not write the same final.zip under one RLTOOL_ARTIFACTS."""
+    from rltool.store.db import open_store
+
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "shared"))
+    a, b = open_store(str(tmp_path / "a.db")), open_store(str(tmp_path / "x" / ".." / "b.db"))
+    assert a.artifacts_root.parent == b.artifacts_root.parent == tmp_path / "shared"
+    assert a.artifacts_root.name.startswith("a-") and b.artifacts_root.name.startswith("b-")
+    assert open_store(str(tmp_path / "a.db")).artifacts_root == a.artifacts_root  # stable per database
+    monkeypatch.delenv("RLTOOL_ARTIFACTS")
+    assert a.artifacts_root == tmp_path / "a-artifacts"  # beside the file when not shared
+
+
+def test_a_replaced_checkpoint_is_refused_at_load(tmp_path) -> None:
+    from rltool.errors import StoreError
+    from rltool.store import read
+
+    path = tmp_path / "final.npz"
+    path.write_bytes(b"first")
+    from rltool.store.runs import sha256_of
+
+    row = {"run_id": 3, "kind": "checkpoint", "path": str(path), "sha256": sha256_of(path)}
+    assert read.verified_file(row) == str(path)
+    path.write_bytes(b"other")
+    with pytest.raises(StoreError, match="run 3's checkpoint file .* changed after it was stored"):
+        read.verified_file(row)

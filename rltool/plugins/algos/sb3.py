@@ -421,7 +421,12 @@ class SB3Plugin(AlgoPlugin):
         """Play ``episodes`` episodes; TD errors from the same critics as in training."""
         if self.on_policy and sb3_multi.is_multi_agent(ctx):
             return sb3_multi.evaluate(ctx, policy, episodes=episodes, deterministic=deterministic)
+        import torch
+        from gymnasium import spaces
+
         env = ctx.make_env(slot=0)
+        discrete = isinstance(env.action_space, spaces.Discrete)
+        torch.manual_seed(ctx.seed + 1_000_000)  # stochastic games replay the same under `rltool eval`
         for k in range(episodes):
             if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
                 break
@@ -430,6 +435,8 @@ class SB3Plugin(AlgoPlugin):
             done = False
             while not done:
                 action, _ = policy.predict(obs, deterministic=deterministic)
+                if discrete:  # predict gives a 0-d array; a Discrete env wants an int (FrozenLake indexes with it)
+                    action = int(action)
                 nxt, reward, terminated, truncated, _ = env.step(action)
                 traj.append((obs, action, reward, nxt, terminated))
                 obs, done = nxt, bool(terminated or truncated)

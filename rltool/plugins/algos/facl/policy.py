@@ -76,7 +76,7 @@ def final_consequents_path(ctx: Any, ref: str) -> str:
         raise ParamError(
             f"run {run_id} has no final FACL consequents (artifact '{FINAL_KIND}'); was it a FACL run?"
         )
-    return str(rows["path"].iloc[-1])
+    return read.verified_file(rows.iloc[-1])
 
 
 def check_shape(policy: FACLPolicy, n_agents: int, n_rules: int, ref: str) -> None:
