@@ -98,16 +98,18 @@ def show(
                                "version": info.version, "description": info.description(), "params": fields},
                               indent=2, default=str))  # fmt: skip
         return
+    from rich.markup import escape
     from rich.table import Table
 
     con = console()
-    con.print(f"[bold]{info.name}[/] ({info.kind}, {info.package} {info.version}): {info.description()}")
+    con.print(f"[bold]{escape(info.name)}[/] ({info.kind}, {info.package} {info.version}): "
+              f"{escape(info.description())}")  # fmt: skip
     sup = getattr(plugin, "supports", None)
     if sup is not None:
         con.print(f"supports: action spaces {', '.join(sup.action_spaces)}; single-agent {sup.single_agent}; "
                   f"multi-agent {sup.multi_agent}")  # fmt: skip
     for name, what in (getattr(plugin, "tables", None) or {}).items():
-        con.print(f"export table: {name} — {what} (rltool export {name} RUN)")
+        con.print(f"export table: {name} — {what} (rltool export {name} RUN)", markup=False)
     table = Table(title="parameters")
     for c in ("name", "type", "default", "doc"):
         table.add_column(c, overflow="fold")
@@ -117,7 +119,8 @@ def show(
             doc += f" (one of {', '.join(map(str, f['choices']))})"
         if f.get("range"):
             doc += f" (range {f['range']})"
-        table.add_row(f["name"], f["type"], json.dumps(f["default"], default=str), doc)
+        # Docs hold [lo, hi] and {m: ...}: text, not rich markup.
+        table.add_row(escape(f["name"]), escape(f["type"]), escape(json.dumps(f["default"], default=str)), escape(doc))
     if fields:
         con.print(table)
     else:

@@ -176,8 +176,10 @@ def run(
             ev = summary.get(f"eval_{mode}")
             if ev:
                 spread = f" ± {ev['std_return']:.3f} (SD)" if ev["std_return"] is not None else ""
-                out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {ev['mean_return']:.3f}{spread}",
-                          soft_wrap=True)  # fmt: skip
+                agents = ev.get("mean_return_by_agent")
+                value = (", ".join(f"{a} {v:.3f}" for a, v in agents.items()) if agents
+                         else f"{ev['mean_return']:.3f}{spread}")  # fmt: skip
+                out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {value}", soft_wrap=True)
 
 
 def _note_reused_name(store: Any, name: str) -> None:
@@ -225,8 +227,14 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     for mode in ("deterministic", "stochastic"):
         ev = eps[eps["mode"] == mode]
         if len(ev):
-            out[f"eval_{mode}"] = {"episodes": len(ev), "mean_return": float(ev["return"].mean()),
-                                   "std_return": float(ev["return"].std(ddof=1)) if len(ev) > 1 else None}  # fmt: skip
+            by_agent = ev.groupby("agent", sort=True)["return"]
+            summary: dict[str, Any] = {"episodes": int(by_agent.size().max()),  # games, not agent rows
+                                       "mean_return": float(by_agent.mean().mean()),
+                                       "std_return": float(ev["return"].std(ddof=1)) if len(ev) > 1 else None}
+            if by_agent.ngroups > 1:
+                summary["mean_return_by_agent"] = {str(a): float(v) for a, v in by_agent.mean().items()}
+                summary["std_return"] = None  # a spread over different players' returns means nothing
+            out[f"eval_{mode}"] = summary  # fmt: skip
     return out
 
 

@@ -31,6 +31,9 @@ from rltool.cli.main import app
         (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
         (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
         (["export"], "Missing argument 'table'"),
+        (["run", "hallway", "facl-adaptive", "--set", "switch_a=0"], "switch_a=0 is out of range; it must be > 0"),
+        (["run", "hallway", "facl-threshold", "--set", "threshold_std=0"], "threshold_std=0 is out of range"),
+        (["run", "hallway", "facl", "--set", "duration=0.1", "--set", "dt=0.5"], "leaves no step per episode"),
         (["run", "hallway", "facl", "--set", 'schedule={"2": {"m": -2}}'],
          "schedule[2].m=-2.0 is out of range; m must be ≥ 0.001"),
         (["run", "hallway", "facl", "--set", 'schedule={"every": 10, "ranges": {"b": [-1, 1]}}'],
@@ -97,7 +100,7 @@ def test_an_unusable_artifacts_directory_is_refused_before_the_run(tmp_path) -> 
     bad = tmp_path / "file" / "artifacts"
     res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--db", str(tmp_path / "a.db")],
                              env={"RLTOOL_ARTIFACTS": str(bad)})  # fmt: skip
-    assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}'"), res.output
+    assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}/"), res.output
     listing = CliRunner().invoke(app, ["runs", "--json", "--db", str(tmp_path / "a.db")])
     assert listing.output.strip() == "[]"
 
@@ -120,3 +123,13 @@ def test_a_database_error_is_one_line_and_exit_1(tmp_path) -> None:
         conn.execute("DROP TABLE episodes")
     res = CliRunner().invoke(app, ["show", "1", "--db", db])
     assert res.exit_code == 1 and res.output.strip() == "error: database error: no such table: episodes"
+
+
+def test_init_from_a_policy_of_another_game_is_refused_before_the_run(tmp_path) -> None:
+    db = str(tmp_path / "f.db")
+    ok = CliRunner().invoke(app, ["run", "ball-balance", "facl", "--episodes", "2", "-q", "--name", "bb", "--db", db])
+    assert ok.exit_code == 0
+    res = CliRunner().invoke(app, ["run", "hallway", "facl", "--episodes", "2", "--set", "init_from=bb", "--db", db])
+    assert res.exit_code == 2
+    assert res.output.strip() == "error: consequents from 'bb' have shape (2, 225); this game's FIS needs (2, 2401)"
+    assert CliRunner().invoke(app, ["runs", "--json", "--db", db]).output.count('"status": "failed"') == 0

@@ -134,6 +134,8 @@ def test_the_summary_reports_each_agent_and_each_evaluation_mode(cli) -> None:
     res = cli("run", "territory", "facl", "--episodes", "3", "--seed", "1")
     line = next(ln for ln in res.output.splitlines() if ln.startswith("run 1 completed"))
     assert "3 episodes" in line and "mean return (last 3) defender " in line and ", invader " in line
+    res = cli("run", "territory", "facl", "--episodes", "2", "--seed", "1", "--eval-episodes", "4")
+    assert any(ln.startswith("eval deterministic: 4 games, mean return defender ") for ln in res.output.splitlines())
     res = cli("run", "CartPole-v1", "random", "--episodes", "4", "--seed", "0", "--eval-episodes", "2",
               "--eval-mode", "both")  # fmt: skip
     lines = res.output.splitlines()

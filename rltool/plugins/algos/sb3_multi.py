@@ -308,8 +308,8 @@ def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) ->
     if lineage.get("kind") == "surgical":
         # One optimiser (PPO, A2C, DQN) or one per network (SAC, TD3, DDPG: actor and critic).
         for owner in ("", "actor", "critic"):
-            mine = getattr(getattr(model.policy, owner) if owner else model.policy, "optimizer", None)
-            theirs = getattr(getattr(parent.policy, owner) if owner else parent.policy, "optimizer", None)
+            mine = getattr(getattr(model.policy, owner, None) if owner else model.policy, "optimizer", None)
+            theirs = getattr(getattr(parent.policy, owner, None) if owner else parent.policy, "optimizer", None)
             if mine is not None and theirs is not None:
                 mine.load_state_dict(theirs.state_dict())
     return str(lineage.get("kind"))

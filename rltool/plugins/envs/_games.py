@@ -332,8 +332,12 @@ class ScheduledParams:
                 raise ParamError(f"{where}={value!r} is out of range; {name} must be {valid}")
 
     def check(self) -> None:
-        """Ranges and choices of the fields (``Params.check``, next in the MRO), then the schedule."""
+        """Ranges and choices of the fields (``Params.check``, next in the MRO), at least one step per
+        episode, then the schedule."""
         super().check()  # type: ignore[misc]
+        duration, dt = getattr(self, "duration", None), getattr(self, "dt", None)
+        if duration is not None and dt and round(duration / dt) < 1:
+            raise ParamError(f"duration={duration} with dt={dt} leaves no step per episode; duration must be ≥ dt")
         self.check_schedule()
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
 from rltool.errors import ParamError, UsageError
 from rltool.plugins.algos.facl.facl import Hyper
-from rltool.plugins.algos.facl.games import FuzzyGame, fuzzy_game, game_fis
+from rltool.plugins.algos.facl.games import BALL, DEFAULTS, HALLWAY, TERRITORY, FuzzyGame, fuzzy_game, game_fis
 from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, final_consequents_path, load_consequents
 from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch
 from rltool.plugins.algos.facl.trainer import (
@@ -33,6 +33,16 @@ from rltool.plugins.algos.facl.trainer import (
 )
 
 _POS = (0.0, None)
+
+
+def _per_game(field: str) -> str:
+    """'hallway 1.0, ball-balance 0.1, territory 0.02': a game default for ``plugins show``."""
+    names = {HALLWAY: "hallway", BALL: "ball-balance", TERRITORY: "territory"}
+
+    def text(v: Any) -> str:
+        return "[" + ", ".join(map(str, v)) + "]" if isinstance(v, tuple) else str(v)
+
+    return ", ".join(f"{names[g]} {text(getattr(DEFAULTS[g], field))}" for g in (HALLWAY, BALL, TERRITORY))
 
 
 @dataclass
@@ -84,13 +94,17 @@ class FACLAdaptiveParams(FACLParams):
         choices=(None, "first", "own"),
     )
     switch_mfs: int | None = param(None, "MFs per switch input (None: 10)", range=(2, 50))
-    switch_mean_range: list[float] | None = param(None, "[lo, hi] of the TD-mean input (None: per game)")
-    switch_std_range: list[float] | None = param(None, "[lo, hi] of the TD-std input (None: per game)")
+    switch_mean_range: list[float] | None = param(
+        None, f"[lo, hi] of the TD-mean input (None: {_per_game('switch_mean_range')})"
+    )
+    switch_std_range: list[float] | None = param(
+        None, f"[lo, hi] of the TD-std input (None: {_per_game('switch_std_range')})"
+    )
     switch_a: float | None = param(
-        None, "a of the switch reward exp(−μ²/a²) (None: ball 0.1, per game)", range=_POS
+        None, f"a > 0 of the switch reward exp(−μ²/a²) (None: {_per_game('switch_a')})", range=_POS
     )
     switch_d: float | None = param(
-        None, "d of the switch reward exp(−σ²/d²) (None: ball 0.1, per game)", range=_POS
+        None, f"d > 0 of the switch reward exp(−σ²/d²) (None: {_per_game('switch_d')})", range=_POS
     )
     switch_gamma: float | None = param(
         None, "switch discount (None: hallway 0, others 0.5)", range=(0.0, 1.0)
@@ -111,8 +125,11 @@ class FACLAdaptiveParams(FACLParams):
     switch_from: str = param("", "load the switch from another run's final consequents: run id, name or .npz")
 
     def check(self) -> None:
-        """Ranges, choices and the [lo, hi] pairs."""
+        """Ranges, choices and the [lo, hi] pairs; a and d divide, so they must be > 0."""
         super().check()
+        for name in ("switch_a", "switch_d"):
+            if getattr(self, name) == 0:
+                raise ParamError(f"{name}=0 is out of range; it must be > 0 (it divides in Eq. 18)")
         costs = as_costs(self.switch_cost)
         if self.switch_cost is not None and (len(costs) not in (1, 2) or any(c < 0 for c in costs)):
             raise ParamError(f"switch_cost={self.switch_cost!r}: expected c or [c_first, c_second], each ≥ 0")
@@ -130,9 +147,18 @@ class FACLThresholdParams(FACLParams):
     switch_source: str | None = param(None, "first | own: whose TD the threshold watches (None: per game)",
                                       choices=(None, "first", "own"))  # fmt: skip
     threshold_mean: float | None = param(
-        None, "learn when |TD mean| exceeds this (None: per game)", range=_POS
+        None, f"learn when |TD mean| exceeds this, > 0 (None: {_per_game('threshold_mean')})", range=_POS
     )
-    threshold_std: float | None = param(None, "learn when TD std exceeds this (None: per game)", range=_POS)
+    threshold_std: float | None = param(
+        None, f"learn when TD std exceeds this, > 0 (None: {_per_game('threshold_std')})", range=_POS
+    )
+
+    def check(self) -> None:
+        """Ranges and choices; a threshold of 0 would divide by zero in the switch's output."""
+        super().check()
+        for name in ("threshold_mean", "threshold_std"):
+            if getattr(self, name) == 0:
+                raise ParamError(f"{name}=0 is out of range; it must be > 0")
 
 
 def as_costs(cost: float | Sequence[float] | None) -> list[float]:
@@ -177,7 +203,11 @@ class FACL(AlgoPlugin):
                     path = final_consequents_path(lookup, ref)
                 except UsageError as exc:
                     raise ParamError(f"{key}={ref!r}: {exc}") from None
-                if key == "switch_from" and load_consequents(path).switch_actor is None:
+                loaded = load_consequents(path)
+                if key == "init_from":  # a policy of another game or FIS layout: refused now, not after start
+                    n_rules = game_fis(game.defaults, getattr(params, "mfs", None)).n_rules
+                    check_shape(loaded, len(game.dynamics.agents), n_rules, ref)
+                if key == "switch_from" and loaded.switch_actor is None:
                     raise ParamError(f"switch_from={ref!r}: that run saved no learning switch (a facl-adaptive "
                                      "run that trained one is needed)")  # fmt: skip
 
