@@ -5,7 +5,7 @@ its actor consequent before and after a change. A FACL run saves the consequents
 (artifact ``consequents``, episode = the last one before the change) and at the end (``consequents-final``);
 this table pairs each snapshot with the next one.
 
-    rltool export consequents RUN [--opt rules=1830,1831] [--opt top=16] [--opt agent=agent_0] -f md
+    rltool export consequents RUN [--opt rules=172,173] [--opt top=16] [--opt agent=agent_0] -f md
 """
 
 from __future__ import annotations
