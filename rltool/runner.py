@@ -150,6 +150,10 @@ def check_pairing(
         env = env_plugin.make(env_params, seed=0)
     except (TypeError, ValueError) as exc:  # e.g. a gymnasium id given keyword arguments it does not take
         raise ParamError(f"{env_name} cannot be made with these parameters: {type(exc).__name__}: {exc}") from None
+    except Exception as exc:
+        if type(exc).__name__ != "DependencyNotInstalled":  # gymnasium's: e.g. Box2D for LunarLander
+            raise
+        raise ParamError(f"{env_name} needs a package that is not installed: {exc}") from None
     try:
         if is_parallel_env(env):
             if not sup.multi_agent:

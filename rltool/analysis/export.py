@@ -141,7 +141,10 @@ def table_from_store(
         raise UsageError(f"the {name} table needs at least one run (id, name or 'latest')")
     runs = read.runs(store, ids=ids).sort_values("id").reset_index(drop=True)
     if name == "runs":
-        return runs[list(RUN_COLUMNS)]
+        out = runs[list(RUN_COLUMNS)].copy()
+        if "parent_id" in out:  # ids, not floats (a missing parent made the column float: 1.0)
+            out["parent_id"] = out["parent_id"].astype("Int64")
+        return out
     run_ids = runs["id"].astype(int).tolist()
     if name == "episodes":
         return read.episodes(store, run_ids)

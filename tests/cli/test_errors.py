@@ -31,6 +31,7 @@ from rltool.cli.main import app
         (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
         (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
         (["export"], "Missing argument 'table'"),
+        (["run", "CartPole-v1", "ppo", "--set", 'policy_kwargs={"activation_fn": "tanh"}'], "did you mean 'Tanh'?"),
         (["run", "hallway", "facl-adaptive", "--set", "switch_a=0"], "switch_a=0 is out of range; it must be > 0"),
         (["run", "hallway", "facl-threshold", "--set", "threshold_std=0"], "threshold_std=0 is out of range"),
         (["run", "hallway", "facl", "--set", "duration=0.1", "--set", "dt=0.5"], "leaves no step per episode"),

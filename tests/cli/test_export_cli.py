@@ -32,3 +32,11 @@ def test_an_empty_table_says_why_on_stderr(cli) -> None:
     assert res.stderr.strip() == (
         "note: no rule firings stored for these runs; only fuzzy or rule-reporting runs have them"
     )
+
+
+def test_exported_parent_ids_are_integers(cli) -> None:
+    assert cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
+    assert cli("run", "--from", "latest", "-q").exit_code == 0
+    table = pd.read_csv(io.StringIO(cli("export", "runs").stdout))
+    assert ",1.0," not in cli("export", "runs").stdout
+    assert table["parent_id"].dropna().tolist() == [1]

@@ -131,7 +131,15 @@ def _policy_kwargs(raw: dict | None) -> dict | None:
     if isinstance(out.get("activation_fn"), str):
         import torch.nn as nn
 
-        out["activation_fn"] = getattr(nn, out["activation_fn"])
+        name = out["activation_fn"]
+        fn = getattr(nn, name, None)
+        if not (isinstance(fn, type) and issubclass(fn, nn.Module)):
+            import difflib
+
+            close = difflib.get_close_matches(name, [n for n in dir(nn) if n[:1].isupper()], n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else " (a torch.nn module class, e.g. ReLU, Tanh)"
+            raise ParamError(f"policy_kwargs.activation_fn={name!r} is not a torch.nn module{hint}")
+        out["activation_fn"] = fn
     return out
 
 
@@ -333,7 +341,8 @@ class SB3Plugin(AlgoPlugin):
     )  # fmt: skip
 
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
-        """Checks SB3 would only make inside the run: a torch device that exists on this machine."""
+        """Checks SB3 would only make inside the run: policy_kwargs, a torch device that exists here."""
+        _policy_kwargs(getattr(params, "policy_kwargs", None))
         device = getattr(params, "device", "auto")
         if device != "auto":
             import torch
