@@ -66,7 +66,9 @@ def curves_figure(
                 continue
             found = make_detector(detector).fit(g[column].to_numpy(float)).predict()
             target = next(gr for gr in groups if gr.label == labels[rid])
-            target.detected += [float(v) for v in g[x].to_numpy()[found]]
+            at = g[x].to_numpy()[found].astype(float)
+            # only where the curves are drawn: detections past the common range would float under nothing
+            target.detected += [float(v) for v in at if ret.grid[0] <= v <= ret.grid[-1]]
     truth: list[float] = []
     if not events.empty:
         ev = events[(events["kind"] == "change") & (events["mode"] == "train")]
