@@ -134,3 +134,19 @@ def test_init_from_a_policy_of_another_game_is_refused_before_the_run(tmp_path) 
     assert res.exit_code == 2
     assert res.output.strip() == "error: consequents from 'bb' have shape (2, 225); this game's FIS needs (2, 2401)"
     assert CliRunner().invoke(app, ["runs", "--json", "--db", db]).output.count('"status": "failed"') == 0
+
+
+def test_init_from_a_name_whose_newest_run_did_not_complete_is_refused(tmp_path) -> None:
+    """A re-run stopped with Ctrl-C must not hand its half-trained policy to the next stage unnoticed."""
+    import sqlite3
+
+    db = str(tmp_path / "f.db")
+    assert CliRunner().invoke(app, ["run", "hallway", "facl", "--episodes", "2", "-q", "--name", "pre",
+                                    "--db", db]).exit_code == 0  # fmt: skip
+    with sqlite3.connect(db) as conn:
+        conn.execute("UPDATE runs SET status = 'interrupted'")
+    res = CliRunner().invoke(app, ["run", "hallway", "facl", "--episodes", "2", "--set", "init_from=pre", "--db", db])
+    assert res.exit_code == 2 and "the newest run named 'pre' (run 1) is interrupted; give its id" in res.output
+    by_id = CliRunner().invoke(app, ["run", "hallway", "facl", "--episodes", "2", "--set", "init_from=1", "-q",
+                                     "--db", db])  # fmt: skip
+    assert by_id.exit_code == 0, by_id.output

@@ -35,6 +35,18 @@ from rltool.plugins.algos.facl.trainer import (
 _POS = (0.0, None)
 
 
+def _refuse_unfinished(store: Any, key: str, ref: str) -> None:
+    """A name means its newest run: refuse it when that run did not complete (a re-run stopped with Ctrl-C
+    would silently hand over a half-trained policy); its id still takes it on purpose."""
+    from rltool.store import read
+
+    run_id = read.resolve_run(store, ref)
+    status = read.run(store, run_id)["status"]
+    if status != "completed":
+        raise ParamError(f"{key}={ref!r}: the newest run named {ref!r} (run {run_id}) is {status}; "
+                         f"give its id ({key}={run_id}) to use it anyway, or the id of the completed one")  # fmt: skip
+
+
 def _per_game(field: str) -> str:
     """'hallway 1.0, ball-balance 0.1, territory 0.02': a game default for ``plugins show``."""
     names = {HALLWAY: "hallway", BALL: "ball-balance", TERRITORY: "territory"}
@@ -203,6 +215,8 @@ class FACL(AlgoPlugin):
                     path = final_consequents_path(lookup, ref)
                 except UsageError as exc:
                     raise ParamError(f"{key}={ref!r}: {exc}") from None
+                if store is not None and not ref.endswith(".npz") and not ref.strip().isdigit():
+                    _refuse_unfinished(store, key, ref)
                 loaded = load_consequents(path)
                 if key == "init_from":  # a policy of another game or FIS layout: refused now, not after start
                     n_rules = game_fis(game.defaults, getattr(params, "mfs", None)).n_rules
