@@ -35,6 +35,13 @@ from rltool.plugins.algos.facl.trainer import (
 _POS = (0.0, None)
 
 
+def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
+    """Which file a name resolved to, with its checksum: a ``loaded`` event, so the run says what it started from."""
+    from rltool.store.runs import sha256_of
+
+    ctx.event("loaded", {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
+
+
 def _refuse_unfinished(store: Any, key: str, ref: str) -> None:
     """A name means its newest run: refuse it when that run did not complete (a re-run stopped with Ctrl-C
     would silently hand over a half-trained policy); its id still takes it on purpose."""
@@ -247,8 +254,10 @@ class FACL(AlgoPlugin):
         n_rules = setup.fis.n_rules
         if not params.init_from:
             return FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
-        policy = load_consequents(final_consequents_path(ctx, params.init_from))
+        path = final_consequents_path(ctx, params.init_from)
+        policy = load_consequents(path)
         check_shape(policy, 2, n_rules, params.init_from)
+        _record_loaded(ctx, "init_from", params.init_from, path)
         policy.switch_actor = policy.switch_critic = None
         return policy
 
@@ -310,7 +319,9 @@ class FACLAdaptive(FACL):
         costs = costs * n if len(costs) == 1 else costs[:n]
         switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
         if params.switch_from:
-            loaded = load_consequents(final_consequents_path(ctx, params.switch_from))
+            path = final_consequents_path(ctx, params.switch_from)
+            loaded = load_consequents(path)
+            _record_loaded(ctx, "switch_from", params.switch_from, path)
             if loaded.switch_actor is None or loaded.switch_critic is None:
                 raise ParamError(f"switch_from={params.switch_from!r}: that run saved no learning switch")
             if loaded.switch_actor.shape != (n, switches[0].fis.n_rules):
