@@ -101,13 +101,23 @@ def rules_figure(
     *,
     n_bins: int = 50,
     top: int = 30,
+    agent: str | None = None,
+    notes: list[str] | None = None,
 ) -> Path:
-    """Firing steps per episode of the ``top`` most-fired rules of a run, in ``n_bins`` episode bins."""
+    """Firing steps per episode of the ``top`` most-fired rules of one agent of a run (``agent``, default the
+    one whose rules fired most), in ``n_bins`` episode bins."""
     train = episodes[episodes["mode"] == "train"]
     rules = rules[rules["mode"] == "train"] if not rules.empty else rules
     if rules.empty or train.empty:
         return plots.rule_heatmap({}, np.zeros(0), path)
-    agent = str(rules.groupby("agent")["n_fired"].sum().idxmax())
+    stored = sorted(map(str, rules["agent"].unique()))
+    if agent is not None and agent not in stored:
+        raise UsageError(f"--agent {agent!r}: this run's rule firings are of {', '.join(stored)}")
+    if agent is None:
+        agent = str(rules.groupby("agent")["n_fired"].sum().idxmax())
+        if len(stored) > 1 and notes is not None:
+            notes.append(f"rules of {agent} (the agent whose rules fired most; --agent NAME for another of "
+                         f"{', '.join(stored)})")  # fmt: skip
     rules = rules[rules["agent"] == agent]
     ep = train.loc[train["agent"] == agent, "episode"].to_numpy(int)
     edges = np.linspace(ep.min(), ep.max() + 1, min(n_bins, len(ep)) + 1)
@@ -166,6 +176,7 @@ def plot(
     window: int | None = 100,
     modes: Sequence[str] = ("train",),
     notes: list[str] | None = None,
+    agent: str | None = None,
 ) -> Path:
     """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile) to ``path``.
 
@@ -188,7 +199,7 @@ def plot(
     if kind == "rules":
         if len(ids) != 1:
             raise UsageError("a rule heatmap shows one run; name exactly one")
-        return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path)
+        return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path, agent=agent, notes=notes)
     if kind == "profile":
         return profile_figure(runs, episodes, path, by=by, window=window, modes=modes)
     return curves_figure(

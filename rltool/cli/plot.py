@@ -22,6 +22,9 @@ def plot(
     x: Annotated[str, typer.Option(help="curves: x axis, episode or step.")] = "episode",
     window: Annotated[int, typer.Option(help="profile: last K training episodes per seed.")] = 100,
     mode: Annotated[str, typer.Option(help="profile: train | deterministic | stochastic | both.")] = "train",
+    agent: Annotated[
+        str | None, typer.Option(help="rules: the agent whose rules to show (default: the one that fired most).")
+    ] = None,
     db: DbOption = None,
 ) -> None:
     """Draw a PNG: curves, rules or profile.
@@ -45,6 +48,7 @@ def plot(
         window=window,
         modes=modes,
         notes=notes,
+        agent=agent,
     )
     for note in notes:
         typer.echo(f"note: {note}")
