@@ -145,14 +145,14 @@ def check_pairing(
     """Fail before the run starts when the algorithm cannot train on the env (or with these params)."""
     if algo_params is not None:
         algo_plugin.check_pairing(env_params, algo_params, store=store)
+    from gymnasium import error as gym_error
+
     sup = algo_plugin.supports
     try:
         env = env_plugin.make(env_params, seed=0)
     except (TypeError, ValueError) as exc:  # e.g. a gymnasium id given keyword arguments it does not take
         raise ParamError(f"{env_name} cannot be made with these parameters: {type(exc).__name__}: {exc}") from None
-    except Exception as exc:
-        if type(exc).__name__ != "DependencyNotInstalled":  # gymnasium's: e.g. Box2D for LunarLander
-            raise
+    except gym_error.DependencyNotInstalled as exc:  # e.g. Box2D for LunarLander
         raise ParamError(f"{env_name} needs a package that is not installed: {exc}") from None
     try:
         if is_parallel_env(env):
@@ -202,40 +202,17 @@ class RunResult:
     error: str | None = None
 
 
-class _StopOnSignal:
-    """First Ctrl-C asks the algorithm to stop at its next check; a second one interrupts at once."""
+class _Signals:
+    """Handle Ctrl-C and SIGTERM with ``handler`` inside the block; the previous handlers come back after."""
 
-    def __init__(self, ctx: Context) -> None:
-        self.ctx = ctx
-        self.previous: Any = None
+    def __init__(self, handler: Any) -> None:
+        self.handler = handler
+        self.saved: tuple[Any, Any] | None = None
 
-    def __enter__(self) -> _StopOnSignal:
+    def __enter__(self) -> _Signals:
         try:
-            self.previous = signal.signal(signal.SIGINT, self._handle)
-            signal.signal(signal.SIGTERM, self._handle)
-        except ValueError:  # not the main thread
-            self.previous = None
-        return self
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.ctx.stop_requested:
-            raise KeyboardInterrupt
-        self.ctx.stop_requested = True
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-class _Shielded:
-    """Ignore Ctrl-C and SIGTERM while the buffered episodes are written and the run row is closed (seconds at
-    most; a locked database is retried for the writer's ``retry_for_s``, and ``kill -9`` still ends it)."""
-
-    def __enter__(self) -> _Shielded:
-        try:
-            self.saved = (signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM, signal.SIG_IGN))
-        except ValueError:  # not the main thread: nothing to shield
+            self.saved = (signal.signal(signal.SIGINT, self.handler), signal.signal(signal.SIGTERM, self.handler))
+        except ValueError:  # not the main thread: signals stay as they are
             self.saved = None
         return self
 
@@ -243,6 +220,23 @@ class _Shielded:
         if self.saved is not None:
             signal.signal(signal.SIGINT, self.saved[0])
             signal.signal(signal.SIGTERM, self.saved[1])
+
+
+def _stop_on_signal(ctx: Context) -> _Signals:
+    """First Ctrl-C asks the algorithm to stop at its next check; a second one interrupts at once."""
+
+    def handle(signum: int, frame: Any) -> None:
+        if ctx.stop_requested:
+            raise KeyboardInterrupt
+        ctx.stop_requested = True
+
+    return _Signals(handle)
+
+
+def _shielded() -> _Signals:
+    """Ignore Ctrl-C and SIGTERM while the buffered episodes are written and the run row is closed (seconds at
+    most; a locked database is retried for the writer's ``retry_for_s``, and ``kill -9`` still ends it)."""
+    return _Signals(signal.SIG_IGN)
 
 
 def config_of(spec: RunSpec, res: Resolved) -> dict[str, Any]:
@@ -326,7 +320,7 @@ def execute(
         on_start(run_id, res)
     status, error = "completed", None
     try:
-        with _StopOnSignal(ctx):
+        with _stop_on_signal(ctx):
             if load_from:
                 policy = res.algo_plugin.load(ctx, res.algo_params, load_from)
             else:
@@ -351,7 +345,7 @@ def execute(
         first = (str(exc).strip().splitlines() or [""])[0]  # SQLAlchemy appends the SQL and its parameters
         failure = f"{type(exc).__name__}: {first[:300]}"
     finally:
-        with _Shielded():  # a further Ctrl-C must not cut the final write short
+        with _shielded():  # a further Ctrl-C must not cut the final write short
             ctx.close_envs()
             recorder.drain()
             try:
@@ -411,12 +405,23 @@ def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | N
             changed[group] = diff
     surgical = getattr(res.algo_plugin, "surgical_params", frozenset())
     is_surgical = "env" not in changed and set(changed.get("algo", {})) <= set(surgical)
-    ckpts = read.artifacts(store, spec.parent_id, kind="checkpoint")
-    finals = ckpts[[str(p).rsplit("/", 1)[-1].startswith("final") for p in ckpts["path"]]]
+    finals = _checkpoints(store, spec.parent_id, "final")
     return {
         "parent_id": spec.parent_id, "stage": stage, "kind": "surgical" if is_surgical else "rebuild",
         "changed": changed, "checkpoint": read.verified_file(finals.iloc[-1]) if len(finals) else None,
     }  # fmt: skip
+
+
+def _checkpoints(store: Store, run_id: int, name: str | None = None) -> Any:
+    """A run's checkpoint artifact rows, oldest first; with ``name`` only the files called so (final.zip: final)."""
+    rows = read.artifacts(store, run_id, kind="checkpoint")
+    if name is None:
+        return rows
+    return rows[[_checkpoint_name(p) == name for p in rows["path"]]]
+
+
+def _checkpoint_name(path: Any) -> str:
+    return str(path).rsplit("/", 1)[-1].split(".")[0]
 
 
 def evaluate_run(
@@ -430,19 +435,17 @@ def evaluate_run(
     """
     run_id = read.resolve_run(store, ref)
     row = read.run(store, run_id)
-    rows = read.artifacts(store, run_id, kind="checkpoint")
-    paths = [str(p) for p in rows["path"]]
-    matching = [p for p in paths if p.rsplit("/", 1)[-1].split(".")[0] == checkpoint]
-    if not matching:
-        have = ", ".join(sorted({p.rsplit("/", 1)[-1].split(".")[0] for p in paths})) or "none"
+    matching = _checkpoints(store, run_id, checkpoint)
+    if matching.empty:
+        have = ", ".join(sorted({_checkpoint_name(p) for p in _checkpoints(store, run_id)["path"]})) or "none"
         raise UsageError(f"run {run_id} has no '{checkpoint}' checkpoint (it has: {have})")
     spec = RunSpec(
         env=row["env"], algo=row["algo"], seed=row["seed"] if seed is None else seed, episodes=1,
         tags=list(dict.fromkeys(list(row["tags"] or []) + ["eval"])), eval_episodes=episodes, eval_mode=mode,
         parent_id=run_id, env_base=dict(row["env_params"]), algo_base=dict(row["algo_params"]),
     )  # fmt: skip
-    read.verified_file(rows[[p == matching[-1] for p in paths]].iloc[-1])  # the file is the one stored
-    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": matching[-1]}
+    path = read.verified_file(matching.iloc[-1])  # the file is the one stored
+    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": path}
     return execute(
-        store, spec, on_start=on_start, load_from=matching[-1], extra_config={"evaluation": evaluation}
+        store, spec, on_start=on_start, load_from=path, extra_config={"evaluation": evaluation}
     )
