@@ -228,12 +228,13 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
         ev = eps[eps["mode"] == mode]
         if len(ev):
             by_agent = ev.groupby("agent", sort=True)["return"]
+            several = by_agent.ngroups > 1  # a spread over different players' returns means nothing
             summary: dict[str, Any] = {"episodes": int(by_agent.size().max()),  # games, not agent rows
                                        "mean_return": float(by_agent.mean().mean()),
-                                       "std_return": float(ev["return"].std(ddof=1)) if len(ev) > 1 else None}
-            if by_agent.ngroups > 1:
+                                       "std_return": float(ev["return"].std(ddof=1)) if len(ev) > 1 and not several
+                                       else None}
+            if several:
                 summary["mean_return_by_agent"] = {str(a): float(v) for a, v in by_agent.mean().items()}
-                summary["std_return"] = None  # a spread over different players' returns means nothing
             out[f"eval_{mode}"] = summary  # fmt: skip
     return out
 
@@ -269,14 +270,15 @@ class _Progress:
         self.by_steps = b.episodes is None
         total = b.steps if self.by_steps else b.episodes
         rollout = getattr(res.algo_plugin, "rollout_steps", lambda _p: None)(res.algo_params)
-        if self.by_steps and b.steps and rollout and -(-b.steps // rollout) * rollout > 1.1 * b.steps:
-            self.progress.console.print(
-                f"note: {res.algo_plugin.algo_name.lower()} learns in whole rollouts of n_steps × n_envs = {rollout} "
-                f"steps (× agents for a shared policy), so --steps {b.steps} runs to the end of a rollout",
-                soft_wrap=True,
-            )
         if self.by_steps and b.steps and rollout:
-            total = -(-b.steps // rollout) * rollout
+            total = -(-b.steps // rollout) * rollout  # whole rollouts
+            if total > 1.1 * b.steps:
+                self.progress.console.print(
+                    f"note: {res.algo_plugin.algo_name.lower()} learns in whole rollouts of n_steps × n_envs = "
+                    f"{rollout} steps (× agents for a shared policy), so --steps {b.steps} runs to the end of a "
+                    "rollout",
+                    soft_wrap=True,
+                )
         self.progress.start()
         self.task = self.progress.add_task(
             f"run {run_id}", total=total, unit="steps" if self.by_steps else "episodes", ret="-", td="-"
