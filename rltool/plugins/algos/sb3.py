@@ -317,12 +317,12 @@ _EXTRA = [
     ("torch_threads", int, 1, "torch intra-op threads (0: torch's default); 1 is fastest for small nets"),
 ]
 _EVAL = [
-    ("eval_freq", int, 0, "multi-agent: evaluate every N agent-steps (0: never) to keep a best checkpoint"),
-    ("eval_games", int, 5, "multi-agent: games per mode in each periodic evaluation"),
+    ("eval_freq", int, 0, "evaluate every N steps (agent-steps for a shared policy; 0: never), keeping the best"),
+    ("eval_games", int, 5, "games per mode in each periodic evaluation"),
     ("eval_modes", Literal["stochastic", "deterministic", "both"], "stochastic",
-     "multi-agent: modes played in each periodic evaluation"),
+     "modes played in each periodic evaluation"),
     ("best_by", Literal["stochastic", "deterministic"], "stochastic",
-     "multi-agent: the mode whose mean return picks the best checkpoint"),
+     "the mode whose mean return picks the best checkpoint"),
 ]
 _NOISE = [("action_noise_sigma", float, 0.0, "std of Gaussian action noise (0: SB3's default, no noise)")]
 
@@ -409,16 +409,22 @@ class SB3Plugin(AlgoPlugin):
         """Learn until the budget is spent or a stop is requested; save the final model."""
         if self.on_policy and sb3_multi.is_multi_agent(ctx):
             return sb3_multi.train(self, ctx, params)
+        from stable_baselines3.common.callbacks import CallbackList
+
         model = self.build(ctx, params)
         model.set_logger(_metric_logger(ctx))
         sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
         total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
-        callback = _make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i))
+        evaluator = sb3_multi.Evaluator(ctx, params, play=play_episode)
+        callback = CallbackList(
+            [_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)), evaluator.callback()]
+        )
         model.learn(total_timesteps=total, callback=callback, progress_bar=False)
         if getattr(params, "save_checkpoint", True):
             path = ctx.artifact_path("final.zip")
             model.save(path)
             ctx.save_artifact("checkpoint", path)
+        evaluator.close(model)
         return model
 
     def load(self, ctx: RunContext, params: Params, path: str) -> Any:
@@ -430,12 +436,11 @@ class SB3Plugin(AlgoPlugin):
         """Play ``episodes`` episodes; TD errors from the same critics as in training."""
         if self.on_policy and sb3_multi.is_multi_agent(ctx):
             return sb3_multi.evaluate(ctx, policy, episodes=episodes, deterministic=deterministic)
-        import torch
         from gymnasium import spaces
 
         env = ctx.make_env(slot=0)
         discrete = isinstance(env.action_space, spaces.Discrete)
-        torch.manual_seed(ctx.seed + 1_000_000)  # stochastic games replay the same under `rltool eval`
+        _seed_sampling(policy, ctx.seed + 1_000_000)  # stochastic games replay the same under `rltool eval`
         for k in range(episodes):
             if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
                 break
@@ -456,6 +461,35 @@ class SB3Plugin(AlgoPlugin):
                 deltas = offpolicy_td(policy, o, _eval_actions(policy, a), r, o2, t)
             ctx.td(deltas)
             ctx.end_episode()
+
+
+def _seed_sampling(model: Any, seed: int) -> None:
+    """Seed what a stochastic ``predict`` draws from: torch (policy sampling), numpy's global RNG and the
+    model's action space (DQN's ε-greedy)."""
+    import torch
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    space = getattr(model, "action_space", None)
+    if space is not None:
+        space.seed(seed)
+
+
+def play_episode(model: Any, env: Any, *, seed: int, deterministic: bool) -> dict[str, Any]:
+    """One unrecorded episode of a single-agent env from reset seed ``seed`` (periodic evaluation)."""
+    from gymnasium import spaces
+
+    _seed_sampling(model, seed)
+    discrete = isinstance(env.action_space, spaces.Discrete)
+    obs, _ = env.reset(seed=seed)
+    ret, length, info, done = 0.0, 0, {}, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        obs, reward, terminated, truncated, info = env.step(int(action) if discrete else action)
+        ret += float(reward)
+        length += 1
+        done = bool(terminated or truncated)
+    return {"return": ret, "length": length, "success": info.get("is_success")}
 
 
 def _set_threads(params: Params) -> None:
@@ -500,9 +534,9 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
 _ALL = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
 PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA + _EVAL)
 A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA + _EVAL)
-DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA)
-SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE)
-TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE)
-DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE)
+DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA + _EVAL)
+SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE + _EVAL)
+TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE + _EVAL)
+DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE + _EVAL)
 
 __all__ = ["PPOPlugin", "A2CPlugin", "DQNPlugin", "SACPlugin", "TD3Plugin", "DDPGPlugin", "SB3Plugin"]

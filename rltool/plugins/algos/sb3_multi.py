@@ -11,7 +11,8 @@ optimiser state for a surgical stage).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -207,9 +208,16 @@ def evaluate(ctx: RunContext, policy: Any, *, episodes: int, deterministic: bool
             ctx.end_episode(agent=agent, slot=0)
 
 
-def scores(policy: Any, env: Any, *, games: int, seed: int, deterministic: bool) -> dict[str, float]:
+#: Plays one unrecorded game: (model, env, seed=, deterministic=) → {"return", "length", "success", ...}.
+PlayFn = Callable[..., dict[str, Any]]
+
+
+def scores(
+    policy: Any, env: Any, *, games: int, seed: int, deterministic: bool, play: PlayFn | None = None
+) -> dict[str, float]:
     """Mean return, mean length and success rate of ``games`` unrecorded games (seeds as in evaluate)."""
-    played = [play_game(policy, env, seed=seed + EVAL_SEED_OFFSET + k, deterministic=deterministic)
+    play = play or play_game
+    played = [play(policy, env, seed=seed + EVAL_SEED_OFFSET + k, deterministic=deterministic)
               for k in range(games)]  # fmt: skip
     succ = [g["success"] for g in played if g["success"] is not None]
     return {
@@ -222,11 +230,37 @@ def scores(policy: Any, env: Any, *, games: int, seed: int, deterministic: bool)
 # ---------------------------------------------------------------------------------------------
 # Periodic evaluation and the best checkpoint
 # ---------------------------------------------------------------------------------------------
-class Evaluator:
-    """Evaluates every ``eval_freq`` agent-steps; keeps ``best.zip`` by the ``best_by`` mode's mean return."""
+@contextmanager
+def isolated_rngs(model: Any) -> Iterator[None]:
+    """Leave training's random streams as they were (numpy's global RNG, torch's CPU RNG, the model's
+    action-space sampler), so that a run with periodic evaluation trains exactly as one without."""
+    import copy
 
-    def __init__(self, ctx: RunContext, params: Params) -> None:
+    import torch as th
+
+    np_state = np.random.get_state()
+    space = getattr(model, "action_space", None)
+    sampler = getattr(space, "_np_random", None)
+    saved = copy.deepcopy(sampler) if sampler is not None else None
+    with th.random.fork_rng(devices=[]):
+        try:
+            yield
+        finally:
+            np.random.set_state(np_state)
+            if space is not None:
+                space._np_random = saved
+
+
+class Evaluator:
+    """Evaluates every ``eval_freq`` steps; keeps ``best.zip`` by the ``best_by`` mode's mean return.
+
+    ``play`` plays one unrecorded game (a parallel env's shared-policy game by default; the single-agent
+    plugins pass their own episode player).
+    """
+
+    def __init__(self, ctx: RunContext, params: Params, play: PlayFn | None = None) -> None:
         self.ctx = ctx
+        self.play = play or play_game
         self.freq = int(getattr(params, "eval_freq", 0))
         self.games = int(getattr(params, "eval_games", 5))
         self.best_by = str(getattr(params, "best_by", "stochastic"))
@@ -249,7 +283,8 @@ class Evaluator:
         score = None
         for mode in self.modes:
             det = mode == "deterministic"
-            s = scores(model, self._env, games=self.games, seed=self.ctx.seed, deterministic=det)
+            with isolated_rngs(model):
+                s = scores(model, self._env, games=self.games, seed=self.ctx.seed, deterministic=det, play=self.play)
             for key, value in s.items():
                 if np.isfinite(value):
                     self.ctx.metric(f"eval/{mode}_{key}", value, step)

@@ -1,0 +1,45 @@
+"""Periodic evaluation and the best checkpoint of single-agent SB3 runs (``eval_freq``)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+
+from rltool.plugins.algos import sb3_multi
+from rltool.plugins.algos.sb3 import play_episode
+from rltool.runner import RunSpec, execute
+from rltool.store import read
+
+CASES = {
+    "ppo": (512, {"n_steps": "128", "batch_size": "64", "n_epochs": "1", "eval_freq": "256"}, [0, 256, 512]),
+    "dqn": (600, {"learning_starts": "100", "eval_freq": "200"}, [0, 200, 400, 600]),
+}
+
+
+@pytest.mark.parametrize("algo", sorted(CASES))
+def test_periodic_evaluation_keeps_the_best_checkpoint_and_leaves_training_as_it_was(store, algo) -> None:
+    steps, sets, eval_steps = CASES[algo]
+    plain = execute(store, RunSpec(env="CartPole-v1", algo=algo, steps=steps, seed=5,
+                                   overrides={k: v for k, v in sets.items() if k != "eval_freq"}))  # fmt: skip
+    judged = execute(store, RunSpec(env="CartPole-v1", algo=algo, steps=steps, seed=5,
+                                    overrides={**sets, "eval_games": "3"}))  # fmt: skip
+    assert (plain.status, judged.status) == ("completed", "completed")
+    # The evaluation games draw from their own random streams: training is the same episode for episode.
+    a, b = read.episodes(store, plain.run_id), read.episodes(store, judged.run_id)
+    assert list(a["return"]) == list(b["return"]) and list(a["td_mean"]) == list(b["td_mean"])
+
+    scores = read.metrics(store, judged.run_id, key="eval/stochastic_return")
+    assert list(scores["step"]) == eval_steps
+    assert not len(read.metrics(store, plain.run_id, key="eval/stochastic_return"))
+    best = read.events(store, judged.run_id, kind="checkpoint")["data"].iloc[-1]
+    assert best["score"] == pytest.approx(scores["value"].max())
+    paths = read.artifacts(store, judged.run_id, kind="checkpoint")["path"]
+    assert sorted(p.rsplit("/", 1)[-1] for p in paths) == ["best.zip", "final.zip"]
+
+    # The stored best is the model that earned the score: replaying its games gives the same mean return.
+    from rltool import registry
+
+    plugin = registry.get("algo", algo).instance()
+    model = plugin.load(None, plugin.Params(), next(p for p in paths if p.endswith("best.zip")))
+    replay = sb3_multi.scores(model, gym.make("CartPole-v1"), games=3, seed=5, deterministic=False, play=play_episode)
+    assert replay["return"] == pytest.approx(best["score"])
