@@ -43,3 +43,17 @@ def test_periodic_evaluation_keeps_the_best_checkpoint_and_leaves_training_as_it
     model = plugin.load(None, plugin.Params(), next(p for p in paths if p.endswith("best.zip")))
     replay = sb3_multi.scores(model, gym.make("CartPole-v1"), games=3, seed=5, deterministic=False, play=play_episode)
     assert replay["return"] == pytest.approx(best["score"])
+
+
+def test_a_stochastic_dqn_evaluation_replays_under_rltool_eval(store) -> None:
+    """DQN's ε-greedy draws from numpy and its action space: both are seeded with the games."""
+    from rltool.runner import evaluate_run
+
+    spec = RunSpec(env="CartPole-v1", algo="dqn", steps=300, seed=2, eval_episodes=4, eval_mode="stochastic",
+                   overrides={"learning_starts": "100", "exploration_final_eps": "0.5"})  # fmt: skip
+    run = execute(store, spec)
+    child = evaluate_run(store, str(run.run_id), episodes=4, mode="stochastic")
+    mine = read.episodes(store, run.run_id, mode="stochastic")
+    again = read.episodes(store, child.run_id, mode="stochastic")
+    assert len(mine) == 4 and list(mine["return"]) == list(again["return"])
+    assert list(mine["td_mean"]) == pytest.approx(list(again["td_mean"]))
