@@ -142,7 +142,9 @@ def run(
 
     if spec.name and not quiet:
         _note_reused_name(store, spec.name)
-    progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None)
+    final_modes = {"both": {"deterministic", "stochastic"}}.get(spec.eval_mode, {spec.eval_mode})
+    progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
+                                                         eval_modes=final_modes if spec.eval_episodes else set())
     t0 = time.perf_counter()
     try:
         result = runner.execute(
@@ -242,7 +244,7 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
 class _Progress:
     """Rich progress bar: episodes or steps, last return, TD std, ETA."""
 
-    def __init__(self, eval_total: int | None = None) -> None:
+    def __init__(self, eval_total: int | None = None, eval_modes: set[str] | None = None) -> None:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
         self.progress = Progress(
@@ -263,6 +265,7 @@ class _Progress:
         self.eval_mode = ""
         self.eval_done = 0
         self.eval_total = eval_total
+        self.eval_modes = eval_modes or set()
 
     def start(self, run_id: int, res: Any) -> None:
         """Open the bar once the run row exists; say when SB3's whole rollouts will overrun a step budget."""
@@ -279,6 +282,8 @@ class _Progress:
                     "rollout",
                     soft_wrap=True,
                 )
+        for note in getattr(res.algo_plugin, "run_notes", lambda _p, _m: [])(res.algo_params, self.eval_modes):
+            self.progress.console.print(f"note: {note}", soft_wrap=True)
         self.progress.start()
         self.task = self.progress.add_task(
             f"run {run_id}", total=total, unit="steps" if self.by_steps else "episodes", ret="-", td="-"

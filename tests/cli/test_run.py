@@ -155,3 +155,14 @@ def test_a_reused_name_is_announced(cli) -> None:
     assert cli("run", "CartPole-v1", "random", "--episodes", "1", "--name", "again", "-q").exit_code == 0
     res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--name", "again")
     assert "note: run 1 is also named 'again'; 'again' will mean this new run (the newest)" in res.output
+
+
+def test_a_stochastic_evaluation_of_a_deterministic_actor_is_announced(cli, db_path) -> None:
+    note = "note: td3's actor is deterministic (SB3 adds no noise when it plays)"
+    tiny = ["--steps", "60", "--seed", "0", "--set", "learning_starts=50"]
+    res = cli("run", "Pendulum-v1", "td3", *tiny, "--eval-episodes", "1", "--eval-mode", "both")
+    assert res.exit_code == 0 and note in res.output
+    res = cli("run", "Pendulum-v1", "td3", *tiny, "--eval-episodes", "1", "--eval-mode", "deterministic")
+    assert res.exit_code == 0 and note not in res.output
+    res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "eval_freq=50")  # periodic: stochastic by default
+    assert res.exit_code == 0 and note in res.output

@@ -352,6 +352,17 @@ class SB3Plugin(AlgoPlugin):
             except RuntimeError:
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
 
+    def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
+        """What the user should know before the run starts: a deterministic actor's stochastic evaluation."""
+        modes = set(eval_modes)
+        if int(getattr(params, "eval_freq", 0)) > 0:
+            modes |= {"deterministic", "stochastic"} if params.eval_modes == "both" else {params.eval_modes}
+            modes.add(params.best_by)
+        if self.algo_name in ("TD3", "DDPG") and "stochastic" in modes:
+            return [f"{self.algo_name.lower()}'s actor is deterministic (SB3 adds no noise when it plays), so its "
+                    "stochastic evaluation plays the same actions as the deterministic one"]  # fmt: skip
+        return []
+
     def rollout_steps(self, params: Params) -> int | None:
         """Env steps of one on-policy rollout (n_steps × n_envs; × agents for a shared policy): SB3 learns in whole
         rollouts, so a step budget is rounded up to a multiple of it. None for off-policy algorithms."""
