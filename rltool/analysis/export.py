@@ -48,12 +48,15 @@ def check_table(name: str) -> str:
     raise UsageError(f"unknown table '{name}'{hint} (valid: {', '.join(TABLES)})")
 
 
-def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
-    """One row per (run, mode, agent): episodes, return mean/SD/median/min/max, mean length, success, TD."""
+def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame, window: int | None = 100) -> pd.DataFrame:
+    """One row per (run, mode, agent): episodes, return mean/SD/median/min/max, mean length, success, TD over
+    all its episodes, then ``last_n``, ``return_last`` and ``success_last`` over the last ``window`` training
+    episodes (all of an evaluation mode's), the window ``compare`` scores runs by."""
     if episodes.empty:
         return pd.DataFrame(columns=["run_id", "mode", "agent", "episodes"])
     ep = episodes.assign(success=episodes["success"].astype("Float64").astype(float))
-    g = ep.groupby(["run_id", "mode", "agent"], sort=True)
+    keys = ["run_id", "mode", "agent"]
+    g = ep.groupby(keys, sort=True)
     out = g.agg(
         episodes=("episode", "size"),
         steps=("step", "max"),
@@ -67,6 +70,14 @@ def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
         td_mean=("td_mean", "mean"),
         td_std=("td_std", "mean"),
     ).reset_index()
+    last = ep
+    if window is not None:
+        rank = ep.groupby(keys)["episode"].rank(method="first", ascending=False)
+        last = ep[(ep["mode"] != "train") | (rank <= window)]
+    tail = last.groupby(keys, sort=True).agg(
+        last_n=("episode", "size"), return_last=("return", "mean"), success_last=("success", "mean")
+    )
+    out = out.merge(tail.reset_index(), on=keys, how="left")
     meta = runs[["id", "name", "env", "algo", "seed"]].rename(columns={"id": "run_id"})
     return meta.merge(out, on="run_id", how="right")
 
@@ -149,7 +160,7 @@ def table_from_store(
     if name == "episodes":
         return read.episodes(store, run_ids)
     if name == "summary":
-        return summary_table(runs, read.episodes(store, run_ids))
+        return summary_table(runs, read.episodes(store, run_ids), window=window)
     if name in ("compare", "compare-seeds"):
         result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes,
                          include_incomplete=include_incomplete)  # fmt: skip

@@ -31,7 +31,7 @@ def export(
     by: Annotated[
         str, typer.Option(help="compare: group by algo, env, name, config.KEY or algo_params.KEY; several: algo,env.")
     ] = "algo",
-    window: Annotated[int, typer.Option(help="compare: last K training episodes per seed.")] = 100,
+    window: Annotated[int, typer.Option(help="compare, summary: last K training episodes per run.")] = 100,
     mode: Annotated[
         str, typer.Option(help="compare: train | deterministic | stochastic | both (evaluation modes side by side).")
     ] = "train",

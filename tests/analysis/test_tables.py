@@ -97,3 +97,20 @@ def test_sparkline_bins_and_scales() -> None:
     assert sparkline(np.array([0.5, 0.5]), width=2, lo=0.0, hi=1.0) == "▅▅"
     assert sparkline(np.array([np.nan, 1.0]), width=2) == " ▅"
     assert sparkline(np.zeros(0)) == ""
+
+
+def test_summary_reports_all_episodes_and_the_last_window_of_training() -> None:
+    from rltool.analysis.export import summary_table
+
+    runs = pd.DataFrame({"id": [1], "name": ["r"], "env": ["e"], "algo": ["a"], "seed": [0]})
+    train = pd.DataFrame({"run_id": 1, "mode": "train", "agent": "agent", "episode": np.arange(1, 11),
+                          "step": np.arange(1, 11) * 5, "return": np.arange(1.0, 11.0), "length": 5,
+                          "success": [False] * 6 + [True] * 4, "td_mean": 0.0, "td_std": 1.0})  # fmt: skip
+    evaluation = train.head(3).assign(mode="deterministic", **{"return": [7.0, 8.0, 9.0]})
+    out = summary_table(runs, pd.concat([train, evaluation]), window=4).set_index("mode")
+    assert out.loc["train", "episodes"] == 10 and out.loc["train", "return_mean"] == pytest.approx(5.5)
+    assert out.loc["train", "last_n"] == 4 and out.loc["train", "return_last"] == pytest.approx(8.5)
+    assert out.loc["train", "success_rate"] == pytest.approx(0.4) and out.loc["train", "success_last"] == 1.0
+    assert out.loc["deterministic", "last_n"] == 3 and out.loc["deterministic", "return_last"] == 8.0
+    whole = summary_table(runs, train, window=None).iloc[0]
+    assert whole["last_n"] == 10 and whole["return_last"] == pytest.approx(5.5)
