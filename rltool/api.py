@@ -383,6 +383,10 @@ class RunContext(Protocol):
     def artifact_path(self, name: str) -> str:
         """Where to write an artifact file called ``name`` for this run."""
 
+    def parent_artifact(self, kind: str) -> str | None:
+        """For a ``--from`` run: the path of the parent run's newest artifact of ``kind`` (its sha256 checked),
+        or None when there is no parent or it kept no such file."""
+
     def should_stop(self) -> bool:
         """True when the budget is spent or the user asked to stop (Ctrl-C): return soon. In an evaluation mode
         (``ctx.mode`` deterministic/stochastic) only Ctrl-C counts: evaluation loops check it per episode."""

@@ -164,6 +164,16 @@ class Context:
             step=step if step is not None else self.steps_done, episode=self.episodes_done,
         )  # fmt: skip
 
+    def parent_artifact(self, kind: str) -> str | None:
+        """The parent run's newest ``kind`` file (verified by sha256), or None."""
+        parent = (self.lineage or {}).get("parent_id")
+        if parent is None:
+            return None
+        from rltool.store import read
+
+        rows = read.artifacts(self.store, int(parent), kind=kind)
+        return read.verified_file(rows.iloc[-1]) if len(rows) else None
+
     # -- budget and stop ------------------------------------------------------------------------------
     @property
     def episodes_done(self) -> int:

@@ -85,3 +85,31 @@ def test_a_surgical_stage_of_an_actor_critic_algorithm_keeps_both_optimisers(sto
     child = execute(store, spec_from_run(store, "p", {"learning_rate": "1e-4"}))
     assert (parent.status, child.status) == ("completed", "completed")
     assert read.run(store, child.run_id)["config"]["lineage"]["kind"] == "surgical"
+
+
+def test_a_surgical_off_policy_stage_continues_the_replay_buffer_and_the_entropy_coefficient(store) -> None:
+    """With save_replay_buffer the child trains from its first step on the parent's transitions; SAC's learned
+    entropy coefficient goes on from the parent's; a rebuild stage (buffer_size changed) starts both afresh."""
+    from stable_baselines3 import SAC
+
+    from rltool.runner import spec_from_run
+
+    execute(store, RunSpec(env="Pendulum-v1", algo="sac", steps=150, seed=0, name="p",
+                           overrides={"learning_starts": "50", "save_replay_buffer": "true"}))  # fmt: skip
+    runs = {kind: execute(store, spec_from_run(store, "p", sets)).run_id
+            for kind, sets in (("surgical", {"learning_rate": "1e-4"}), ("rebuild", {"buffer_size": "5000"}))}
+
+    def final(run_id: int) -> tuple[int, int, float]:
+        arts = read.artifacts(store, run_id)
+        model = SAC.load(arts[arts["kind"] == "checkpoint"]["path"].iloc[-1])
+        model.load_replay_buffer(arts[arts["kind"] == "replay_buffer"]["path"].iloc[-1])
+        return model._n_updates, model.replay_buffer.size(), float(model.log_ent_coef.detach())
+
+    parent = final(read.resolve_run(store, "p"))
+    assert parent[:2] == (100, 150)  # 50 warm-up steps, then one update per step
+    for kind, run_id in runs.items():
+        assert read.run(store, run_id)["config"]["lineage"]["kind"] == kind
+    updates, size, log_ent = final(runs["surgical"])
+    assert (updates, size) == (150, 300) and log_ent < parent[2] - 0.01  # 150 more updates from the parent's value
+    updates, size, log_ent = final(runs["rebuild"])
+    assert (updates, size) == (100, 150) and log_ent == pytest.approx(parent[2], abs=2e-3)

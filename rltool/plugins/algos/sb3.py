@@ -325,6 +325,14 @@ _EVAL = [
      "the mode whose mean return picks the best checkpoint"),
 ]
 _NOISE = [("action_noise_sigma", float, 0.0, "std of Gaussian action noise (0: SB3's default, no noise)")]
+_REPLAY = [("save_replay_buffer", bool, False,
+            "save the replay buffer at the end, so that a surgical --from stage continues from it")]
+#: Off-policy params a ``--from`` stage may change and still continue the parent's replay buffer and optimisers.
+_OFF_POLICY_SURGICAL = frozenset(
+    {"learning_starts", "batch_size", "tau", "gamma", "train_freq", "gradient_steps", "target_update_interval",
+     "target_policy_noise", "target_noise_clip", "policy_delay", "exploration_fraction", "exploration_initial_eps",
+     "exploration_final_eps", "action_noise_sigma", "save_replay_buffer", "target_entropy"}
+)  # fmt: skip
 
 
 class SB3Plugin(AlgoPlugin):
@@ -389,7 +397,7 @@ class SB3Plugin(AlgoPlugin):
     def sb3_kwargs(self, params: Params) -> dict[str, Any]:
         """SB3 constructor keywords from the params (rltool-only fields removed)."""
         kw = params.to_dict()
-        for key, *_ in _EXTRA + _NOISE + _EVAL:
+        for key, *_ in _EXTRA + _NOISE + _EVAL + _REPLAY:
             kw.pop(key, None)
         kw["policy_kwargs"] = _policy_kwargs(kw.get("policy_kwargs"))
         if kw.get("train_freq") is not None and isinstance(kw["train_freq"], list):
@@ -424,7 +432,9 @@ class SB3Plugin(AlgoPlugin):
 
         model = self.build(ctx, params)
         model.set_logger(_metric_logger(ctx))
-        sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
+        kind = sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
+        if kind == "surgical" and not self.on_policy:
+            _continue_replay(ctx, model)
         total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
         evaluator = sb3_multi.Evaluator(ctx, params, play=play_episode)
         callback = CallbackList(
@@ -435,6 +445,10 @@ class SB3Plugin(AlgoPlugin):
             path = ctx.artifact_path("final.zip")
             model.save(path)
             ctx.save_artifact("checkpoint", path)
+        if getattr(params, "save_replay_buffer", False):
+            path = ctx.artifact_path("replay_buffer.pkl")
+            model.save_replay_buffer(path)
+            ctx.save_artifact(REPLAY_KIND, path)
         evaluator.close(model)
         return model
 
@@ -472,6 +486,19 @@ class SB3Plugin(AlgoPlugin):
                 deltas = offpolicy_td(policy, o, _eval_actions(policy, a), r, o2, t)
             ctx.td(deltas)
             ctx.end_episode()
+
+
+REPLAY_KIND = "replay_buffer"
+
+
+def _continue_replay(ctx: RunContext, model: Any) -> None:
+    """A surgical off-policy stage goes on from its parent's replay buffer (when the parent saved one), so it
+    trains from its first step: SB3's warm-up of ``learning_starts`` random steps counts the loaded transitions."""
+    path = ctx.parent_artifact(REPLAY_KIND)
+    if path is None:
+        return
+    model.load_replay_buffer(path)
+    model.learning_starts = max(0, int(model.learning_starts) - int(model.replay_buffer.size()))
 
 
 def _seed_sampling(model: Any, seed: int) -> None:
@@ -535,6 +562,7 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
             "algo_name": algo,
             "on_policy": on_policy,
             "supports": Supports(action_spaces=actions, single_agent=True, multi_agent=on_policy),
+            "surgical_params": SB3Plugin.surgical_params | (frozenset() if on_policy else _OFF_POLICY_SURGICAL),
             "description": f"Stable-Baselines3 {algo} ({kind}), per-episode TD errors from its own critic",
             "__module__": __name__,
             "__doc__": f"Stable-Baselines3 {algo} as an rltool algorithm.",
@@ -545,9 +573,9 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
 _ALL = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
 PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA + _EVAL)
 A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA + _EVAL)
-DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA + _EVAL)
-SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE + _EVAL)
-TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE + _EVAL)
-DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE + _EVAL)
+DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA + _EVAL + _REPLAY)
+SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE + _EVAL + _REPLAY)
+TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE + _EVAL + _REPLAY)
+DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE + _EVAL + _REPLAY)
 
 __all__ = ["PPOPlugin", "A2CPlugin", "DQNPlugin", "SACPlugin", "TD3Plugin", "DDPGPlugin", "SB3Plugin"]

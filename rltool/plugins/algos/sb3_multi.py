@@ -347,6 +347,15 @@ def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) ->
             theirs = getattr(getattr(parent.policy, owner, None) if owner else parent.policy, "optimizer", None)
             if mine is not None and theirs is not None:
                 mine.load_state_dict(theirs.state_dict())
+        # SAC's learned entropy coefficient lives outside the policy (kept unless ent_coef was changed).
+        changed = (lineage.get("changed") or {}).get("algo", {})
+        if getattr(parent, "log_ent_coef", None) is not None and getattr(model, "log_ent_coef", None) is not None \
+                and "ent_coef" not in changed:  # fmt: skip
+            import torch as th
+
+            with th.no_grad():
+                model.log_ent_coef.copy_(parent.log_ent_coef.to(model.log_ent_coef.device))
+            model.ent_coef_optimizer.load_state_dict(parent.ent_coef_optimizer.state_dict())
     return str(lineage.get("kind"))
 
 
