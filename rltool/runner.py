@@ -18,7 +18,7 @@ from typing import Any
 from rltool import registry
 from rltool.api import AlgoPlugin, Budget, EnvPlugin, Params, space_kind
 from rltool.context import Context, is_parallel_env
-from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed, UsageError
+from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed, StoreError, UsageError
 from rltool.recorder import EpisodeRecorder, EpisodeSummary
 from rltool.store import read
 from rltool.store import runs as store_runs
@@ -287,6 +287,9 @@ def execute(
 
     With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated.
     """
+    if store.read_only:
+        raise StoreError(f"database '{store.engine.url.database}' is read-only here: a run cannot be recorded into "
+                         "it (reading works; use another --db or make the file and its directory writable)")
     res = resolve(spec)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
     _check_artifacts_root(store)

@@ -36,6 +36,8 @@ class Store:
 
     engine: Engine
     url: str
+    #: An SQLite file this process may not write (permissions, a read-only mount): it is read as it is.
+    read_only: bool = False
 
     @property
     def is_sqlite(self) -> bool:
@@ -81,14 +83,55 @@ def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy e
     cur.close()
 
 
-def make_engine(url: str) -> Engine:
-    """Create an engine; for SQLite apply WAL, busy timeout and foreign keys on every connection."""
+def _read_only_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy event signature
+    cur = dbapi_conn.cursor()
+    cur.execute("PRAGMA busy_timeout=10000")
+    cur.execute("PRAGMA query_only=ON")
+    cur.close()
+
+
+def _connect_read_only(path: str):  # noqa: ANN202 - a DB-API connection
+    """Open an SQLite file read-only. A WAL database whose -shm file cannot be made (read-only directory) is
+    opened immutable: no other process can be writing a file nobody may write."""
+    import sqlite3
+
+    uri = Path(path).resolve().as_uri()
+    try:
+        conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=10, check_same_thread=False)
+        conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        return conn
+    except sqlite3.OperationalError:
+        return sqlite3.connect(f"{uri}?immutable=1", uri=True, check_same_thread=False)
+
+
+def sqlite_read_only(url: str) -> bool:
+    """True for an existing SQLite file asked for read-only (``sqlite:///FILE?mode=ro``) or that this process may
+    not write (the file or its directory)."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        return False
+    db = parsed.database if parsed.get_backend_name() == "sqlite" else None
+    if not db or db == ":memory:" or not Path(db).is_file():
+        return False
+    asked = parsed.query.get("mode") == "ro"
+    return asked or not (os.access(db, os.W_OK) and os.access(Path(db).parent, os.W_OK))
+
+
+def make_engine(url: str, *, read_only: bool = False) -> Engine:
+    """Create an engine; for SQLite apply WAL, busy timeout and foreign keys on every connection (``read_only``:
+    open the file without writing anything to it or beside it)."""
     try:
         parsed = make_url(url)
     except ArgumentError as exc:
         raise StoreError(f"not a database URL or path: '{url}' ({exc})") from None
     if parsed.get_backend_name() == "sqlite":
         db = parsed.database
+        if read_only and db:
+            plain = parsed.set(query={}).render_as_string(hide_password=False)  # mode=ro is ours, not the driver's
+            engine = create_engine(plain, creator=lambda: _connect_read_only(db))
+            event.listen(engine, "connect", _read_only_pragmas)
+            return engine
         if db and db != ":memory:":
             parent = Path(db).parent
             if not parent.exists():
@@ -162,6 +205,16 @@ def migrate(engine: Engine) -> None:
             conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
 
 
+def _check_readable_schema(engine: Engine, url: str) -> None:
+    """A read-only database is read as it is: its schema must be this code's (no migration can run)."""
+    rev = current_revision(engine)
+    if rev != SCHEMA_REVISION and rev != head_revision():
+        raise StoreError(
+            f"database '{_display(url)}' is read-only and its schema is at revision '{rev}', not this rltool's "
+            f"'{SCHEMA_REVISION}': copy it to a writable place (rltool upgrades it on first use there)"
+        )
+
+
 def _migrate_racing(engine: Engine, attempts: int = 6) -> None:
     """:func:`migrate`, tolerating another process creating the same new database at the same moment (a seed
     sweep started into a fresh file): its tables then exist when ours are made, and a retry finds them."""
@@ -183,9 +236,12 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
     url = normalise_url(url_or_path or default_url())
     if url in _OPEN:
         return _OPEN[url]
-    engine = make_engine(url)
+    read_only = sqlite_read_only(url)
+    engine = make_engine(url, read_only=read_only)
     try:
-        if migrate_schema:
+        if read_only:
+            _check_readable_schema(engine, url)
+        elif migrate_schema:
             _migrate_racing(engine)
         else:
             with engine.connect():
@@ -193,7 +249,10 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
     except DatabaseError as exc:  # OperationalError (cannot open) or a file that is not an SQLite database
         engine.dispose()
         raise StoreError(f"cannot open database '{_display(url)}': {exc.orig}") from None
-    store = Store(engine=engine, url=url)
+    except StoreError:
+        engine.dispose()
+        raise
+    store = Store(engine=engine, url=url, read_only=read_only)
     _OPEN[url] = store
     return store
 

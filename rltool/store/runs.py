@@ -99,7 +99,10 @@ def _pid_alive(pid: int) -> bool:
 
 
 def reap_crashed(store: Store) -> list[int]:
-    """Mark ``running`` runs whose process is gone (same host) or whose heartbeat is stale as crashed."""
+    """Mark ``running`` runs whose process is gone (same host) or whose heartbeat is stale as crashed (not in a
+    read-only database: its runs show the status they were left with)."""
+    if store.read_only:
+        return []
     host = socket.gethostname()
     now = utcnow()
     crashed: list[int] = []

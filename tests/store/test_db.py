@@ -255,3 +255,31 @@ def test_a_replaced_checkpoint_is_refused_at_load(tmp_path) -> None:
     path.write_bytes(b"other")
     with pytest.raises(StoreError, match="run 3's checkpoint file .* changed after it was stored"):
         read.verified_file(row)
+
+
+def test_a_read_only_database_is_read_as_it_is_and_refuses_new_runs(tmp_path) -> None:
+    """``?mode=ro`` (or a file this process may not write): read commands work, the file's bytes stay the same,
+    a dead run is not marked crashed, and recording a run is one clear error."""
+    from rltool.runner import RunSpec, execute
+    from rltool.store import read
+    from rltool.store.runs import create_run, sha256_of
+
+    path = tmp_path / "ro.db"
+    store = store_db.open_store(str(path))
+    done = execute(store, RunSpec(env="CartPole-v1", algo="random", episodes=3, seed=0)).run_id
+    dead = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                      versions={}, tags=[])  # fmt: skip
+    with store.engine.begin() as conn:
+        conn.execute(text("UPDATE runs SET pid = 999999999 WHERE id = :id"), {"id": dead})
+    store_db.close_all()
+    before = sha256_of(path)
+
+    ro = store_db.open_store(f"sqlite:///{path}?mode=ro")
+    assert ro.read_only and not store_db.open_store(str(path)).read_only
+    runs = read.runs(ro).set_index("id")
+    assert runs.loc[done, "status"] == "completed" and runs.loc[dead, "status"] == "running"
+    assert len(read.episodes(ro, done)) == 3
+    with pytest.raises(StoreError, match="is read-only here: a run cannot be recorded into it"):
+        execute(ro, RunSpec(env="CartPole-v1", algo="random", episodes=1, seed=0))
+    store_db.close_all()
+    assert sha256_of(path) == before
