@@ -13,7 +13,7 @@ import pandas as pd
 
 from rltool.errors import UsageError
 
-TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules")
+TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules", "metrics")
 RUN_COLUMNS = (
     "id",
     "name",
@@ -148,7 +148,7 @@ def table_from_store(
     if name not in TABLES and ids:
         return plugin_table(store, name, ids, options or {})
     check_table(name)
-    if name in ("changes", "rules", "episodes") and not ids:
+    if name in ("changes", "rules", "episodes", "metrics") and not ids:
         raise UsageError(f"the {name} table needs at least one run (id, name or 'latest')")
     runs = read.runs(store, ids=ids).sort_values("id").reset_index(drop=True)
     if name == "runs":
@@ -161,6 +161,9 @@ def table_from_store(
         return read.episodes(store, run_ids)
     if name == "summary":
         return summary_table(runs, read.episodes(store, run_ids), window=window)
+    if name == "metrics":
+        frames = [read.metrics(store, r) for r in run_ids]
+        return pd.concat(frames, ignore_index=True)[["run_id", "key", "step", "value"]]
     if name in ("compare", "compare-seeds"):
         result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes,
                          include_incomplete=include_incomplete)  # fmt: skip

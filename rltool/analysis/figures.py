@@ -16,7 +16,9 @@ from rltool.analysis.curves import align_curves, team_episodes
 from rltool.analysis.report import parse_series
 from rltool.errors import UsageError
 
-KINDS = ("curves", "rules", "profile")
+KINDS = ("curves", "rules", "profile", "metrics")
+#: Metric keys ``plot metrics`` draws when no ``--key`` is given, first found first.
+DEFAULT_METRIC_KEYS = ("eval/deterministic_return", "eval/stochastic_return")
 
 
 def curves_figure(
@@ -163,6 +165,57 @@ def profile_figure(
     return plots.performance_profile(profiles, tau, path, title="performance profile, 95% bootstrap bands")
 
 
+def metric_groups(runs: pd.DataFrame, data: pd.DataFrame, *, by: str = "algo", n_points: int = 200) -> list[Any]:
+    """One metric's rows (run_id, step, value) per group, interpolated on the runs' common step range."""
+    aligned = align_curves(data.rename(columns={"value": "metric"}), x="step", y="metric", n_points=n_points,
+                           smooth=1)  # fmt: skip
+    labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
+    groups = []
+    for label in dict.fromkeys(labels[r] for r in aligned.run_ids):
+        rows = [i for i, r in enumerate(aligned.run_ids) if labels[r] == label]
+        groups.append(plots.CurveGroup(label, aligned.grid, aligned.values[rows]))
+    return groups
+
+
+def metrics_figure(
+    runs: pd.DataFrame,
+    metrics: pd.DataFrame,
+    path: str | Path,
+    *,
+    key: str | None = None,
+    by: str = "algo",
+    notes: list[str] | None = None,
+) -> Path:
+    """One logged metric against steps (e.g. the periodic evaluation's ``eval/deterministic_return``), mean ±
+    SD over each group's runs on their common step range; ``key`` defaults to an evaluation return."""
+    import difflib
+
+    have = sorted(set(metrics["key"])) if not metrics.empty else []
+    if not have:
+        raise UsageError("the selected runs logged no metrics (SB3 runs log losses; eval_freq=N adds eval/*)")
+    if key is None:
+        key = next((k for k in DEFAULT_METRIC_KEYS if k in have), None)
+        if key is None:
+            raise UsageError(f"name the metric with --key (logged: {', '.join(have)})")
+    if key not in have:
+        close = difflib.get_close_matches(key, have, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise UsageError(f"no run logged metric '{key}'{hint} (logged: {', '.join(have)})")
+    data = metrics[metrics["key"] == key].sort_values(["run_id", "step"])
+    missing = sorted(set(runs["id"].astype(int)) - set(data["run_id"].astype(int)))
+    if missing and notes is not None:
+        notes.append(f"run{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} logged no '{key}'")
+    groups = metric_groups(runs, data, by=by)
+    n = sum(len(g.values) for g in groups)
+    grid = groups[0].grid
+    return plots.learning_curves(
+        groups, path, xlabel="step", ylabel=key,
+        title=f"{key} of {n} run{'s' if n != 1 else ''}",
+        note=f"{n} run{'s' if n != 1 else ''} on the common step range {grid[0]:g}-{grid[-1]:g}, "
+             "linear interpolation between logged points",
+    )  # fmt: skip
+
+
 def plot(
     store: Any,
     kind: str,
@@ -177,8 +230,9 @@ def plot(
     modes: Sequence[str] = ("train",),
     notes: list[str] | None = None,
     agent: str | None = None,
+    key: str | None = None,
 ) -> Path:
-    """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile) to ``path``.
+    """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile, metrics) to ``path``.
 
     Remarks for the user (e.g. the run that shortens the curves) are appended to ``notes``.
     """
@@ -194,6 +248,9 @@ def plot(
         raise UsageError("name at least one run (id, name or 'latest')")
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
     runs = read.runs(store, ids=ids)
+    if kind == "metrics":
+        logged = pd.concat([read.metrics(store, r) for r in ids], ignore_index=True)
+        return metrics_figure(runs, logged, path, key=key, by=by, notes=notes)
     episodes = read.episodes(store, ids)
     first_events = read.events(store, ids[0])
     if kind == "rules":

@@ -19,8 +19,8 @@ def export(
     table: Annotated[
         str,
         typer.Argument(
-            help="runs | episodes | summary | compare | compare-seeds | changes | rules, or a table of the runs' "
-            "algo plugin (facl: consequents)."
+            help="runs | episodes | summary | compare | compare-seeds | changes | rules | metrics, or a table of "
+            "the runs' algo plugin (facl: consequents)."
         ),
     ],
     runs: Annotated[

@@ -11,7 +11,7 @@ from rltool.cli.common import DbOption, episode_modes, open_db
 
 
 def plot(
-    kind: Annotated[str, typer.Argument(help="curves | rules | profile.")],
+    kind: Annotated[str, typer.Argument(help="curves | rules | profile | metrics.")],
     runs: Annotated[list[str], typer.Argument(help="Run ids or names.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="PNG file to write.")],
     by: Annotated[str, typer.Option(help="Group runs by algo or config.KEY.")] = "algo",
@@ -25,13 +25,17 @@ def plot(
     agent: Annotated[
         str | None, typer.Option(help="rules: the agent whose rules to show (default: the one that fired most).")
     ] = None,
+    key: Annotated[
+        str | None, typer.Option(help="metrics: the logged metric (default: the periodic evaluation's return).")
+    ] = None,
     db: DbOption = None,
 ) -> None:
-    """Draw a PNG: curves, rules or profile.
+    """Draw a PNG: curves, rules, profile or metrics.
 
     curves: mean over seeds with a ±1 SD band, true changes dashed, detections as markers, learning-on
     shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds above each score with
-    a 95% bootstrap band.  Curves are cut to the runs' common range; a note names a run that cuts it short."""
+    a 95% bootstrap band; metrics: one logged metric (--key) against steps, mean ± SD per group.  Curves
+    are cut to the runs' common range; a note names a run that cuts it short."""
     from rltool.analysis.figures import plot as draw
 
     modes = episode_modes(mode)
@@ -49,6 +53,7 @@ def plot(
         modes=modes,
         notes=notes,
         agent=agent,
+        key=key,
     )
     for note in notes:
         typer.echo(f"note: {note}")

@@ -104,3 +104,34 @@ def test_plot_refuses_other_suffixes_and_empty_rules(tmp_path: Path) -> None:
             events,
             tmp_path / "r.png",
         )
+
+
+def _logged() -> tuple[pd.DataFrame, pd.DataFrame]:
+    runs = pd.DataFrame({"id": [1, 2, 3], "name": ["a", "b", "c"], "env": "e", "algo": ["ppo", "ppo", "a2c"],
+                         "seed": [0, 1, 0]})  # fmt: skip
+    rows = [(1, "eval/stochastic_return", s, v) for s, v in ((0, 10.0), (100, 20.0), (200, 40.0))]
+    rows += [(2, "eval/stochastic_return", s, v) for s, v in ((0, 30.0), (100, 40.0), (200, 60.0), (300, 90.0))]
+    rows += [(1, "eval/deterministic_return", s, v) for s, v in ((0, 1.0), (200, 2.0))]
+    rows += [(3, "train/loss", 50, 0.5)]
+    return runs, pd.DataFrame(rows, columns=["run_id", "key", "step", "value"])
+
+
+def test_a_metric_is_drawn_per_group_on_the_common_step_range(tmp_path: Path) -> None:
+    from rltool.analysis.figures import metric_groups, metrics_figure
+
+    runs, logged = _logged()
+    data = logged[logged["key"] == "eval/stochastic_return"]
+    (ppo,) = metric_groups(runs, data, n_points=5)
+    assert ppo.label == "ppo" and ppo.grid.tolist() == [0.0, 50.0, 100.0, 150.0, 200.0]  # run 2's 300 is cut
+    assert ppo.values.mean(axis=0).tolist() == [20.0, 25.0, 30.0, 40.0, 50.0]
+    notes: list[str] = []
+    out = metrics_figure(runs, logged, tmp_path / "m.png", key="eval/stochastic_return", notes=notes)
+    assert out.read_bytes()[:8] == PNG and notes == ["run 3 logged no 'eval/stochastic_return'"]
+    notes.clear()  # default key: the deterministic evaluation return first
+    metrics_figure(runs, logged, tmp_path / "d.png", notes=notes)
+    assert notes == ["runs 2, 3 logged no 'eval/deterministic_return'"]
+    with pytest.raises(UsageError, match="no run logged metric 'eval/stochastic_retrn'; did you mean "
+                                         "'eval/stochastic_return'"):  # fmt: skip
+        metrics_figure(runs, logged, tmp_path / "x.png", key="eval/stochastic_retrn")
+    with pytest.raises(UsageError, match=r"name the metric with --key \(logged: train/loss\)"):
+        metrics_figure(runs, logged[logged["run_id"] == 3], tmp_path / "x.png")

@@ -26,6 +26,7 @@ def _write_run(
     tags: list[str] = (),
     events: list[tuple] = (),
     rules: list[tuple] = (),
+    metrics: list[tuple] = (),
 ) -> int:
     rid = store_runs.create_run(
         store,
@@ -42,6 +43,7 @@ def _write_run(
     w = StoreWriter(store, run_id=rid, background=False)
     w.add_many("episodes", [(rid, *row) for row in episodes])
     w.add_many("events", [(rid, *row) for row in events])
+    w.add_many("metrics", [(rid, *row) for row in metrics])
     for mode, agent, episode, rule, n, strength in rules:
         w.add_rules((rid, mode, agent, episode), [rule], [n], [strength])
     w.close()
@@ -106,6 +108,7 @@ def filled(store) -> object:
                 seed=seed,
                 episodes=eps,
                 tags=[EVIL] if seed == 0 else ["plain"],
+                metrics=[(step, "eval/deterministic_return", base * step / 600 + seed) for step in (0, 300, 600)],
             )
     return store
 
@@ -149,9 +152,9 @@ def test_compare_warns_when_a_group_has_fewer_than_three_seeds(cli, filled) -> N
     assert "note: fewer than 3 seeds in a2c (train): 2, ppo (train): 1" in " ".join(res.output.split())
 
 
-@pytest.mark.parametrize("table", ["runs", "episodes", "summary", "compare", "changes", "rules"])
+@pytest.mark.parametrize("table", ["runs", "episodes", "summary", "compare", "changes", "rules", "metrics"])
 def test_export_every_table_round_trips(cli, filled, table, tmp_path: Path) -> None:
-    refs = ["hall"] if table in ("episodes", "changes", "rules") else []
+    refs = {"episodes": ["hall"], "changes": ["hall"], "rules": ["hall"], "metrics": ["ppo-1", "a2c-2"]}.get(table, [])
     as_json = cli("export", table, *refs, "--format", "json")
     assert as_json.exit_code == 0, as_json.output
     records = json.loads(as_json.stdout)  # stdout: notes (compare) go to stderr
@@ -178,8 +181,15 @@ def test_export_keeps_a_formula_tag_inert(cli, filled) -> None:
     assert df["episodes"].tolist() == [1000] and df["name"].tolist() == ["hall"]
 
 
+def test_export_metrics_gives_each_runs_logged_values(cli, filled) -> None:
+    df = pd.read_csv(io.StringIO(cli("export", "metrics", "ppo-1", "a2c-2").stdout))
+    assert list(df.columns) == ["run_id", "key", "step", "value"] and set(df["key"]) == {"eval/deterministic_return"}
+    assert df["value"].tolist() == [1.0, 51.0, 101.0, 2.0, 22.0, 42.0]
+
+
 def test_plot_writes_pngs(cli, filled, tmp_path: Path) -> None:
-    for kind, refs in (("curves", ["hall"]), ("rules", ["hall"]), ("profile", ["ppo-0", "ppo-1", "a2c-0"])):
+    for kind, refs in (("curves", ["hall"]), ("rules", ["hall"]), ("profile", ["ppo-0", "ppo-1", "a2c-0"]),
+                       ("metrics", ["ppo-0", "a2c-0"])):  # fmt: skip
         out = tmp_path / f"{kind}.png"
         res = cli("plot", kind, *refs, "-o", str(out))
         assert res.exit_code == 0, res.output
@@ -238,6 +248,6 @@ def test_a_table_no_core_or_plugin_offers_is_a_usage_error(cli, filled) -> None:
     res = cli("export", "consequents", "ppo-0")
     assert res.exit_code == 2
     assert "unknown table 'consequents' for run" in res.output and "(ppo)" in res.output
-    assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules)" in res.output
+    assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules, metrics)" in res.output
     res = cli("export", "rulez")
     assert res.exit_code == 2 and "did you mean 'rules'" in res.output
