@@ -274,6 +274,18 @@ def _check_artifacts_root(store: Store) -> None:
         ) from None
 
 
+def prepare(store: Store, spec: RunSpec) -> Resolved:
+    """Every check a run makes before its row exists (plugins, params, pairing, a writable store and artifacts
+    directory): bad input is refused here, before anything is recorded or trained."""
+    if store.read_only:
+        raise StoreError(f"database '{store.engine.url.database}' is read-only here: a run cannot be recorded into "
+                         "it (reading works; use another --db or make the file and its directory writable)")
+    res = resolve(spec)
+    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
+    _check_artifacts_root(store)
+    return res
+
+
 def execute(
     store: Store,
     spec: RunSpec,
@@ -287,12 +299,7 @@ def execute(
 
     With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated.
     """
-    if store.read_only:
-        raise StoreError(f"database '{store.engine.url.database}' is read-only here: a run cannot be recorded into "
-                         "it (reading works; use another --db or make the file and its directory writable)")
-    res = resolve(spec)
-    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
-    _check_artifacts_root(store)
+    res = prepare(store, spec)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
     config.update(extra_config or {})

@@ -97,6 +97,14 @@ def run(
         bool, typer.Option("--quiet", "-q", help="No progress bar and no summary (the exit code tells the status).")
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the finished run's summary as JSON.")] = False,
+    seeds: Annotated[
+        str | None,
+        typer.Option("--seeds", help="One run per seed (e.g. 0-4 or 1,3,7), as one sweep, each in its own process."),
+    ] = None,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", help="With --seeds: how many seeds run at a time.")] = 1,
+    sweep: Annotated[
+        str | None, typer.Option("--sweep", help="Sweep id grouping runs (default for --seeds: ENV-ALGO-TIME).")
+    ] = None,
     db: DbOption = None,
 ) -> None:
     """Train ALGO on ENV and record every episode (returns, TD-error statistics, rule firings)."""
@@ -139,6 +147,16 @@ def run(
         spec.eval_mode = eval_mode
     if spec.eval_episodes < 0:
         raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
+    if sweep is not None:
+        spec.sweep_id = sweep
+    if seeds is not None:
+        from rltool.cli.sweep import parse_seeds, run_seeds
+
+        if seed is not None:
+            raise UsageError("give --seed or --seeds, not both")
+        raise typer.Exit(run_seeds(store, spec, parse_seeds(seeds), jobs=jobs, quiet=quiet, as_json=as_json))
+    if jobs != 1:
+        raise UsageError("--jobs runs several seeds side by side: give --seeds too")
 
     if spec.name and not quiet:
         _note_reused_name(store, spec.name)

@@ -1,0 +1,78 @@
+"""``rltool run ... --seeds``: one run per seed in child processes, grouped as one sweep."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rltool.cli.sweep import parse_seeds
+from rltool.errors import UsageError
+from rltool.store import read
+from rltool.store.db import open_store
+
+
+def test_seed_lists_and_ranges() -> None:
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("3, 1,7") == [3, 1, 7]
+    assert parse_seeds("0-2,1,10") == [0, 1, 2, 10]  # each seed once, in the order given
+    for bad, message in (("2-1", "runs backwards"), ("a", "give seeds as"), ("-3", "give seeds as"),
+                         (f"{2**32}", "must lie in"), ("0-20000", "more than 10,000")):  # fmt: skip
+        with pytest.raises(UsageError, match=message):
+            parse_seeds(bad)
+
+
+def test_a_sweep_runs_each_seed_once_under_one_sweep_id(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "4", "--seeds", "5-7", "--jobs", "2", "--name", "r",
+              "--sweep", "base", "--json")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["sweep"] == "base" and [r["seed"] for r in out["runs"]] == [5, 6, 7]
+    assert {r["status"] for r in out["runs"]} == {"completed"} and {r["episodes"] for r in out["runs"]} == {4}
+    runs = read.runs(open_store(str(db_path)), sweep="base").sort_values("seed")
+    assert runs["seed"].tolist() == [5, 6, 7] and runs["name"].tolist() == ["r-s5", "r-s6", "r-s7"]
+    # The same seed gives the same episodes whether run alone or in a sweep.
+    assert cli("run", "CartPole-v1", "random", "--episodes", "4", "--seed", "6", "-q").exit_code == 0
+    store = open_store(str(db_path))
+    alone = read.episodes(store, read.resolve_run(store, "latest"))["return"].tolist()
+    assert alone == read.episodes(store, read.resolve_run(store, "r-s6"))["return"].tolist()
+
+
+def test_bad_input_is_refused_before_any_seed_runs(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seeds", "0-1", "--set", "nosuch=1")
+    assert res.exit_code == 2 and res.output.startswith("error: ")
+    assert cli("run", "CartPole-v1", "random", "--seeds", "0-1", "--seed", "3").exit_code == 2
+    assert cli("run", "CartPole-v1", "random", "--jobs", "2").exit_code == 2
+    assert read.runs(open_store(str(db_path))).empty
+
+
+def test_ctrl_c_stops_the_running_seeds_and_starts_no_more(tmp_path: Path) -> None:
+    db = tmp_path / "s.db"
+    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seeds", "0-3", "--jobs", "2", "--db", str(db)]
+    proc = subprocess.Popen([sys.executable, "-m", "rltool", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ}, text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        time.sleep(0.3)
+        assert proc.poll() is None, proc.communicate()
+        try:
+            with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as conn:
+                per_run = conn.execute("SELECT run_id, count(*) FROM episodes GROUP BY run_id").fetchall()
+        except sqlite3.OperationalError:
+            continue
+        if len(per_run) == 2 and min(n for _, n in per_run) >= 20:
+            break
+    proc.send_signal(signal.SIGINT)  # to the sweep only: it passes the stop on to its seeds
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    runs = read.runs(open_store(str(db))).sort_values("seed")
+    assert runs["seed"].tolist() == [0, 1] and set(runs["status"]) == {"interrupted"}
+    assert (runs["n_episodes"] >= 20).all()
+    assert "not started" in out and "stopping: the running seeds store what they have" in out
