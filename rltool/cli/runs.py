@@ -229,7 +229,49 @@ def _num(x: Any) -> str:
     return "-" if x is None or x != x else f"{x:.4g}"
 
 
+def rm(
+    refs: Annotated[list[str], typer.Argument(help="Run ids or names ('latest' for the newest).")],
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="Delete without asking.")] = False,
+    db: DbOption = None,
+) -> None:
+    """Delete runs: their episodes, rule firings, events, metrics and files (each id stays taken)."""
+    import sys
+
+    from rltool.errors import StoreError, UsageError
+    from rltool.store import read
+    from rltool.store import runs as store_runs
+
+    store = open_db(db)
+    if store.read_only:
+        raise StoreError(f"database '{store.engine.url.database}' is read-only here: nothing can be deleted from it")
+    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    rows = read.runs(store, ids=ids).set_index("id")  # dead runs are marked crashed first
+    for rid in ids:
+        if rows.loc[rid, "status"] == "running":
+            raise UsageError(f"run {rid} is running (pid {rows.loc[rid, 'pid']} on {rows.loc[rid, 'host']}): stop it "
+                             "first, then delete it")  # fmt: skip
+    what = ", ".join(f"{rid} ({_plural(int(rows.loc[rid, 'n_episodes']), 'episode')})" for rid in ids)
+    if not yes:
+        if not sys.stdin.isatty():
+            raise UsageError(f"rm asks before deleting run {what}: add --yes to delete without asking")
+        typer.confirm(f"delete run {what} and its files?", abort=True)
+    children = read.runs(store)
+    children = children[children["parent_id"].isin(ids) & ~children["id"].isin(ids)]
+    for rid in ids:
+        gone = store_runs.delete_run(store, rid)
+        typer.echo(f"deleted run {rid}: {_plural(gone['episodes'], 'episode row')}, "
+                   f"{_plural(gone['files'], 'file')} ({gone['bytes'] / 1e6:.1f} MB)")  # fmt: skip
+    for _, child in children.iterrows():
+        typer.echo(f"note: run {child['id']} was started from deleted run {int(child['parent_id'])}; its lineage "
+                   "keeps the id", err=True)  # fmt: skip
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``runs`` and ``show`` to the app."""
+    """Add ``runs``, ``show`` and ``rm`` to the app."""
     app.command("runs")(runs)
     app.command("show")(show)
+    app.command("rm")(rm)

@@ -23,7 +23,9 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 #: Bump with every alembic migration; a DB whose revision is unknown to the code is refused.
 SCHEMA_REVISION = "0002_episode_rules"
 
-RUN_STATUSES = ("running", "completed", "failed", "interrupted", "crashed")
+RUN_STATUSES = ("running", "completed", "failed", "interrupted", "crashed", "deleted")
+#: A deleted run keeps its row (so that its id is never given again) but none of its data.
+DELETED = "deleted"
 MODES = ("train", "deterministic", "stochastic")
 
 

@@ -14,6 +14,7 @@ from sqlalchemy import Select, func, select
 from rltool.errors import RunNotFound, StoreError
 from rltool.store.db import Store
 from rltool.store.models import (
+    DELETED,
     MODES,
     N_FIRED_DTYPE,
     STRENGTH_DTYPE,
@@ -45,20 +46,23 @@ def _json(value: Any) -> Any:
 def resolve_run(store: Store, ref: str | int) -> int:
     """Run id from an id, a name or ``latest``; raises :class:`RunNotFound` with close names."""
     ref_s = str(ref).strip()
+    kept = Run.status != DELETED
     with store.engine.connect() as conn:
         if ref_s == "latest":
-            rid = conn.execute(select(func.max(Run.id))).scalar()
+            rid = conn.execute(select(func.max(Run.id)).where(kept)).scalar()
             if rid is None:
                 raise RunNotFound("no runs stored yet in this database; start one with 'rltool run ENV ALGO'")
             return int(rid)
         if ref_s.isdigit():
-            rid = conn.execute(select(Run.id).where(Run.id == int(ref_s))).scalar()
-            if rid is not None:
-                return int(rid)
-        rid = conn.execute(select(func.max(Run.id)).where(Run.name == ref_s)).scalar()
+            found = conn.execute(select(Run.id, Run.status).where(Run.id == int(ref_s))).first()
+            if found is not None and found.status == DELETED:
+                raise RunNotFound(f"run {found.id} was deleted ('rltool rm'): only its id is kept")
+            if found is not None:
+                return int(found.id)
+        rid = conn.execute(select(func.max(Run.id)).where(Run.name == ref_s, kept)).scalar()
         if rid is not None:
             return int(rid)
-        names = [n for (n,) in conn.execute(select(Run.name).where(Run.name.is_not(None)).distinct())]
+        names = [n for (n,) in conn.execute(select(Run.name).where(Run.name.is_not(None), kept).distinct())]
     import difflib
 
     close = difflib.get_close_matches(ref_s, names, n=1)
@@ -93,6 +97,8 @@ def runs(
         q = q.where(Run.algo == algo)
     if status:
         q = q.where(Run.status == status)
+    elif not ids:  # deleted runs are tombstones: listed only when asked for, or by id
+        q = q.where(Run.status != DELETED)
     if sweep:
         q = q.where(Run.sweep_id == sweep)
     with store.engine.connect() as conn:

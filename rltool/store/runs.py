@@ -8,10 +8,10 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import func, insert, select, update
+from sqlalchemy import delete, func, insert, select, update
 
 from rltool.store.db import Store
-from rltool.store.models import Artifact, Episode, Run
+from rltool.store.models import DELETED, Artifact, Episode, EpisodeRules, Event, Metric, Run
 from rltool.store.writer import utcnow
 
 #: A running run whose heartbeat is older than this (and whose process is not known alive) is crashed.
@@ -80,6 +80,32 @@ def finish_run(
                 error=error,
             )  # fmt: skip
         )
+
+
+def delete_run(store: Store, run_id: int) -> dict[str, Any]:
+    """Delete a run's episodes, rule firings, events, metrics and files; its row stays, marked ``deleted``, so
+    that the id is not given to a later run. Returns what was removed (rows per table, files, bytes)."""
+    removed: dict[str, Any] = {}
+    with store.engine.begin() as conn:
+        paths = [p for (p,) in conn.execute(select(Artifact.path).where(Artifact.run_id == run_id))]
+        for model in (Episode, EpisodeRules, Event, Metric, Artifact):
+            removed[model.__tablename__] = conn.execute(delete(model).where(model.run_id == run_id)).rowcount
+        conn.execute(update(Run).where(Run.id == run_id).values(status=DELETED, error=None))
+    files, size = 0, 0
+    for path in dict.fromkeys(paths):
+        try:
+            size += os.path.getsize(path)
+            os.remove(path)
+            files += 1
+        except OSError:  # already gone: nothing to free
+            pass
+    run_dir = store.artifacts_root / f"run-{run_id}"
+    if run_dir.is_dir():
+        for leftover in sorted(run_dir.rglob("*"), reverse=True):
+            (leftover.rmdir if leftover.is_dir() else leftover.unlink)()
+        run_dir.rmdir()
+    removed.update(files=files, bytes=size)
+    return removed
 
 
 def set_name(store: Store, run_id: int, name: str) -> None:

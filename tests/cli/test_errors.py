@@ -28,7 +28,7 @@ from rltool.cli.main import app
         (["eval", "latest", "--mode", "determ"], "--mode 'determ' is not valid; choose deterministic, stochastic"),
         (["rn"], "No such command 'rn'. Did you mean 'run', 'runs'? (see 'rltool --help')"),
         (["plugins", "list"], "No such command 'list'. Valid: show. (see 'rltool plugins --help')"),
-        (["run", "CartPole-v1", "ppo", "--bogus"], "No such option: --bogus (see 'rltool run --help')"),
+        (["run", "CartPole-v1", "ppo", "--xyzzy"], "No such option: --xyzzy (see 'rltool run --help')"),
         (["run", "CartPole-v1", "ppo", "--steps", "abc"], "Invalid value for '--steps'"),
         (["export"], "Missing argument 'table'"),
         (["run", "CartPole-v1", "ppo", "--set", 'policy_kwargs={"activation_fn": "tanh"}'], "did you mean 'Tanh'?"),

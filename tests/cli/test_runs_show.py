@@ -107,3 +107,35 @@ def test_runs_and_show_json_have_null_for_missing_values(cli) -> None:
     assert parent["parent_id"] is None and parent["name"] == "parent"
     ep = parent["last_episodes"][-1]
     assert (ep["mode"], ep["episode"], ep["td_mean"], ep["success"]) == ("deterministic", 2, None, None)
+
+
+def test_rm_deletes_a_runs_data_and_files_and_keeps_its_id_taken(cli, db_path) -> None:
+    from pathlib import Path
+
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    tiny = ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1"]
+    assert cli("run", "CartPole-v1", "ppo", "--steps", "64", "--seed", "0", "--name", "p", "-q", *tiny).exit_code == 0
+    assert cli("run", "--from", "p", "-q").exit_code == 0  # run 2, a child of run 1
+    store = open_store(str(db_path))
+    (final,) = read.artifacts(store, 1)["path"]
+    n = len(read.episodes(store, 1))
+    assert Path(final).is_file() and n >= 1
+
+    res = cli("rm", "p")  # not a terminal: it will not delete without --yes
+    assert res.exit_code == 2 and "add --yes to delete without asking" in res.output
+    res = cli("rm", "p", "--yes")
+    assert res.exit_code == 0, res.output
+    assert res.stdout.startswith(f"deleted run 1: {n} episode row{'s' if n != 1 else ''}, 1 file (")
+    assert "note: run 2 was started from deleted run 1" in res.output
+    assert not Path(final).exists() and not Path(final).parent.exists()
+    assert read.episodes(store, 1).empty and read.artifacts(store, 1).empty
+    assert read.runs(store)["id"].tolist() == [2]  # listed only when asked for
+    assert read.runs(store, status="deleted")["id"].tolist() == [1]
+    for ref in ("1", "p"):
+        res = cli("show", ref)
+        assert res.exit_code == 2 and ("run 1 was deleted" in res.output or "no run 'p'" in res.output)
+    assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q").exit_code == 0
+    assert read.resolve_run(store, "latest") == 3  # the deleted id is not given again
+    assert cli("rm", "2", "3", "--yes").exit_code == 0 and read.runs(store).empty
