@@ -266,12 +266,53 @@ def rm(
                    "keeps the id", err=True)  # fmt: skip
 
 
+def tag(
+    refs: Annotated[list[str], typer.Argument(help="Run ids or names ('latest' for the newest).")],
+    add: Annotated[list[str] | None, typer.Option("--add", "-a", help="Tag to add (repeatable).")] = None,
+    remove: Annotated[list[str] | None, typer.Option("--remove", "-r", help="Tag to remove (repeatable).")] = None,
+    name: Annotated[str | None, typer.Option(help="New name of the run ('' for none); one run only.")] = None,
+    db: DbOption = None,
+) -> None:
+    """Add or remove tags of stored runs, or rename one; prints each run's tags after."""
+    from rltool.errors import StoreError, UsageError
+    from rltool.store import read
+    from rltool.store import runs as store_runs
+
+    if not add and not remove and name is None:
+        raise UsageError("say what to change: --add TAG, --remove TAG or --name NAME")
+    store = open_db(db)
+    if store.read_only:
+        raise StoreError(f"database '{store.engine.url.database}' is read-only here: its runs cannot be changed")
+    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    new_name = None if name is None else name.strip()
+    if new_name is not None:
+        if len(ids) != 1:
+            raise UsageError(f"--name renames one run; {len(ids)} were named")
+        if new_name == "latest" or new_name.isdigit():
+            raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a word")
+    for bad in [t for t in (add or []) + (remove or []) if not t.strip()]:
+        raise UsageError(f"tag {bad!r} is empty")
+    rows = read.runs(store, ids=ids).set_index("id")
+    for rid in ids:
+        tags = [t for t in (rows.loc[rid, "tags"] or []) if t not in (remove or [])]
+        tags += [t for t in dict.fromkeys(add or []) if t not in tags]
+        missing = [t for t in (remove or []) if t not in (rows.loc[rid, "tags"] or [])]
+        store_runs.set_tags(store, rid, tags)
+        if new_name is not None:
+            store_runs.set_name(store, rid, new_name or None)
+        label = f" '{new_name}'" if new_name else ""
+        typer.echo(f"run {rid}{label}: tags {', '.join(tags) if tags else '(none)'}")
+        if missing:
+            typer.echo(f"note: run {rid} had no tag {', '.join(missing)}", err=True)
+
+
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``runs``, ``show`` and ``rm`` to the app."""
+    """Add ``runs``, ``show``, ``rm`` and ``tag`` to the app."""
     app.command("runs")(runs)
     app.command("show")(show)
     app.command("rm")(rm)
+    app.command("tag")(tag)

@@ -108,10 +108,16 @@ def delete_run(store: Store, run_id: int) -> dict[str, Any]:
     return removed
 
 
-def set_name(store: Store, run_id: int, name: str) -> None:
-    """Rename a run."""
+def set_name(store: Store, run_id: int, name: str | None) -> None:
+    """Rename a run (None: no name)."""
     with store.engine.begin() as conn:
         conn.execute(update(Run).where(Run.id == run_id).values(name=name))
+
+
+def set_tags(store: Store, run_id: int, tags: list[str]) -> None:
+    """Replace a run's tags."""
+    with store.engine.begin() as conn:
+        conn.execute(update(Run).where(Run.id == run_id).values(tags=list(tags)))
 
 
 def _pid_alive(pid: int) -> bool:

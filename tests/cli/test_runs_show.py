@@ -139,3 +139,23 @@ def test_rm_deletes_a_runs_data_and_files_and_keeps_its_id_taken(cli, db_path) -
     assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q").exit_code == 0
     assert read.resolve_run(store, "latest") == 3  # the deleted id is not given again
     assert cli("rm", "2", "3", "--yes").exit_code == 0 and read.runs(store).empty
+
+
+def test_tag_adds_and_removes_tags_and_renames_one_run(cli, db_path) -> None:
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    for extra in (["-t", "old"], []):
+        assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", *extra).exit_code == 0
+    res = cli("tag", "1", "2", "--add", "base", "--add", "base", "--remove", "old")
+    assert res.exit_code == 0 and res.stdout.splitlines() == ["run 1: tags base", "run 2: tags base"]
+    assert "note: run 2 had no tag old" in res.output
+    assert cli("tag", "1", "--name", "first").stdout.strip() == "run 1 'first': tags base"
+    store = open_store(str(db_path))
+    assert read.resolve_run(store, "first") == 1 and read.runs(store, tag="base")["id"].tolist() == [2, 1]
+    for args, message in ((["1", "2", "--name", "x"], "--name renames one run; 2 were named"),
+                          (["1", "--name", "7"], "reads as an id or 'latest'"),
+                          (["1"], "say what to change")):  # fmt: skip
+        res = cli("tag", *args)
+        assert res.exit_code == 2 and message in res.output
+    assert cli("tag", "first", "--name", "").exit_code == 0 and read.run(store, 1)["name"] is None
