@@ -98,7 +98,11 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop()) if in_main else None
     pool = ThreadPoolExecutor(max_workers=jobs)
+    bar = None if quiet or as_json else _bar(out)
+    task = bar.add_task("seeds", total=len(seeds)) if bar else None
     try:
+        if bar:
+            bar.start()
         futures = {pool.submit(one, s): s for s in seeds}
         pending = set(futures)
         while pending:
@@ -107,14 +111,17 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                     pending.discard(fut)
                     res = fut.result()
                     results[futures[fut]] = res
-                    if not quiet and not as_json and res["status"] != "not started":
-                        out.print(_line(res), soft_wrap=True)
+                    if bar and res["status"] != "not started":
+                        bar.console.print(_line(res), soft_wrap=True)
+                        bar.advance(task)
             except KeyboardInterrupt:
-                if not stopping.is_set() and not quiet and not as_json:
-                    out.print("stopping: the running seeds store what they have; no new seed starts")
+                if not stopping.is_set() and bar:
+                    bar.console.print("stopping: the running seeds store what they have; no new seed starts")
                 stop()
     finally:
         pool.shutdown(wait=True)
+        if bar:
+            bar.stop()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     ordered = [results[s] for s in seeds]
@@ -125,6 +132,14 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     if stopping.is_set() or any(r.get("code") == EXIT_INTERRUPTED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
+
+
+def _bar(out: Any) -> Any:
+    """Seeds done of all, with the time the sweep has taken."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=out, transient=True)  # fmt: skip
 
 
 def _line(res: dict[str, Any]) -> str:
