@@ -101,7 +101,11 @@ def run(
         str | None,
         typer.Option("--seeds", help="One run per seed (e.g. 0-4 or 1,3,7), as one sweep, each in its own process."),
     ] = None,
-    jobs: Annotated[int, typer.Option("--jobs", "-j", help="With --seeds: how many seeds run at a time.")] = 1,
+    grid: Annotated[
+        list[str] | None,
+        typer.Option("--grid", help="KEY=V1,V2: one run per value (repeatable: every combination), as one sweep."),
+    ] = None,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", help="With --seeds/--grid: how many runs at a time.")] = 1,
     sweep: Annotated[
         str | None, typer.Option("--sweep", help="Sweep id grouping runs (default for --seeds: ENV-ALGO-TIME).")
     ] = None,
@@ -149,14 +153,20 @@ def run(
         raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
     if sweep is not None:
         spec.sweep_id = sweep
-    if seeds is not None:
-        from rltool.cli.sweep import parse_seeds, run_seeds
+    if seeds is not None or grid:
+        import random
 
-        if seed is not None:
+        from rltool.cli.sweep import parse_grid, parse_seeds, run_seeds
+
+        if seeds is not None and seed is not None:
             raise UsageError("give --seed or --seeds, not both")
-        raise typer.Exit(run_seeds(store, spec, parse_seeds(seeds), jobs=jobs, quiet=quiet, as_json=as_json))
+        # A grid without --seeds: every combination plays the same seed (--seed, or one drawn for all).
+        chosen = parse_seeds(seeds) if seeds is not None else [
+            spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)]
+        raise typer.Exit(run_seeds(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json,
+                                   grid=parse_grid(grid or [])))  # fmt: skip
     if jobs != 1:
-        raise UsageError("--jobs runs several seeds side by side: give --seeds too")
+        raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
 
     if spec.name and not quiet:
         _note_reused_name(store, spec.name)

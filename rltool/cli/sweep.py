@@ -1,4 +1,5 @@
-"""``rltool run ... --seeds 0-4 [--jobs N]``: one run per seed, as one sweep, in separate processes.
+"""``rltool run ... --seeds 0-4 [--grid KEY=V1,V2] [--jobs N]``: one run per seed (and grid combination), as one
+sweep, in separate processes.
 
 Each seed runs in a child process (``python -m rltool.cli.sweep``, the spec on stdin, its summary as JSON on
 stdout), so ``--jobs`` runs side by side on as many cores and one seed's crash leaves the others alone.
@@ -44,45 +45,88 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
+    """``KEY=V1,V2`` items → (key, values) in the order given; the values are typed later, like ``--set``'s."""
+    grid: list[tuple[str, list[str]]] = []
+    for item in items:
+        key, eq, values = item.partition("=")
+        key = key.strip()
+        vals = [v.strip() for v in values.split(",")]
+        if not eq or not key or not all(vals):
+            raise UsageError(f"--grid {item!r}: give KEY=V1,V2,... (values without commas)")
+        if key in (k for k, _ in grid):
+            raise UsageError(f"--grid {key} is given twice; list all its values in one --grid {key}=V1,V2")
+        grid.append((key, list(dict.fromkeys(vals))))
+    return grid
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One run of a sweep: a seed and the grid values it takes."""
+
+    seed: int
+    values: tuple[tuple[str, str], ...] = ()
+
+    def spec(self, spec: Any) -> Any:
+        """The sweep's spec for this job: its seed, its grid values as overrides, ``NAME[-KEY=V...]-sSEED``."""
+        label = "".join(f"-{k}={v}" for k, v in self.values)
+        return dataclasses.replace(spec, seed=self.seed, overrides={**spec.overrides, **dict(self.values)},
+                                   name=f"{spec.name}{label}-s{self.seed}" if spec.name else None,
+                                   tags=list(spec.tags))  # fmt: skip
+
+
+def jobs_of(seeds: list[int], grid: list[tuple[str, list[str]]]) -> list[Job]:
+    """Every combination of the grid's values (first key outermost), each with every seed."""
+    import itertools
+
+    combos = itertools.product(*[[(k, v) for v in vals] for k, vals in grid]) if grid else [()]
+    return [Job(seed, tuple(combo)) for combo in combos for seed in seeds]
+
+
 def seed_spec(spec: Any, seed: int) -> Any:
-    """The spec of one seed of a sweep: its seed, and ``NAME-sSEED`` when the sweep is named."""
-    return dataclasses.replace(spec, seed=seed, name=f"{spec.name}-s{seed}" if spec.name else None,
-                               tags=list(spec.tags))  # fmt: skip
+    """The spec of one seed of a sweep without a grid."""
+    return Job(seed).spec(spec)
 
 
-def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool) -> int:
-    """Run ``spec`` once per seed (``jobs`` at a time); print a line per finished seed and a table; the exit code
-    is 0 when every seed completed, 130 after Ctrl-C, 1 when a seed failed."""
+def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool,
+              grid: list[tuple[str, list[str]]] | None = None) -> int:  # fmt: skip
+    """Run ``spec`` once per seed and grid combination (``jobs`` at a time); print a line per finished run and a
+    table; the exit code is 0 when every run completed, 130 after Ctrl-C, 1 when one failed."""
     from rltool import runner
     from rltool.cli.common import console
 
     if jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {jobs}")
+    grid = grid or []
+    work = jobs_of(seeds, grid)
     if not spec.sweep_id:
         spec.sweep_id = f"{spec.env}-{spec.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
-    runner.prepare(store, seed_spec(spec, seeds[0]))  # bad input: one line, before any process starts
+    for job in dict.fromkeys(Job(seeds[0], j.values) for j in work):  # bad input: one line, before any starts
+        res = runner.prepare(store, job.spec(spec))
+    by = [_by_key(key, res) for key, _ in grid]
     out = console()
-    live: dict[int, subprocess.Popen] = {}
+    live: dict[Job, subprocess.Popen] = {}
     stopping = threading.Event()
-    results: dict[int, dict[str, Any]] = {}
+    results: dict[Job, dict[str, Any]] = {}
 
-    def one(seed: int) -> dict[str, Any]:
+    def one(job: Job) -> dict[str, Any]:
+        base = {"seed": job.seed, **dict(job.values)}
         if stopping.is_set():
-            return {"seed": seed, "status": "not started"}
-        payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(seed_spec(spec, seed))})
+            return {**base, "status": "not started"}
+        payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec))})
         proc = subprocess.Popen([sys.executable, "-m", "rltool.cli.sweep"], stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        live[seed] = proc
+        live[job] = proc
         try:
             stdout, stderr = proc.communicate(payload)
         finally:
-            live.pop(seed, None)
+            live.pop(job, None)
         try:
             summary = json.loads(stdout[stdout.index("{"):])
         except ValueError:
             error = (stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
-            return {"seed": seed, "status": "failed to start", "error": error, "code": proc.returncode}
-        summary["code"] = proc.returncode
+            return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
+        summary = {**summary, **base, "code": proc.returncode}
         if proc.returncode not in (0, EXIT_INTERRUPTED) and stderr.strip():
             summary["error"] = stderr.strip().splitlines()[-1]
         return summary
@@ -93,17 +137,20 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             proc.send_signal(signal.SIGINT)
 
     if not quiet and not as_json:
-        out.print(f"sweep [bold]{spec.sweep_id}[/]: {len(seeds)} seeds of {spec.env} × {spec.algo}, "
-                  f"{min(jobs, len(seeds))} at a time", soft_wrap=True)  # fmt: skip
+        what = f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''}"
+        if grid:
+            what = " × ".join([f"{len(v)} {k}" for k, v in grid] + [what]) + f" = {len(work)} runs"
+        out.print(f"sweep [bold]{spec.sweep_id}[/]: {what} of {spec.env} × {spec.algo}, "
+                  f"{min(jobs, len(work))} at a time", soft_wrap=True)  # fmt: skip
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop()) if in_main else None
     pool = ThreadPoolExecutor(max_workers=jobs)
     bar = None if quiet or as_json else _bar(out)
-    task = bar.add_task("seeds", total=len(seeds)) if bar else None
+    task = bar.add_task("runs", total=len(work)) if bar else None
     try:
         if bar:
             bar.start()
-        futures = {pool.submit(one, s): s for s in seeds}
+        futures = {pool.submit(one, job): job for job in work}
         pending = set(futures)
         while pending:
             try:
@@ -112,7 +159,7 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                     res = fut.result()
                     results[futures[fut]] = res
                     if bar and res["status"] != "not started":
-                        bar.console.print(_line(res), soft_wrap=True)
+                        bar.console.print(_line(res, [k for k, _ in grid]), soft_wrap=True)
                         bar.advance(task)
             except KeyboardInterrupt:
                 if not stopping.is_set() and bar:
@@ -124,11 +171,11 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             bar.stop()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    ordered = [results[s] for s in seeds]
+    ordered = [results[job] for job in work]
     if as_json:
         print(json.dumps({"sweep": spec.sweep_id, "runs": ordered}, indent=2, default=str, allow_nan=False))
     elif not quiet:
-        _table(out, spec.sweep_id, ordered)
+        _table(out, spec.sweep_id, ordered, [k for k, _ in grid], by)
     if stopping.is_set() or any(r.get("code") == EXIT_INTERRUPTED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
@@ -142,32 +189,43 @@ def _bar(out: Any) -> Any:
                     console=out, transient=True)  # fmt: skip
 
 
-def _line(res: dict[str, Any]) -> str:
+def _line(res: dict[str, Any], keys: list[str]) -> str:
+    who = ", ".join([f"{k}={res[k]}" for k in keys] + [f"seed {res['seed']}"])
     if "run_id" not in res:
-        return f"seed {res['seed']}: {res['status']}: {res.get('error', '')}"
+        return f"{who}: {res['status']}: {res.get('error', '')}"
     ret = res.get("return_last100")
-    text = f"seed {res['seed']}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
+    text = f"{who}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
     text += f", mean return (last {res['window']}) {ret:.3f}" if ret is not None else ""
     return text + (f": {res['error']}" if res.get("error") else "")
 
 
-def _table(out: Any, sweep: str, rows: list[dict[str, Any]]) -> None:
+def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str], by: list[str]) -> None:
     from rich.table import Table
 
     from rltool.cli.common import print_table
 
     table = Table(title=f"sweep {sweep}")
-    for col in ("seed", "run", "status", "episodes", "steps", "return (last 100)", "wall s"):
-        table.add_column(col, justify="left" if col == "status" else "right")
+    for col in [*keys, "seed", "run", "status", "episodes", "steps", "return (last 100)", "wall s"]:
+        table.add_column(col, justify="left" if col == "status" or col in keys else "right")
     for r in rows:
         ret = r.get("return_last100")
-        table.add_row(str(r["seed"]), str(r.get("run_id", "-")), r["status"], str(r.get("episodes", "-")),
-                      str(r.get("steps", "-")), f"{ret:.3f}" if ret is not None else "-",
+        table.add_row(*[str(r[k]) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
+                      str(r.get("episodes", "-")), str(r.get("steps", "-")), f"{ret:.3f}" if ret is not None else "-",
                       f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
     print_table(out, table)
     done = [r for r in rows if "run_id" in r]
     if len(done) > 1:
-        out.print(f"compare them: rltool compare --sweep {sweep}", soft_wrap=True)
+        group = f" --by {','.join(by)}" if by else ""
+        out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True)
+
+
+def _by_key(key: str, res: Any) -> str:
+    """The ``compare --by`` key of a grid key: ``env_params.X`` or ``algo_params.X``, as the run resolves it."""
+    head, dot, rest = key.partition(".")
+    if dot and head in ("env", "algo"):
+        return f"{head}_params.{rest}"
+    in_env = key in res.env_params.to_dict() and key not in res.algo_params.to_dict()
+    return f"{'env' if in_env else 'algo'}_params.{key}"
 
 
 def _child() -> int:

@@ -76,3 +76,38 @@ def test_ctrl_c_stops_the_running_seeds_and_starts_no_more(tmp_path: Path) -> No
     assert runs["seed"].tolist() == [0, 1] and set(runs["status"]) == {"interrupted"}
     assert (runs["n_episodes"] >= 20).all()
     assert "not started" in out and "stopping: the running seeds store what they have" in out
+
+
+def test_grid_items_and_the_runs_they_make() -> None:
+    from rltool.cli.sweep import Job, jobs_of, parse_grid
+
+    grid = parse_grid(["lr=1e-3,3e-4,1e-3", "env.size=4,6"])
+    assert grid == [("lr", ["1e-3", "3e-4"]), ("env.size", ["4", "6"])]
+    work = jobs_of([0, 1], grid)
+    assert len(work) == 8 and work[0] == Job(0, (("lr", "1e-3"), ("env.size", "4")))
+    assert work[1] == Job(1, (("lr", "1e-3"), ("env.size", "4"))) and work[-1].values == (("lr", "3e-4"),
+                                                                                           ("env.size", "6"))
+    for bad, message in ((["lr"], "give KEY=V1,V2"), (["lr=1,,2"], "give KEY=V1,V2"),
+                         (["lr=1", "lr=2"], "is given twice")):  # fmt: skip
+        with pytest.raises(UsageError, match=message):
+            parse_grid(bad)
+
+
+def test_a_grid_sweep_runs_every_combination_with_every_seed(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "3", "--grid", "max_episode_steps=5,9", "--seeds", "0-1",
+              "--name", "g", "--jobs", "2")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "2 max_episode_steps × 2 seeds = 4 runs of CartPole-v1 × random" in res.stdout
+    assert "--by env_params.max_episode_steps" in res.stdout  # the env's param, as the runs resolved it
+    runs = read.runs(open_store(str(db_path))).sort_values("id")
+    got = sorted((r["env_params"]["max_episode_steps"], r["seed"], r["name"]) for _, r in runs.iterrows())
+    assert got == [(5, 0, "g-max_episode_steps=5-s0"), (5, 1, "g-max_episode_steps=5-s1"),
+                   (9, 0, "g-max_episode_steps=9-s0"), (9, 1, "g-max_episode_steps=9-s1")]  # fmt: skip
+    assert runs["sweep_id"].nunique() == 1
+    episodes = read.episodes(open_store(str(db_path)), runs["id"].tolist())
+    lengths = episodes.merge(runs[["id", "env_params"]], left_on="run_id", right_on="id")
+    assert all(row["length"] <= row["env_params"]["max_episode_steps"] for _, row in lengths.iterrows())
+    # Without --seeds every combination plays the one seed given.
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--grid", "max_episode_steps=5,9", "--seed", "4",
+              "--json")  # fmt: skip
+    assert [(r["seed"], r["max_episode_steps"]) for r in json.loads(res.stdout)["runs"]] == [(4, "5"), (4, "9")]
