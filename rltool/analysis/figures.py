@@ -231,6 +231,8 @@ def plot(
     notes: list[str] | None = None,
     agent: str | None = None,
     key: str | None = None,
+    sweep: str | None = None,
+    tag: str | None = None,
 ) -> Path:
     """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile, metrics) to ``path``.
 
@@ -244,9 +246,15 @@ def plot(
         close = difflib.get_close_matches(kind, KINDS, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise UsageError(f"unknown plot '{kind}'{hint} (valid: {', '.join(KINDS)})")
-    if not refs:
-        raise UsageError("name at least one run (id, name or 'latest')")
-    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    if refs:
+        ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    elif sweep or tag:
+        ids = read.runs(store, sweep=sweep, tag=tag).sort_values("id")["id"].astype(int).tolist()
+        if not ids:
+            which = f"sweep {sweep!r}" if sweep else f"tag {tag!r}"
+            raise UsageError(f"no runs of {which} (see 'rltool runs')")
+    else:
+        raise UsageError("name at least one run (id, name or 'latest'), or select them with --sweep or --tag")
     runs = read.runs(store, ids=ids)
     if kind == "metrics":
         logged = pd.concat([read.metrics(store, r) for r in ids], ignore_index=True)

@@ -12,8 +12,12 @@ from rltool.cli.common import DbOption, episode_modes, open_db
 
 def plot(
     kind: Annotated[str, typer.Argument(help="curves | rules | profile | metrics.")],
-    runs: Annotated[list[str], typer.Argument(help="Run ids or names.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="PNG file to write.")],
+    runs: Annotated[
+        list[str] | None, typer.Argument(help="Run ids or names (or select them with --sweep/--tag).")
+    ] = None,
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="PNG file to write.")] = None,
+    sweep: Annotated[str | None, typer.Option(help="The runs of this sweep (when no runs are named).")] = None,
+    tag: Annotated[str | None, typer.Option(help="The runs with this tag (when no runs are named).")] = None,
     by: Annotated[str, typer.Option(help="Group runs by algo or config.KEY.")] = "algo",
     series: Annotated[str, typer.Option(help="curves: series drawn below and segmented.")] = "td_std",
     detector: Annotated[
@@ -37,13 +41,16 @@ def plot(
     a 95% bootstrap band; metrics: one logged metric (--key) against steps, mean ± SD per group.  Curves
     are cut to the runs' common range; a note names a run that cuts it short."""
     from rltool.analysis.figures import plot as draw
+    from rltool.errors import UsageError
 
+    if output is None:
+        raise UsageError("say where to write the figure: -o FILE.png")
     modes = episode_modes(mode)
     notes: list[str] = []
     path = draw(
         open_db(db),
         kind,
-        runs,
+        runs or [],
         output,
         by=by,
         series=series,
@@ -54,6 +61,8 @@ def plot(
         notes=notes,
         agent=agent,
         key=key,
+        sweep=sweep,
+        tag=tag,
     )
     for note in notes:
         typer.echo(f"note: {note}")

@@ -251,3 +251,15 @@ def test_a_table_no_core_or_plugin_offers_is_a_usage_error(cli, filled) -> None:
     assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules, metrics)" in res.output
     res = cli("export", "rulez")
     assert res.exit_code == 2 and "did you mean 'rules'" in res.output
+
+
+def test_plot_selects_runs_by_tag_or_sweep(cli, filled, tmp_path: Path) -> None:
+    out = tmp_path / "p.png"
+    res = cli("plot", "metrics", "--tag", "plain", "-o", str(out))  # ppo-1, ppo-2, a2c-1, a2c-2
+    assert res.exit_code == 0 and out.read_bytes()[:4] == b"\x89PNG"
+    res = cli("plot", "curves", "--sweep", "nope", "-o", str(out))
+    assert res.exit_code == 2 and "no runs of sweep 'nope'" in res.output
+    res = cli("plot", "curves", "-o", str(out))
+    assert res.exit_code == 2 and "select them with --sweep or --tag" in res.output
+    res = cli("plot", "curves", "hall")
+    assert res.exit_code == 2 and "-o FILE.png" in res.output
