@@ -114,8 +114,11 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         if stopping.is_set():
             return {**base, "status": "not started"}
         payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec))})
+        # Its own session: a Ctrl-C at the terminal reaches the sweep only, which passes on exactly one (a second
+        # one would make the run stop at once, before its final checkpoint).
         proc = subprocess.Popen([sys.executable, "-m", "rltool.cli.sweep"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)  # fmt: skip
         live[job] = proc
         try:
             stdout, stderr = proc.communicate(payload)
