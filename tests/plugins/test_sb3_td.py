@@ -113,3 +113,17 @@ def test_a_surgical_off_policy_stage_continues_the_replay_buffer_and_the_entropy
     assert (updates, size) == (150, 300) and log_ent < parent[2] - 0.01  # 150 more updates from the parent's value
     updates, size, log_ent = final(runs["rebuild"])
     assert (updates, size) == (100, 150) and log_ent == pytest.approx(parent[2], abs=2e-3)
+
+
+def test_a_surgical_dqn_stage_goes_on_at_the_parents_last_epsilon(store) -> None:
+    from rltool.runner import spec_from_run
+
+    sets = {"learning_starts": "50", "exploration_fraction": "0.5", "exploration_final_eps": "0.1"}
+    parent = execute(store, RunSpec(env="CartPole-v1", algo="dqn", steps=800, seed=0, name="q", overrides=sets))
+    eps = read.metrics(store, parent.run_id, key="rollout/exploration_rate")["value"]
+    assert eps.iloc[0] > 0.5 and eps.iloc[-1] == pytest.approx(0.1)  # annealed from 1 in the parent
+    surgical = execute(store, spec_from_run(store, "q", {"learning_rate": "1e-4"})).run_id
+    child = read.metrics(store, surgical, key="rollout/exploration_rate")["value"]
+    assert len(child) and child.tolist() == pytest.approx([0.1] * len(child))
+    again = execute(store, spec_from_run(store, "q", {"exploration_initial_eps": "0.5"})).run_id
+    assert read.metrics(store, again, key="rollout/exploration_rate")["value"].iloc[0] > 0.3  # a new schedule

@@ -356,6 +356,14 @@ def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) ->
             with th.no_grad():
                 model.log_ent_coef.copy_(parent.log_ent_coef.to(model.log_ent_coef.device))
             model.ent_coef_optimizer.load_state_dict(parent.ent_coef_optimizer.state_dict())
+        # DQN's ε goes on from the parent's last value, not from exploration_initial_eps again (unless changed).
+        rate = getattr(parent, "exploration_rate", None)
+        if rate is not None and hasattr(model, "exploration_schedule") \
+                and not any(k.startswith("exploration_") for k in changed):  # fmt: skip
+            from stable_baselines3.common.utils import ConstantSchedule
+
+            model.exploration_schedule = ConstantSchedule(float(rate))
+            model.exploration_rate = float(rate)
     return str(lineage.get("kind"))
 
 
