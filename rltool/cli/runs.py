@@ -182,6 +182,14 @@ def show(
     if row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
         overrides = json.dumps(row["config"].get("overrides", {}))
         con.print(f"parent run: {int(row['parent_id'])}; overrides: {overrides}", **plain)
+    extra = [f"tags {', '.join(row['tags'])}"] if row["tags"] else []
+    if isinstance(row["sweep_id"], str):
+        extra.append(f"sweep {row['sweep_id']}")
+    if extra:
+        con.print("; ".join(extra), **plain)
+    files = _checkpoint_lines(store, run_id)
+    if files:
+        con.print("checkpoints: " + "; ".join(files), **plain)
     if row["error"]:
         con.print("[red]error:[/]")
         con.print(str(row["error"]).rstrip(), **plain)
@@ -304,6 +312,25 @@ def tag(
         typer.echo(f"run {rid}{label}: tags {', '.join(tags) if tags else '(none)'}")
         if missing:
             typer.echo(f"note: run {rid} had no tag {', '.join(missing)}", err=True)
+
+
+def _checkpoint_lines(store: Any, run_id: int) -> list[str]:
+    """``final`` and ``best`` with their step; the best one's periodic-evaluation score and mode."""
+    from rltool.store import read
+
+    arts = read.artifacts(store, run_id, kind="checkpoint")
+    if arts.empty:
+        return []
+    best = read.events(store, run_id, kind="checkpoint")
+    scored = best["data"].iloc[-1] if len(best) else {}
+    lines = []
+    for _, a in arts.iterrows():
+        name = str(a["path"]).rsplit("/", 1)[-1].split(".")[0]
+        text = f"{name} (step {int(a['step'])})"
+        if name == "best" and isinstance(scored, dict) and "score" in scored:
+            text = f"{name} (step {int(scored['step'])}, {scored.get('by', '')} return {scored['score']:.3f})"
+        lines.append(text)
+    return lines
 
 
 def _plural(n: int, word: str) -> str:

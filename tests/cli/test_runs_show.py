@@ -159,3 +159,14 @@ def test_tag_adds_and_removes_tags_and_renames_one_run(cli, db_path) -> None:
         res = cli("tag", *args)
         assert res.exit_code == 2 and message in res.output
     assert cli("tag", "first", "--name", "").exit_code == 0 and read.run(store, 1)["name"] is None
+
+
+def test_show_names_tags_sweep_and_checkpoints(cli) -> None:
+    tiny = ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1", "--set", "eval_freq=64",
+            "--set", "eval_games=2"]  # fmt: skip
+    assert cli("run", "CartPole-v1", "ppo", "--steps", "128", "--seed", "0", "-t", "a", "-t", "b", "--sweep", "s",
+               "-q", *tiny).exit_code == 0  # fmt: skip
+    lines = cli("show", "latest").stdout.splitlines()
+    assert "tags a, b; sweep s" in lines
+    (files,) = [ln for ln in lines if ln.startswith("checkpoints: ")]
+    assert files.startswith("checkpoints: final (step 128); best (step ") and " stochastic return " in files
