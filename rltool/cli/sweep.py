@@ -124,9 +124,9 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             stdout, stderr = proc.communicate(payload)
         finally:
             live.pop(job, None)
-        try:
-            summary = json.loads(stdout[stdout.index("{"):])
-        except ValueError:
+        try:  # the summary is the child's last line (a plugin may print before it)
+            summary = json.loads(stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
             error = (stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
             return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
         summary = {**summary, **base, "code": proc.returncode}
@@ -176,7 +176,9 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             signal.signal(signal.SIGTERM, previous)
     ordered = [results[job] for job in work]
     if as_json:
-        print(json.dumps({"sweep": spec.sweep_id, "runs": ordered}, indent=2, default=str, allow_nan=False))
+        from rltool.analysis.tables import jsonable
+
+        print(json.dumps(jsonable({"sweep": spec.sweep_id, "runs": ordered}), indent=2, default=str, allow_nan=False))
     elif not quiet:
         _table(out, spec.sweep_id, ordered, [k for k, _ in grid], by)
     if stopping.is_set() or any(r.get("code") == EXIT_INTERRUPTED for r in ordered):
