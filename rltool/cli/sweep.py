@@ -124,10 +124,13 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             stdout, stderr = proc.communicate(payload)
         finally:
             live.pop(job, None)
-        try:  # the summary is the child's last line (a plugin may print before it)
-            summary = json.loads(stdout.strip().splitlines()[-1])
-        except (ValueError, IndexError):
-            error = (stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+        summary, run_id = _read_child(stdout)
+        error = (stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+        if summary is None and run_id is not None:  # killed before it could say how it ended: ask the store
+            from rltool.cli.run import _summary
+
+            summary = {k: v for k, v in _summary(store, run_id, 0.0).items() if k != "wall_s"}
+        if summary is None:
             return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
         summary = {**summary, **base, "code": proc.returncode}
         if proc.returncode not in (0, EXIT_INTERRUPTED) and stderr.strip():
@@ -186,6 +189,21 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
 
 
+def _read_child(stdout: str) -> tuple[dict[str, Any] | None, int | None]:
+    """The child's summary (its last line, once the run ended) and the run id it announced when it started."""
+    summary, run_id = None, None
+    for line in stdout.splitlines():
+        try:
+            data = json.loads(line)
+        except ValueError:  # a plugin's own print
+            continue
+        if isinstance(data, dict) and "started" in data:
+            run_id = int(data["started"])
+        elif isinstance(data, dict) and "status" in data:
+            summary = data
+    return summary, run_id
+
+
 def _bar(out: Any) -> Any:
     """Seeds done of all, with the time the sweep has taken."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -233,6 +251,12 @@ def _by_key(key: str, res: Any) -> str:
     return f"{'env' if in_env else 'algo'}_params.{key}"
 
 
+def _announce(started: list[int], run_id: int) -> None:
+    """Say the run id at once: should this process be killed, the sweep still finds its run."""
+    started.append(run_id)
+    print(json.dumps({"started": run_id}), flush=True)
+
+
 def _child() -> int:
     """One seed of a sweep: the spec on stdin; the run's summary as JSON on stdout (once its row exists, however
     it ended), an error as one line on stderr; the exit code of ``rltool run``."""
@@ -248,7 +272,7 @@ def _child() -> int:
     store = None
     try:
         store = open_store(job["db"])
-        execute(store, RunSpec(**job["spec"]), on_start=lambda run_id, _res: started.append(run_id))
+        execute(store, RunSpec(**job["spec"]), on_start=lambda run_id, _res: _announce(started, run_id))
         code = 0
     except RltoolError as exc:
         print(f"error: {exc}", file=sys.stderr)

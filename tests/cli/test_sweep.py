@@ -111,3 +111,29 @@ def test_a_grid_sweep_runs_every_combination_with_every_seed(cli, db_path) -> No
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--grid", "max_episode_steps=5,9", "--seed", "4",
               "--json")  # fmt: skip
     assert [(r["seed"], r["max_episode_steps"]) for r in json.loads(res.stdout)["runs"]] == [(4, "5"), (4, "9")]
+
+
+def test_a_seed_killed_outright_is_reported_from_the_store_as_crashed(tmp_path: Path) -> None:
+    db = tmp_path / "k.db"
+    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seeds", "0-1", "--jobs", "2", "--db", str(db)]
+    proc = subprocess.Popen([sys.executable, "-m", "rltool", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        time.sleep(0.3)
+        try:
+            with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as conn:
+                n_runs = conn.execute("SELECT count(DISTINCT run_id) FROM episodes").fetchone()[0]
+        except sqlite3.OperationalError:
+            continue
+        if n_runs == 2:
+            break
+    children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+    assert len(children) == 2
+    for pid in children:
+        os.kill(int(pid), signal.SIGKILL)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    runs = read.runs(open_store(str(db)))
+    assert set(runs["status"]) == {"crashed"} and (runs["n_episodes"] > 0).all()
+    assert out.count(" crashed, ") == 2  # the sweep's lines, from the store: the children could not say
