@@ -67,15 +67,18 @@ def runs(
         title = f"{total} run{'' if total == 1 else 's'}"
     table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
     has_parent = bool(df["parent_id"].notna().any()) if len(df) else False
+    has_sweep = bool(df["sweep_id"].notna().any()) if len(df) else False
     headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created"]
     headers += ["parent"] if has_parent else []
+    headers += ["sweep"] if has_sweep else []
     for c in headers:
         table.add_column(
             c,
             justify="right" if c in ("id", "seed", "eps", "steps", "parent") else "left",
             no_wrap=True,
         )
-    colours = {"completed": "green", "running": "cyan", "failed": "red", "crashed": "red", "interrupted": "yellow"}
+    colours = {"completed": "green", "running": "cyan", "failed": "red", "crashed": "red", "interrupted": "yellow",
+               "deleted": "bright_black"}
     for r in df.to_dict(orient="records"):
         parent = r["parent_id"]
         cells = [
@@ -85,6 +88,8 @@ def runs(
         ]  # fmt: skip
         if has_parent:
             cells.append("-" if parent is None or parent != parent else str(int(parent)))
+        if has_sweep:
+            cells.append(r["sweep_id"] if isinstance(r["sweep_id"], str) else "-")
         table.add_row(*cells)
     print_table(console(), table)
     for note in notes:

@@ -38,6 +38,8 @@ def test_a_sweep_runs_each_seed_once_under_one_sweep_id(cli, db_path) -> None:
     assert {r["status"] for r in out["runs"]} == {"completed"} and {r["episodes"] for r in out["runs"]} == {4}
     runs = read.runs(open_store(str(db_path)), sweep="base").sort_values("seed")
     assert runs["seed"].tolist() == [5, 6, 7] and runs["name"].tolist() == ["r-s5", "r-s6", "r-s7"]
+    listed = [ln.split() for ln in cli("runs").stdout.splitlines() if ln.strip()]
+    assert listed[1][-1] == "sweep" and [row[-1] for row in listed[3:6]] == ["base"] * 3
     # The same seed gives the same episodes whether run alone or in a sweep.
     assert cli("run", "CartPole-v1", "random", "--episodes", "4", "--seed", "6", "-q").exit_code == 0
     store = open_store(str(db_path))
