@@ -164,5 +164,7 @@ def test_a_stochastic_evaluation_of_a_deterministic_actor_is_announced(cli, db_p
     assert res.exit_code == 0 and note in res.output
     res = cli("run", "Pendulum-v1", "td3", *tiny, "--eval-episodes", "1", "--eval-mode", "deterministic")
     assert res.exit_code == 0 and note not in res.output
-    res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "eval_freq=50")  # periodic: stochastic by default
+    res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "eval_freq=50")  # periodic: deterministic by default
+    assert res.exit_code == 0 and note not in res.output
+    res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "eval_freq=50", "--set", "eval_modes=both")
     assert res.exit_code == 0 and note in res.output

@@ -10,15 +10,16 @@ from rltool.plugins.algos.sb3 import play_episode
 from rltool.runner import RunSpec, execute
 from rltool.store import read
 
-CASES = {
-    "ppo": (512, {"n_steps": "128", "batch_size": "64", "n_epochs": "1", "eval_freq": "256"}, [0, 256, 512]),
-    "dqn": (600, {"learning_starts": "100", "eval_freq": "200"}, [0, 200, 400, 600]),
+CASES = {  # steps, params, evaluation steps, the default mode (PPO: as it trains; DQN: greedy)
+    "ppo": (512, {"n_steps": "128", "batch_size": "64", "n_epochs": "1", "eval_freq": "256"}, [0, 256, 512],
+            "stochastic"),
+    "dqn": (600, {"learning_starts": "100", "eval_freq": "200"}, [0, 200, 400, 600], "deterministic"),
 }
 
 
 @pytest.mark.parametrize("algo", sorted(CASES))
 def test_periodic_evaluation_keeps_the_best_checkpoint_and_leaves_training_as_it_was(store, algo) -> None:
-    steps, sets, eval_steps = CASES[algo]
+    steps, sets, eval_steps, mode = CASES[algo]
     plain = execute(store, RunSpec(env="CartPole-v1", algo=algo, steps=steps, seed=5,
                                    overrides={k: v for k, v in sets.items() if k != "eval_freq"}))  # fmt: skip
     judged = execute(store, RunSpec(env="CartPole-v1", algo=algo, steps=steps, seed=5,
@@ -28,9 +29,9 @@ def test_periodic_evaluation_keeps_the_best_checkpoint_and_leaves_training_as_it
     a, b = read.episodes(store, plain.run_id), read.episodes(store, judged.run_id)
     assert list(a["return"]) == list(b["return"]) and list(a["td_mean"]) == list(b["td_mean"])
 
-    scores = read.metrics(store, judged.run_id, key="eval/stochastic_return")
+    scores = read.metrics(store, judged.run_id, key=f"eval/{mode}_return")
     assert list(scores["step"]) == eval_steps
-    assert not len(read.metrics(store, plain.run_id, key="eval/stochastic_return"))
+    assert not len(read.metrics(store, plain.run_id, key=f"eval/{mode}_return"))
     best = read.events(store, judged.run_id, kind="checkpoint")["data"].iloc[-1]
     assert best["score"] == pytest.approx(scores["value"].max())
     paths = read.artifacts(store, judged.run_id, kind="checkpoint")["path"]
@@ -41,7 +42,8 @@ def test_periodic_evaluation_keeps_the_best_checkpoint_and_leaves_training_as_it
 
     plugin = registry.get("algo", algo).instance()
     model = plugin.load(None, plugin.Params(), next(p for p in paths if p.endswith("best.zip")))
-    replay = sb3_multi.scores(model, gym.make("CartPole-v1"), games=3, seed=5, deterministic=False, play=play_episode)
+    replay = sb3_multi.scores(model, gym.make("CartPole-v1"), games=3, seed=5, deterministic=mode == "deterministic",
+                              play=play_episode)  # fmt: skip
     assert replay["return"] == pytest.approx(best["score"])
 
 

@@ -324,6 +324,8 @@ _EVAL = [
     ("best_by", Literal["stochastic", "deterministic"], "stochastic",
      "the mode whose mean return picks the best checkpoint"),
 ]
+#: The off-policy algorithms are judged by their greedy policy (DQN's argmax, SAC's mean action, TD3/DDPG's actor).
+_EVAL_GREEDY = [(k, t, "deterministic" if k in ("eval_modes", "best_by") else d, h) for k, t, d, h in _EVAL]
 _NOISE = [("action_noise_sigma", float, 0.0, "std of Gaussian action noise (0: SB3's default, no noise)")]
 _REPLAY = [("save_replay_buffer", bool, False,
             "save the replay buffer at the end, so that a surgical --from stage continues from it")]
@@ -573,9 +575,9 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
 _ALL = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
 PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA + _EVAL)
 A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA + _EVAL)
-DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA + _EVAL + _REPLAY)
-SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE + _EVAL + _REPLAY)
-TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE + _EVAL + _REPLAY)
-DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE + _EVAL + _REPLAY)
+DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA + _EVAL_GREEDY + _REPLAY)
+SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE + _EVAL_GREEDY + _REPLAY)
+TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE + _EVAL_GREEDY + _REPLAY)
+DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE + _EVAL_GREEDY + _REPLAY)
 
 __all__ = ["PPOPlugin", "A2CPlugin", "DQNPlugin", "SACPlugin", "TD3Plugin", "DDPGPlugin", "SB3Plugin"]
