@@ -158,7 +158,7 @@ def test_a_reused_name_is_announced(cli) -> None:
 
 
 def test_a_stochastic_evaluation_of_a_deterministic_actor_is_announced(cli, db_path) -> None:
-    note = "note: td3's actor is deterministic (SB3 adds no noise when it plays)"
+    note = "note: td3's actor is deterministic and action_noise_sigma is 0"
     tiny = ["--steps", "60", "--seed", "0", "--set", "learning_starts=50"]
     res = cli("run", "Pendulum-v1", "td3", *tiny, "--eval-episodes", "1", "--eval-mode", "both")
     assert res.exit_code == 0 and note in res.output
@@ -168,3 +168,6 @@ def test_a_stochastic_evaluation_of_a_deterministic_actor_is_announced(cli, db_p
     assert res.exit_code == 0 and note not in res.output
     res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "eval_freq=50", "--set", "eval_modes=both")
     assert res.exit_code == 0 and note in res.output
+    res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "action_noise_sigma=0.3", "--eval-episodes", "1",
+              "--eval-mode", "both")  # fmt: skip
+    assert res.exit_code == 0 and note not in res.output

@@ -59,3 +59,16 @@ def test_a_stochastic_dqn_evaluation_replays_under_rltool_eval(store) -> None:
     again = read.episodes(store, child.run_id, mode="stochastic")
     assert len(mine) == 4 and list(mine["return"]) == list(again["return"])
     assert list(mine["td_mean"]) == pytest.approx(list(again["td_mean"]))
+
+
+def test_a_stochastic_td3_evaluation_plays_its_training_noise_and_replays(store) -> None:
+    from rltool.runner import evaluate_run
+
+    spec = RunSpec(env="Pendulum-v1", algo="td3", steps=60, seed=1, eval_episodes=2, eval_mode="both",
+                   overrides={"learning_starts": "50", "action_noise_sigma": "0.5"})  # fmt: skip
+    run = execute(store, spec).run_id
+    det = read.episodes(store, run, mode="deterministic")["return"].tolist()
+    sto = read.episodes(store, run, mode="stochastic")["return"].tolist()
+    assert len(det) == len(sto) == 2 and det != sto  # the noise is played
+    child = evaluate_run(store, str(run), episodes=2, mode="stochastic").run_id
+    assert read.episodes(store, child, mode="stochastic")["return"].tolist() == sto  # seeded: the same games

@@ -368,9 +368,9 @@ class SB3Plugin(AlgoPlugin):
         if int(getattr(params, "eval_freq", 0)) > 0:
             modes |= {"deterministic", "stochastic"} if params.eval_modes == "both" else {params.eval_modes}
             modes.add(params.best_by)
-        if self.algo_name in ("TD3", "DDPG") and "stochastic" in modes:
-            return [f"{self.algo_name.lower()}'s actor is deterministic (SB3 adds no noise when it plays), so its "
-                    "stochastic evaluation plays the same actions as the deterministic one"]  # fmt: skip
+        if self.algo_name in ("TD3", "DDPG") and "stochastic" in modes and not getattr(params, "action_noise_sigma", 0):
+            return [f"{self.algo_name.lower()}'s actor is deterministic and action_noise_sigma is 0, so its "
+                    "stochastic evaluation (the actor plus the training noise) plays the deterministic one's actions"]
         return []
 
     def rollout_steps(self, params: Params) -> int | None:
@@ -475,7 +475,7 @@ class SB3Plugin(AlgoPlugin):
             traj: list[tuple] = []
             done = False
             while not done:
-                action, _ = policy.predict(obs, deterministic=deterministic)
+                action = act(policy, obs, deterministic=deterministic)
                 if discrete:  # predict gives a 0-d array; a Discrete env wants an int (FrozenLake indexes with it)
                     action = int(action)
                 nxt, reward, terminated, truncated, _ = env.step(action)
@@ -515,6 +515,19 @@ def _seed_sampling(model: Any, seed: int) -> None:
         space.seed(seed)
 
 
+def act(model: Any, obs: Any, *, deterministic: bool) -> Any:
+    """The model's action; a stochastic one of an off-policy model with action noise (TD3/DDPG explore with it)
+    gets that noise as in training: added in the [-1, 1] scaled action space, then clipped."""
+    from gymnasium import spaces
+
+    action, _ = model.predict(obs, deterministic=deterministic)
+    noise = getattr(model, "action_noise", None)
+    if deterministic or noise is None or not isinstance(model.action_space, spaces.Box):
+        return action
+    scaled = np.clip(model.policy.scale_action(action) + noise(), -1.0, 1.0)
+    return model.policy.unscale_action(scaled)
+
+
 def play_episode(model: Any, env: Any, *, seed: int, deterministic: bool) -> dict[str, Any]:
     """One unrecorded episode of a single-agent env from reset seed ``seed`` (periodic evaluation)."""
     from gymnasium import spaces
@@ -524,7 +537,7 @@ def play_episode(model: Any, env: Any, *, seed: int, deterministic: bool) -> dic
     obs, _ = env.reset(seed=seed)
     ret, length, info, done = 0.0, 0, {}, False
     while not done:
-        action, _ = model.predict(obs, deterministic=deterministic)
+        action = act(model, obs, deterministic=deterministic)
         obs, reward, terminated, truncated, info = env.step(int(action) if discrete else action)
         ret += float(reward)
         length += 1
