@@ -45,10 +45,15 @@ def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
         return pd.Series(["/".join(v) for v in zip(*keys, strict=True)], index=runs.index, dtype=object)
     if by in ("algo", "env", "name", "seed", "sweep_id", "status"):  # a run without a name or sweep: "-"
         return pd.Series(["-" if pd.isna(v) else str(v) for v in runs[by]], index=runs.index, dtype=object)
+    if by == "grid":  # the values a `run --grid` sweep gave each run, as typed
+        grids = [(c or {}).get("grid") or {} for c in runs["config"]]
+        labels = ["/".join(f"{k}={v}" for k, v in g.items()) or "-" for g in grids]
+        return pd.Series(labels, index=runs.index, dtype=object)
     head, _, path = by.partition(".")
     if head not in ("config", "algo_params", "env_params") or not path:
         raise UsageError(
-            f"--by {by!r}: use algo, env, name or config.KEY / algo_params.KEY / env_params.KEY (several: algo,env)"
+            f"--by {by!r}: use algo, env, name, grid or config.KEY / algo_params.KEY / env_params.KEY "
+            "(several: algo,env)"
         )
     labels = []
     for blob in runs[head]:

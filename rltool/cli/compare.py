@@ -43,7 +43,8 @@ def compare(
         typer.Option("--set", help="Only runs with this parameter value (KEY=VALUE, as in run)."),
     ] = None,
     by: Annotated[
-        str, typer.Option(help="Group by algo, env, name or config.KEY / algo_params.KEY; several: algo,env.")
+        str, typer.Option(help="Group by algo, env, name, grid (a --grid sweep's values) or config.KEY / "
+                               "algo_params.KEY; several: algo,env.")
     ] = "algo",
     window: Annotated[
         int, typer.Option(help="Last K training episodes per seed (eval modes use all).")

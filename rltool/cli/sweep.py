@@ -102,8 +102,7 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     if not spec.sweep_id:
         spec.sweep_id = f"{spec.env}-{spec.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
     for job in dict.fromkeys(Job(seeds[0], j.values) for j in work):  # bad input: one line, before any starts
-        res = runner.prepare(store, job.spec(spec))
-    by = [_by_key(key, res) for key, _ in grid]
+        runner.prepare(store, job.spec(spec))
     out = console()
     live: dict[Job, subprocess.Popen] = {}
     stopping = threading.Event()
@@ -113,7 +112,7 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         base = {"seed": job.seed, **dict(job.values)}
         if stopping.is_set():
             return {**base, "status": "not started"}
-        payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec))})
+        payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec)), "grid": dict(job.values)})
         # Its own session: a Ctrl-C at the terminal reaches the sweep only, which passes on exactly one (a second
         # one would make the run stop at once, before its final checkpoint).
         proc = subprocess.Popen([sys.executable, "-m", "rltool.cli.sweep"], stdin=subprocess.PIPE,
@@ -183,7 +182,7 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
 
         print(json.dumps(jsonable({"sweep": spec.sweep_id, "runs": ordered}), indent=2, default=str, allow_nan=False))
     elif not quiet:
-        _table(out, spec.sweep_id, ordered, [k for k, _ in grid], by)
+        _table(out, spec.sweep_id, ordered, [k for k, _ in grid])
     if stopping.is_set() or any(r.get("code") == EXIT_INTERRUPTED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
@@ -222,7 +221,7 @@ def _line(res: dict[str, Any], keys: list[str]) -> str:
     return text + (f": {res['error']}" if res.get("error") else "")
 
 
-def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str], by: list[str]) -> None:
+def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) -> None:
     from rich.table import Table
 
     from rltool.cli.common import print_table
@@ -238,7 +237,60 @@ def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str], by
     print_table(out, table)
     done = [r for r in rows if "run_id" in r]
     if len(done) > 1:
-        group = f" --by {','.join(by)}" if by else ""
+        group = " --by grid" if keys else ""
+        out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True)
+
+
+def _read_child(stdout: str) -> tuple[dict[str, Any] | None, int | None]:
+    """The child's summary (its last line, once the run ended) and the run id it announced when it started."""
+    summary, run_id = None, None
+    for line in stdout.splitlines():
+        try:
+            data = json.loads(line)
+        except ValueError:  # a plugin's own print
+            continue
+        if isinstance(data, dict) and "started" in data:
+            run_id = int(data["started"])
+        elif isinstance(data, dict) and "status" in data:
+            summary = data
+    return summary, run_id
+
+
+def _bar(out: Any) -> Any:
+    """Seeds done of all, with the time the sweep has taken."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=out, transient=True)  # fmt: skip
+
+
+def _line(res: dict[str, Any], keys: list[str]) -> str:
+    who = ", ".join([f"{k}={res[k]}" for k in keys] + [f"seed {res['seed']}"])
+    if "run_id" not in res:
+        return f"{who}: {res['status']}: {res.get('error', '')}"
+    ret = res.get("return_last100")
+    text = f"{who}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
+    text += f", mean return (last {res['window']}) {ret:.3f}" if ret is not None else ""
+    return text + (f": {res['error']}" if res.get("error") else "")
+
+
+def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) -> None:
+    from rich.table import Table
+
+    from rltool.cli.common import print_table
+
+    table = Table(title=f"sweep {sweep}")
+    for col in [*keys, "seed", "run", "status", "episodes", "steps", "return (last 100)", "wall s"]:
+        table.add_column(col, justify="left" if col == "status" or col in keys else "right")
+    for r in rows:
+        ret = r.get("return_last100")
+        table.add_row(*[str(r[k]) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
+                      str(r.get("episodes", "-")), str(r.get("steps", "-")), f"{ret:.3f}" if ret is not None else "-",
+                      f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
+    print_table(out, table)
+    done = [r for r in rows if "run_id" in r]
+    if len(done) > 1:
+        group = " --by grid" if keys else ""
         out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True)
 
 
@@ -272,7 +324,9 @@ def _child() -> int:
     store = None
     try:
         store = open_store(job["db"])
-        execute(store, RunSpec(**job["spec"]), on_start=lambda run_id, _res: _announce(started, run_id))
+        grid = {"grid": job["grid"]} if job.get("grid") else None  # the values as given: `compare --by grid`
+        execute(store, RunSpec(**job["spec"]), on_start=lambda run_id, _res: _announce(started, run_id),
+                extra_config=grid)  # fmt: skip
         code = 0
     except RltoolError as exc:
         print(f"error: {exc}", file=sys.stderr)

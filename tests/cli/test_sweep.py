@@ -100,12 +100,16 @@ def test_a_grid_sweep_runs_every_combination_with_every_seed(cli, db_path) -> No
               "--name", "g", "--jobs", "2")  # fmt: skip
     assert res.exit_code == 0, res.output
     assert "2 max_episode_steps × 2 seeds = 4 runs of CartPole-v1 × random" in res.stdout
-    assert "--by env_params.max_episode_steps" in res.stdout  # the env's param, as the runs resolved it
+    assert res.stdout.rstrip().endswith("--by grid")
     runs = read.runs(open_store(str(db_path))).sort_values("id")
     got = sorted((r["env_params"]["max_episode_steps"], r["seed"], r["name"]) for _, r in runs.iterrows())
     assert got == [(5, 0, "g-max_episode_steps=5-s0"), (5, 1, "g-max_episode_steps=5-s1"),
                    (9, 0, "g-max_episode_steps=9-s0"), (9, 1, "g-max_episode_steps=9-s1")]  # fmt: skip
     assert runs["sweep_id"].nunique() == 1
+    assert sorted(r["config"]["grid"]["max_episode_steps"] for _, r in runs.iterrows()) == ["5", "5", "9", "9"]
+    compared = json.loads(cli("compare", "--sweep", runs["sweep_id"].iloc[0], "--by", "grid", "--json").stdout)
+    assert [(g["group"], g["n_seeds"]) for g in compared["groups"]] == [("max_episode_steps=5", 2),
+                                                                       ("max_episode_steps=9", 2)]  # fmt: skip
     episodes = read.episodes(open_store(str(db_path)), runs["id"].tolist())
     lengths = episodes.merge(runs[["id", "env_params"]], left_on="run_id", right_on="id")
     assert all(row["length"] <= row["env_params"]["max_episode_steps"] for _, row in lengths.iterrows())
