@@ -101,7 +101,7 @@ def _register() -> None:
     import importlib
     import importlib.util
 
-    for name in ("run", "runs", "plugins", "eval", "analyze", "compare", "export", "plot"):
+    for name in ("run", "runs", "diff", "plugins", "eval", "analyze", "compare", "export", "plot"):
         if importlib.util.find_spec(f"rltool.cli.{name}") is not None:
             importlib.import_module(f"rltool.cli.{name}").register(app)
 

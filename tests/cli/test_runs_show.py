@@ -170,3 +170,18 @@ def test_show_names_tags_sweep_and_checkpoints(cli) -> None:
     assert "tags a, b; sweep s" in lines
     (files,) = [ln for ln in lines if ln.startswith("checkpoints: ")]
     assert files.startswith("checkpoints: final (step 128); best (step ") and " stochastic return " in files
+
+
+def test_diff_shows_only_what_differs(cli) -> None:
+    for lr in ("1e-3", "3e-4"):
+        assert cli("run", "CartPole-v1", "ppo", "--steps", "64", "--seed", "2", "-q", "--set", f"learning_rate={lr}",
+                   "--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1").exit_code == 0  # fmt: skip
+    res = cli("diff", "1", "2", "--json")
+    assert res.exit_code == 0, res.output
+    keys = json.loads(res.stdout)["keys"]
+    assert keys == {"algo.learning_rate": {"1": "0.001", "2": "0.0003"}}  # same seed, same episodes: nothing else
+    out = cli("diff", "1", "2").stdout.splitlines()
+    assert out[0].startswith("runs 1, 2: 1 differ, ") and any("algo.learning_rate" in ln for ln in out)
+    everything = json.loads(cli("diff", "1", "2", "--all", "--json").stdout)["keys"]
+    assert everything["seed"] == {"1": "2", "2": "2"} and "versions.stable-baselines3" in everything
+    assert cli("diff", "1").exit_code == 2 and cli("diff", "1", "latest", "2").exit_code == 0

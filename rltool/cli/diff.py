@@ -1,0 +1,77 @@
+"""``rltool diff RUN RUN...``: what differs between stored runs (env, algo, seed, budget, every param, versions)."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+import typer
+
+from rltool.cli.common import DbOption, JsonOption, console, open_db, print_table
+
+
+def flat(row: dict[str, Any]) -> dict[str, Any]:
+    """One run as ``key → value``: run fields, budget and evaluation, ``env.X``/``algo.X`` params, ``versions.X``."""
+    cfg = row.get("config") or {}
+    out: dict[str, Any] = {k: row.get(k) for k in ("env", "algo", "seed", "status", "n_episodes", "n_steps")}
+    out.update({f"budget.{k}": v for k, v in (cfg.get("budget") or {}).items()})
+    out.update({f"eval.{k}": v for k, v in (cfg.get("eval") or {}).items()})
+    out.update({f"grid.{k}": v for k, v in (cfg.get("grid") or {}).items()})
+    out["parent"] = None if row.get("parent_id") != row.get("parent_id") else row.get("parent_id")
+    out["sweep"] = row.get("sweep_id") if isinstance(row.get("sweep_id"), str) else None
+    for group in ("env", "algo"):
+        for key, value in sorted((row.get(f"{group}_params") or {}).items()):
+            out[f"{group}.{key}"] = value
+    out.update({f"versions.{k}": v for k, v in sorted((row.get("versions") or {}).items()) if k != "platform"})
+    return out
+
+
+def _cell(value: Any) -> str:
+    if value is None or value != value:  # None or NaN
+        return "-"
+    return value if isinstance(value, str) else json.dumps(value, default=str)
+
+
+def diff(
+    refs: Annotated[list[str], typer.Argument(help="Two or more run ids or names.")],
+    show_all: Annotated[bool, typer.Option("--all", help="Every key, not only those that differ.")] = False,
+    as_json: JsonOption = False,
+    db: DbOption = None,
+) -> None:
+    """Show what differs between runs: env, algo, seed, budget, every env/algo param, package versions."""
+    from rltool.errors import UsageError
+    from rltool.store import read
+
+    if len(refs) < 2:
+        raise UsageError("diff compares runs: name at least two")
+    store = open_db(db)
+    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    if len(ids) < 2:
+        raise UsageError(f"{', '.join(refs)} are all run {ids[0]}: name at least two different runs")
+    flats = [flat(read.run(store, rid)) for rid in ids]
+    keys = list(dict.fromkeys(k for f in flats for k in f))
+    cells = {k: [_cell(f.get(k)) for f in flats] for k in keys}
+    rows = {k: v for k, v in cells.items() if show_all or len(set(v)) > 1}
+    if as_json:
+        typer.echo(json.dumps({"runs": ids, "keys": {k: dict(zip(map(str, ids), v, strict=True))
+                                                      for k, v in rows.items()}}, indent=2))  # fmt: skip
+        return
+    from rich.table import Table
+
+    same = len(keys) - sum(1 for k in keys if len(set(cells[k])) > 1)
+    title = f"runs {', '.join(map(str, ids))}: " + (f"{len(rows)} keys" if show_all
+                                                  else f"{len(rows)} differ, {same} the same (--all shows them)")
+    con = console()
+    con.print(title, soft_wrap=True, markup=False, highlight=False)
+    table = Table()
+    table.add_column("key")
+    for rid in ids:
+        table.add_column(f"run {rid}")
+    for key, values in rows.items():
+        table.add_row(key, *values)
+    print_table(con, table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``diff`` to the app."""
+    app.command("diff")(diff)
