@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from typing import Annotated, Any
 
 import typer
@@ -15,7 +16,7 @@ CHECKPOINTS = ("final", "best")
 
 def eval_run(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
-    checkpoint: Annotated[str, typer.Option(help="final | best")] = "final",
+    checkpoint: Annotated[str, typer.Option(help="final | best | step-N (saved with save_freq)")] = "final",
     episodes: Annotated[int, typer.Option("--episodes", "-e", help="Games (episodes) per mode.")] = 10,
     mode: Annotated[str, typer.Option(help="deterministic | stochastic | both")] = "both",
     seed: Annotated[int | None, typer.Option(help="Seed of the games (default: the run's own).")] = None,
@@ -26,8 +27,8 @@ def eval_run(
     from rltool import runner
     from rltool.store import read
 
-    if checkpoint not in CHECKPOINTS:
-        raise UsageError(f"--checkpoint '{checkpoint}' is not valid; choose {', '.join(CHECKPOINTS)}")
+    if checkpoint not in CHECKPOINTS and not re.fullmatch(r"step-\d+", checkpoint):
+        raise UsageError(f"--checkpoint '{checkpoint}' is not valid; choose {', '.join(CHECKPOINTS)} or step-N")
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     if mode not in runner.EVAL_MODES:

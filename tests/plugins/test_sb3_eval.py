@@ -72,3 +72,19 @@ def test_a_stochastic_td3_evaluation_plays_its_training_noise_and_replays(store)
     assert len(det) == len(sto) == 2 and det != sto  # the noise is played
     child = evaluate_run(store, str(run), episodes=2, mode="stochastic").run_id
     assert read.episodes(store, child, mode="stochastic")["return"].tolist() == sto  # seeded: the same games
+
+
+def test_periodic_checkpoints_are_kept_and_can_be_evaluated(store) -> None:
+    from rltool.errors import ParamError
+    from rltool.runner import evaluate_run
+
+    sets = {"n_steps": "64", "batch_size": "32", "n_epochs": "1", "save_freq": "100"}
+    run = execute(store, RunSpec(env="CartPole-v1", algo="ppo", steps=320, seed=0, overrides=sets)).run_id
+    arts = read.artifacts(store, run, kind="checkpoint")
+    # rollouts start at 0, 64, ..., 256: the first past 100 and past 200 save, the end saves final
+    assert [p.rsplit("/", 1)[-1] for p in arts["path"]] == ["step-128.zip", "step-256.zip", "final.zip"]
+    assert arts["step"].tolist() == [128, 256, 320]
+    child = evaluate_run(store, str(run), checkpoint="step-128", episodes=2, mode="deterministic")
+    assert read.run(store, child.run_id)["config"]["evaluation"]["checkpoint"] == "step-128"
+    with pytest.raises(ParamError, match="save_freq=-1 is out of range"):
+        execute(store, RunSpec(env="CartPole-v1", algo="ppo", steps=64, seed=0, overrides={"save_freq": "-1"}))

@@ -116,7 +116,8 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
             meta["range"] = SB3_RANGES[pname]
         fields.append((pname, tp, dataclasses.field(default=default, metadata=meta)))
     for fname, tp, default, doc in extra:
-        fields.append((fname, tp, param(default, doc, **({"range": (1, None)} if fname == "n_envs" else {}))))
+        limits = {"range": _EXTRA_RANGES[fname]} if fname in _EXTRA_RANGES else {}
+        fields.append((fname, tp, param(default, doc, **limits)))
     cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,))
     cls.__doc__ = f"Hyperparameters of Stable-Baselines3 {algo_cls.__name__} (SB3 defaults)."
     cls.__module__ = __name__
@@ -311,9 +312,13 @@ def _metric_logger(ctx: RunContext) -> Any:
 # ---------------------------------------------------------------------------------------------
 # The plugin base
 # ---------------------------------------------------------------------------------------------
+#: Ranges of the params rltool adds to SB3's (inclusive; None: unbounded).
+_EXTRA_RANGES = {"n_envs": (1, None), "save_freq": (0, None), "torch_threads": (0, None), "eval_freq": (0, None),
+                 "eval_games": (1, None), "action_noise_sigma": (0.0, None)}  # fmt: skip
 _EXTRA = [
     ("n_envs", int, 1, "number of env copies in the DummyVecEnv"),
     ("save_checkpoint", bool, True, "save the final model as a checkpoint artifact"),
+    ("save_freq", int, 0, "also save a checkpoint every N steps, named step-N (0: never; see rltool eval)"),
     ("torch_threads", int, 1, "torch intra-op threads (0: torch's default); 1 is fastest for small nets"),
 ]
 _EVAL = [
@@ -347,7 +352,7 @@ class SB3Plugin(AlgoPlugin):
     #: Params a ``--from`` stage may change while keeping the optimiser state ("surgical").
     surgical_params: ClassVar[frozenset[str]] = frozenset(
         {"learning_rate", "ent_coef", "vf_coef", "max_grad_norm", "clip_range", "clip_range_vf", "target_kl",
-         "eval_freq", "eval_games", "eval_modes", "best_by", "save_checkpoint", "device"}
+         "eval_freq", "eval_games", "eval_modes", "best_by", "save_checkpoint", "save_freq", "device"}
     )  # fmt: skip
 
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
@@ -439,9 +444,8 @@ class SB3Plugin(AlgoPlugin):
             _continue_replay(ctx, model)
         total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
         evaluator = sb3_multi.Evaluator(ctx, params, play=play_episode)
-        callback = CallbackList(
-            [_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)), evaluator.callback()]
-        )
+        callback = CallbackList([_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)),
+                                 evaluator.callback(), sb3_multi.periodic_save(ctx, params)])  # fmt: skip
         model.learn(total_timesteps=total, callback=callback, progress_bar=False)
         if getattr(params, "save_checkpoint", True):
             path = ctx.artifact_path("final.zip")

@@ -329,6 +329,31 @@ class Evaluator:
             self._env.close()
 
 
+def periodic_save(ctx: RunContext, params: Params) -> Any:
+    """An SB3 callback saving ``step-N.zip`` checkpoints every ``save_freq`` steps, between rollouts."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    freq = int(getattr(params, "save_freq", 0))
+
+    class PeriodicSave(BaseCallback):
+        """A checkpoint artifact at the first rollout start past each multiple of ``save_freq``."""
+
+        def _on_training_start(self) -> None:
+            self.next_at = freq
+
+        def _on_rollout_start(self) -> None:
+            if freq > 0 and self.num_timesteps >= self.next_at:
+                path = ctx.artifact_path(f"step-{self.num_timesteps}.zip")
+                self.model.save(path)
+                ctx.save_artifact("checkpoint", path, step=self.num_timesteps)
+                self.next_at = (self.num_timesteps // freq + 1) * freq
+
+        def _on_step(self) -> bool:
+            return True
+
+    return PeriodicSave()
+
+
 # ---------------------------------------------------------------------------------------------
 # Fine-tuning lineage
 # ---------------------------------------------------------------------------------------------
@@ -393,7 +418,8 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
     vec = model.get_env()
     inner = vec.venv if hasattr(vec, "venv") else vec
     evaluator = Evaluator(ctx, params)
-    callback = CallbackList([_make_callback(ctx, model, True, inner.slot_agent), evaluator.callback()])
+    callback = CallbackList([_make_callback(ctx, model, True, inner.slot_agent), evaluator.callback(),
+                             periodic_save(ctx, params)])  # fmt: skip
     total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
     model.learn(total_timesteps=total, callback=callback, progress_bar=False)
     if getattr(params, "save_checkpoint", True):
