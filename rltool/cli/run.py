@@ -156,14 +156,14 @@ def run(
     if seeds is not None or grid:
         import random
 
-        from rltool.cli.sweep import parse_grid, parse_seeds, run_seeds
+        from rltool.cli.sweep import parse_grid, parse_seeds, run_sweep
 
         if seeds is not None and seed is not None:
             raise UsageError("give --seed or --seeds, not both")
         # A grid without --seeds: every combination plays the same seed (--seed, or one drawn for all).
         chosen = parse_seeds(seeds) if seeds is not None else [
             spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)]
-        raise typer.Exit(run_seeds(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json,
+        raise typer.Exit(run_sweep(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json,
                                    grid=parse_grid(grid or [])))  # fmt: skip
     if jobs != 1:
         raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")

@@ -83,12 +83,7 @@ def jobs_of(seeds: list[int], grid: list[tuple[str, list[str]]]) -> list[Job]:
     return [Job(seed, tuple(combo)) for combo in combos for seed in seeds]
 
 
-def seed_spec(spec: Any, seed: int) -> Any:
-    """The spec of one seed of a sweep without a grid."""
-    return Job(seed).spec(spec)
-
-
-def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool,
+def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool,
               grid: list[tuple[str, list[str]]] | None = None) -> int:  # fmt: skip
     """Run ``spec`` once per seed and grid combination (``jobs`` at a time); print a line per finished run and a
     table; the exit code is 0 when every run completed, 130 after Ctrl-C, 1 when one failed."""
@@ -115,10 +110,15 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec)), "grid": dict(job.values)})
         # Its own session: a Ctrl-C at the terminal reaches the sweep only, which passes on exactly one (a second
         # one would make the run stop at once, before its final checkpoint).
-        proc = subprocess.Popen([sys.executable, "-m", "rltool.cli.sweep"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                start_new_session=True)  # fmt: skip
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", "rltool.cli.sweep"], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    start_new_session=True)  # fmt: skip
+        except OSError as exc:
+            return {**base, "status": "failed to start", "error": str(exc), "code": 1}
         live[job] = proc
+        if stopping.is_set():  # the stop came while this one was being started
+            proc.send_signal(signal.SIGINT)
         try:
             stdout, stderr = proc.communicate(payload)
         finally:
@@ -129,6 +129,8 @@ def run_seeds(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             from rltool.cli.run import _summary
 
             summary = {k: v for k, v in _summary(store, run_id, 0.0).items() if k != "wall_s"}
+        if summary is None and proc.returncode == EXIT_INTERRUPTED:
+            return {**base, "status": "not started", "code": proc.returncode}
         if summary is None:
             return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
         summary = {**summary, **base, "code": proc.returncode}
