@@ -29,7 +29,8 @@ def export(
     fmt: Annotated[str, typer.Option("--format", "-f", help="csv | md | latex | json | parquet.")] = "csv",
     output: Annotated[Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")] = None,
     by: Annotated[
-        str, typer.Option(help="compare: group by algo, env, name, config.KEY or algo_params.KEY; several: algo,env.")
+        str, typer.Option(help="compare: group by algo, env, name, grid, config.KEY or algo_params.KEY; "
+                               "several: algo,env.")
     ] = "algo",
     window: Annotated[int, typer.Option(help="compare, summary: last K training episodes per run.")] = 100,
     mode: Annotated[
@@ -43,6 +44,8 @@ def export(
     opt: Annotated[
         list[str] | None, typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113).")
     ] = None,
+    sweep: Annotated[str | None, typer.Option(help="The runs of this sweep (when no runs are named).")] = None,
+    tag: Annotated[str | None, typer.Option(help="The runs with this tag (when no runs are named).")] = None,
     db: DbOption = None,
 ) -> None:
     """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '."""
@@ -65,8 +68,15 @@ def export(
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     notes: list[str] = []
+    store = open_db(db)
+    if not runs and (sweep or tag):
+        from rltool.store import read
+
+        runs = [str(i) for i in read.runs(store, sweep=sweep, tag=tag).sort_values("id")["id"]]
+        if not runs:
+            raise UsageError(f"no runs of {f'sweep {sweep!r}' if sweep else f'tag {tag!r}'} (see 'rltool runs')")
     df = table_from_store(
-        open_db(db), table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
+        store, table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
         options=options, include_incomplete=include_incomplete, notes=notes,
     )
     if df.empty:

@@ -263,3 +263,10 @@ def test_plot_selects_runs_by_tag_or_sweep(cli, filled, tmp_path: Path) -> None:
     assert res.exit_code == 2 and "select them with --sweep or --tag" in res.output
     res = cli("plot", "curves", "hall")
     assert res.exit_code == 2 and "-o FILE.png" in res.output
+
+
+def test_export_selects_runs_by_tag(cli, filled) -> None:
+    df = pd.read_csv(io.StringIO(cli("export", "summary", "--tag", "plain").stdout))
+    assert sorted(set(df["name"])) == ["a2c-1", "a2c-2", "ppo-1", "ppo-2"]
+    res = cli("export", "compare", "--sweep", "nope")
+    assert res.exit_code == 2 and "no runs of sweep 'nope'" in res.output
