@@ -118,6 +118,10 @@ def resolve(spec: RunSpec) -> Resolved:
     bare = (spec.name or "").strip()
     if spec.name is not None and (bare == "latest" or bare.isdigit() or not bare):
         raise ParamError(f"--name {spec.name!r} could never be looked up (it reads as an id or 'latest'); use a word")
+    for text, what in [(t, "--tag") for t in spec.tags] + ([(spec.sweep_id, "--sweep")] if spec.sweep_id is not None
+                                                             else []):  # fmt: skip
+        if not str(text).strip() or str(text) != str(text).strip():
+            raise ParamError(f"{what} {text!r}: give a word without surrounding spaces (it is matched exactly)")
     if spec.seed is not None and not 0 <= spec.seed <= MAX_SEED:
         raise ParamError(f"--seed must be in [0, {MAX_SEED}], got {spec.seed}")
     if spec.eval_mode not in EVAL_MODES:
@@ -401,7 +405,8 @@ def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | N
     """Stage, kind and changed params of a ``--from`` run, and the parent checkpoint it starts from.
 
     ``surgical``: only params the algo lists in ``surgical_params`` changed (optimiser state kept);
-    ``rebuild``: anything else changed (rollout structure, copies, env) and only the weights are kept.
+    ``rebuild``: anything else changed (rollout structure, copies, env) and only the weights are kept;
+    ``fresh``: the parent kept no final checkpoint, so only its config is repeated.
     """
     if spec.parent_id is None:
         return None
@@ -416,8 +421,9 @@ def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | N
     surgical = getattr(res.algo_plugin, "surgical_params", frozenset())
     is_surgical = "env" not in changed and set(changed.get("algo", {})) <= set(surgical)
     finals = _checkpoints(store, spec.parent_id, "final")
+    kind = ("surgical" if is_surgical else "rebuild") if len(finals) else "fresh"  # fresh: no weights to start from
     return {
-        "parent_id": spec.parent_id, "stage": stage, "kind": "surgical" if is_surgical else "rebuild",
+        "parent_id": spec.parent_id, "stage": stage, "kind": kind,
         "changed": changed, "checkpoint": read.verified_file(finals.iloc[-1]) if len(finals) else None,
     }  # fmt: skip
 

@@ -553,6 +553,9 @@ def compare_from_store(
     ids = [read.resolve_run(store, r) for r in refs] if refs else None
     runs = read.runs(store, ids=ids, env=env, algo=algo, tag=tag, sweep=sweep)
     runs = select_runs(runs, sets or {}).sort_values("id").reset_index(drop=True)
+    replays: list[str] = []
+    if not refs:
+        runs, replays = drop_replays(runs)
     if runs.empty:
         raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
     episodes = read.episodes(
@@ -564,7 +567,7 @@ def compare_from_store(
         if agent not in stored:
             raise UsageError(f"--agent {agent!r}: the selected runs have agents {', '.join(stored) or 'none'}")
         episodes = episodes[episodes["agent"] == agent]
-    return compare(
+    result = compare(
         runs,
         episodes,
         by=by,
@@ -577,3 +580,18 @@ def compare_from_store(
         seed=seed,
         include_incomplete=include_incomplete,
     )
+    result["notes"] = replays + list(result.get("notes", []))
+    return result
+
+
+def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+    """Leave out ``rltool eval`` runs picked by a filter (they carry their parent's tags): a replay of a stored
+    run's checkpoint is not another seed. Named by id, they count."""
+    is_replay = [bool((c or {}).get("evaluation")) for c in runs["config"]] if len(runs) else []
+    if not any(is_replay):
+        return runs, []
+    mask = np.asarray(is_replay, dtype=bool)
+    left = ", ".join(str(int(i)) for i in runs.loc[mask, "id"])
+    note = (f"left out {int(mask.sum())} evaluation run{'s' if mask.sum() > 1 else ''} ({left}): replays of "
+            "stored runs' checkpoints, not seeds; name them to include them")  # fmt: skip
+    return runs[~mask].reset_index(drop=True), [note]

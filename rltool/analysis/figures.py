@@ -216,6 +216,11 @@ def metrics_figure(
     )  # fmt: skip
 
 
+def _runs_of(runs: pd.DataFrame) -> str:
+    ids = ", ".join(f"{int(r.id)} ({r.status})" for r in runs.itertuples())
+    return f"run{'s' if len(runs) > 1 else ''} {ids}"
+
+
 def plot(
     store: Any,
     kind: str,
@@ -231,8 +236,6 @@ def plot(
     notes: list[str] | None = None,
     agent: str | None = None,
     key: str | None = None,
-    sweep: str | None = None,
-    tag: str | None = None,
 ) -> Path:
     """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile, metrics) to ``path``.
 
@@ -246,15 +249,9 @@ def plot(
         close = difflib.get_close_matches(kind, KINDS, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise UsageError(f"unknown plot '{kind}'{hint} (valid: {', '.join(KINDS)})")
-    if refs:
-        ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
-    elif sweep or tag:
-        ids = read.runs(store, sweep=sweep, tag=tag).sort_values("id")["id"].astype(int).tolist()
-        if not ids:
-            which = f"sweep {sweep!r}" if sweep else f"tag {tag!r}"
-            raise UsageError(f"no runs of {which} (see 'rltool runs')")
-    else:
+    if not refs:
         raise UsageError("name at least one run (id, name or 'latest'), or select them with --sweep or --tag")
+    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
     runs = read.runs(store, ids=ids)
     if kind == "metrics":
         logged = pd.concat([read.metrics(store, r) for r in ids], ignore_index=True)
@@ -265,6 +262,14 @@ def plot(
         if len(ids) != 1:
             raise UsageError("a rule heatmap shows one run; name exactly one")
         return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path, agent=agent, notes=notes)
+    unfinished = runs[runs["status"] != "completed"]
+    if kind == "profile" and len(unfinished):  # a score distribution over seeds, as compare counts them
+        if notes is not None:
+            notes.append(f"left out {_runs_of(unfinished)} not completed (as compare does)")
+        runs = runs[runs["status"] == "completed"]
+        episodes = episodes[episodes["run_id"].isin(runs["id"])]
+    elif len(unfinished) and notes is not None:
+        notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
     if kind == "profile":
         return profile_figure(runs, episodes, path, by=by, window=window, modes=modes)
     return curves_figure(

@@ -70,3 +70,21 @@ def print_table(con: Any, table: Any) -> None:
         con.print(table, crop=False)
     finally:
         con.width = width
+
+
+def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag: str | None = None) -> list[str]:
+    """The runs a command works on: those named, narrowed to ``--sweep``/``--tag`` when given (as ``compare``
+    selects), or every run of the sweep/tag when none is named."""
+    from rltool.errors import UsageError
+    from rltool.store import read
+
+    if not sweep and not tag:
+        return list(refs)
+    pool = set(read.runs(store, sweep=sweep, tag=tag)["id"].astype(int))
+    named = [read.resolve_run(store, r) for r in refs] if refs else sorted(pool)
+    keep = [i for i in dict.fromkeys(named) if i in pool]
+    if not keep:
+        which = " with ".join(w for w in (f"sweep {sweep!r}" if sweep else "", f"tag {tag!r}" if tag else "") if w)
+        among = "among the runs named " if refs else ""
+        raise UsageError(f"no runs {among}of {which} (see 'rltool runs')")
+    return [str(i) for i in keep]

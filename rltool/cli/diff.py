@@ -13,7 +13,8 @@ from rltool.cli.common import DbOption, JsonOption, console, open_db, print_tabl
 def flat(row: dict[str, Any]) -> dict[str, Any]:
     """One run as ``key → value``: run fields, budget and evaluation, ``env.X``/``algo.X`` params, ``versions.X``."""
     cfg = row.get("config") or {}
-    out: dict[str, Any] = {k: row.get(k) for k in ("env", "algo", "seed", "status", "n_episodes", "n_steps")}
+    out: dict[str, Any] = {k: row.get(k) for k in ("name", "env", "algo", "seed", "status", "n_episodes", "n_steps")}
+    out["tags"] = list(row.get("tags") or [])
     out.update({f"budget.{k}": v for k, v in (cfg.get("budget") or {}).items()})
     out.update({f"eval.{k}": v for k, v in (cfg.get("eval") or {}).items()})
     out.update({f"grid.{k}": v for k, v in (cfg.get("grid") or {}).items()})
@@ -53,8 +54,10 @@ def diff(
     cells = {k: [_cell(f.get(k)) for f in flats] for k in keys}
     rows = {k: v for k, v in cells.items() if show_all or len(set(v)) > 1}
     if as_json:
-        typer.echo(json.dumps({"runs": ids, "keys": {k: dict(zip(map(str, ids), v, strict=True))
-                                                      for k, v in rows.items()}}, indent=2))  # fmt: skip
+        from rltool.analysis.tables import jsonable
+
+        values = {k: {str(rid): jsonable(f.get(k)) for rid, f in zip(ids, flats, strict=True)} for k in rows}
+        typer.echo(json.dumps({"runs": ids, "keys": values}, indent=2, default=str))
         return
     from rich.table import Table
 

@@ -50,7 +50,7 @@ def eval_run(
     for c in cols:
         table.add_column(c, justify="left" if c in ("mode", "agent") else "right")
     for r in rows:
-        numbers = (f"{r[k]:.2f}" for k in ("mean", "std", "median", "mean_length"))
+        numbers = ("-" if r[k] is None else f"{r[k]:.2f}" for k in ("mean", "std", "median", "mean_length"))
         success = "-" if r["success"] is None else f"{r['success']:.2f}"
         table.add_row(r["mode"], *((r["agent"],) if several else ()), str(r["games"]), *numbers, success)
     print_table(console(), table)
@@ -71,7 +71,7 @@ def _summary(mode: str, agent: str, ev: Any) -> dict[str, Any]:
     succ = ev["success"].dropna()
     return {
         "mode": mode, "agent": agent, "games": int(len(ev)), "mean": float(ev["return"].mean()),
-        "std": float(ev["return"].std(ddof=1)) if len(ev) > 1 else 0.0, "median": float(ev["return"].median()),
+        "std": float(ev["return"].std(ddof=1)) if len(ev) > 1 else None, "median": float(ev["return"].median()),
         "mean_length": float(ev["length"].mean()), "success": float(succ.mean()) if len(succ) else None,
     }  # fmt: skip
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from rltool.cli.common import DbOption, episode_modes, open_db
+from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
 
 EMPTY_HINTS = {
     "rules": "no rule firings stored for these runs; only fuzzy or rule-reporting runs have them",
@@ -44,8 +44,8 @@ def export(
     opt: Annotated[
         list[str] | None, typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113).")
     ] = None,
-    sweep: Annotated[str | None, typer.Option(help="The runs of this sweep (when no runs are named).")] = None,
-    tag: Annotated[str | None, typer.Option(help="The runs with this tag (when no runs are named).")] = None,
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
+    tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
     db: DbOption = None,
 ) -> None:
     """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '."""
@@ -69,12 +69,7 @@ def export(
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     notes: list[str] = []
     store = open_db(db)
-    if not runs and (sweep or tag):
-        from rltool.store import read
-
-        runs = [str(i) for i in read.runs(store, sweep=sweep, tag=tag).sort_values("id")["id"]]
-        if not runs:
-            raise UsageError(f"no runs of {f'sweep {sweep!r}' if sweep else f'tag {tag!r}'} (see 'rltool runs')")
+    runs = selected_runs(store, runs or [], sweep=sweep, tag=tag)
     df = table_from_store(
         store, table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
         options=options, include_incomplete=include_incomplete, notes=notes,

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from rltool.cli.common import DbOption, episode_modes, open_db
+from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
 
 
 def plot(
@@ -16,9 +16,11 @@ def plot(
         list[str] | None, typer.Argument(help="Run ids or names (or select them with --sweep/--tag).")
     ] = None,
     output: Annotated[Path | None, typer.Option("--output", "-o", help="PNG file to write.")] = None,
-    sweep: Annotated[str | None, typer.Option(help="The runs of this sweep (when no runs are named).")] = None,
-    tag: Annotated[str | None, typer.Option(help="The runs with this tag (when no runs are named).")] = None,
-    by: Annotated[str, typer.Option(help="Group runs by algo or config.KEY.")] = "algo",
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
+    tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
+    by: Annotated[
+        str, typer.Option(help="Group by algo, env, name, grid or config.KEY / algo_params.KEY; several: algo,env.")
+    ] = "algo",
     series: Annotated[str, typer.Option(help="curves: series drawn below and segmented.")] = "td_std",
     detector: Annotated[
         str, typer.Option(help="curves: detector for the change markers ('none' for none).")
@@ -47,10 +49,11 @@ def plot(
         raise UsageError("say where to write the figure: -o FILE.png")
     modes = episode_modes(mode)
     notes: list[str] = []
+    store = open_db(db)
     path = draw(
-        open_db(db),
+        store,
         kind,
-        runs or [],
+        selected_runs(store, runs or [], sweep=sweep, tag=tag),
         output,
         by=by,
         series=series,
@@ -61,8 +64,6 @@ def plot(
         notes=notes,
         agent=agent,
         key=key,
-        sweep=sweep,
-        tag=tag,
     )
     for note in notes:
         typer.echo(f"note: {note}")

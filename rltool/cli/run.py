@@ -85,8 +85,8 @@ def run(
     name: Annotated[str | None, typer.Option(help="A name to find the run by.")] = None,
     tag: Annotated[list[str] | None, typer.Option("--tag", "-t", help="Tag (repeatable).")] = None,
     eval_episodes: Annotated[
-        int, typer.Option("--eval-episodes", help="Evaluate the final policy for N episodes.")
-    ] = 0,
+        int | None, typer.Option("--eval-episodes", help="Evaluate the final policy for N episodes [default: 0].")
+    ] = None,
     eval_mode: Annotated[
         str | None, typer.Option("--eval-mode", help="deterministic | stochastic | both [default: deterministic]")
     ] = None,
@@ -121,22 +121,26 @@ def run(
     overrides.update(parse_sets(set_))
     if from_run:
         spec = runner.spec_from_run(store, from_run, overrides)
+        env, algo = env or cfg.get("env"), algo or cfg.get("algo")
         if env and env != spec.env or algo and algo != spec.algo:
             raise UsageError(f"--from {from_run} repeats {spec.env} {spec.algo}; leave ENV and ALGO out or match them")
+        _note_fresh_weights(store, spec)
     else:
         env = env or cfg.get("env")
         algo = algo or cfg.get("algo")
         if not env or not algo:
             raise UsageError("give ENV and ALGO (e.g. 'rltool run CartPole-v1 ppo'), or --config FILE, or --from RUN")
         spec = runner.RunSpec(env=env, algo=algo, overrides=overrides)
-        spec.episodes = cfg.get("episodes")
-        spec.steps = cfg.get("steps")
-        spec.seed = cfg.get("seed")
-        spec.name = cfg.get("name")
-        spec.tags = list(cfg.get("tags", []))
-        spec.eval_episodes = int(cfg.get("eval_episodes", 0))
-        spec.eval_mode = cfg.get("eval_mode", "deterministic")
-        spec.sweep_id = cfg.get("sweep")
+    # The file's settings over the repeated run's (with --from) or the defaults; the command line over both.
+    if "episodes" in cfg or "steps" in cfg:
+        spec.episodes, spec.steps = cfg.get("episodes"), cfg.get("steps")
+    for key, field in (("seed", "seed"), ("name", "name"), ("eval_mode", "eval_mode"), ("sweep", "sweep_id")):
+        if key in cfg:
+            setattr(spec, field, cfg[key])
+    if "tags" in cfg:
+        spec.tags = list(dict.fromkeys([*spec.tags, *cfg["tags"]]))
+    if "eval_episodes" in cfg:
+        spec.eval_episodes = int(cfg["eval_episodes"])
     if episodes is not None or steps is not None:
         spec.episodes, spec.steps = episodes, steps
     if seed is not None:
@@ -145,7 +149,7 @@ def run(
         spec.name = name
     if tag:
         spec.tags = list(dict.fromkeys(spec.tags + list(tag)))
-    if eval_episodes:
+    if eval_episodes is not None:
         spec.eval_episodes = eval_episodes
     if eval_mode is not None:
         spec.eval_mode = eval_mode
@@ -210,6 +214,23 @@ def run(
                 value = (", ".join(f"{a} {v:.3f}" for a, v in agents.items()) if agents
                          else f"{ev['mean_return']:.3f}{spread}")  # fmt: skip
                 out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {value}", soft_wrap=True)
+
+
+def _note_fresh_weights(store: Any, spec: Any) -> None:
+    """A ``--from`` stage of an algorithm that continues from weights, whose parent kept none, starts afresh: say so."""
+    from rltool import registry
+    from rltool.store import read
+
+    try:
+        plugin = registry.get("algo", spec.algo).load()
+    except Exception:  # noqa: BLE001 - resolving the run reports a broken plugin properly
+        return
+    if not getattr(plugin, "surgical_params", None):
+        return  # no weights to carry over (it repeats the config)
+    names = {str(p).rsplit("/", 1)[-1] for p in read.artifacts(store, spec.parent_id, kind="checkpoint")["path"]}
+    if "final.zip" not in names:
+        typer.echo(f"note: run {spec.parent_id} kept no final checkpoint (save_checkpoint=false, or it failed): this "
+                   "run repeats its config from fresh weights", err=True)  # fmt: skip
 
 
 def _note_reused_name(store: Any, name: str) -> None:

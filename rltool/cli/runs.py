@@ -20,7 +20,9 @@ def _ts(value: Any, short: bool = False) -> str:
 def runs(
     env: Annotated[str | None, typer.Option(help="Only runs of this env.")] = None,
     algo: Annotated[str | None, typer.Option(help="Only runs of this algo.")] = None,
-    status: Annotated[str | None, typer.Option(help="running | completed | failed | interrupted | crashed")] = None,
+    status: Annotated[
+        str | None, typer.Option(help="running | completed | failed | interrupted | crashed | deleted")
+    ] = None,
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
     lineage: Annotated[str | None, typer.Option(help="Show the chain of parents of this run.")] = None,
@@ -47,7 +49,8 @@ def runs(
         total = len(df)
         df = df.head(limit)
     notes = _no_match_notes(store, env=env, algo=algo) if lineage is None and df.empty else []
-    cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id"]
+    cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id",
+            "sweep_id"]  # fmt: skip
     if as_json:
         records = [_plain(r) for r in df[cols].to_dict(orient="records")]
         for r in records:
@@ -311,6 +314,8 @@ def tag(
         tags += [t for t in dict.fromkeys(add or []) if t not in tags]
         missing = [t for t in (remove or []) if t not in (rows.loc[rid, "tags"] or [])]
         store_runs.set_tags(store, rid, tags)
+        if new_name:
+            _note_name_taken(store, rid, new_name)
         if new_name is not None:
             store_runs.set_name(store, rid, new_name or None)
         label = f" '{new_name}'" if new_name else ""
@@ -336,6 +341,22 @@ def _checkpoint_lines(store: Any, run_id: int) -> list[str]:
             text = f"{name} (step {int(scored['step'])}, {scored.get('by', '')} return {scored['score']:.3f})"
         lines.append(text)
     return lines
+
+
+def _note_name_taken(store: Any, run_id: int, name: str) -> None:
+    """A name finds the newest run that has it: say when another, newer run keeps it from this one."""
+    from rltool.errors import RunNotFound
+    from rltool.store import read
+
+    try:
+        holder = read.resolve_run(store, name)
+    except RunNotFound:
+        return
+    if holder > run_id:
+        typer.echo(f"note: run {holder} is also named '{name}' and is newer: '{name}' keeps meaning run {holder}; "
+                   f"use the id {run_id} for this one", err=True)  # fmt: skip
+    elif holder != run_id:
+        typer.echo(f"note: run {holder} is also named '{name}'; '{name}' will mean run {run_id} (the newer)", err=True)
 
 
 def _plural(n: int, word: str) -> str:

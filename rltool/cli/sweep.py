@@ -96,8 +96,14 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     work = jobs_of(seeds, grid)
     if not spec.sweep_id:
         spec.sweep_id = f"{spec.env}-{spec.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+    seen: dict[str, Job] = {}
     for job in dict.fromkeys(Job(seeds[0], j.values) for j in work):  # bad input: one line, before any starts
-        runner.prepare(store, job.spec(spec))
+        res = runner.prepare(store, job.spec(spec))
+        same = json.dumps([res.env_params.to_dict(), res.algo_params.to_dict()], sort_keys=True, default=str)
+        if same in seen:
+            a, b = (", ".join(f"{k}={v}" for k, v in j.values) for j in (seen[same], job))
+            raise UsageError(f"--grid: {a} and {b} are the same parameters once typed; list each value once")
+        seen[same] = job
     out = console()
     live: dict[Job, subprocess.Popen] = {}
     stopping = threading.Event()
@@ -129,12 +135,12 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             from rltool.cli.run import _summary
 
             summary = {k: v for k, v in _summary(store, run_id, 0.0).items() if k != "wall_s"}
-        if summary is None and proc.returncode == EXIT_INTERRUPTED:
+        if summary is None and proc.returncode in (EXIT_INTERRUPTED, -signal.SIGINT):  # stopped while starting
             return {**base, "status": "not started", "code": proc.returncode}
         if summary is None:
             return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
         summary = {**summary, **base, "code": proc.returncode}
-        if proc.returncode not in (0, EXIT_INTERRUPTED) and stderr.strip():
+        if proc.returncode not in (0, EXIT_INTERRUPTED, -signal.SIGINT) and stderr.strip():
             summary["error"] = stderr.strip().splitlines()[-1]
         return summary
 
@@ -185,7 +191,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         print(json.dumps(jsonable({"sweep": spec.sweep_id, "runs": ordered}), indent=2, default=str, allow_nan=False))
     elif not quiet:
         _table(out, spec.sweep_id, ordered, [k for k, _ in grid])
-    if stopping.is_set() or any(r.get("code") == EXIT_INTERRUPTED for r in ordered):
+    if stopping.is_set() or any(r.get("code") in (EXIT_INTERRUPTED, -signal.SIGINT) for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
 
@@ -219,7 +225,8 @@ def _line(res: dict[str, Any], keys: list[str]) -> str:
         return f"{who}: {res['status']}: {res.get('error', '')}"
     ret = res.get("return_last100")
     text = f"{who}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
-    text += f", mean return (last {res['window']}) {ret:.3f}" if ret is not None else ""
+    text += f", mean return (last {res['window']}) {ret:.3f}" if ret is not None and res["window"] > 1 else ""
+    text += f", return {ret:.3f}" if ret is not None and res["window"] == 1 else ""
     return text + (f": {res['error']}" if res.get("error") else "")
 
 
@@ -237,72 +244,10 @@ def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) ->
                       str(r.get("episodes", "-")), str(r.get("steps", "-")), f"{ret:.3f}" if ret is not None else "-",
                       f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
     print_table(out, table)
-    done = [r for r in rows if "run_id" in r]
+    done = [r for r in rows if r.get("status") == "completed"]
     if len(done) > 1:
         group = " --by grid" if keys else ""
         out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True)
-
-
-def _read_child(stdout: str) -> tuple[dict[str, Any] | None, int | None]:
-    """The child's summary (its last line, once the run ended) and the run id it announced when it started."""
-    summary, run_id = None, None
-    for line in stdout.splitlines():
-        try:
-            data = json.loads(line)
-        except ValueError:  # a plugin's own print
-            continue
-        if isinstance(data, dict) and "started" in data:
-            run_id = int(data["started"])
-        elif isinstance(data, dict) and "status" in data:
-            summary = data
-    return summary, run_id
-
-
-def _bar(out: Any) -> Any:
-    """Seeds done of all, with the time the sweep has taken."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=out, transient=True)  # fmt: skip
-
-
-def _line(res: dict[str, Any], keys: list[str]) -> str:
-    who = ", ".join([f"{k}={res[k]}" for k in keys] + [f"seed {res['seed']}"])
-    if "run_id" not in res:
-        return f"{who}: {res['status']}: {res.get('error', '')}"
-    ret = res.get("return_last100")
-    text = f"{who}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
-    text += f", mean return (last {res['window']}) {ret:.3f}" if ret is not None else ""
-    return text + (f": {res['error']}" if res.get("error") else "")
-
-
-def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) -> None:
-    from rich.table import Table
-
-    from rltool.cli.common import print_table
-
-    table = Table(title=f"sweep {sweep}")
-    for col in [*keys, "seed", "run", "status", "episodes", "steps", "return (last 100)", "wall s"]:
-        table.add_column(col, justify="left" if col == "status" or col in keys else "right")
-    for r in rows:
-        ret = r.get("return_last100")
-        table.add_row(*[str(r[k]) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
-                      str(r.get("episodes", "-")), str(r.get("steps", "-")), f"{ret:.3f}" if ret is not None else "-",
-                      f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
-    print_table(out, table)
-    done = [r for r in rows if "run_id" in r]
-    if len(done) > 1:
-        group = " --by grid" if keys else ""
-        out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True)
-
-
-def _by_key(key: str, res: Any) -> str:
-    """The ``compare --by`` key of a grid key: ``env_params.X`` or ``algo_params.X``, as the run resolves it."""
-    head, dot, rest = key.partition(".")
-    if dot and head in ("env", "algo"):
-        return f"{head}_params.{rest}"
-    in_env = key in res.env_params.to_dict() and key not in res.algo_params.to_dict()
-    return f"{'env' if in_env else 'algo'}_params.{key}"
 
 
 def _announce(started: list[int], run_id: int) -> None:

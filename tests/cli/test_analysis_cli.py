@@ -270,3 +270,34 @@ def test_export_selects_runs_by_tag(cli, filled) -> None:
     assert sorted(set(df["name"])) == ["a2c-1", "a2c-2", "ppo-1", "ppo-2"]
     res = cli("export", "compare", "--sweep", "nope")
     assert res.exit_code == 2 and "no runs of sweep 'nope'" in res.output
+
+
+def test_compare_by_filter_leaves_out_evaluation_replays(cli, filled, db_path) -> None:
+    from rltool.store.db import open_store
+
+    store = open_store(str(db_path))
+    rid = store_runs.create_run(store, name="replay", env="CartPole-v1", algo="ppo", seed=1,
+                                config={"evaluation": {"of_run": 3, "checkpoint": "final"}}, env_params={},
+                                algo_params={"lr": 0.001}, versions={}, tags=["plain", "eval"])  # fmt: skip
+    w = StoreWriter(store, run_id=rid, background=False)
+    w.add_many("episodes", [(rid, *_episode("deterministic", i, 1000.0)) for i in range(1, 6)])
+    w.close()
+    store_runs.finish_run(store, rid, status="completed", n_episodes=0, n_steps=0)
+    out = json.loads(cli("compare", "--tag", "plain", "--mode", "deterministic", "--json").stdout)
+    assert {g["group"]: g["n_seeds"] for g in out["groups"]} == {"a2c": 2, "ppo": 2}
+    assert any(n.startswith(f"left out 1 evaluation run ({rid}): replays") for n in out["notes"])
+    named = json.loads(cli("compare", "ppo-1", "ppo-2", "replay", "--mode", "deterministic", "--json").stdout)
+    assert {g["group"]: g["n_seeds"] for g in named["groups"]} == {"ppo": 3}  # named: it counts
+
+
+def test_profile_leaves_out_runs_that_did_not_complete_and_curves_name_them(cli, filled, db_path, tmp_path) -> None:
+    from sqlalchemy import text
+
+    from rltool.store.db import open_store
+
+    with open_store(str(db_path)).engine.begin() as conn:
+        conn.execute(text("UPDATE runs SET status = 'interrupted' WHERE name = 'ppo-2'"))
+    res = cli("plot", "profile", "ppo-0", "ppo-1", "ppo-2", "-o", str(tmp_path / "p.png"))
+    assert res.exit_code == 0 and "note: left out run 4 (interrupted) not completed (as compare does)" in res.output
+    res = cli("plot", "curves", "ppo-0", "ppo-2", "-o", str(tmp_path / "c.png"))
+    assert res.exit_code == 0 and "note: run 4 (interrupted) did not complete: drawn as far as they got" in res.output

@@ -100,3 +100,16 @@ def test_from_an_evaluation_run_points_to_the_run_it_evaluated(parent) -> None:
     assert res.exit_code == 2
     assert res.output.strip() == (f"error: run {child} is an evaluation (rltool eval) of run {rid}, "
                                   f"not a training run; use --from {rid}")  # fmt: skip
+
+
+def test_one_game_has_no_spread(tmp_path) -> None:
+    db = str(tmp_path / "one.db")
+    rid = _run(db, "run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0")
+    res = CliRunner().invoke(app, ["eval", str(rid), "--episodes", "1", "--mode", "deterministic", "--db", db,
+                                   "--json"], catch_exceptions=False)  # fmt: skip
+    assert res.exit_code == 2 and "has no 'final' checkpoint" in res.output  # random keeps no weights
+    rid = _run(db, "run", "CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=64", "--set", "batch_size=32")
+    res = CliRunner().invoke(app, ["eval", str(rid), "--episodes", "1", "--mode", "deterministic", "--db", db,
+                                   "--json"], catch_exceptions=False)  # fmt: skip
+    (row,) = json.loads(res.output)["modes"]
+    assert row["games"] == 1 and row["std"] is None

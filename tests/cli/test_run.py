@@ -171,3 +171,26 @@ def test_a_stochastic_evaluation_of_a_deterministic_actor_is_announced(cli, db_p
     res = cli("run", "Pendulum-v1", "td3", *tiny, "--set", "action_noise_sigma=0.3", "--eval-episodes", "1",
               "--eval-mode", "both")  # fmt: skip
     assert res.exit_code == 0 and note not in res.output
+
+
+def test_from_a_parent_without_a_final_checkpoint_is_a_fresh_stage_and_says_so(cli, db_path) -> None:
+    tiny = ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1"]
+    assert cli("run", "CartPole-v1", "ppo", "--steps", "64", "-q", "--name", "nock", "--set", "save_checkpoint=false",
+               *tiny).exit_code == 0  # fmt: skip
+    res = cli("run", "--from", "nock", "--set", "learning_rate=1e-3", "-q")
+    assert res.exit_code == 0 and "note: run 1 kept no final checkpoint" in res.output
+    store = open_store(str(db_path))
+    assert read.run(store, 2)["config"]["lineage"]["kind"] == "fresh"
+
+
+def test_command_line_eval_episodes_0_and_config_settings_with_from_win(cli, db_path, tmp_path) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('env = "CartPole-v1"\nalgo = "random"\nepisodes = 2\neval_episodes = 3\nname = "fromfile"\n'
+                   'sweep = "s1"\n')  # fmt: skip
+    assert cli("run", "--config", str(cfg), "--eval-episodes", "0", "-q").exit_code == 0
+    store = open_store(str(db_path))
+    assert set(read.episodes(store, 1)["mode"]) == {"train"}  # the command line's 0 beat the file's 3
+    assert cli("run", "--from", "1", "--config", str(cfg), "--name", "cli", "-q").exit_code == 0
+    row = read.run(store, 2)
+    assert (row["name"], row["sweep_id"], row["n_episodes"]) == ("cli", "s1", 2)  # file over parent, CLI over file
+    assert len(read.episodes(store, 2, mode="deterministic")) == 3

@@ -179,9 +179,17 @@ def test_diff_shows_only_what_differs(cli) -> None:
     res = cli("diff", "1", "2", "--json")
     assert res.exit_code == 0, res.output
     keys = json.loads(res.stdout)["keys"]
-    assert keys == {"algo.learning_rate": {"1": "0.001", "2": "0.0003"}}  # same seed, same episodes: nothing else
+    assert keys == {"algo.learning_rate": {"1": 0.001, "2": 0.0003}}  # same seed, same episodes: nothing else
     out = cli("diff", "1", "2").stdout.splitlines()
     assert out[0].startswith("runs 1, 2: 1 differ, ") and any("algo.learning_rate" in ln for ln in out)
     everything = json.loads(cli("diff", "1", "2", "--all", "--json").stdout)["keys"]
-    assert everything["seed"] == {"1": "2", "2": "2"} and "versions.stable-baselines3" in everything
+    assert everything["seed"] == {"1": 2, "2": 2} and "versions.stable-baselines3" in everything
+    assert everything["tags"] == {"1": [], "2": []}
     assert cli("diff", "1").exit_code == 2 and cli("diff", "1", "latest", "2").exit_code == 0
+
+
+def test_renaming_to_a_name_a_newer_run_holds_says_so(cli) -> None:
+    for name in ("old", "kept"):
+        assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", "--name", name).exit_code == 0
+    res = cli("tag", "old", "--name", "kept")
+    assert res.exit_code == 0 and "note: run 2 is also named 'kept' and is newer" in res.output

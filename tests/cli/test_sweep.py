@@ -143,3 +143,9 @@ def test_a_seed_killed_outright_is_reported_from_the_store_as_crashed(tmp_path: 
     runs = read.runs(open_store(str(db)))
     assert set(runs["status"]) == {"crashed"} and (runs["n_episodes"] > 0).all()
     assert out.count(" crashed, ") == 2  # the sweep's lines, from the store: the children could not say
+
+
+def test_grid_values_equal_once_typed_are_refused(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--grid", "max_episode_steps=5,5.0,7", "--seeds", "0")
+    assert res.exit_code == 2 and "max_episode_steps=5 and max_episode_steps=5.0 are the same parameters" in res.output
+    assert read.runs(open_store(str(db_path))).empty
