@@ -279,12 +279,16 @@ def _flat(blob: Any, prefix: str) -> dict[str, str]:
 
 
 def _params(run: pd.Series) -> dict[str, str]:
-    """A run's algo and env parameters as ``algo_params.KEY`` / ``env_params.KEY`` -> JSON text."""
+    """A run's algo and env parameters and its budget as ``algo_params.KEY`` / ``env_params.KEY`` /
+    ``config.budget.KEY`` -> JSON text: what makes two runs of one seed the same experiment."""
     out: dict[str, str] = {}
     for head in ("algo_params", "env_params"):
         blob = run[head] if head in run.index else None
         if isinstance(blob, dict) and blob:
             out.update(_flat(blob, head + "."))
+    config = run["config"] if "config" in run.index and isinstance(run["config"], dict) else {}
+    if isinstance(config.get("budget"), dict):
+        out.update(_flat(config["budget"], "config.budget."))
     return out
 
 

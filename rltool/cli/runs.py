@@ -193,6 +193,9 @@ def show(
     extra = [f"tags {', '.join(row['tags'])}"] if row["tags"] else []
     if isinstance(row["sweep_id"], str):
         extra.append(f"sweep {row['sweep_id']}")
+    grid = (row["config"] or {}).get("grid") or {}
+    if grid:
+        extra.append("grid " + ", ".join(f"{k}={v}" for k, v in grid.items()))
     if extra:
         con.print("; ".join(extra), **plain)
     files = _checkpoint_lines(store, run_id)

@@ -150,6 +150,12 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             proc.send_signal(signal.SIGINT)
 
     if not quiet and not as_json:
+        from rltool.store import read
+
+        held = len(read.runs(store, sweep=spec.sweep_id))
+        if held:
+            out.print(f"note: sweep {spec.sweep_id} already holds {held} run{'s' if held > 1 else ''}; these join "
+                      "them (compare --sweep takes all)", soft_wrap=True, markup=False)  # fmt: skip
         what = f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''}"
         if grid:
             what = " × ".join([f"{len(v)} {k}" for k, v in grid] + [what]) + f" = {len(work)} runs"

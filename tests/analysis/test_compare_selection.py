@@ -253,3 +253,13 @@ def test_players_of_a_game_are_averaged_with_a_note_or_compared_one_at_a_time(cl
     assert [s["mean"] for s in both["seeds"]] == pytest.approx([(d + i) / 2 for d, i in zip(*means, strict=True)])
     res = cli("compare", "--agent", "def")
     assert res.exit_code == 2 and "the selected runs have agents defender, invader" in res.output
+
+
+def test_runs_of_one_seed_with_different_budgets_are_not_called_identical(cli) -> None:
+    import json
+
+    for n in ("3", "5"):
+        assert cli("run", "CartPole-v1", "random", "--episodes", n, "--seed", "1", "-q").exit_code == 0
+    notes = json.loads(cli("compare", "--json").stdout)["notes"]
+    assert any("mixes configs: config.budget.episodes ∈ {3, 5}" in n for n in notes), notes
+    assert not any("identical config" in n for n in notes)

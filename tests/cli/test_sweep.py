@@ -113,6 +113,10 @@ def test_a_grid_sweep_runs_every_combination_with_every_seed(cli, db_path) -> No
     episodes = read.episodes(open_store(str(db_path)), runs["id"].tolist())
     lengths = episodes.merge(runs[["id", "env_params"]], left_on="run_id", right_on="id")
     assert all(row["length"] <= row["env_params"]["max_episode_steps"] for _, row in lengths.iterrows())
+    assert "grid max_episode_steps=9" in cli("show", "g-max_episode_steps=9-s1").stdout
+    again = cli("run", "CartPole-v1", "random", "--episodes", "1", "--seeds", "3", "--sweep",
+                runs["sweep_id"].iloc[0])  # fmt: skip
+    assert "already holds 4 runs; these join them" in again.stdout
     # Without --seeds every combination plays the one seed given.
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--grid", "max_episode_steps=5,9", "--seed", "4",
               "--json")  # fmt: skip
