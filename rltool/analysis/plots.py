@@ -86,7 +86,7 @@ def learning_curves(
         mean = g.values.mean(axis=0)
         n = len(g.values)
         label = f"{g.label} (n={n})"
-        axes[0].plot(g.grid, mean, color=color, lw=1.6, label=label)
+        axes[0].plot(g.grid, mean, color=color, lw=1.6, label=label, marker="o" if len(g.grid) < 3 else None)
         if n > 1:
             sd = g.values.std(axis=0, ddof=1)
             axes[0].fill_between(g.grid, mean - sd, mean + sd, color=color, alpha=0.2, lw=0)
