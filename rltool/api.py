@@ -48,6 +48,12 @@ Mode = Literal["train", "deterministic", "stochastic"]
 # ---------------------------------------------------------------------------------------
 # Params
 # ---------------------------------------------------------------------------------------
+def range_text(rng: Sequence[Any]) -> str:
+    """An inclusive (lo, hi) range as people write it: ``≥ 0``, ``≤ 1`` or ``in [0, 1]``."""
+    lo, hi = rng
+    return f"≥ {lo}" if hi is None else f"≤ {hi}" if lo is None else f"in [{lo}, {hi}]"
+
+
 @dataclass
 class Params:
     """Base of every plugin's parameters: a dataclass whose fields are typed and defaulted.
@@ -116,8 +122,7 @@ class Params:
             if rng is not None and value is not None:
                 lo, hi = rng
                 if (lo is not None and value < lo) or (hi is not None and value > hi):
-                    valid = f"≥ {lo}" if hi is None else f"≤ {hi}" if lo is None else f"in [{lo}, {hi}]"
-                    raise ParamError(f"{f.name}={value!r} is out of range; it must be {valid}")
+                    raise ParamError(f"{f.name}={value!r} is out of range; it must be {range_text(rng)}")
 
     def to_dict(self) -> dict[str, Any]:
         """Every field (defaults included) as JSON-ready values."""

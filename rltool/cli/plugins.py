@@ -118,7 +118,9 @@ def show(
         if f.get("choices"):
             doc += f" (one of {', '.join(map(str, f['choices']))})"
         if f.get("range"):
-            doc += f" (range {f['range']})"
+            from rltool.api import range_text
+
+            doc += f" ({range_text(f['range'])})"
         # Docs hold [lo, hi] and {m: ...}: text, not rich markup.
         table.add_row(escape(f["name"]), escape(f["type"]), escape(json.dumps(f["default"], default=str)), escape(doc))
     if fields:
