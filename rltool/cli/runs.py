@@ -41,7 +41,8 @@ def runs(
         raise UsageError(f"--limit must be ≥ 1, got {limit}")
     store = open_db(db)
     if lineage is not None:
-        chain = read.lineage(store, read.resolve_run(store, lineage))
+        lineage_id = read.resolve_run(store, lineage)
+        chain = read.lineage(store, lineage_id)
         df = read.runs(store, ids=[r["id"] for r in chain]).sort_values("id")
         total = len(df)
     else:
@@ -63,7 +64,7 @@ def runs(
     from rich.table import Table
 
     if lineage is not None:
-        title = f"lineage of run {lineage}"
+        title = f"lineage of run {lineage_id}"
     elif total > len(df):
         title = f"{len(df)} of {total} runs (newest first; --limit to see more)"
     else:
