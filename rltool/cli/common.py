@@ -80,7 +80,14 @@ def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag:
 
     if not sweep and not tag:
         return list(refs)
-    pool = set(read.runs(store, sweep=sweep, tag=tag)["id"].astype(int))
+    found = read.runs(store, sweep=sweep, tag=tag)
+    if not refs:  # picked by a filter: `rltool eval` replays carry their parent's tags but are not seeds
+        from rltool.analysis.comparison import drop_replays
+
+        found, notes = drop_replays(found)
+        for note in notes:
+            typer.echo(f"note: {note}", err=True)
+    pool = set(found["id"].astype(int))
     named = [read.resolve_run(store, r) for r in refs] if refs else sorted(pool)
     keep = [i for i in dict.fromkeys(named) if i in pool]
     if not keep:

@@ -301,3 +301,15 @@ def test_profile_leaves_out_runs_that_did_not_complete_and_curves_name_them(cli,
     assert res.exit_code == 0 and "note: left out run 4 (interrupted) not completed (as compare does)" in res.output
     res = cli("plot", "curves", "ppo-0", "ppo-2", "-o", str(tmp_path / "c.png"))
     assert res.exit_code == 0 and "note: run 4 (interrupted) did not complete: drawn as far as they got" in res.output
+
+
+def test_export_by_tag_leaves_out_evaluation_replays_too(cli, filled, db_path) -> None:
+    from rltool.store.db import open_store
+
+    store = open_store(str(db_path))
+    rid = store_runs.create_run(store, name="replay", env="CartPole-v1", algo="ppo", seed=1,
+                                config={"evaluation": {"of_run": 3}}, env_params={}, algo_params={"lr": 0.001},
+                                versions={}, tags=["plain", "eval"])  # fmt: skip
+    store_runs.finish_run(store, rid, status="completed", n_episodes=0, n_steps=0)
+    res = cli("export", "runs", "--tag", "plain")
+    assert "replay" not in res.stdout and f"left out 1 evaluation run ({rid})" in res.output
