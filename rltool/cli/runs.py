@@ -250,7 +250,8 @@ def _num(x: Any) -> str:
 
 
 def rm(
-    refs: Annotated[list[str], typer.Argument(help="Run ids or names ('latest' for the newest).")],
+    refs: Annotated[list[str] | None, typer.Argument(help="Run ids or names ('latest' for the newest).")] = None,
+    sweep: Annotated[str | None, typer.Option(help="Every run of this sweep (when no runs are named).")] = None,
     yes: Annotated[bool, typer.Option("--yes", "-y", help="Delete without asking.")] = False,
     db: DbOption = None,
 ) -> None:
@@ -264,7 +265,16 @@ def rm(
     store = open_db(db)
     if store.read_only:
         raise StoreError(f"database '{store.engine.url.database}' is read-only here: nothing can be deleted from it")
-    ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    if refs and sweep:
+        raise UsageError("name the runs or give --sweep, not both")
+    if sweep:
+        ids = sorted(read.runs(store, sweep=sweep)["id"].astype(int))
+        if not ids:
+            raise UsageError(f"no runs of sweep {sweep!r} (see 'rltool runs')")
+    elif refs:
+        ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
+    else:
+        raise UsageError("name the runs to delete (ids, names or 'latest'), or give --sweep ID")
     rows = read.runs(store, ids=ids).set_index("id")  # dead runs are marked crashed first
     for rid in ids:
         if rows.loc[rid, "status"] == "running":

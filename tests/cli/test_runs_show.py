@@ -193,3 +193,18 @@ def test_renaming_to_a_name_a_newer_run_holds_says_so(cli) -> None:
         assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", "--name", name).exit_code == 0
     res = cli("tag", "old", "--name", "kept")
     assert res.exit_code == 0 and "note: run 2 is also named 'kept' and is newer" in res.output
+
+
+def test_rm_a_whole_sweep(cli, db_path) -> None:
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    for sweep in ("keep", "drop", "drop"):
+        assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", "--sweep", sweep).exit_code == 0
+    res = cli("rm", "--sweep", "drop", "--yes")
+    assert res.exit_code == 0 and res.stdout.startswith("deleted run 2: ") and "deleted run 3: " in res.stdout
+    assert read.runs(open_store(str(db_path)))["sweep_id"].tolist() == ["keep"]
+    for args, message in ((["--sweep", "drop"], "no runs of sweep 'drop'"), ([], "name the runs to delete"),
+                          (["1", "--sweep", "keep"], "not both")):  # fmt: skip
+        res = cli("rm", *args, "--yes")
+        assert res.exit_code == 2 and message in res.output
