@@ -584,7 +584,10 @@ def compare_from_store(
         seed=seed,
         include_incomplete=include_incomplete,
     )
-    result["notes"] = replays + list(result.get("notes", []))
+    grids = {json.dumps((c or {}).get("grid") or {}, sort_keys=True) for c in runs["config"]}
+    hint = ["these runs come from a --grid sweep: --by grid compares its combinations"] \
+        if by != "grid" and len(grids) > 1 and "{}" not in grids else []  # fmt: skip
+    result["notes"] = replays + hint + list(result.get("notes", []))
     return result
 
 

@@ -107,7 +107,10 @@ def test_a_grid_sweep_runs_every_combination_with_every_seed(cli, db_path) -> No
                    (9, 0, "g-max_episode_steps=9-s0"), (9, 1, "g-max_episode_steps=9-s1")]  # fmt: skip
     assert runs["sweep_id"].nunique() == 1
     assert sorted(r["config"]["grid"]["max_episode_steps"] for _, r in runs.iterrows()) == ["5", "5", "9", "9"]
+    plain = json.loads(cli("compare", "--sweep", runs["sweep_id"].iloc[0], "--json").stdout)
+    assert "these runs come from a --grid sweep: --by grid compares its combinations" in plain["notes"]
     compared = json.loads(cli("compare", "--sweep", runs["sweep_id"].iloc[0], "--by", "grid", "--json").stdout)
+    assert not any("--grid sweep" in n for n in compared["notes"])
     assert [(g["group"], g["n_seeds"]) for g in compared["groups"]] == [("max_episode_steps=5", 2),
                                                                        ("max_episode_steps=9", 2)]  # fmt: skip
     episodes = read.episodes(open_store(str(db_path)), runs["id"].tolist())
