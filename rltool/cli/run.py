@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, open_db, parse_sets
+from rltool.cli.common import MODES, DbOption, open_db, parse_sets
 from rltool.errors import UsageError
 
 
@@ -174,7 +174,7 @@ def run(
 
     if spec.name and not quiet:
         _note_reused_name(store, spec.name)
-    final_modes = {"both": {"deterministic", "stochastic"}}.get(spec.eval_mode, {spec.eval_mode})
+    final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
                                                          eval_modes=final_modes if spec.eval_episodes else set())
     t0 = time.perf_counter()

@@ -371,8 +371,7 @@ class SB3Plugin(AlgoPlugin):
         """What the user should know before the run starts: a deterministic actor's stochastic evaluation."""
         modes = set(eval_modes)
         if int(getattr(params, "eval_freq", 0)) > 0:
-            modes |= {"deterministic", "stochastic"} if params.eval_modes == "both" else {params.eval_modes}
-            modes.add(params.best_by)
+            modes.update(sb3_multi.periodic_modes(params))
         if self.algo_name in ("TD3", "DDPG") and "stochastic" in modes and not getattr(params, "action_noise_sigma", 0):
             return [f"{self.algo_name.lower()}'s actor is deterministic and action_noise_sigma is 0, so its "
                     "stochastic evaluation (the actor plus the training noise) plays the deterministic one's actions"]
@@ -471,11 +470,12 @@ class SB3Plugin(AlgoPlugin):
 
         env = ctx.make_env(slot=0)
         discrete = isinstance(env.action_space, spaces.Discrete)
-        _seed_sampling(policy, ctx.seed + 1_000_000)  # stochastic games replay the same under `rltool eval`
+        first = ctx.seed + sb3_multi.EVAL_SEED_OFFSET  # game k from reset seed first + k, as periodic evaluation
+        _seed_sampling(policy, first)  # stochastic games replay the same under `rltool eval`
         for k in range(episodes):
             if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
                 break
-            obs, _ = env.reset(seed=ctx.seed + 1_000_000 + k)
+            obs, _ = env.reset(seed=first + k)
             traj: list[tuple] = []
             done = False
             while not done:

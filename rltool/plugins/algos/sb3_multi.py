@@ -251,6 +251,15 @@ def isolated_rngs(model: Any) -> Iterator[None]:
                 space._np_random = saved
 
 
+def periodic_modes(params: Params) -> list[str]:
+    """The modes each periodic evaluation plays: ``eval_modes`` (``both``: deterministic, stochastic), and the
+    ``best_by`` mode if it is not among them."""
+    modes = str(getattr(params, "eval_modes", "stochastic"))
+    out = ["deterministic", "stochastic"] if modes == "both" else [modes]
+    best_by = str(getattr(params, "best_by", "stochastic"))
+    return out if best_by in out else [*out, best_by]
+
+
 class Evaluator:
     """Evaluates every ``eval_freq`` steps; keeps ``best.zip`` by the ``best_by`` mode's mean return.
 
@@ -264,10 +273,7 @@ class Evaluator:
         self.freq = int(getattr(params, "eval_freq", 0))
         self.games = int(getattr(params, "eval_games", 5))
         self.best_by = str(getattr(params, "best_by", "stochastic"))
-        modes = str(getattr(params, "eval_modes", "stochastic"))
-        self.modes = ["deterministic", "stochastic"] if modes == "both" else [modes]
-        if self.best_by not in self.modes:
-            self.modes.append(self.best_by)
+        self.modes = periodic_modes(params)
         self.best = -np.inf
         self.best_step: int | None = None
         self.last_step: int | None = None
