@@ -18,7 +18,7 @@ from typing import Any
 from rltool import registry
 from rltool.api import AlgoPlugin, Budget, EnvPlugin, Params, space_kind
 from rltool.context import Context, is_parallel_env
-from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed, StoreError, UsageError
+from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed, UsageError
 from rltool.recorder import EpisodeRecorder, EpisodeSummary
 from rltool.store import read
 from rltool.store import runs as store_runs
@@ -281,9 +281,8 @@ def _check_artifacts_root(store: Store) -> None:
 def prepare(store: Store, spec: RunSpec) -> Resolved:
     """Every check a run makes before its row exists (plugins, params, pairing, a writable store and artifacts
     directory): bad input is refused here, before anything is recorded or trained."""
-    if store.read_only:
-        raise StoreError(f"database '{store.engine.url.database}' is read-only here: a run cannot be recorded into "
-                         "it (reading works; use another --db or make the file and its directory writable)")
+    store.require_writable("a run cannot be recorded into it (reading works; use another --db or make the file "
+                           "and its directory writable)")
     res = resolve(spec)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
     _check_artifacts_root(store)
@@ -433,11 +432,7 @@ def _checkpoints(store: Store, run_id: int, name: str | None = None) -> Any:
     rows = read.artifacts(store, run_id, kind="checkpoint")
     if name is None:
         return rows
-    return rows[[_checkpoint_name(p) == name for p in rows["path"]]]
-
-
-def _checkpoint_name(path: Any) -> str:
-    return str(path).rsplit("/", 1)[-1].split(".")[0]
+    return rows[[read.checkpoint_name(p) == name for p in rows["path"]]]
 
 
 def evaluate_run(
@@ -453,7 +448,7 @@ def evaluate_run(
     row = read.run(store, run_id)
     matching = _checkpoints(store, run_id, checkpoint)
     if matching.empty:
-        have = ", ".join(sorted({_checkpoint_name(p) for p in _checkpoints(store, run_id)["path"]})) or "none"
+        have = ", ".join(sorted({read.checkpoint_name(p) for p in _checkpoints(store, run_id)["path"]})) or "none"
         raise UsageError(f"run {run_id} has no '{checkpoint}' checkpoint (it has: {have})")
     spec = RunSpec(
         env=row["env"], algo=row["algo"], seed=row["seed"] if seed is None else seed, episodes=1,

@@ -227,8 +227,8 @@ def _note_fresh_weights(store: Any, spec: Any) -> None:
         return
     if not getattr(plugin, "surgical_params", None):
         return  # no weights to carry over (it repeats the config)
-    names = {str(p).rsplit("/", 1)[-1] for p in read.artifacts(store, spec.parent_id, kind="checkpoint")["path"]}
-    if "final.zip" not in names:
+    names = {read.checkpoint_name(p) for p in read.artifacts(store, spec.parent_id, kind="checkpoint")["path"]}
+    if "final" not in names:
         typer.echo(f"note: run {spec.parent_id} kept no final checkpoint (save_checkpoint=false, or it failed): this "
                    "run repeats its config from fresh weights", err=True)  # fmt: skip
 

@@ -258,13 +258,12 @@ def rm(
     """Delete runs: their episodes, rule firings, events, metrics and files (each id stays taken)."""
     import sys
 
-    from rltool.errors import StoreError, UsageError
+    from rltool.errors import UsageError
     from rltool.store import read
     from rltool.store import runs as store_runs
 
     store = open_db(db)
-    if store.read_only:
-        raise StoreError(f"database '{store.engine.url.database}' is read-only here: nothing can be deleted from it")
+    store.require_writable("nothing can be deleted from it")
     if refs and sweep:
         raise UsageError("name the runs or give --sweep, not both")
     if sweep:
@@ -304,15 +303,14 @@ def tag(
     db: DbOption = None,
 ) -> None:
     """Add or remove tags of stored runs, or rename one; prints each run's tags after."""
-    from rltool.errors import StoreError, UsageError
+    from rltool.errors import UsageError
     from rltool.store import read
     from rltool.store import runs as store_runs
 
     if not add and not remove and name is None:
         raise UsageError("say what to change: --add TAG, --remove TAG or --name NAME")
     store = open_db(db)
-    if store.read_only:
-        raise StoreError(f"database '{store.engine.url.database}' is read-only here: its runs cannot be changed")
+    store.require_writable("its runs cannot be changed")
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
     new_name = None if name is None else name.strip()
     if new_name is not None:
@@ -349,7 +347,7 @@ def _checkpoint_lines(store: Any, run_id: int) -> list[str]:
     scored = best["data"].iloc[-1] if len(best) else {}
     lines = []
     for _, a in arts.iterrows():
-        name = str(a["path"]).rsplit("/", 1)[-1].split(".")[0]
+        name = read.checkpoint_name(a["path"])
         text = f"{name} (step {int(a['step'])})"
         if name == "best" and isinstance(scored, dict) and "score" in scored:
             text = f"{name} (step {int(scored['step'])}, {scored.get('by', '')} return {scored['score']:.3f})"

@@ -69,6 +69,11 @@ class Store:
             plain = str(Path(url.database).resolve())
         return f"{name}-{hashlib.sha256(plain.encode()).hexdigest()[:8]}"
 
+    def require_writable(self, refused: str) -> None:
+        """Raise :class:`StoreError` saying ``refused`` (what cannot be done) when the store is read-only."""
+        if self.read_only:
+            raise StoreError(f"database '{self.engine.url.database}' is read-only here: {refused}")
+
     def dispose(self) -> None:
         """Close all pooled connections."""
         self.engine.dispose()

@@ -298,6 +298,11 @@ def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataF
         return pd.read_sql(q.order_by(t.c.id), conn)
 
 
+def checkpoint_name(path: Any) -> str:
+    """What a checkpoint file is called by (``final``, ``best``, ``step-N``): its name without folder or suffix."""
+    return str(path).rsplit("/", 1)[-1].split(".")[0]
+
+
 def verified_file(row: Mapping[str, Any]) -> str:
     """The path of an artifact row, once its file is known to be the one stored (same sha256).
 
