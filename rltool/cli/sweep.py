@@ -22,6 +22,8 @@ from typing import Any
 from rltool.errors import UsageError
 
 EXIT_INTERRUPTED = 130
+#: How a stopped seed ends: its run's Ctrl-C exit code, or killed by SIGINT while it was still starting.
+STOPPED = (EXIT_INTERRUPTED, -signal.SIGINT)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -135,13 +137,13 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             from rltool.cli.run import _summary
 
             summary = {k: v for k, v in _summary(store, run_id, 0.0).items() if k != "wall_s"}
-        if summary is None and proc.returncode in (EXIT_INTERRUPTED, -signal.SIGINT):  # stopped while starting
+        if summary is None and proc.returncode in STOPPED:  # stopped while starting
             return {**base, "status": "not started", "code": proc.returncode}
         if summary is None:
             return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
         summary = {**summary, **base, "code": proc.returncode}
-        if proc.returncode not in (0, EXIT_INTERRUPTED, -signal.SIGINT) and stderr.strip():
-            summary["error"] = stderr.strip().splitlines()[-1]
+        if proc.returncode != 0 and proc.returncode not in STOPPED and stderr.strip():
+            summary["error"] = error
         return summary
 
     def stop(*_: Any) -> None:
@@ -197,7 +199,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         print(json.dumps(jsonable({"sweep": spec.sweep_id, "runs": ordered}), indent=2, default=str, allow_nan=False))
     elif not quiet:
         _table(out, spec.sweep_id, ordered, [k for k, _ in grid])
-    if stopping.is_set() or any(r.get("code") in (EXIT_INTERRUPTED, -signal.SIGINT) for r in ordered):
+    if stopping.is_set() or any(r.get("code") in STOPPED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
 
