@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import socket
 from pathlib import Path
 from typing import Any
@@ -100,10 +101,8 @@ def delete_run(store: Store, run_id: int) -> dict[str, Any]:
         except OSError:  # already gone: nothing to free
             pass
     run_dir = store.artifacts_root / f"run-{run_id}"
-    if run_dir.is_dir():
-        for leftover in sorted(run_dir.rglob("*"), reverse=True):
-            (leftover.rmdir if leftover.is_dir() else leftover.unlink)()
-        run_dir.rmdir()
+    if run_dir.is_dir():  # what else the run wrote there (files it never registered)
+        shutil.rmtree(run_dir)
     removed.update(files=files, bytes=size)
     return removed
 
