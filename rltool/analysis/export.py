@@ -162,8 +162,7 @@ def table_from_store(
     if name == "summary":
         return summary_table(runs, read.episodes(store, run_ids), window=window)
     if name == "metrics":
-        frames = [read.metrics(store, r) for r in run_ids]
-        return pd.concat(frames, ignore_index=True)[["run_id", "key", "step", "value"]]
+        return read.metrics(store, run_ids)[["run_id", "key", "step", "value"]]
     if name in ("compare", "compare-seeds"):
         result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes,
                          include_incomplete=include_incomplete)  # fmt: skip

@@ -53,14 +53,10 @@ def curves_figure(
     has_series = bool(lead[column].notna().any())
     ser = align_curves(lead, x=x, y=column, n_points=400, smooth=1) if has_series else None
     lower_label = column if train["agent"].nunique() == 1 else f"{column} ({first_agent})"
-    groups = []
-    for label in dict.fromkeys(labels[r] for r in ret.run_ids):
-        rows = [i for i, r in enumerate(ret.run_ids) if labels[r] == label]
-        group = plots.CurveGroup(label, ret.grid, ret.values[rows])
-        if ser is not None:
-            srows = [i for i, r in enumerate(ser.run_ids) if labels[r] == label]
-            group.series = np.interp(ret.grid, ser.grid, ser.values[srows].mean(axis=0)) if srows else None
-        groups.append(group)
+    groups = curve_groups(ret, labels)
+    for group in groups if ser is not None else []:
+        srows = [i for i, r in enumerate(ser.run_ids) if labels[r] == group.label]
+        group.series = np.interp(ret.grid, ser.grid, ser.values[srows].mean(axis=0)) if srows else None
     if detector and has_series and len(ret.run_ids) <= 4:
         for rid in ret.run_ids:
             g = lead[lead["run_id"] == rid].dropna(subset=[column])
@@ -169,7 +165,11 @@ def metric_groups(runs: pd.DataFrame, data: pd.DataFrame, *, by: str = "algo", n
     """One metric's rows (run_id, step, value) per group, interpolated on the runs' common step range."""
     aligned = align_curves(data.rename(columns={"value": "metric"}), x="step", y="metric", n_points=n_points,
                            smooth=1)  # fmt: skip
-    labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
+    return curve_groups(aligned, dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True)))
+
+
+def curve_groups(aligned: Any, labels: dict[int, str]) -> list[plots.CurveGroup]:
+    """Aligned curves split by each run's group label, groups in the order their first run comes."""
     groups = []
     for label in dict.fromkeys(labels[r] for r in aligned.run_ids):
         rows = [i for i, r in enumerate(aligned.run_ids) if labels[r] == label]
@@ -254,7 +254,7 @@ def plot(
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
     runs = read.runs(store, ids=ids)
     if kind == "metrics":
-        logged = pd.concat([read.metrics(store, r) for r in ids], ignore_index=True)
+        logged = read.metrics(store, ids)
         return metrics_figure(runs, logged, path, key=key, by=by, notes=notes)
     episodes = read.episodes(store, ids)
     first_events = read.events(store, ids[0])

@@ -276,14 +276,15 @@ def events(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFram
     return df
 
 
-def metrics(store: Store, run_id: int, *, key: str | None = None) -> pd.DataFrame:
-    """Per-update scalars of a run."""
+def metrics(store: Store, run_ids: int | Iterable[int], *, key: str | None = None) -> pd.DataFrame:
+    """Per-update scalars of a run (or of several, ordered by run, key and step)."""
     t = Metric.__table__
-    q = select(t.c.run_id, t.c.step, t.c.key, t.c.value).where(t.c.run_id == run_id)
+    ids = [int(run_ids)] if isinstance(run_ids, int | np.integer) else [int(r) for r in run_ids]
+    q = select(t.c.run_id, t.c.step, t.c.key, t.c.value).where(t.c.run_id.in_(ids))
     if key:
         q = q.where(t.c.key == key)
     with store.engine.connect() as conn:
-        return pd.read_sql(q.order_by(t.c.key, t.c.step), conn)
+        return pd.read_sql(q.order_by(t.c.run_id, t.c.key, t.c.step), conn)
 
 
 def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFrame:
