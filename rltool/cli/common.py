@@ -95,3 +95,24 @@ def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag:
         among = "among the runs named " if refs else ""
         raise UsageError(f"no runs {among}of {which} (see 'rltool runs')")
     return [str(i) for i in keep]
+
+
+def note_name_taken(store: Any, name: str, *, run_id: int | None = None) -> None:
+    """A name finds the newest run that has it: say which run another run of that name leaves it to, for a new
+    run (``run_id`` None: it takes the name over) or for run ``run_id`` being renamed."""
+    from rltool.errors import RunNotFound
+    from rltool.store import read
+
+    if name.strip().isdigit() or name.strip() == "latest":
+        return  # refused where the name is checked
+    try:
+        holder = read.resolve_run(store, name)
+    except RunNotFound:
+        return
+    if run_id is None:
+        typer.echo(f"note: run {holder} is also named '{name}'; '{name}' will mean this new run (the newest)", err=True)
+    elif holder > run_id:
+        typer.echo(f"note: run {holder} is also named '{name}' and is newer: '{name}' keeps meaning run {holder}; "
+                   f"use the id {run_id} for this one", err=True)  # fmt: skip
+    elif holder != run_id:
+        typer.echo(f"note: run {holder} is also named '{name}'; '{name}' will mean run {run_id} (the newer)", err=True)

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import MODES, DbOption, open_db, parse_sets
+from rltool.cli.common import MODES, DbOption, note_name_taken, open_db, parse_sets
 from rltool.errors import UsageError
 
 
@@ -173,7 +173,7 @@ def run(
         raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
 
     if spec.name and not quiet:
-        _note_reused_name(store, spec.name)
+        note_name_taken(store, spec.name)
     final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
                                                          eval_modes=final_modes if spec.eval_episodes else set())
@@ -231,20 +231,6 @@ def _note_fresh_weights(store: Any, spec: Any) -> None:
     if "final" not in names:
         typer.echo(f"note: run {spec.parent_id} kept no final checkpoint (save_checkpoint=false, or it failed): this "
                    "run repeats its config from fresh weights", err=True)  # fmt: skip
-
-
-def _note_reused_name(store: Any, name: str) -> None:
-    """Names resolve to the newest run that has them: say so when this run takes a name over."""
-    from rltool.errors import RunNotFound
-    from rltool.store import read
-
-    if name.strip().isdigit() or name.strip() == "latest":
-        return  # refused when the run is resolved
-    try:
-        old = read.resolve_run(store, name)
-    except RunNotFound:
-        return
-    typer.echo(f"note: run {old} is also named '{name}'; '{name}' will mean this new run (the newest)", err=True)
 
 
 def _count(n: int, word: str) -> str:

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, console, open_db, print_table
+from rltool.cli.common import DbOption, JsonOption, console, note_name_taken, open_db, print_table
 
 
 def _ts(value: Any, short: bool = False) -> str:
@@ -327,7 +327,7 @@ def tag(
         missing = [t for t in (remove or []) if t not in (rows.loc[rid, "tags"] or [])]
         store_runs.set_tags(store, rid, tags)
         if new_name:
-            _note_name_taken(store, rid, new_name)
+            note_name_taken(store, new_name, run_id=rid)
         if new_name is not None:
             store_runs.set_name(store, rid, new_name or None)
         label = f" '{new_name}'" if new_name else ""
@@ -353,22 +353,6 @@ def _checkpoint_lines(store: Any, run_id: int) -> list[str]:
             text = f"{name} (step {int(scored['step'])}, {scored.get('by', '')} return {scored['score']:.3f})"
         lines.append(text)
     return lines
-
-
-def _note_name_taken(store: Any, run_id: int, name: str) -> None:
-    """A name finds the newest run that has it: say when another, newer run keeps it from this one."""
-    from rltool.errors import RunNotFound
-    from rltool.store import read
-
-    try:
-        holder = read.resolve_run(store, name)
-    except RunNotFound:
-        return
-    if holder > run_id:
-        typer.echo(f"note: run {holder} is also named '{name}' and is newer: '{name}' keeps meaning run {holder}; "
-                   f"use the id {run_id} for this one", err=True)  # fmt: skip
-    elif holder != run_id:
-        typer.echo(f"note: run {holder} is also named '{name}'; '{name}' will mean run {run_id} (the newer)", err=True)
 
 
 def _plural(n: int, word: str) -> str:
