@@ -3,7 +3,9 @@
 Calls the compiled FACL kernel directly (no store), so 200,000 episodes take about 20 s: the tool behind
 the settings tables of docs/FUZZY.md, "Hallway pre-training". σ and β may be annealed linearly from their
 start to ``--sigma-end``/``--beta-end``; ``--gap-mfs`` changes the partner-position MF count (the only MF
-count the tables vary). Every ``--every`` episodes the greedy policy plays the same ``--eval`` start states.
+count the tables vary). Every ``--every`` episodes the greedy policy plays the same ``--eval`` start states;
+with ``--average-from F`` the running mean of the actor consequents over the episodes after the fraction F of
+the budget (Polyak-Ruppert averaging) plays them too.
 
     python experiments/hallway_pretrain_sweep.py --episodes 200000 --sigma-end 0.2 --beta-end 0.03
 """
@@ -48,6 +50,8 @@ def main() -> None:
     ap.add_argument("--gap-mfs", type=int, default=None, help="MFs of the partner-position input (default 7)")
     ap.add_argument("--load", default=None, help="start from a consequents .npz (actor, critic)")
     ap.add_argument("--save", default=None, help="write the best policy's consequents to this .npz")
+    ap.add_argument("--average-from", type=float, default=None,
+                    help="also evaluate the mean actor over the episodes after this fraction of the budget")
     a = ap.parse_args()
 
     setup = FACL().setup(SimpleNamespace(env_params=HallwayParams(first_input=a.first_input), seed=a.seed),
@@ -68,6 +72,9 @@ def main() -> None:
     strength = np.zeros((2, fis.n_rules))
     td = np.zeros((setup.max_steps, 2))
 
+    mean_actor, n_mean = np.zeros_like(actor), 0
+    average_after = None if a.average_from is None else int(a.average_from * a.episodes)
+
     def play(episode: int, stream: int, learn: bool, hyper: np.ndarray) -> bool:
         state = game.dynamics.start(np.random.default_rng(episode_seed(a.seed, episode, stream)), phys)
         noise = noise_for(a.seed, episode, setup.max_steps, stream)
@@ -80,21 +87,30 @@ def main() -> None:
     s0, b0 = h.sigma, h.beta
     s1 = a.sigma_end if a.sigma_end is not None else s0
     b1 = a.beta_end if a.beta_end is not None else b0
-    history, best = [], (-1.0, 0)
+    history, averaged, best = [], [], (-1.0, 0)
     t0 = time.perf_counter()
     for ep in range(1, a.episodes + 1):
         f = (ep - 1) / a.episodes
         hyper = np.array([h.alpha, b0 + (b1 - b0) * f, s0 + (s1 - s0) * f, h.gamma, h.action_low, h.action_high,
                           1.0])  # fmt: skip
         play(ep, 0, True, hyper)
+        if average_after is not None and ep > average_after:
+            n_mean += 1
+            mean_actor += (actor - mean_actor) / n_mean
         if ep % a.every == 0:
             ok = sum(play(EVAL_FIRST + k, EVAL_STREAM, False, hyper) for k in range(a.eval)) / a.eval
             history.append((ep, round(ok, 3)))
+            if n_mean:
+                learned = actor.copy()
+                actor[:] = mean_actor
+                ok_mean = sum(play(EVAL_FIRST + k, EVAL_STREAM, False, hyper) for k in range(a.eval)) / a.eval
+                actor[:] = learned
+                averaged.append((ep, round(ok_mean, 3)))
             if ok > best[0]:
                 best = (round(ok, 3), ep)
                 if a.save:
                     np.savez(a.save, agents=np.array(game.dynamics.agents), actor=actor, critic=critic)
-    print(json.dumps({"args": vars(a), "greedy_success": history, "best": best,
+    print(json.dumps({"args": vars(a), "greedy_success": history, "averaged_actor": averaged, "best": best,
                       "wall_s": round(time.perf_counter() - t0, 1)}))  # fmt: skip
 
 

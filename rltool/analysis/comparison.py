@@ -261,9 +261,8 @@ def completed_runs(runs: pd.DataFrame, *, include_incomplete: bool = False) -> t
     if include_incomplete:
         return runs, f"kept {n} run{plural} not completed ({by_status}) as seeds (--include-incomplete)"
     if len(other) == len(runs):
-        raise UsageError(
-            f"none of the {n} selected run{plural} completed ({by_status}); --include-incomplete to compare them anyway"
-        )
+        which = "the selected run did not complete" if n == 1 else f"none of the {n} selected runs completed"
+        raise UsageError(f"{which} ({by_status}); --include-incomplete to count {'it' if n == 1 else 'them'} anyway")
     note = f"left out {n} run{plural} not completed ({by_status}); --include-incomplete to keep them"
     return runs[runs["status"].astype(str) == COMPLETED], note
 

@@ -236,10 +236,12 @@ def plot(
     notes: list[str] | None = None,
     agent: str | None = None,
     key: str | None = None,
+    include_incomplete: bool = False,
 ) -> Path:
     """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile, metrics) to ``path``.
 
-    Remarks for the user (e.g. the run that shortens the curves) are appended to ``notes``.
+    Remarks for the user (e.g. the run that shortens the curves) are appended to ``notes``.  A profile, a
+    score distribution over seeds, counts only completed runs unless ``include_incomplete``, as compare does.
     """
     from rltool.store import read
 
@@ -262,16 +264,17 @@ def plot(
         if len(ids) != 1:
             raise UsageError("a rule heatmap shows one run; name exactly one")
         return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path, agent=agent, notes=notes)
-    unfinished = runs[runs["status"] != "completed"]
-    if kind == "profile" and len(unfinished):  # a score distribution over seeds, as compare counts them
-        if notes is not None:
-            notes.append(f"left out {_runs_of(unfinished)} not completed (as compare does)")
-        runs = runs[runs["status"] == "completed"]
-        episodes = episodes[episodes["run_id"].isin(runs["id"])]
-    elif len(unfinished) and notes is not None:
-        notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
     if kind == "profile":
+        from rltool.analysis.comparison import completed_runs
+
+        runs, status_note = completed_runs(runs, include_incomplete=include_incomplete)
+        if status_note and notes is not None:
+            notes.append(status_note)
+        episodes = episodes[episodes["run_id"].isin(runs["id"])]
         return profile_figure(runs, episodes, path, by=by, window=window, modes=modes)
+    unfinished = runs[runs["status"] != "completed"]
+    if len(unfinished) and notes is not None:
+        notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
     return curves_figure(
         runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes
     )

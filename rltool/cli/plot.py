@@ -28,6 +28,9 @@ def plot(
     x: Annotated[str, typer.Option(help="curves: x axis, episode or step.")] = "episode",
     window: Annotated[int, typer.Option(help="profile: last K training episodes per seed.")] = 100,
     mode: Annotated[str, typer.Option(help="profile: train | deterministic | stochastic | both.")] = "train",
+    include_incomplete: Annotated[
+        bool, typer.Option("--include-incomplete", help="profile: also count runs that did not complete.")
+    ] = False,
     agent: Annotated[
         str | None, typer.Option(help="rules: the agent whose rules to show (default: the one that fired most).")
     ] = None,
@@ -64,6 +67,7 @@ def plot(
         notes=notes,
         agent=agent,
         key=key,
+        include_incomplete=include_incomplete,
     )
     for note in notes:
         typer.echo(f"note: {note}")

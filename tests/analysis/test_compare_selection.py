@@ -94,7 +94,7 @@ def test_compare_of_incomplete_runs_only_is_a_usage_error(cli, mixed_status) -> 
     assert res.exit_code == 2
     assert _flat(res.output).endswith(
         "none of the 2 selected runs completed (failed: run 2; interrupted: run 3); "
-        "--include-incomplete to compare them anyway"
+        "--include-incomplete to count them anyway"
     )
     assert _compare(cli, "2", "3", "--include-incomplete")["groups"][0]["n_seeds"] == 2
 

@@ -298,7 +298,13 @@ def test_profile_leaves_out_runs_that_did_not_complete_and_curves_name_them(cli,
     with open_store(str(db_path)).engine.begin() as conn:
         conn.execute(text("UPDATE runs SET status = 'interrupted' WHERE name = 'ppo-2'"))
     res = cli("plot", "profile", "ppo-0", "ppo-1", "ppo-2", "-o", str(tmp_path / "p.png"))
-    assert res.exit_code == 0 and "note: left out run 4 (interrupted) not completed (as compare does)" in res.output
+    note = "note: left out 1 run not completed (interrupted: run 4); --include-incomplete to keep them"
+    assert res.exit_code == 0 and note in res.output
+    res = cli("plot", "profile", "ppo-0", "ppo-1", "ppo-2", "-o", str(tmp_path / "p.png"), "--include-incomplete")
+    assert res.exit_code == 0 and "note: kept 1 run not completed (interrupted: run 4) as seeds" in res.output
+    res = cli("plot", "profile", "ppo-2", "-o", str(tmp_path / "p.png"))
+    refused = "the selected run did not complete (interrupted: run 4); --include-incomplete to count it anyway"
+    assert res.exit_code == 2 and refused in res.output
     res = cli("plot", "curves", "ppo-0", "ppo-2", "-o", str(tmp_path / "c.png"))
     assert res.exit_code == 0 and "note: run 4 (interrupted) did not complete: drawn as far as they got" in res.output
 
