@@ -48,6 +48,8 @@ def check_format(fmt: str) -> str:
 
 def jsonable(value: Any) -> Any:
     """A JSON-ready Python value: numpy scalars unwrapped, NaN/NA as None, datetimes as ISO text."""
+    if isinstance(value, np.datetime64):  # .item() of a nanosecond datetime64 is an int
+        value = pd.Timestamp(value)
     if value is None or value is pd.NA or value is pd.NaT:
         return None
     if isinstance(value, dict):

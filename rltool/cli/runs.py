@@ -31,6 +31,7 @@ def runs(
     db: DbOption = None,
 ) -> None:
     """List stored runs, newest first (a run whose process died shows as crashed)."""
+    from rltool.analysis.tables import jsonable
     from rltool.errors import UsageError
     from rltool.store import read
     from rltool.store.models import RUN_STATUSES
@@ -53,7 +54,7 @@ def runs(
     cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id",
             "sweep_id"]  # fmt: skip
     if as_json:
-        records = [_plain(r) for r in df[cols].to_dict(orient="records")]
+        records = [jsonable(r) for r in df[cols].to_dict(orient="records")]
         for r in records:
             r["parent_id"] = None if r["parent_id"] is None else int(r["parent_id"])
         typer.echo(json.dumps(records, indent=2, default=str, allow_nan=False))
@@ -127,29 +128,6 @@ def _no_match_notes(store: Any, **filters: str | None) -> list[str]:
 _MAX_LISTED = 10
 
 
-def _plain(value: Any) -> Any:
-    """A JSON-ready copy of ``value``: NaN, NaT and pd.NA become None (``null``), numpy scalars Python ones."""
-    import math
-
-    import numpy as np
-    import pandas as pd
-
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in value]
-    if value is None or value is pd.NA or value is pd.NaT:
-        return None
-    if isinstance(value, np.datetime64):
-        value = pd.Timestamp(value)
-        return None if value is pd.NaT else str(value)
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def show(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
     last: Annotated[int, typer.Option(help="List the last N (≥ 1) episodes of each mode, with all agents.")] = 10,
@@ -157,6 +135,7 @@ def show(
     db: DbOption = None,
 ) -> None:
     """One run: its config, status, row counts and the last episodes of each mode (train, then evaluation)."""
+    from rltool.analysis.tables import jsonable
     from rltool.errors import UsageError
     from rltool.store import read
 
@@ -168,10 +147,10 @@ def show(
     counts = read.counts(store, run_id)
     tail = read.last_episodes(store, run_id, last)
     if as_json:
-        payload = _plain({k: row[k] for k in row})
+        payload = jsonable({k: row[k] for k in row})
         payload["parent_id"] = None if payload["parent_id"] is None else int(payload["parent_id"])
         payload["counts"] = counts
-        payload["last_episodes"] = _plain(tail.drop(columns=["extra"]).to_dict(orient="records"))
+        payload["last_episodes"] = jsonable(tail.drop(columns=["extra"]).to_dict(orient="records"))
         typer.echo(json.dumps(payload, indent=2, default=str, allow_nan=False))
         return
     from rich.table import Table
