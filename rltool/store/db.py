@@ -49,13 +49,54 @@ class Store:
         """Directory for checkpoints and snapshots: beside an SQLite file, else ``./rltool-artifacts``; under
         ``$RLTOOL_ARTIFACTS`` when set. A shared directory gets one subfolder per database, so that two
         databases' run N never write the same files."""
-        env = os.environ.get("RLTOOL_ARTIFACTS")
-        db_path = self.engine.url.database
-        local = self.is_sqlite and db_path and db_path != ":memory:"
-        if local and not env:
-            p = Path(db_path)
+        if self.owns_artifacts_folder:
+            p = Path(self.engine.url.database or "")
             return p.with_name(p.stem + "-artifacts")
-        return Path(env or "rltool-artifacts") / self.key
+        return Path(os.environ.get("RLTOOL_ARTIFACTS") or "rltool-artifacts").absolute() / self.key
+
+    @property
+    def is_memory(self) -> bool:
+        """True for an in-memory SQLite database (``sqlite://``): nothing written to it outlives the process."""
+        return self.is_sqlite and self.engine.url.database in (None, "", ":memory:")
+
+    @property
+    def owns_artifacts_folder(self) -> bool:
+        """True when the artifacts root is the SQLite file's own ``<stem>-artifacts`` folder beside it (no
+        ``$RLTOOL_ARTIFACTS``): the two are moved or copied together."""
+        return self.is_sqlite and not self.is_memory and not os.environ.get("RLTOOL_ARTIFACTS")
+
+    def artifact_ref(self, path: str | Path) -> str:
+        """What the store keeps for an artifact file: in the database's own folder, its path relative to that
+        folder (so the database and its folder can move together); else the absolute path."""
+        full = Path(path).absolute()
+        if self.owns_artifacts_folder:
+            root = self.artifacts_root.absolute()
+            for a, b in ((full, root), (full.resolve(), root.resolve())):
+                if a.is_relative_to(b):
+                    return a.relative_to(b).as_posix()
+        return str(full)
+
+    def artifact_file(self, stored: str, run_id: int) -> Path:
+        """The file an artifact row names, by :meth:`artifact_ref`'s rule. A file not found there (a row written
+        before paths were relative, a moved folder) or one outside this store's artifacts root is looked for at
+        its ``run-N/...`` part under that root, so that a database copied with its folder uses its own copy."""
+        root = self.artifacts_root.absolute()
+        p = Path(stored)
+        if not p.is_absolute() and (root / p).is_file():
+            return root / p
+        parts, mark = p.parts, f"run-{run_id}"
+        if mark in parts:
+            last = len(parts) - 1 - parts[::-1].index(mark)
+            rebased = root.joinpath(*parts[last:])
+            if rebased.is_file():
+                return rebased
+        if p.is_absolute():
+            return p
+        return p.absolute() if p.is_file() else root / p  # older rows: relative to the working directory
+
+    def owns_file(self, path: str | Path) -> bool:
+        """True for a file inside this store's artifacts root: the only files ``rm`` may delete."""
+        return _inside(Path(path), self.artifacts_root)
 
     @property
     def key(self) -> str:
@@ -63,7 +104,7 @@ class Store:
         import hashlib
 
         url = make_url(self.url)
-        name = Path(url.database or "memory").stem or "db"
+        name = "memory" if self.is_memory else Path(url.database or "db").stem or "db"
         plain = url.render_as_string(hide_password=True)
         if self.is_sqlite and url.database:
             plain = str(Path(url.database).resolve())
@@ -77,6 +118,14 @@ class Store:
     def dispose(self) -> None:
         """Close all pooled connections."""
         self.engine.dispose()
+
+
+def _inside(path: Path, root: Path) -> bool:
+    """True when ``path`` (links resolved) lies under ``root``."""
+    try:
+        return Path(path).resolve().is_relative_to(Path(root).resolve())
+    except OSError:
+        return False
 
 
 def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy event signature

@@ -288,7 +288,8 @@ def metrics(store: Store, run_ids: int | Iterable[int], *, key: str | None = Non
 
 
 def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFrame:
-    """Files kept for a run (checkpoints, snapshots), oldest first."""
+    """Files kept for a run (checkpoints, snapshots), oldest first; ``path`` is the file's absolute path (the
+    store keeps it relative to the artifacts folder: :meth:`Store.artifact_file`)."""
     t = Artifact.__table__
     q = select(t.c.run_id, t.c.kind, t.c.step, t.c.episode, t.c.path, t.c.sha256, t.c.created_at).where(
         t.c.run_id == run_id
@@ -296,7 +297,9 @@ def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataF
     if kind:
         q = q.where(t.c.kind == kind)
     with store.engine.connect() as conn:
-        return pd.read_sql(q.order_by(t.c.id), conn)
+        df = pd.read_sql(q.order_by(t.c.id), conn)
+    df["path"] = [str(store.artifact_file(p, int(r))) for p, r in zip(df["path"], df["run_id"], strict=True)]
+    return df
 
 
 def checkpoint_name(path: Any) -> str:

@@ -93,7 +93,10 @@ def delete_run(store: Store, run_id: int) -> dict[str, Any]:
             removed[model.__tablename__] = conn.execute(delete(model).where(model.run_id == run_id)).rowcount
         conn.execute(update(Run).where(Run.id == run_id).values(status=DELETED, error=None))
     files, size = 0, 0
-    for path in dict.fromkeys(paths):
+    # only files in this database's own artifacts folder: a copy of a database must not delete the original's
+    for path in dict.fromkeys(store.artifact_file(p, run_id) for p in paths):
+        if not store.owns_file(path):
+            continue
         try:
             size += os.path.getsize(path)
             os.remove(path)
@@ -174,7 +177,7 @@ def sha256_of(path: str | Path) -> str:
 def add_artifact(
     store: Store, run_id: int, *, kind: str, path: str, step: int | None = None, episode: int | None = None
 ) -> None:
-    """Register a file of a run with its checksum."""
+    """Register a file of a run with its checksum (its path as :meth:`Store.artifact_ref` keeps it)."""
     with store.engine.begin() as conn:
         conn.execute(
             insert(Artifact).values(
@@ -182,7 +185,7 @@ def add_artifact(
                 kind=kind,
                 step=step,
                 episode=episode,
-                path=str(path),
+                path=store.artifact_ref(path),
                 sha256=sha256_of(path),
                 created_at=utcnow(),
             )  # fmt: skip
