@@ -90,6 +90,15 @@ def _numeric(tp: Any) -> bool:
     return any(a in (int, float) for a in args) and all(a in (int, float, type(None)) for a in args)
 
 
+def _typed_default(default: Any, tp: Any) -> Any:
+    """SB3's default as the field's declared type (DQN's ``max_grad_norm: float = 10`` → 10.0), so a fresh run
+    stores the same value as a ``--from`` stage, whose stored params come back through :func:`coerce`."""
+    args = typing.get_args(tp) or (tp,)
+    if type(default) is int and float in args and int not in args:
+        return float(default)
+    return default
+
+
 def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]) -> type[Params]:
     """A Params dataclass mirroring ``algo_cls.__init__`` (defaults and docs from SB3) plus rltool fields."""
     docs = _param_docs(algo_cls)
@@ -107,6 +116,7 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
             tp = int
         if pname == "device":
             tp, default = str, str(default)
+        default = _typed_default(default, tp)
         doc = docs.get(pname, "")
         meta: dict[str, Any] = {"doc": doc}
         if pname == "policy":
@@ -142,6 +152,78 @@ def _policy_kwargs(raw: dict | None) -> dict | None:
             raise ParamError(f"policy_kwargs.activation_fn={name!r} is not a torch.nn module{hint}")
         out["activation_fn"] = fn
     return out
+
+
+#: Keywords SB3 itself passes to the policy and buffer classes: giving them again fails inside the run.
+_PASSED_BY_SB3 = {
+    "policy_kwargs": {"self", "observation_space", "action_space", "lr_schedule"},
+    "rollout_buffer_kwargs": {"self", "buffer_size", "observation_space", "action_space", "device", "gamma",
+                              "gae_lambda", "n_envs"},
+    "replay_buffer_kwargs": {"self", "buffer_size", "observation_space", "action_space", "device", "n_envs",
+                             "optimize_memory_usage"},
+}  # fmt: skip
+
+
+def check_constructor_kwargs(algo: str, algo_cls: type, params: Params) -> None:
+    """Refuse keys of ``policy_kwargs`` (and the buffer kwargs) that SB3's policy or buffer class does not take,
+    checked against its constructor's signature, so that the mistake stops the run before its row exists."""
+    import difflib
+
+    fields = set(params.field_names())
+    for field_name, reserved in _PASSED_BY_SB3.items():
+        given = getattr(params, field_name, None)
+        if not given:
+            continue
+        if field_name == "policy_kwargs":
+            policy = getattr(params, "policy", "auto")
+            names = ("MlpPolicy", "CnnPolicy") if policy == "auto" else (policy,)
+            classes = [algo_cls.policy_aliases[n] for n in names if n in algo_cls.policy_aliases]
+        else:
+            from stable_baselines3.common import buffers
+
+            kind = "Rollout" if field_name.startswith("rollout") else "Replay"
+            classes = [getattr(buffers, f"{kind}Buffer"), getattr(buffers, f"Dict{kind}Buffer")]
+        taken: set[str] = set()
+        for cls in classes:
+            taken |= {p for p in inspect.signature(cls.__init__).parameters if p not in reserved}
+        what = "/".join(dict.fromkeys(c.__name__ for c in classes))
+        for key, value in given.items():
+            as_param = f" (--set {key}=...)" if key in fields else ""
+            if key in reserved:
+                raise ParamError(f"{field_name}.{key}: SB3 sets it itself from the {algo} parameters{as_param}; "
+                                 f"leave it out of {field_name}")
+            if key in fields and key in taken:  # use_sde: SB3 passes the algo's own value, this one would clash
+                raise ParamError(f"{field_name}.{key}: give it as a {algo} parameter{as_param}, not in {field_name}")
+            if key not in taken:
+                valid = sorted(taken - fields)
+                close = difflib.get_close_matches(key, valid, n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise ParamError(f"{field_name}: {what} takes no keyword '{key}'{hint} "
+                                 f"(valid: {', '.join(valid) or 'none'})")
+            if key == "net_arch":
+                _check_net_arch(algo_cls, value)
+            if key.endswith("_class") and not isinstance(value, type):
+                raise ParamError(f"{field_name}.{key}={value!r}: a Python class is needed here, which a config or "
+                                 "--set cannot give (only activation_fn is named by a string)")
+
+
+def _check_net_arch(algo_cls: type, value: Any) -> None:
+    """``net_arch``: a list of layer sizes, or (actor-critic algorithms) a dict of them per network."""
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    keys: tuple[str, ...] = ("pi", "vf") if issubclass(algo_cls, OnPolicyAlgorithm) else ("pi", "qf")
+    if issubclass(algo_cls, DQN):
+        keys = ()
+    shape = "a list of layer sizes, e.g. [64, 64]" + (f" or a dict of them with keys {'/'.join(keys)}" if keys else "")
+
+    def sizes(v: Any) -> bool:
+        return isinstance(v, list) and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in v)
+
+    ok = sizes(value) or (bool(keys) and isinstance(value, dict) and set(value) <= set(keys)
+                          and all(sizes(v) for v in value.values()))  # fmt: skip
+    if not ok:
+        raise ParamError(f"policy_kwargs.net_arch={value!r}: expected {shape}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -358,14 +440,16 @@ class SB3Plugin(AlgoPlugin):
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
         """Checks SB3 would only make inside the run: policy_kwargs, a torch device that exists here."""
         _policy_kwargs(getattr(params, "policy_kwargs", None))
+        check_constructor_kwargs(self.algo_name.lower(), self.algo_class(), params)
         device = getattr(params, "device", "auto")
         if device != "auto":
             import torch
 
             try:
-                torch.device(device)
+                dev = torch.device(device)
             except RuntimeError:
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
+            _check_device_here(device, dev)
 
     def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
         """What the user should know before the run starts: a deterministic actor's stochastic evaluation."""
@@ -495,6 +579,28 @@ class SB3Plugin(AlgoPlugin):
 
 
 REPLAY_KIND = "replay_buffer"
+
+
+def _check_device_here(name: str, dev: Any) -> None:
+    """A device this machine lacks would make SB3 fall back to the CPU silently while the run records it."""
+    import torch
+
+    valid = ["cpu", "auto"]
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        valid += ["cuda"] + [f"cuda:{i}" for i in range(n)] if n else []
+        if n == 0:
+            raise ParamError(f"device {name!r} is not available here (torch.cuda.is_available() is False); "
+                             f"valid: {', '.join(valid)}")
+        if dev.index is not None and dev.index >= n:
+            raise ParamError(f"device {name!r} is not available here ({n} CUDA device{'s' * (n != 1)}); "
+                             f"valid: {', '.join(valid)}")
+    elif dev.type == "mps":
+        if not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+            raise ParamError(f"device {name!r} is not available here (torch.backends.mps.is_available() is False); "
+                             f"valid: {', '.join(valid)}")
+    elif dev.type != "cpu":
+        raise ParamError(f"device {name!r}: SB3 trains on cpu or cuda; valid: {', '.join(valid)}")
 
 
 def _continue_replay(ctx: RunContext, model: Any) -> None:
