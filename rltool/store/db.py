@@ -259,6 +259,52 @@ def migrate(engine: Engine) -> None:
             conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
 
 
+def _foreign_tables(engine: Engine) -> list[str]:
+    """The tables of a database that is not rltool's (another application's file); empty for a blank database,
+    one of rltool's (of any revision), or one whose first migration another process is running right now."""
+    from rltool.store.models import Base
+
+    with engine.connect() as conn:
+        insp = inspect(conn)
+        tables = set(insp.get_table_names())
+        others = sorted(tables - {"alembic_version"})
+        if not others:  # blank (alembic makes its own table before any other)
+            return []
+        if "alembic_version" not in tables:
+            return others
+        row = conn.execute(text("SELECT version_num FROM alembic_version")).first()
+        if row is not None:  # a revision: rltool's if it has rltool's main table
+            return [] if "runs" in tables else others
+        # no revision yet: a first migration under way in another process makes only rltool's tables
+        ours = {t.name: {c.name for c in t.columns} for t in Base.metadata.sorted_tables}
+        ours["rule_firings"] = set()  # the first schema's table
+        if not set(others) <= set(ours):
+            return others
+        for name in others:
+            if not ours[name] <= {c["name"] for c in insp.get_columns(name)}:
+                return others
+    return []
+
+
+def _check_is_rltool(engine: Engine, url: str) -> None:
+    """Refuse another application's database before anything is written to it."""
+    tables = _foreign_tables(engine)
+    if tables:
+        shown = ", ".join(tables[:8]) + (f" and {len(tables) - 8} more" if len(tables) > 8 else "")
+        raise StoreError(
+            f"'{_file_or_url(url)}' is not an rltool database (it has tables: {shown}); "
+            "use a new file or an rltool database with --db"
+        )
+
+
+def _file_or_url(url: str) -> str:
+    """An SQLite database named by its file, any other by its URL without the password."""
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+        return parsed.database
+    return _display(url)
+
+
 def _check_readable_schema(engine: Engine, url: str) -> None:
     """A read-only database is read as it is: its schema must be this code's (no migration can run)."""
     rev = current_revision(engine)
@@ -293,6 +339,7 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
     read_only = sqlite_read_only(url)
     engine = make_engine(url, read_only=read_only)
     try:
+        _check_is_rltool(engine, url)
         if read_only:
             _check_readable_schema(engine, url)
         elif migrate_schema:

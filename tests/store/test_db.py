@@ -283,3 +283,36 @@ def test_a_read_only_database_is_read_as_it_is_and_refuses_new_runs(tmp_path) ->
         execute(ro, RunSpec(env="CartPole-v1", algo="random", episodes=1, seed=0))
     store_db.close_all()
     assert sha256_of(path) == before
+
+
+def _tables(path) -> list[str]:
+    with sqlite3.connect(path) as conn:
+        return sorted(n for (n,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
+
+
+@pytest.mark.parametrize("ddl", ["CREATE TABLE users (id INTEGER)", "CREATE TABLE runs (id INTEGER, who TEXT)"])
+def test_another_applications_database_is_refused_and_left_as_it_was(tmp_path, ddl) -> None:
+    """Even a table called ``runs``: without rltool's revision and columns it is not rltool's."""
+    path = tmp_path / "app.db"
+    with sqlite3.connect(path) as conn:
+        conn.execute(ddl)
+    name = ddl.split()[2]
+    for url in (str(path), f"sqlite:///{path}?mode=ro"):
+        with pytest.raises(StoreError) as err:
+            store_db.open_store(url)
+        assert str(err.value).startswith(f"'{path}' is not an rltool database (it has tables: {name});")
+    assert _tables(path) == [name]
+
+
+def test_an_empty_file_and_a_first_migration_under_way_are_not_refused(tmp_path) -> None:
+    """A 0-byte file is a blank database; a file where another process has begun rltool's first migration
+    (alembic's table, no revision yet, some of rltool's tables) is rltool's."""
+    (tmp_path / "empty.db").touch()
+    assert store_db.current_revision(store_db.open_store(str(tmp_path / "empty.db")).engine) == store_db.SCHEMA_REVISION
+    path = tmp_path / "racing.db"
+    with sqlite3.connect(path) as conn:
+        conn.execute("CREATE TABLE alembic_version (version_num VARCHAR(32) NOT NULL)")
+    engine = create_engine(f"sqlite:///{path}")
+    Base.metadata.tables["runs"].create(engine)
+    engine.dispose()
+    assert store_db._foreign_tables(create_engine(f"sqlite:///{path}")) == []
