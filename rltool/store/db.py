@@ -111,7 +111,13 @@ class Store:
         return f"{name}-{hashlib.sha256(plain.encode()).hexdigest()[:8]}"
 
     def require_writable(self, refused: str) -> None:
-        """Raise :class:`StoreError` saying ``refused`` (what cannot be done) when the store is read-only."""
+        """Raise :class:`StoreError` saying ``refused`` (what cannot be done) when the store is read-only, or in
+        memory: a run recorded there would be gone when the command ends, though it reported success."""
+        if self.is_memory:
+            raise StoreError(
+                f"'{self.url}' is an in-memory database, discarded when this command ends: nothing would "
+                "be kept; use a file path or a server URL with --db"
+            )
         if self.read_only:
             raise StoreError(f"database '{self.engine.url.database}' is read-only here: {refused}")
 
@@ -287,8 +293,19 @@ def _foreign_tables(engine: Engine) -> list[str]:
 
 
 def _check_is_rltool(engine: Engine, url: str) -> None:
-    """Refuse another application's database before anything is written to it."""
-    tables = _foreign_tables(engine)
+    """Refuse another application's database before anything is written to it: an SQLite file is looked at
+    through a read-only connection (the engine's own connections switch the file to WAL mode)."""
+    db = engine.url.database if engine.dialect.name == "sqlite" else None
+    if db and db != ":memory:":
+        if not Path(db).is_file() or Path(db).stat().st_size == 0:
+            return
+        probe = make_engine(url, read_only=True)
+        try:
+            tables = _foreign_tables(probe)
+        finally:
+            probe.dispose()
+    else:
+        tables = _foreign_tables(engine)
     if tables:
         shown = ", ".join(tables[:8]) + (f" and {len(tables) - 8} more" if len(tables) > 8 else "")
         raise StoreError(

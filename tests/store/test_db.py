@@ -296,12 +296,15 @@ def test_another_applications_database_is_refused_and_left_as_it_was(tmp_path, d
     path = tmp_path / "app.db"
     with sqlite3.connect(path) as conn:
         conn.execute(ddl)
-    name = ddl.split()[2]
+    from rltool.store.runs import sha256_of
+
+    name, before = ddl.split()[2], sha256_of(path)
     for url in (str(path), f"sqlite:///{path}?mode=ro"):
         with pytest.raises(StoreError) as err:
             store_db.open_store(url)
         assert str(err.value).startswith(f"'{path}' is not an rltool database (it has tables: {name});")
     assert _tables(path) == [name]
+    assert sha256_of(path) == before  # not even switched to WAL mode
 
 
 def test_an_empty_file_and_a_first_migration_under_way_are_not_refused(tmp_path) -> None:

@@ -1,0 +1,52 @@
+"""The store seen from the command line: in-memory URLs, databases moved or copied with their artifacts folder."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from rltool.store import db as store_db
+
+TINY_PPO = ["--steps", "64", "--seed", "0", "-q", "--set", "n_steps=64", "--set", "batch_size=32",
+            "--set", "n_epochs=1"]  # fmt: skip
+
+
+@pytest.mark.parametrize("url", ["sqlite://", "sqlite:///:memory:"])
+def test_a_run_into_an_in_memory_database_is_refused_and_makes_no_folder(cli, tmp_path, monkeypatch, url) -> None:
+    monkeypatch.chdir(tmp_path)
+    before = sorted(tmp_path.iterdir())
+    res = cli("run", "gridworld", "q-learning", "--episodes", "3", "--db", url)
+    assert res.exit_code == 2
+    assert res.output.strip() == (
+        f"error: '{url}' is an in-memory database, discarded when this command ends: nothing would be kept; "
+        "use a file path or a server URL with --db"
+    )
+    assert sorted(tmp_path.iterdir()) == before  # no rltool-artifacts/memory-... folder
+
+
+def test_eval_and_rm_of_a_database_copied_with_its_folder_use_the_copys_files(cli, tmp_path) -> None:
+    """eval of the copy works with the original folder gone; rm in the copy leaves the original's checkpoint."""
+    db = tmp_path / "a.db"
+    assert cli("run", "CartPole-v1", "ppo", *TINY_PPO, "--db", str(db)).exit_code == 0
+    original = tmp_path / "a-artifacts" / "run-1" / "final.zip"
+    assert original.is_file()
+    store_db.close_all()
+    (tmp_path / "copy").mkdir()
+    shutil.copy(db, tmp_path / "copy" / "a.db")
+    shutil.copytree(tmp_path / "a-artifacts", tmp_path / "copy" / "a-artifacts")
+    copy = str(tmp_path / "copy" / "a.db")
+
+    shutil.move(tmp_path / "a-artifacts", tmp_path / "away")
+    res = cli("eval", "1", "-e", "1", "--db", copy)
+    assert res.exit_code == 0, res.output
+    shutil.move(tmp_path / "away", tmp_path / "a-artifacts")
+
+    res = cli("rm", "1", "--yes", "--db", copy)
+    assert res.exit_code == 0, res.output
+    assert not (tmp_path / "copy" / "a-artifacts" / "run-1").exists()
+    assert original.is_file()
+    res = cli("eval", "1", "-e", "1", "--db", str(db))
+    assert res.exit_code == 0, res.output
+    assert Path(original).is_file()
