@@ -123,13 +123,20 @@ def set_tags(store: Store, run_id: int, tags: list[str]) -> None:
 
 
 def _pid_alive(pid: int) -> bool:
+    """True while process ``pid`` exists and is not a zombie (killed, waiting for its parent to reap it)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
+        pass
+    try:  # Linux: the state is the field after the parenthesised command name
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:  # ended meanwhile, or no /proc at all (macOS): then what kill said
+        return not Path("/proc/self/stat").exists()
+    except OSError:  # /proc hidden from this user: what kill said
         return True
-    return True
+    return stat[stat.rfind(")") + 2 :][:1] not in ("Z", "X")
 
 
 def reap_crashed(store: Store) -> list[int]:

@@ -319,3 +319,31 @@ def test_an_empty_file_and_a_first_migration_under_way_are_not_refused(tmp_path)
     Base.metadata.tables["runs"].create(engine)
     engine.dispose()
     assert store_db._foreign_tables(create_engine(f"sqlite:///{path}")) == []
+
+
+def test_a_run_whose_process_is_a_zombie_is_reaped_as_crashed(store) -> None:
+    """A killed run's process stays a zombie until its parent waits for it; it is dead all the same."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from rltool.store.runs import create_run, reap_crashed
+
+    if not Path("/proc/self/stat").exists():
+        pytest.skip("zombie states are read from /proc")
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+            assert time.monotonic() < deadline, "the child never became a zombie"
+            time.sleep(0.02)
+        run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                            versions={}, tags=[])  # fmt: skip
+        with store.engine.begin() as conn:
+            conn.execute(text("UPDATE runs SET pid = :pid WHERE id = :id"), {"pid": child.pid, "id": run_id})
+        assert reap_crashed(store) == [run_id]
+        create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
+                   versions={}, tags=[])  # fmt: skip
+        assert reap_crashed(store) == []  # a run of this live process stays running
+    finally:
+        child.wait()
