@@ -59,7 +59,8 @@ class RltoolGroup(TyperGroup):
             sa = sys.modules.get("sqlalchemy.exc")
             if sa is None or not isinstance(exc, sa.SQLAlchemyError):
                 raise
-            reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+            orig = getattr(exc, "orig", None)  # the driver's message; SQLAlchemy's own adds the SQL on more lines
+            reason = " ".join(str(orig).split()) if orig else str(exc).strip().splitlines()[0]
             typer.echo(f"error: database error: {reason}", err=True)
             raise typer.Exit(1) from None
 

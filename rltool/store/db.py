@@ -205,8 +205,25 @@ def make_engine(url: str, *, read_only: bool = False) -> Engine:
         return engine
     try:
         return create_engine(url, pool_pre_ping=True)
-    except (ArgumentError, ImportError, SQLAlchemyError) as exc:
-        raise StoreError(f"cannot use database URL '{parsed.render_as_string()}': {exc}") from None
+    except ImportError as exc:
+        hint = _DRIVER_HINTS.get(exc.name or "", f"install the Python package that provides '{exc.name}'")
+        raise StoreError(f"cannot use database URL '{parsed.render_as_string()}': {exc}; {hint}") from None
+    except (ArgumentError, SQLAlchemyError) as exc:
+        raise StoreError(f"cannot use database URL '{parsed.render_as_string()}': {one_line(exc)}") from None
+
+
+#: What to install for a database driver SQLAlchemy could not import (the module it named).
+_DRIVER_HINTS = {
+    "MySQLdb": "install a MySQL driver, e.g. pip install mysqlclient",
+    "pymysql": "install it: pip install pymysql",
+    "psycopg": "install it: pip install 'rltool[postgres]'",
+    "psycopg2": "install it (pip install psycopg2-binary) or use postgresql+psycopg:// (pip install rltool[postgres])",
+}
+
+
+def one_line(message: object) -> str:
+    """A driver's message on one line: PostgreSQL's put hints on further lines, indented with a tab."""
+    return " ".join(str(message).split())
 
 
 def _alembic_config(engine: Engine):  # noqa: ANN202 - alembic type imported lazily
@@ -366,7 +383,7 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
                 pass
     except DatabaseError as exc:  # OperationalError (cannot open) or a file that is not an SQLite database
         engine.dispose()
-        raise StoreError(f"cannot open database '{_display(url)}': {exc.orig}") from None
+        raise StoreError(f"cannot open database '{_display(url)}': {one_line(exc.orig)}") from None
     except StoreError:
         engine.dispose()
         raise

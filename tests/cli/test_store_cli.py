@@ -50,3 +50,22 @@ def test_eval_and_rm_of_a_database_copied_with_its_folder_use_the_copys_files(cl
     res = cli("eval", "1", "-e", "1", "--db", str(db))
     assert res.exit_code == 0, res.output
     assert Path(original).is_file()
+
+
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("postgresql+psycopg://nobody@127.0.0.1:1/db",
+         "error: cannot open database 'postgresql+psycopg://nobody@127.0.0.1:1/db': connection failed: "
+         "connection to server at \"127.0.0.1\", port 1 failed: Connection refused Is the server running"),
+        ("mysql://nobody@127.0.0.1:1/db",
+         "error: cannot use database URL 'mysql://nobody@127.0.0.1:1/db': No module named 'MySQLdb'; "
+         "install a MySQL driver, e.g. pip install mysqlclient"),
+    ],
+)  # fmt: skip
+def test_a_server_database_that_cannot_be_used_is_one_line_with_what_to_do(cli, url, message) -> None:
+    """psycopg's message puts its hint on a second, tab-indented line; a missing driver says what to install."""
+    res = cli("runs", "--db", url)
+    assert res.exit_code == 2
+    assert res.output.count("\n") == 1 and "\t" not in res.output
+    assert res.output.startswith(message)
