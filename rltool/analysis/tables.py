@@ -10,7 +10,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
-from datetime import date, datetime
+from datetime import UTC, date, datetime
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +47,8 @@ def check_format(fmt: str) -> str:
 
 
 def jsonable(value: Any) -> Any:
-    """A JSON-ready Python value: numpy scalars unwrapped, NaN/NA as None, datetimes as ISO text."""
+    """A JSON-ready Python value: numpy scalars unwrapped, NaN/NA as None, datetimes as ISO text (naive ones,
+    the store's, as UTC: ``+00:00``)."""
     if isinstance(value, np.datetime64):  # .item() of a nanosecond datetime64 is an int
         value = pd.Timestamp(value)
     if value is None or value is pd.NA or value is pd.NaT:
@@ -61,6 +62,8 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, datetime | date | pd.Timestamp):
+        if isinstance(value, datetime) and value.tzinfo is None:  # the store keeps naive UTC: say so
+            value = value.replace(tzinfo=UTC)
         return value.isoformat()
     return value
 

@@ -73,7 +73,7 @@ def runs(
     table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
     has_parent = bool(df["parent_id"].notna().any()) if len(df) else False
     has_sweep = bool(df["sweep_id"].notna().any()) if len(df) else False
-    headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created"]
+    headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created (UTC)"]
     headers += ["parent"] if has_parent else []
     headers += ["sweep"] if has_sweep else []
     for c in headers:
@@ -162,7 +162,7 @@ def show(
         f"status [bold]{row['status']}[/]"
     )
     plain = {"markup": False, "highlight": False, "soft_wrap": True}  # stored text: no markup, one line each
-    con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])}  host {row['host']}", **plain)
+    con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])} UTC  host {row['host']}", **plain)
     con.print("rows: " + ", ".join(f"{k} {v}" for k, v in counts.items()), **plain)
     con.print("env params: " + json.dumps(row["env_params"], default=str), **plain)
     con.print("algo params: " + json.dumps(row["algo_params"], default=str), **plain)

@@ -69,3 +69,20 @@ def test_a_server_database_that_cannot_be_used_is_one_line_with_what_to_do(cli, 
     assert res.exit_code == 2
     assert res.output.count("\n") == 1 and "\t" not in res.output
     assert res.output.startswith(message)
+
+
+def test_times_are_shown_as_utc_and_written_with_their_offset(cli) -> None:
+    """The store keeps naive UTC: JSON says +00:00 (so a reader in another zone gets the right instant), tables UTC."""
+    import json
+    from datetime import UTC, datetime, timedelta
+
+    assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q").exit_code == 0
+    (listed,) = json.loads(cli("runs", "--json").output)
+    shown = json.loads(cli("show", "1", "--json").output)
+    (exported,) = json.loads(cli("export", "runs", "--format", "json").output)
+    for record in (listed, shown, exported):
+        created = datetime.fromisoformat(record["created_at"])
+        assert record["created_at"].endswith("+00:00") and created.utcoffset() == timedelta(0)
+        assert abs(datetime.now(UTC) - created) < timedelta(minutes=5)
+    assert "created (UTC)" in cli("runs").output
+    assert " UTC  host " in cli("show", "1").output
