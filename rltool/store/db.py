@@ -298,15 +298,18 @@ def _foreign_tables(engine: Engine) -> list[str]:
         row = conn.execute(text("SELECT version_num FROM alembic_version")).first()
         if row is not None:  # a revision: rltool's if it has rltool's main table
             return [] if "runs" in tables else others
-        # no revision yet: a first migration under way in another process makes only rltool's tables
-        ours = {t.name: {c.name for c in t.columns} for t in Base.metadata.sorted_tables}
-        ours["rule_firings"] = set()  # the first schema's table
-        if not set(others) <= set(ours):
+        # no revision yet: a first migration under way in another process makes only rltool's tables, and a
+        # runs table with rltool's columns (those of the first schema: later ones may not be there yet)
+        ours = {t.name for t in Base.metadata.sorted_tables} | {"rule_firings"}  # + the first schema's table
+        if not set(others) <= ours:
             return others
-        for name in others:
-            if not ours[name] <= {c["name"] for c in insp.get_columns(name)}:
-                return others
+        if "runs" in tables and not _RUNS_COLUMNS <= {c["name"] for c in insp.get_columns("runs")}:
+            return others
     return []
+
+
+#: Columns of rltool's runs table since its first schema: a table called runs without them is someone else's.
+_RUNS_COLUMNS = {"env", "algo", "seed", "status", "config", "env_params", "algo_params", "heartbeat_at"}
 
 
 def _check_is_rltool(engine: Engine, url: str) -> None:
