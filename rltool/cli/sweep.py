@@ -4,19 +4,21 @@ sweep, in separate processes.
 Each seed runs in a child process (``python -m rltool.cli.sweep``, the spec on stdin, its summary as JSON on
 stdout), so ``--jobs`` runs side by side on as many cores and one seed's crash leaves the others alone.
 Ctrl-C (or SIGTERM) is passed on to the running seeds, which store what they have and end ``interrupted``;
-seeds not started yet are not started.
+seeds not started yet are not started. The seeds die with the sweep: should it be killed outright, each gets a
+SIGTERM (``PR_SET_PDEATHSIG`` on Linux, elsewhere a watch on the parent's pid) and stops as on Ctrl-C.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from typing import Any
 
 from rltool.errors import UsageError
@@ -108,14 +110,21 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         seen[same] = job
     out = console()
     live: dict[Job, subprocess.Popen] = {}
+    told: set[Job] = set()  # the seeds the sweep has passed a stop on to
+    lock = threading.Lock()  # a seed being started and a stop being passed on: each running seed gets one SIGINT
     stopping = threading.Event()
     results: dict[Job, dict[str, Any]] = {}
 
     def one(job: Job) -> dict[str, Any]:
+        results[job] = res = attempt(job)
+        return res
+
+    def attempt(job: Job) -> dict[str, Any]:
         base = {"seed": job.seed, **dict(job.values)}
         if stopping.is_set():
             return {**base, "status": "not started"}
-        payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec)), "grid": dict(job.values)})
+        payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec)), "grid": dict(job.values),
+                              "parent": os.getpid()})  # fmt: skip
         # Its own session: a Ctrl-C at the terminal reaches the sweep only, which passes on exactly one (a second
         # one would make the run stop at once, before its final checkpoint).
         try:
@@ -124,8 +133,12 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                                     start_new_session=True)  # fmt: skip
         except OSError as exc:
             return {**base, "status": "failed to start", "error": str(exc), "code": 1}
-        live[job] = proc
-        if stopping.is_set():  # the stop came while this one was being started
+        with lock:
+            live[job] = proc
+            late = stopping.is_set()  # the stop came while this one was being started
+            if late:
+                told.add(job)
+        if late:
             proc.send_signal(signal.SIGINT)
         try:
             stdout, stderr = proc.communicate(payload)
@@ -137,8 +150,10 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             from rltool.cli.run import _summary
 
             summary = {k: v for k, v in _summary(store, run_id, 0.0).items() if k != "wall_s"}
-        if summary is None and proc.returncode in STOPPED:  # stopped while starting
-            return {**base, "status": "not started", "code": proc.returncode}
+        if summary is None and (job in told or proc.returncode in STOPPED):
+            # Stopped before its run existed: still importing (a KeyboardInterrupt traceback, exit 1 when it
+            # came during the interpreter's own start) or not yet past the checks. Nothing ran, nothing failed.
+            return {**base, "status": "not started", "code": EXIT_INTERRUPTED}
         if summary is None:
             return {**base, "status": "failed to start", "error": error, "code": proc.returncode}
         summary = {**summary, **base, "code": proc.returncode}
@@ -146,10 +161,23 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             summary["error"] = error
         return summary
 
-    def stop(*_: Any) -> None:
-        stopping.set()
-        for proc in list(live.values()):
+    def stop() -> None:
+        with lock:
+            stopping.set()
+            running = list(live.items())
+            told.update(job for job, _ in running)
+        for _, proc in running:
             proc.send_signal(signal.SIGINT)
+
+    def interrupted() -> None:
+        while True:
+            try:
+                if not stopping.is_set() and bar:
+                    bar.console.print("stopping: the running seeds store what they have; no new seed starts")
+                stop()
+                return
+            except KeyboardInterrupt:  # another one, at once: passed on again (the seeds then stop at once)
+                continue
 
     if not quiet and not as_json:
         from rltool.store import read
@@ -164,35 +192,46 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         out.print(f"sweep [bold]{spec.sweep_id}[/]: {what} of {spec.env} × {spec.algo}, "
                   f"{min(jobs, len(work))} at a time", soft_wrap=True)  # fmt: skip
     in_main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop()) if in_main else None
-    pool = ThreadPoolExecutor(max_workers=jobs)
     bar = None if quiet or as_json else _bar(out)
     task = bar.add_task("runs", total=len(work)) if bar else None
+    # SIGTERM as Ctrl-C: either one, wherever it lands from here on, stops the seeds (below).
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if in_main else None
+    pool: ThreadPoolExecutor | None = None
+    futures: dict[Future, Job] = {}
+    shown: set[Future] = set()
     try:
-        if bar:
-            bar.start()
-        futures = {pool.submit(one, job): job for job in work}
-        pending = set(futures)
-        while pending:
+        while True:
+            # A Ctrl-C anywhere in here (while the bar starts, between two submits, while waiting) stops the
+            # running seeds and lets no queued one start; the seeds that were running are then waited for.
             try:
-                for fut in as_completed(pending):
-                    pending.discard(fut)
+                if pool is None:
+                    pool = ThreadPoolExecutor(max_workers=jobs)
+                    if bar:
+                        bar.start()
+                    for job in work:
+                        futures[pool.submit(one, job)] = job
+                    _hold()
+                for fut in as_completed([f for f in futures if f not in shown]):
+                    shown.add(fut)
                     res = fut.result()
-                    results[futures[fut]] = res
                     if bar and res["status"] != "not started":
                         bar.console.print(_line(res, [k for k, _ in grid]), soft_wrap=True)
                         bar.advance(task)
+                break
             except KeyboardInterrupt:
-                if not stopping.is_set() and bar:
-                    bar.console.print("stopping: the running seeds store what they have; no new seed starts")
-                stop()
+                interrupted()
     finally:
-        pool.shutdown(wait=True)
+        while pool is not None:
+            try:
+                pool.shutdown(wait=True, cancel_futures=True)  # a seed still queued never starts
+                break
+            except KeyboardInterrupt:
+                interrupted()
         if bar:
             bar.stop()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    ordered = [results[job] for job in work]
+    ordered = [results.get(job) or {"seed": job.seed, **dict(job.values), "status": "not started"} for job in work]
     if as_json:
         from rltool.analysis.tables import jsonable
 
@@ -202,6 +241,15 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     if stopping.is_set() or any(r.get("code") in STOPPED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
+
+
+def _hold() -> None:
+    """For tests (``_RLTOOL_SWEEP_HOLD_S``): wait between starting the seeds and watching them, where a Ctrl-C
+    once went unnoticed and every queued seed ran to its end."""
+    hold = os.environ.get("_RLTOOL_SWEEP_HOLD_S")
+    if hold:
+        print("sweep: holding", file=sys.stderr, flush=True)
+        time.sleep(float(hold))
 
 
 def _read_child(stdout: str) -> tuple[dict[str, Any] | None, int | None]:
@@ -261,19 +309,71 @@ def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) ->
 def _announce(started: list[int], run_id: int) -> None:
     """Say the run id at once: should this process be killed, the sweep still finds its run."""
     started.append(run_id)
-    print(json.dumps({"started": run_id}), flush=True)
+    _say(json.dumps({"started": run_id}))
+
+
+def _say(text: str, stream: Any = None) -> None:
+    """Print a line for the sweep; once the sweep is gone (a broken pipe) the line is dropped, not the run."""
+    try:
+        print(text, file=stream or sys.stdout, flush=True)
+    except OSError:
+        _output_to_devnull()
+
+
+def _output_to_devnull() -> None:
+    """Point stdout and stderr at the null device: nobody reads them any more, and a write must not fail."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.dup2(null, 2)
+    os.close(null)
+
+
+def _signal_on_parent_death() -> bool:
+    """Ask Linux to send this process SIGTERM when the sweep that started it dies (``PR_SET_PDEATHSIG``);
+    False where that is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(1, signal.SIGTERM, 0, 0, 0) == 0  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent: int, *, stop_self: bool) -> None:
+    """Once the sweep is gone (this process's parent pid changes): send the output to the null device, and
+    without ``PR_SET_PDEATHSIG`` stop the run as a Ctrl-C would (it then ends interrupted, episodes kept)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.25)
+        _output_to_devnull()
+        if stop_self:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="rltool-sweep-parent", daemon=True).start()
 
 
 def _child() -> int:
     """One seed of a sweep: the spec on stdin; the run's summary as JSON on stdout (once its row exists, however
-    it ended), an error as one line on stderr; the exit code of ``rltool run``."""
-    from rltool.cli.run import _summary
-    from rltool.errors import RltoolError
-    from rltool.runner import RunSpec, execute
-    from rltool.store.db import open_store
-
-    job = json.loads(sys.stdin.read())
+    it ended), an error as one line on stderr; the exit code of ``rltool run``. It ends with the sweep."""
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C: store what is buffered, end interrupted
+    told = _signal_on_parent_death()
+    try:
+        from rltool.cli.run import _summary
+        from rltool.errors import RltoolError
+        from rltool.runner import RunSpec, execute
+        from rltool.store.db import open_store
+
+        job = json.loads(sys.stdin.read())
+    except ValueError:  # no spec: the sweep died before sending it
+        return EXIT_INTERRUPTED
+    parent = job.get("parent", os.getppid())
+    if os.getppid() != parent:  # the sweep died before PR_SET_PDEATHSIG was in place
+        return EXIT_INTERRUPTED
+    _watch_parent(parent, stop_self=not told)
     started: list[int] = []
     t0 = time.perf_counter()
     store = None
@@ -284,14 +384,17 @@ def _child() -> int:
                 extra_config=grid)  # fmt: skip
         code = 0
     except RltoolError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _say(f"error: {exc}", sys.stderr)
         code = exc.exit_code
     except KeyboardInterrupt:  # before the run's own handler was in place
         code = EXIT_INTERRUPTED
     if started and store is not None:
-        print(json.dumps(_summary(store, started[0], time.perf_counter() - t0), default=str))
+        _say(json.dumps(_summary(store, started[0], time.perf_counter() - t0), default=str))
     return code
 
 
 if __name__ == "__main__":
-    sys.exit(_child())
+    try:
+        sys.exit(_child())
+    except KeyboardInterrupt:  # stopped while still starting (importing): no run, no traceback
+        sys.exit(EXIT_INTERRUPTED)

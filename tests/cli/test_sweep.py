@@ -156,3 +156,108 @@ def test_grid_values_equal_once_typed_are_refused(cli, db_path) -> None:
     res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--grid", "max_episode_steps=5,5.0,7", "--seeds", "0")
     assert res.exit_code == 2 and "max_episode_steps=5 and max_episode_steps=5.0 are the same parameters" in res.output
     assert read.runs(open_store(str(db_path))).empty
+
+
+def _sweep(db: Path, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+    """``rltool run CartPole-v1 random --seeds ...`` as its own process (so that it can be signalled or killed)."""
+    cmd = [sys.executable, "-m", "rltool", "run", "CartPole-v1", "random", "--db", str(db), *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})})  # fmt: skip
+
+
+def _wait_for_episodes(proc: subprocess.Popen, db: Path, n_runs: int, at_least: int = 20) -> None:
+    """Until ``n_runs`` runs have stored ``at_least`` episodes each (the seeds are past starting, training)."""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        time.sleep(0.3)
+        assert proc.poll() is None, proc.communicate()
+        try:
+            with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as conn:
+                per_run = conn.execute("SELECT run_id, count(*) FROM episodes GROUP BY run_id").fetchall()
+        except sqlite3.OperationalError:
+            continue
+        if len(per_run) == n_runs and min(n for _, n in per_run) >= at_least:
+            return
+    raise AssertionError(f"{n_runs} runs with {at_least} episodes each did not appear")
+
+
+def test_a_ctrl_c_before_the_sweep_watches_its_seeds_still_stops_them(tmp_path: Path) -> None:
+    # The sweep holds between starting its seeds and waiting on them: the moment a Ctrl-C once went unnoticed
+    # there, and every queued seed then ran to its end with no table at all.
+    db = tmp_path / "h.db"
+    proc = _sweep(db, "--episodes", "20000", "--seeds", "0-3", "--jobs", "2", "--sweep", "held",
+                  env={"_RLTOOL_SWEEP_HOLD_S": "300"})  # fmt: skip
+    assert proc.stderr is not None
+    while (line := proc.stderr.readline()) != "sweep: holding\n":
+        assert line, proc.communicate()
+    _wait_for_episodes(proc, db, n_runs=2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "stopping: the running seeds store what they have" in out and "sweep held" in out  # the table
+    rows = {int(ln.split("│")[1]): ln.split("│")[3].strip() for ln in out.splitlines() if ln.count("│") == 8}
+    assert rows == {0: "interrupted", 1: "interrupted", 2: "not started", 3: "not started"}
+    runs = read.runs(open_store(str(db))).sort_values("seed")
+    assert runs["seed"].tolist() == [0, 1] and set(runs["status"]) == {"interrupted"}
+    assert (runs["n_episodes"] < 20000).all()
+
+
+def _state(pid: int) -> str:
+    """``ps``'s state letter for ``pid`` ('' once gone; 'Z' for a zombie, dead but not yet reaped)."""
+    return subprocess.run(["ps", "-o", "stat=", "-p", str(pid)], capture_output=True, text=True).stdout.strip()[:1]
+
+
+def test_seeds_die_with_a_killed_sweep_and_end_interrupted(tmp_path: Path) -> None:
+    db = tmp_path / "k9.db"
+    proc = _sweep(db, "--episodes", "100000000", "--seeds", "0-1", "--jobs", "2", "-q")
+    _wait_for_episodes(proc, db, n_runs=2)
+    children = [int(p) for p in subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                                               text=True).stdout.split()]  # fmt: skip
+    assert len(children) == 2
+    try:
+        proc.kill()  # SIGKILL: the sweep cannot pass anything on
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_state(pid) not in ("", "Z") for pid in children):
+            time.sleep(0.2)
+        assert [_state(pid) for pid in children] == [s for s in map(_state, children) if s in ("", "Z")]
+    finally:
+        for pid in children:
+            if _state(pid) not in ("", "Z"):
+                os.kill(pid, signal.SIGKILL)
+    runs = read.runs(open_store(str(db)))
+    assert set(runs["status"]) == {"interrupted"} and (runs["n_episodes"] >= 20).all()
+
+
+SLOW_START = """
+import os, time
+if os.environ.get("SLOW_START") == "seed":  # a seed: mark that it is starting, then start slowly
+    open(os.path.join(os.environ["SLOW_START_DIR"], str(os.getpid())), "w").close()
+    time.sleep(120)
+elif os.environ.get("SLOW_START") == "sweep":
+    os.environ["SLOW_START"] = "seed"
+"""
+
+
+def test_seeds_stopped_while_their_interpreter_starts_are_not_started_not_failed(tmp_path: Path) -> None:
+    # A Ctrl-C that reaches a seed while Python itself is still starting ends it with exit 1 and a
+    # KeyboardInterrupt traceback; the sweep stopped it, so it did not fail: it never started.
+    site, marks = tmp_path / "site", tmp_path / "marks"
+    site.mkdir(), marks.mkdir()
+    (site / "sitecustomize.py").write_text(SLOW_START)
+    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
+    db = tmp_path / "slow.db"
+    proc = _sweep(db, "--episodes", "5", "--seeds", "0-3", "--jobs", "2",
+                  env={"PYTHONPATH": path, "SLOW_START": "sweep", "SLOW_START_DIR": str(marks)})  # fmt: skip
+    deadline = time.monotonic() + 60
+    while len(list(marks.iterdir())) < 2 and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "failed" not in out and "KeyboardInterrupt" not in out + err
+    rows = [ln.split("│")[3].strip() for ln in out.splitlines() if ln.count("│") == 8]
+    assert rows == ["not started"] * 4
+    assert not db.exists() or read.runs(open_store(str(db))).empty
+
