@@ -168,7 +168,7 @@ def run(
         chosen = parse_seeds(seeds) if seeds is not None else [
             spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)]
         raise typer.Exit(run_sweep(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json,
-                                   grid=parse_grid(grid or [])))  # fmt: skip
+                                   grid=parse_grid(grid or []), set_keys=parse_sets(set_)))  # fmt: skip
     if jobs != 1:
         raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
 

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from typing import Any
 
@@ -88,9 +89,10 @@ def jobs_of(seeds: list[int], grid: list[tuple[str, list[str]]]) -> list[Job]:
 
 
 def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool,
-              grid: list[tuple[str, list[str]]] | None = None) -> int:  # fmt: skip
+              grid: list[tuple[str, list[str]]] | None = None, set_keys: Iterable[str] = ()) -> int:  # fmt: skip
     """Run ``spec`` once per seed and grid combination (``jobs`` at a time); print a line per finished run and a
-    table; the exit code is 0 when every run completed, 130 after Ctrl-C, 1 when one failed."""
+    table; the exit code is 0 when every run completed, 130 after Ctrl-C, 1 when one failed. ``set_keys``: the
+    keys given with ``--set``, which a grid key may not repeat (a config file's values are defaults it overrides)."""
     from rltool import runner
     from rltool.cli.common import console
 
@@ -108,6 +110,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             a, b = (", ".join(f"{k}={v}" for k, v in j.values) for j in (seen[same], job))
             raise UsageError(f"--grid: {a} and {b} are the same parameters once typed; list each value once")
         seen[same] = job
+        _refuse_set_and_grid(res, spec, job.values, set_keys)  # once typed: --set algo.x meets --grid x
     out = console()
     live: dict[Job, subprocess.Popen] = {}
     told: set[Job] = set()  # the seeds the sweep has passed a stop on to
@@ -241,6 +244,24 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     if stopping.is_set() or any(r.get("code") in STOPPED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
+
+
+def _refuse_set_and_grid(res: Any, spec: Any, values: tuple[tuple[str, str], ...], set_keys: Iterable[str]) -> None:
+    """A parameter given by ``--set`` and by ``--grid`` is refused: the grid's values would silently replace it.
+    Keys are compared once routed to the env or the algo, so ``--set algo.alpha`` meets ``--grid alpha``."""
+    from rltool.runner import split_overrides
+
+    def param(key: str) -> tuple[str, ...]:
+        env, algo = split_overrides({key: None}, res.env_plugin.Params, res.algo_plugin.Params, spec.env, spec.algo)
+        return ("env", *env) if env else ("algo", *algo)
+
+    given = {param(key): key for key in set_keys}
+    for key, _ in values:
+        other = given.get(param(key))
+        if other == key:
+            raise UsageError(f"{key} is set by both --set and --grid; give it in one of them")
+        if other is not None:
+            raise UsageError(f"--set {other} and --grid {key} set the same parameter; give it in one of them")
 
 
 def _hold() -> None:

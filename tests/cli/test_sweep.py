@@ -261,3 +261,22 @@ def test_seeds_stopped_while_their_interpreter_starts_are_not_started_not_failed
     assert rows == ["not started"] * 4
     assert not db.exists() or read.runs(open_store(str(db))).empty
 
+
+def test_a_key_in_both_set_and_grid_is_refused(cli, db_path, tmp_path: Path) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--grid", "max_episode_steps=5,9", "--set",
+              "max_episode_steps=7")  # fmt: skip
+    assert res.exit_code == 2
+    assert res.output == "error: max_episode_steps is set by both --set and --grid; give it in one of them\n"
+    res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--grid", "max_episode_steps=5,9", "--set",
+              "env.max_episode_steps=7", "--seeds", "0-1")  # fmt: skip
+    assert res.exit_code == 2
+    assert "--set env.max_episode_steps and --grid max_episode_steps set the same parameter" in res.output
+    assert read.runs(open_store(str(db_path))).empty
+    # A config file's value is a default, which the grid's values replace.
+    config = tmp_path / "c.toml"
+    config.write_text("[params.env]\nmax_episode_steps = 7\n")
+    res = cli("run", "CartPole-v1", "random", "--episodes", "1", "--grid", "max_episode_steps=5,9", "--config",
+              str(config), "--seed", "0", "-q")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    runs = read.runs(open_store(str(db_path)))
+    assert sorted(r["max_episode_steps"] for r in runs["env_params"]) == [5, 9]
