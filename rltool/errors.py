@@ -7,6 +7,8 @@ class RltoolError(Exception):
     """Base of every error rltool raises on purpose."""
 
     exit_code = 1
+    #: What the CLI's one line starts with (``error: ...``).
+    prefix = "error"
 
 
 class UsageError(RltoolError):
@@ -46,6 +48,7 @@ class RunFailed(RltoolError):
 
 
 class Interrupted(RltoolError):
-    """The user stopped the run (Ctrl-C); episodes so far are stored."""
+    """The user stopped the run (Ctrl-C); episodes so far are stored. A deliberate stop, so not an ``error:``."""
 
     exit_code = 130
+    prefix = "interrupted"

@@ -305,6 +305,9 @@ def execute(
     res = prepare(store, spec)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
+    sources = getattr(res.algo_plugin, "sources", None)  # what a run name in the params resolved to, now
+    if sources is not None and not load_from and (found := sources(res.env_params, res.algo_params, store=store)):
+        config["sources"] = found
     config.update(extra_config or {})
     run_id = store_runs.create_run(
         store, name=spec.name, env=spec.env, algo=spec.algo, seed=res.seed, config=config,
@@ -322,9 +325,17 @@ def execute(
     ctx.lineage = config["lineage"]
     recorder.stop_requested = lambda: ctx.stop_requested
 
+    def done() -> tuple[int, int]:
+        """Training games and steps; for an evaluation (nothing trained) its games and steps in every mode."""
+        if not load_from:
+            return ctx.episodes_done, ctx.steps_done
+        modes = ("deterministic", "stochastic")
+        return sum(recorder.episodes_done(m) for m in modes), sum(recorder.steps_done(m) for m in modes)
+
     def counts() -> dict[str, int]:
         try:
-            return {"n_episodes": ctx.episodes_done, "n_steps": ctx.steps_done}
+            n_episodes, n_steps = done()
+            return {"n_episodes": n_episodes, "n_steps": n_steps}
         except RuntimeError:  # counters mutated while read; next heartbeat has them
             return {}
 
@@ -364,17 +375,19 @@ def execute(
             try:
                 writer.close()
             finally:
+                n_episodes, n_steps = done()
                 store_runs.finish_run(
-                    store, run_id, status=status, n_episodes=ctx.episodes_done, n_steps=ctx.steps_done, error=error
+                    store, run_id, status=status, n_episodes=n_episodes, n_steps=n_steps, error=error
                 )
-    result = RunResult(run_id, status, ctx.episodes_done, ctx.steps_done, error)
+    result = RunResult(run_id, status, n_episodes, n_steps, error)
     db_file = store.engine.url.database if store.is_sqlite else None
     if db_file and db_file != ":memory:" and not Path(db_file).exists():  # removed while the run wrote to it
         raise RunFailed(f"the database file '{db_file}' was deleted during run {run_id}: none of the run is stored")
     if status == "failed":
         raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
     if status == "interrupted":
-        raise Interrupted(f"run {run_id} interrupted after {ctx.episodes_done} episodes; episodes so far are stored")
+        what = "evaluation games" if load_from else "episodes"
+        raise Interrupted(f"run {run_id} stopped after {n_episodes} {what}; {what} so far are stored")
     return result
 
 
@@ -437,26 +450,86 @@ def _checkpoints(store: Store, run_id: int, name: str | None = None) -> Any:
 
 def evaluate_run(
     store: Store, ref: str, *, checkpoint: str = "final", episodes: int, mode: str = "both",
-    seed: int | None = None, on_start: Callable[[int, Resolved], None] | None = None,
+    seed: int | None = None, on_start: Callable[[int, Resolved], None] | None = None, final_regime: bool = False,
 ) -> RunResult:
     """Play a stored run's ``final`` or ``best`` checkpoint for ``episodes`` games per mode, as a new run.
 
     The new run is a child of the evaluated one (its config says which checkpoint); with the parent's
-    seed (the default) the games are the ones the parent's own final evaluation played.
+    seed (the default) the games are the ones the parent's own final evaluation played. The env plays the
+    run's stored params (a schedule restarts at the first game) unless ``final_regime``: then the values
+    training ended with, and no schedule (:func:`final_env_params`).
     """
     run_id = read.resolve_run(store, ref)
     row = read.run(store, run_id)
+    of = ((row["config"] or {}).get("evaluation") or {}).get("of_run")
+    if of is not None:
+        raise UsageError(f"run {run_id} is an evaluation (rltool eval) of run {of}, not a training run; evaluate "
+                         f"run {of}")
     matching = _checkpoints(store, run_id, checkpoint)
     if matching.empty:
-        have = ", ".join(sorted({read.checkpoint_name(p) for p in _checkpoints(store, run_id)["path"]})) or "none"
-        raise UsageError(f"run {run_id} has no '{checkpoint}' checkpoint (it has: {have})")
+        _no_checkpoint(store, run_id, row, checkpoint)
+    env_base = dict(row["env_params"])
+    if final_regime:
+        env_base = final_env_params(store, run_id, row)
     spec = RunSpec(
         env=row["env"], algo=row["algo"], seed=row["seed"] if seed is None else seed, episodes=1,
         tags=list(dict.fromkeys(list(row["tags"] or []) + ["eval"])), eval_episodes=episodes, eval_mode=mode,
-        parent_id=run_id, env_base=dict(row["env_params"]), algo_base=dict(row["algo_params"]),
+        parent_id=run_id, env_base=env_base, algo_base=dict(row["algo_params"]),
     )  # fmt: skip
     path = read.verified_file(matching.iloc[-1])  # the file is the one stored
-    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": path}
+    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": path,
+                  "env_regime": "final" if final_regime else "start"}  # fmt: skip
     return execute(
         store, spec, on_start=on_start, load_from=path, extra_config={"evaluation": evaluation}
     )
+
+
+def _no_checkpoint(store: Store, run_id: int, row: Mapping[str, Any], checkpoint: str) -> None:
+    """Refuse an evaluation of a checkpoint the run lacks, saying why: the algorithm saves none at all, the run
+    ended before saving, or it kept other ones."""
+    have = sorted({read.checkpoint_name(p) for p in _checkpoints(store, run_id)["path"]})
+    if have:
+        raise UsageError(f"run {run_id} has no '{checkpoint}' checkpoint (it has: {', '.join(have)})")
+    try:
+        plugin = registry.get("algo", row["algo"]).instance()
+    except Exception:  # noqa: BLE001 - a plugin gone or broken since: no more to say than what is stored
+        plugin = None
+    if plugin is not None and type(plugin).load is AlgoPlugin.load:
+        raise UsageError(f"{row['algo']} saves no checkpoints (it has no load()), so its runs cannot be evaluated; "
+                         "see 'checkpoints' in docs/PLUGINS.md")
+    why = {"completed": "it completed without saving one (e.g. save_checkpoint=false)",
+           "failed": "it failed before saving one", "crashed": "it crashed before saving one"}  # fmt: skip
+    raise UsageError(f"run {run_id} has no checkpoint: {why.get(row['status'], 'it saved none')}")
+
+
+def training_changes(store: Store, run_id: int) -> list[tuple[int, dict[str, Any]]]:
+    """The env changes a run's training saw (its ``change`` events): (episode, new values), by episode."""
+    ev = read.events(store, run_id, kind="change")
+    if ev.empty:
+        return []
+    ev = ev[ev["mode"] == "train"]
+    out: dict[int, dict[str, Any]] = {}
+    for episode, data in zip(ev["episode"], ev["data"], strict=True):  # one event per agent: merged per episode
+        out.setdefault(int(episode), {}).update(data if isinstance(data, dict) else {})
+    return sorted(out.items())
+
+
+def final_env_params(store: Store, run_id: int, row: Mapping[str, Any]) -> dict[str, Any]:
+    """The run's env params with the values its training ended with (every ``change`` applied) and no
+    ``schedule``, so that an evaluation plays the last regime instead of restarting the schedule."""
+    changes = training_changes(store, run_id)
+    params = dict(row["env_params"])
+    if not changes:
+        raise UsageError(f"run {run_id}'s env did not change during training (no change events), so "
+                         "--final-regime has nothing to play; leave it out")
+    final: dict[str, Any] = {}
+    for _, data in changes:
+        final.update(data)
+    unknown = sorted(set(final) - set(params))
+    if unknown or "schedule" not in params:
+        what = f"its changes name {', '.join(unknown)}, not params of {row['env']}" if unknown else (
+            f"{row['env']} has no schedule param to turn off")
+        raise UsageError(f"--final-regime cannot rebuild run {run_id}'s last regime: {what}")
+    params.update(final)
+    params["schedule"] = {}
+    return params

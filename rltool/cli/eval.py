@@ -20,6 +20,11 @@ def eval_run(
     episodes: Annotated[int, typer.Option("--episodes", "-e", help="Games (episodes) per mode.")] = 10,
     mode: Annotated[str, typer.Option(help="deterministic | stochastic | both")] = "both",
     seed: Annotated[int | None, typer.Option(help="Seed of the games (default: the run's own).")] = None,
+    final_regime: Annotated[
+        bool,
+        typer.Option("--final-regime", help="Play the env params the run's training ended with (every scheduled "
+                     "change applied, no schedule) instead of its params as at episode 1."),
+    ] = False,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
@@ -35,7 +40,11 @@ def eval_run(
         raise UsageError(f"--mode '{mode}' is not valid; choose {', '.join(runner.EVAL_MODES)}")
     store = open_db(db)
     parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
-    result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed)
+    note = regime_note(store, parent, final_regime)
+    result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed,
+                                 final_regime=final_regime)  # fmt: skip
+    if note:
+        typer.echo(f"note: {note}", err=True)
     rows = summarise(read.episodes(store, result.run_id))
     if as_json:
         typer.echo(json.dumps({"run_id": result.run_id, "modes": rows}, indent=2))
@@ -54,6 +63,29 @@ def eval_run(
         success = "-" if r["success"] is None else f"{r['success']:.2f}"
         table.add_row(r["mode"], *((r["agent"],) if several else ()), str(r["games"]), *numbers, success)
     print_table(console(), table)
+
+
+def regime_note(store: Any, run_id: int, final_regime: bool) -> str | None:
+    """Which env params the evaluation plays, when the run's env changed during training (a ``schedule``)."""
+    from rltool import runner
+    from rltool.store import read
+
+    changes = runner.training_changes(store, run_id)
+    if not changes:
+        return None
+    final: dict[str, Any] = {}
+    for _, data in changes:
+        final.update(data)
+    values = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in final.items())
+    if final_regime:
+        return f"eval plays the env params run {run_id}'s training ended with ({values}), without its schedule"
+    start = read.run(store, run_id)["env_params"]
+    first = ", ".join(f"{k}={start.get(k)}" for k in final)
+    n = len(changes)
+    return (f"run {run_id}'s env changed during training ({n} change{'s' * (n != 1)}, the last at episode "
+            f"{changes[-1][0]}); eval plays its env params as at episode 1 ({first}) and the schedule restarts "
+            f"with the first game, so training's changes are not replayed; --final-regime plays the last regime "
+            f"({values})")
 
 
 def summarise(episodes: Any) -> list[dict[str, Any]]:

@@ -43,7 +43,7 @@ class RltoolGroup(TyperGroup):
         try:
             return super().invoke(ctx)
         except RltoolError as exc:
-            typer.echo(f"error: {exc}", err=True)
+            typer.echo(f"{exc.prefix}: {exc}", err=True)  # "interrupted: ..." for a Ctrl-C
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)

@@ -200,9 +200,13 @@ def run(
         per_agent = summary.get("return_last100_by_agent")
         returns = (", ".join(f"{a} {_fmt(v)}" for a, v in per_agent.items()) if per_agent
                    else _fmt(summary["return_last100"]))  # fmt: skip
+        first = summary.get("stopped_by")
+        other = {"episodes": "steps", "steps": "episodes"}.get(first or "")
+        why = (f" (the {first[:-1]} budget, {summary['budget'][first]}, ran out before the {other[:-1]} budget, "
+               f"{summary['budget'][other]})" if first and other else "")  # fmt: skip
         out.print(
             f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['episodes'], 'episode')}, "
-            f"{_count(summary['steps'], 'step')} in {wall:.1f} s; mean return (last {summary['window']}) "
+            f"{_count(summary['steps'], 'step')} in {wall:.1f} s{why}; mean return (last {summary['window']}) "
             f"{returns}; see 'rltool show {result.run_id}'",
             soft_wrap=True,
         )
@@ -217,20 +221,25 @@ def run(
 
 
 def _note_fresh_weights(store: Any, spec: Any) -> None:
-    """A ``--from`` stage of an algorithm that continues from weights, whose parent kept none, starts afresh: say so."""
+    """A ``--from`` stage whose parent kept no final checkpoint starts from fresh weights (lineage kind "fresh"):
+    say so, for every algorithm, and why (the algorithm saves none, or this run kept none)."""
     from rltool import registry
+    from rltool.api import AlgoPlugin
     from rltool.store import read
 
+    names = {read.checkpoint_name(p) for p in read.artifacts(store, spec.parent_id, kind="checkpoint")["path"]}
+    if "final" in names:
+        return
     try:
         plugin = registry.get("algo", spec.algo).load()
     except Exception:  # noqa: BLE001 - resolving the run reports a broken plugin properly
         return
-    if not getattr(plugin, "surgical_params", None):
-        return  # no weights to carry over (it repeats the config)
-    names = {read.checkpoint_name(p) for p in read.artifacts(store, spec.parent_id, kind="checkpoint")["path"]}
-    if "final" not in names:
-        typer.echo(f"note: run {spec.parent_id} kept no final checkpoint (save_checkpoint=false, or it failed): this "
-                   "run repeats its config from fresh weights", err=True)  # fmt: skip
+    if getattr(plugin, "load", AlgoPlugin.load) is AlgoPlugin.load:
+        typer.echo(f"note: {spec.algo} saves no checkpoints, so this run repeats run {spec.parent_id}'s config from "
+                   "scratch (a fresh stage), not from its learned state", err=True)  # fmt: skip
+        return
+    typer.echo(f"note: run {spec.parent_id} kept no final checkpoint (save_checkpoint=false, or it failed): this "
+               "run repeats its config from fresh weights", err=True)  # fmt: skip
 
 
 def _count(n: int, word: str) -> str:
@@ -253,6 +262,11 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
         "status": row["status"], "episodes": int(row["n_episodes"]), "steps": int(row["n_steps"]),
         "wall_s": round(wall, 3),
     }  # fmt: skip
+    budget = (row["config"] or {}).get("budget") or {}
+    if budget.get("episodes") is not None and budget.get("steps") is not None:  # both: whichever runs out first
+        out["budget"] = {"episodes": budget["episodes"], "steps": budget["steps"]}
+        out["stopped_by"] = ("steps" if out["steps"] >= budget["steps"] else "episodes"
+                             if out["episodes"] >= budget["episodes"] else None)  # fmt: skip
     # The last 100 episodes of each agent (a multi-agent run's rows come sorted by agent, not by time).
     last = train.sort_values(["agent", "episode"]).groupby("agent", sort=True).tail(100)
     by_agent = last.groupby("agent", sort=True)["return"].mean()
@@ -317,7 +331,9 @@ class _Progress:
                     "rollout",
                     soft_wrap=True,
                 )
-        for note in getattr(res.algo_plugin, "run_notes", lambda _p, _m: [])(res.algo_params, self.eval_modes):
+        notes = [*getattr(res.algo_plugin, "run_notes", lambda _p, _m: [])(res.algo_params, self.eval_modes),
+                 *getattr(res.env_plugin, "run_notes", lambda _p, _b: [])(res.env_params, b)]  # fmt: skip
+        for note in notes:
             self.progress.console.print(f"note: {note}", soft_wrap=True)
         self.progress.start()
         self.task = self.progress.add_task(

@@ -44,7 +44,8 @@ def runs(
     if lineage is not None:
         lineage_id = read.resolve_run(store, lineage)
         chain = read.lineage(store, lineage_id)
-        df = read.runs(store, ids=[r["id"] for r in chain]).sort_values("id")
+        ids = [int(r["id"]) for r in chain] + _descendants(read.runs(store), lineage_id)
+        df = read.runs(store, ids=ids).sort_values("id")
         total = len(df)
     else:
         df = read.runs(store, env=env, algo=algo, status=status, tag=tag, sweep=sweep)
@@ -57,6 +58,9 @@ def runs(
         records = [jsonable(r) for r in df[cols].to_dict(orient="records")]
         for r in records:
             r["parent_id"] = None if r["parent_id"] is None else int(r["parent_id"])
+        if lineage is not None:  # each run's stage (number and kind) in the tree
+            for r, config in zip(records, df["config"], strict=True):
+                r["stage"] = _stage(config)
         typer.echo(json.dumps(records, indent=2, default=str, allow_nan=False))
         for note in notes:  # stdout stays valid JSON
             typer.echo(note, err=True)
@@ -65,7 +69,7 @@ def runs(
     from rich.table import Table
 
     if lineage is not None:
-        title = f"lineage of run {lineage_id}"
+        title = f"lineage of run {lineage_id}: its ancestors and descendants"
     elif total > len(df):
         title = f"{len(df)} of {total} runs (newest first; --limit to see more)"
     else:
@@ -75,6 +79,7 @@ def runs(
     has_sweep = bool(df["sweep_id"].notna().any()) if len(df) else False
     headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created (UTC)"]
     headers += ["parent"] if has_parent else []
+    headers += ["stage"] if lineage is not None else []
     headers += ["sweep"] if has_sweep else []
     for c in headers:
         table.add_column(
@@ -93,12 +98,43 @@ def runs(
         ]  # fmt: skip
         if has_parent:
             cells.append("-" if parent is None or parent != parent else str(int(parent)))
+        if lineage is not None:
+            st = _stage(r["config"])
+            cells.append(st["kind"] if st["stage"] is None else f"{st['stage']} {st['kind']}")
         if has_sweep:
             cells.append(r["sweep_id"] if isinstance(r["sweep_id"], str) else "-")
         table.add_row(*cells)
     print_table(console(), table)
     for note in notes:
         typer.echo(note)
+
+
+def _descendants(all_runs: Any, run_id: int) -> list[int]:
+    """Every run descending from ``run_id`` through ``parent_id`` (its ``--from`` stages and evaluations)."""
+    children: dict[int, list[int]] = {}
+    for rid, parent in zip(all_runs["id"], all_runs["parent_id"], strict=True):
+        if parent is not None and parent == parent:
+            children.setdefault(int(parent), []).append(int(rid))
+    out: list[int] = []
+    todo = [run_id]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in out and child != run_id:
+                out.append(child)
+                todo.append(child)
+    return sorted(out)
+
+
+def _stage(config: Any) -> dict[str, Any]:
+    """A run's place in a lineage: ``--from`` stage number and kind (surgical, rebuild, fresh), an evaluation, or
+    the root (stage 0)."""
+    config = config if isinstance(config, dict) else {}
+    if config.get("evaluation"):
+        return {"stage": None, "kind": "eval"}
+    lin = config.get("lineage") or {}
+    if not lin:
+        return {"stage": 0, "kind": "root"}
+    return {"stage": int(lin.get("stage", 0)), "kind": str(lin.get("kind", "-"))}
 
 
 def _no_match_notes(store: Any, **filters: str | None) -> list[str]:
@@ -166,6 +202,10 @@ def show(
     con.print("rows: " + ", ".join(f"{k} {v}" for k, v in counts.items()), **plain)
     con.print("env params: " + json.dumps(row["env_params"], default=str), **plain)
     con.print("algo params: " + json.dumps(row["algo_params"], default=str), **plain)
+    sources = (row["config"] or {}).get("sources") or {}  # what a run name in the params resolved to at start
+    if sources:
+        con.print("sources: " + "; ".join(f"{k} " + (f"run {v['run']}" if v.get("run") is not None else str(v.get(
+            "file"))) + f" (sha256 {str(v.get('sha256'))[:12]})" for k, v in sources.items()), **plain)  # fmt: skip
     con.print("versions: " + ", ".join(f"{k} {v}" for k, v in row["versions"].items() if k != "platform"), **plain)
     if row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
         overrides = json.dumps(row["config"].get("overrides", {}))

@@ -85,11 +85,13 @@ def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
     proc = _start(db)
     err = _interrupt_after(proc, db, 20)
     assert proc.returncode == 130, err
-    assert b"interrupted" in err and b"Traceback" not in err
+    assert b"Traceback" not in err and b"error:" not in err, err  # a deliberate stop, not an error
     store = open_store(str(db))
     row = read.runs(store).iloc[0]
     assert row["status"] == "interrupted"
     assert len(read.episodes(store, int(row["id"]))) == row["n_episodes"] > 0
+    assert err.decode().strip().splitlines()[-1] == (
+        f"interrupted: run 1 stopped after {row['n_episodes']} episodes; episodes so far are stored")
 
 
 def test_ctrl_c_during_the_final_evaluation_stops_it(tmp_path: Path) -> None:

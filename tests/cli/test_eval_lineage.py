@@ -107,9 +107,93 @@ def test_one_game_has_no_spread(tmp_path) -> None:
     rid = _run(db, "run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0")
     res = CliRunner().invoke(app, ["eval", str(rid), "--episodes", "1", "--mode", "deterministic", "--db", db,
                                    "--json"], catch_exceptions=False)  # fmt: skip
-    assert res.exit_code == 2 and "has no 'final' checkpoint" in res.output  # random keeps no weights
+    assert res.exit_code == 2 and "random saves no checkpoints (it has no load()), so its runs cannot be " \
+        "evaluated" in res.output  # fmt: skip
     rid = _run(db, "run", "CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=64", "--set", "batch_size=32")
     res = CliRunner().invoke(app, ["eval", str(rid), "--episodes", "1", "--mode", "deterministic", "--db", db,
                                    "--json"], catch_exceptions=False)  # fmt: skip
     (row,) = json.loads(res.output)["modes"]
     assert row["games"] == 1 and row["std"] is None
+
+
+def _invoke(db: str, *args: str):
+    return CliRunner().invoke(app, [*args, "--db", db], catch_exceptions=False)
+
+
+def test_an_evaluation_of_an_evaluation_points_to_the_run_it_evaluated(parent) -> None:
+    db, rid = parent
+    child = _run(db, "eval", str(rid), "--episodes", "1", "--mode", "deterministic")
+    res = _invoke(db, "eval", str(child))
+    assert res.exit_code == 2
+    assert res.output.strip() == (f"error: run {child} is an evaluation (rltool eval) of run {rid}, not a training "
+                                  f"run; evaluate run {rid}")  # fmt: skip
+
+
+def test_an_evaluation_run_counts_its_games_in_runs(tmp_path) -> None:
+    db = str(tmp_path / "ev.db")
+    rid = _run(db, "run", "CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=64", "--set", "batch_size=32")
+    child = _run(db, "eval", str(rid), "--episodes", "3", "--mode", "both")
+    store = open_store(db)
+    row = read.run(store, child)
+    eps = read.episodes(store, child)
+    assert len(eps) == 6 and row["n_episodes"] == 6 and row["n_steps"] == int(eps["length"].sum())
+    listed = json.loads(_invoke(db, "runs", "--json").output)
+    assert {r["id"]: r["n_episodes"] for r in listed} == {rid: read.run(store, rid)["n_episodes"], child: 6}
+
+
+def test_a_run_without_checkpoints_says_why_it_cannot_be_evaluated(tmp_path) -> None:
+    db = str(tmp_path / "nock.db")
+    rid = _run(db, "run", "CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=64", "--set", "batch_size=32",
+               "--set", "save_checkpoint=false")  # fmt: skip
+    res = _invoke(db, "eval", str(rid))
+    assert res.exit_code == 2 and res.output.strip() == (
+        f"error: run {rid} has no checkpoint: it completed without saving one (e.g. save_checkpoint=false)")
+    res = _invoke(db, "eval", str(rid), "--checkpoint", "best")
+    assert res.exit_code == 2 and f"run {rid} has no checkpoint" in res.output
+
+
+def test_from_a_run_of_an_algo_without_checkpoints_says_it_starts_fresh(tmp_path) -> None:
+    db = str(tmp_path / "q.db")
+    rid = _run(db, "run", "gridworld", "q-learning", "--episodes", "3", "--seed", "0")
+    res = _invoke(db, "run", "--from", str(rid), "--set", "alpha=0.2", "-q")
+    assert res.exit_code == 0, res.output
+    assert res.output.strip() == (f"note: q-learning saves no checkpoints, so this run repeats run {rid}'s config "
+                                  "from scratch (a fresh stage), not from its learned state")  # fmt: skip
+    assert read.run(open_store(db), rid + 1)["config"]["lineage"]["kind"] == "fresh"
+
+
+SCHEDULED = ["hallway", "facl", "--episodes", "12", "--seed", "1", "--set", 'schedule={"6": {"m": 2.5}}']
+
+
+def test_eval_of_a_scheduled_run_says_which_env_params_it_plays(tmp_path) -> None:
+    db = str(tmp_path / "sched.db")
+    rid = _run(db, "run", *SCHEDULED)
+    res = _invoke(db, "eval", str(rid), "--episodes", "2", "--mode", "deterministic", "--json")
+    assert res.exit_code == 0
+    note = (f"note: run {rid}'s env changed during training (1 change, the last at episode 6); eval plays its env "
+            "params as at episode 1 (m=1.0) and the schedule restarts with the first game, so training's changes are "
+            "not replayed; --final-regime plays the last regime (m=2.5)")  # fmt: skip
+    assert note in res.output
+    store = open_store(db)
+    start = read.run(store, rid + 1)
+    assert start["env_params"]["m"] == 1.0 and start["config"]["evaluation"]["env_regime"] == "start"
+
+    res = _invoke(db, "eval", str(rid), "--episodes", "2", "--mode", "deterministic", "--final-regime")
+    assert res.exit_code == 0, res.output
+    assert f"note: eval plays the env params run {rid}'s training ended with (m=2.5), without its schedule" \
+        in res.output  # fmt: skip
+    final = read.run(store, rid + 2)
+    assert final["env_params"]["m"] == 2.5 and final["env_params"]["schedule"] == {}
+    assert final["config"]["evaluation"]["env_regime"] == "final"
+    assert read.events(store, rid + 2, kind="change").empty  # nothing changes during its games
+    # the heavier agents play differently from the episode-1 evaluation
+    assert list(read.episodes(store, rid + 1)["length"]) != list(read.episodes(store, rid + 2)["length"])
+
+
+def test_final_regime_of_a_run_whose_env_never_changed_is_refused(tmp_path) -> None:
+    db = str(tmp_path / "plain.db")
+    rid = _run(db, "run", "CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=64", "--set", "batch_size=32")
+    res = _invoke(db, "eval", str(rid), "--final-regime")
+    assert res.exit_code == 2 and "env did not change during training" in res.output
+    res = _invoke(db, "eval", str(rid), "--episodes", "1")
+    assert res.exit_code == 0 and "note:" not in res.output

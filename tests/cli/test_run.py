@@ -194,3 +194,15 @@ def test_command_line_eval_episodes_0_and_config_settings_with_from_win(cli, db_
     row = read.run(store, 2)
     assert (row["name"], row["sweep_id"], row["n_episodes"]) == ("cli", "s1", 2)  # file over parent, CLI over file
     assert len(read.episodes(store, 2, mode="deterministic")) == 3
+
+
+def test_both_budgets_stop_at_whichever_runs_out_first_and_say_which(cli) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "50", "--steps", "30", "--seed", "0")
+    assert res.exit_code == 0, res.output
+    assert "(the step budget, 30, ran out before the episode budget, 50)" in res.output
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--steps", "100000", "--seed", "0", "--json")
+    summary = json.loads(res.output)
+    assert summary["episodes"] == 2 and summary["stopped_by"] == "episodes"
+    assert summary["budget"] == {"episodes": 2, "steps": 100000}
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0")
+    assert "ran out before" not in res.output

@@ -208,3 +208,21 @@ def test_rm_a_whole_sweep(cli, db_path) -> None:
                           (["1", "--sweep", "keep"], "not both")):  # fmt: skip
         res = cli("rm", *args, "--yes")
         assert res.exit_code == 2 and message in res.output
+
+
+def test_lineage_lists_ancestors_and_descendants_with_their_stage(cli) -> None:
+    tiny = ["--set", "n_steps=64", "--set", "batch_size=32", "--set", "n_epochs=1", "-q"]
+    assert cli("run", "CartPole-v1", "ppo", "--steps", "64", "--seed", "0", *tiny).exit_code == 0  # 1
+    assert cli("run", "--from", "1", "--set", "learning_rate=1e-3", "-q").exit_code == 0  # 2: surgical
+    assert cli("run", "--from", "2", "--set", "n_steps=32", "-q").exit_code == 0  # 3: rebuild
+    assert cli("eval", "1", "--episodes", "1", "--mode", "deterministic").exit_code == 0  # 4: eval of 1
+    _cartpole(cli)  # 5: unrelated
+    stages = {r["id"]: r["stage"] for r in _strict(cli("runs", "--lineage", "2", "--json").output)}
+    assert stages == {1: {"stage": 0, "kind": "root"}, 2: {"stage": 1, "kind": "surgical"},
+                      3: {"stage": 2, "kind": "rebuild"}}  # fmt: skip
+    assert sorted(r["id"] for r in _strict(cli("runs", "--lineage", "1", "--json").output)) == [1, 2, 3, 4]
+    res = cli("runs", "--lineage", "1")
+    assert "lineage of run 1: its ancestors and descendants" in res.output
+    rows = {line.split()[0]: line for line in res.output.splitlines() if line.strip()[:1].isdigit()}
+    assert rows["2"].rstrip().endswith("1 surgical") and rows["3"].rstrip().endswith("2 rebuild")
+    assert rows["4"].rstrip().endswith("eval") and rows["1"].rstrip().endswith("0 root") and "5" not in rows
