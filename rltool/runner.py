@@ -122,6 +122,9 @@ def resolve(spec: RunSpec) -> Resolved:
                                                              else []):  # fmt: skip
         if not str(text).strip() or str(text) != str(text).strip():
             raise ParamError(f"{what} {text!r}: give a word without surrounding spaces (it is matched exactly)")
+        if what == "--tag" and "," in str(text):  # listings join tags with commas: 'a,b' would read as two
+            raise ParamError(f"--tag {text!r} contains a comma, which listings use between tags; give one tag per "
+                             "--tag")
     if spec.seed is not None and not 0 <= spec.seed <= MAX_SEED:
         raise ParamError(f"--seed must be in [0, {MAX_SEED}], got {spec.seed}")
     if spec.eval_mode not in EVAL_MODES:

@@ -300,9 +300,17 @@ def rm(
                              "first, then delete it")  # fmt: skip
     what = ", ".join(f"{rid} ({_plural(int(rows.loc[rid, 'n_episodes']), 'episode')})" for rid in ids)
     if not yes:
-        if not sys.stdin.isatty():
-            raise UsageError(f"rm asks before deleting run {what}: add --yes to delete without asking")
-        typer.confirm(f"delete run {what} and its files?", abort=True)
+        if sys.stdin.isatty():
+            typer.confirm(f"delete run {what} and its files?", abort=True)
+        else:  # a piped answer (`echo y | rltool rm 3`) counts; no answer at all is a refusal
+            typer.echo(f"delete run {what} and its files? [y/N]: ", err=True, nl=False)
+            answer = sys.stdin.readline()
+            typer.echo(answer.strip(), err=True)
+            if not answer:
+                raise UsageError(f"rm asks before deleting run {what} and stdin gave no answer: add --yes to delete "
+                                 "without asking")
+            if answer.strip().lower() not in ("y", "yes"):
+                raise typer.Abort()
     children = read.runs(store)
     children = children[children["parent_id"].isin(ids) & ~children["id"].isin(ids)]
     for rid in ids:
@@ -339,6 +347,10 @@ def tag(
             raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a word")
     for bad in [t for t in (add or []) + (remove or []) if not t.strip()]:
         raise UsageError(f"tag {bad!r} is empty")
+    for bad in [t for t in add or [] if "," in t]:  # listings join tags with commas: 'a,b' would read as two
+        parts = " ".join(f"--add {p.strip()}" for p in bad.split(",") if p.strip())
+        raise UsageError(f"tag {bad!r} contains a comma, which listings use between tags; give one tag per --add "
+                         f"({parts})")
     rows = read.runs(store, ids=ids).set_index("id")
     for rid in ids:
         tags = [t for t in (rows.loc[rid, "tags"] or []) if t not in (remove or [])]

@@ -226,3 +226,36 @@ def test_lineage_lists_ancestors_and_descendants_with_their_stage(cli) -> None:
     rows = {line.split()[0]: line for line in res.output.splitlines() if line.strip()[:1].isdigit()}
     assert rows["2"].rstrip().endswith("1 surgical") and rows["3"].rstrip().endswith("2 rebuild")
     assert rows["4"].rstrip().endswith("eval") and rows["1"].rstrip().endswith("0 root") and "5" not in rows
+
+
+def test_rm_takes_a_piped_answer(db_path) -> None:
+    from typer.testing import CliRunner
+
+    from rltool.cli.main import app
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    runner = CliRunner()
+    for _ in range(2):
+        assert runner.invoke(app, ["run", "CartPole-v1", "random", "--episodes", "1", "-q"]).exit_code == 0
+    res = runner.invoke(app, ["rm", "1"], input="n\n")
+    assert res.exit_code == 1 and "aborted" in res.output
+    res = runner.invoke(app, ["rm", "1"], input="")
+    assert res.exit_code == 2 and "stdin gave no answer: add --yes to delete without asking" in res.output
+    assert read.runs(open_store(str(db_path)))["id"].tolist() == [2, 1]
+    res = runner.invoke(app, ["rm", "1"], input="y\n")
+    assert res.exit_code == 0 and "deleted run 1: 1 episode row" in res.output
+    assert read.runs(open_store(str(db_path)))["id"].tolist() == [2]
+
+
+def test_a_tag_with_a_comma_is_refused(cli, db_path) -> None:
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    res = cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", "--tag", "a,b")
+    assert res.exit_code == 2 and "--tag 'a,b' contains a comma" in res.output
+    _cartpole(cli, "--tag", "good")
+    res = cli("tag", "1", "--add", "a,b")
+    assert res.exit_code == 2 and res.output.strip() == (
+        "error: tag 'a,b' contains a comma, which listings use between tags; give one tag per --add (--add a --add b)")
+    assert read.run(open_store(str(db_path)), 1)["tags"] == ["good"]
