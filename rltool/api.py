@@ -48,10 +48,20 @@ Mode = Literal["train", "deterministic", "stochastic"]
 # ---------------------------------------------------------------------------------------
 # Params
 # ---------------------------------------------------------------------------------------
-def range_text(rng: Sequence[Any]) -> str:
-    """An inclusive (lo, hi) range as people write it: ``≥ 0``, ``≤ 1`` or ``in [0, 1]``."""
+def range_text(rng: Sequence[Any], *, exclusive_lo: bool = False) -> str:
+    """A (lo, hi) range as people write it: ``≥ 0``, ``≤ 1`` or ``in [0, 1]``; with ``exclusive_lo`` the lower
+    bound itself is outside it: ``> 0``, ``in (0, 1]``."""
     lo, hi = rng
+    if exclusive_lo and lo is not None:
+        return f"> {lo}" if hi is None else f"in ({lo}, {hi}]"
     return f"≥ {lo}" if hi is None else f"≤ {hi}" if lo is None else f"in [{lo}, {hi}]"
+
+
+def out_of_range(value: Any, rng: Sequence[Any], *, exclusive_lo: bool = False) -> bool:
+    """Whether ``value`` lies outside the (lo, hi) range (``exclusive_lo``: lo itself is outside too)."""
+    lo, hi = rng
+    below = lo is not None and (value <= lo if exclusive_lo else value < lo)
+    return below or (hi is not None and value > hi)
 
 
 @dataclass
@@ -59,7 +69,8 @@ class Params:
     """Base of every plugin's parameters: a dataclass whose fields are typed and defaulted.
 
     Document a field with ``field(default=..., metadata={"doc": "...", "range": (lo, hi)})``
-    or ``metadata={"choices": (...)}``; both are checked by :meth:`from_dict`.
+    or ``metadata={"choices": (...)}``; both are checked by :meth:`from_dict`. The range is inclusive;
+    ``"exclusive_lo": True`` leaves lo itself out (a value that divides: ``> 0``).
     """
 
     @classmethod
@@ -76,6 +87,7 @@ class Params:
                     "doc": f.metadata.get("doc", ""),
                     "choices": f.metadata.get("choices"),
                     "range": f.metadata.get("range"),
+                    "exclusive_lo": bool(f.metadata.get("exclusive_lo", False)),
                 }
             )
         return out
@@ -120,9 +132,11 @@ class Params:
                 )
             rng = f.metadata.get("range")
             if rng is not None and value is not None:
-                lo, hi = rng
-                if (lo is not None and value < lo) or (hi is not None and value > hi):
-                    raise ParamError(f"{f.name}={value!r} is out of range; it must be {range_text(rng)}")
+                open_lo = bool(f.metadata.get("exclusive_lo", False))
+                if out_of_range(value, rng, exclusive_lo=open_lo):
+                    raise ParamError(
+                        f"{f.name}={value!r} is out of range; it must be {range_text(rng, exclusive_lo=open_lo)}"
+                    )
 
     def to_dict(self) -> dict[str, Any]:
         """Every field (defaults included) as JSON-ready values."""
@@ -424,6 +438,11 @@ class EnvPlugin:
         """Build a ``gymnasium.Env`` or ``pettingzoo.ParallelEnv`` from ``params``."""
         raise NotImplementedError
 
+    def run_notes(self, params: Params, budget: Budget) -> list[str]:
+        """Notes printed when a run starts, on settings that are valid but will not do what they seem to (a
+        scheduled change beyond the budget); none by default."""
+        return []
+
 
 class AlgoPlugin:
     """Base of algo plugins: set ``Params``, ``description``, ``supports``; implement :meth:`train`."""
@@ -440,6 +459,12 @@ class AlgoPlugin:
         """Raise :class:`rltool.errors.ParamError` when ``params`` cannot run with ``env_params`` (checks that need
         both sides, or stored runs that params refer to, looked up in ``store``); called before the run row
         exists, so bad input is a usage error, not a failed run."""
+
+    def sources(self, env_params: Params, params: Params, *, store: Any = None) -> dict[str, Any]:
+        """The stored runs or files ``params`` start from, resolved now (``{param: {"run": id, "sha256": ...}}``):
+        kept in the run's config as ``sources``, so that runs whose names resolved to different runs differ in
+        ``rltool diff`` and ``compare``. Called after :meth:`check_pairing`; none by default."""
+        return {}
 
     def table(self, name: str, run: Mapping[str, Any], artifacts: Any, options: Mapping[str, str]) -> Any:
         """Table ``name`` (a pandas DataFrame) of a stored ``run`` (its row) from its ``artifacts`` (kind, episode,

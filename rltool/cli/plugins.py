@@ -16,7 +16,9 @@ plugins_app = typer.Typer(help="List, check and show plugins.", invoke_without_c
 @plugins_app.callback(invoke_without_command=True)
 def plugins(
     ctx: typer.Context,
-    check: Annotated[bool, typer.Option("--check", help="Import each plugin; show its description or error.")] = False,
+    check: Annotated[
+        bool, typer.Option("--check", help="Import each plugin; show its description or error (exit 1: one is broken).")
+    ] = False,
     kind: Annotated[str | None, typer.Option(help="env | algo | detector")] = None,
     as_json: JsonOption = False,
 ) -> None:
@@ -38,8 +40,10 @@ def plugins(
             except PluginBroken:
                 row["status"], row["description"] = "broken", info.error or ""
         rows.append(row)
+    broken = [f"{r['kind']} {r['name']}" for r in rows if r.get("status") == "broken"]
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
+        _exit_if_broken(broken)
         return
     from rich.table import Table
 
@@ -53,6 +57,15 @@ def plugins(
             cells[4] = "[red]broken[/]"
         table.add_row(*cells)
     print_table(console(), table)
+    _exit_if_broken(broken)
+
+
+def _exit_if_broken(broken: list[str]) -> None:
+    """``--check`` fails (exit 1) when a plugin does not load, so that it can gate a CI job."""
+    if broken:
+        typer.echo(f"error: {len(broken)} plugin{'s' if len(broken) > 1 else ''} broken: {', '.join(broken)} "
+                   "(rltool plugins show NAME for the error)", err=True)  # fmt: skip
+        raise typer.Exit(1)
 
 
 @plugins_app.command("show")
@@ -120,7 +133,7 @@ def show(
         if f.get("range"):
             from rltool.api import range_text
 
-            doc += f" ({range_text(f['range'])})"
+            doc += f" ({range_text(f['range'], exclusive_lo=bool(f.get('exclusive_lo')))})"
         # Docs hold [lo, hi] and {m: ...}: text, not rich markup.
         table.add_row(escape(f["name"]), escape(f["type"]), escape(json.dumps(f["default"], default=str)), escape(doc))
     if fields:

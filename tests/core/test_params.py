@@ -68,3 +68,19 @@ def test_check_params_rejects_an_undefaulted_field() -> None:
     with pytest.raises(ParamError, match="Bad.x has no default"):
         check_params(Bad)
     check_params(Demo)
+
+
+@dataclass
+class Divisor(Params):
+    scale: float = param(1.0, "divides the input", range=(0.0, None), exclusive_lo=True)
+    share: float = param(0.5, "a share above 0", range=(0.0, 1.0), exclusive_lo=True)
+
+
+def test_an_exclusive_lower_bound_refuses_the_bound_and_says_so() -> None:
+    with pytest.raises(ParamError, match=r"scale=0.0 is out of range; it must be > 0.0$"):
+        Divisor.from_dict({"scale": "0"})
+    with pytest.raises(ParamError, match=r"share=0.0 is out of range; it must be in \(0.0, 1.0\]$"):
+        Divisor.from_dict({"share": 0})
+    assert Divisor.from_dict({"scale": "1e-9", "share": "1"}).share == 1.0
+    described = {f["name"]: f for f in Divisor.describe()}
+    assert described["scale"]["exclusive_lo"] and not {f["name"]: f for f in Demo.describe()}["lr"]["exclusive_lo"]
