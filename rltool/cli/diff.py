@@ -11,13 +11,17 @@ from rltool.cli.common import DbOption, JsonOption, console, open_db, print_tabl
 
 
 def flat(row: dict[str, Any]) -> dict[str, Any]:
-    """One run as ``key → value``: run fields, budget and evaluation, ``env.X``/``algo.X`` params, ``versions.X``."""
+    """One run as ``key → value``: run fields, budget and evaluation, what its params resolved to (``sources.X``),
+    ``env.X``/``algo.X`` params, ``versions.X``."""
     cfg = row.get("config") or {}
     out: dict[str, Any] = {k: row.get(k) for k in ("name", "env", "algo", "seed", "status", "n_episodes", "n_steps")}
     out["tags"] = list(row.get("tags") or [])
     out.update({f"budget.{k}": v for k, v in (cfg.get("budget") or {}).items()})
     out.update({f"eval.{k}": v for k, v in (cfg.get("eval") or {}).items()})
     out.update({f"grid.{k}": v for k, v in (cfg.get("grid") or {}).items()})
+    for key, source in (cfg.get("sources") or {}).items():  # the run and file a name like init_from resolved to
+        out.update({f"sources.{key}.{k}": v for k, v in source.items()} if isinstance(source, dict)
+                   else {f"sources.{key}": source})  # fmt: skip
     out["parent"] = None if row.get("parent_id") != row.get("parent_id") else row.get("parent_id")
     out["sweep"] = row.get("sweep_id") if isinstance(row.get("sweep_id"), str) else None
     for group in ("env", "algo"):

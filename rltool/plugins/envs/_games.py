@@ -18,7 +18,7 @@ from gymnasium import spaces
 from numba.extending import register_jitable
 from pettingzoo import ParallelEnv
 
-from rltool.api import INFO_CHANGE, INFO_RULES, INFO_SUCCESS, EnvPlugin
+from rltool.api import INFO_CHANGE, INFO_RULES, INFO_SUCCESS, Budget, EnvPlugin, out_of_range, range_text
 from rltool.errors import ParamError
 
 RUNNING = 0
@@ -320,15 +320,16 @@ class ScheduledParams:
         """Validate the schedule; its values must lie in the changed field's declared range, as a --set would."""
         sched = self.parsed_schedule()
         user_ranges = any(k in getattr(self, "schedule") for k in ("ranges", "regimes"))  # noqa: B009
-        limits = {f.name: f.metadata.get("range") for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        fields = {f.name: f.metadata for f in dataclasses.fields(self)}  # type: ignore[arg-type]
         values = [(f"schedule[{ep}].{name}", name, v) for ep, items in sched.scripted for name, v in items]
         if user_ranges:
             values += [(f"schedule range {name}", name, b) for regime in sched.regimes for name, *bs in regime
                        for b in bs]  # fmt: skip
         for where, name, value in values:
-            lo, hi = limits.get(name) or (None, None)
-            if (lo is not None and value < lo) or (hi is not None and value > hi):
-                valid = f"≥ {lo}" if hi is None else f"≤ {hi}" if lo is None else f"in [{lo}, {hi}]"
+            rng = fields.get(name, {}).get("range") or (None, None)
+            open_lo = bool(fields.get(name, {}).get("exclusive_lo", False))
+            if out_of_range(value, rng, exclusive_lo=open_lo):
+                valid = range_text(rng, exclusive_lo=open_lo)
                 raise ParamError(f"{where}={value!r} is out of range; {name} must be {valid}")
 
     def check(self) -> None:
@@ -354,3 +355,21 @@ class GamePlugin(EnvPlugin):
     def make(self, params: Any, *, seed: int | None = None, render_mode: str | None = None) -> GameEnv:
         """A two-agent PettingZoo parallel env with the params' nominal values and schedule."""
         return GameEnv(self.dynamics(params), params.nominal(), params.parsed_schedule(), seed=seed)
+
+    def run_notes(self, params: Any, budget: Budget) -> list[str]:
+        """Scheduled changes the episode budget never reaches: valid, but the run will not have them."""
+        last = budget.episodes
+        if last is None:
+            return []
+        sched = params.parsed_schedule()
+        notes = []
+        late = [e for e, _ in sched.scripted if e > last]
+        if late:
+            at = f"change at episode {late[0]} lies" if len(late) == 1 else \
+                f"changes at episodes {', '.join(map(str, late))} lie"
+            notes.append(f"schedule {at} beyond the budget of {last} episodes: "
+                         f"{'it' if len(late) == 1 else 'they'} will not happen")  # fmt: skip
+        if sched.every and sched.regimes and 1 + sched.every > last:
+            notes.append(f"schedule changes every {sched.every} episodes, first at episode {1 + sched.every}, "
+                         f"beyond the budget of {last} episodes: none will happen")  # fmt: skip
+        return notes

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-from rltool.api import INFO_CHANGE, INFO_RULES, INFO_SUCCESS, check_params
+from rltool.api import INFO_CHANGE, INFO_RULES, INFO_SUCCESS, Budget, check_params
 from rltool.errors import ParamError
 from rltool.plugins.envs import ball_balance, hallway, territory
 from rltool.plugins.envs._games import RUNNING, TERMINATED, TRUNCATED
@@ -251,3 +251,18 @@ def test_hallway_first_input_is_distance_to_the_end_or_position() -> None:
     assert obs.tolist() == [[11.0, 1.5, 2.5, 2.0], [8.5, 2.0, -2.5, 1.5]]
     hallway.observe(state, _phys(hallway, hallway.HallwayParams(first_input="position")), obs)
     assert obs.tolist() == [[4.0, 1.5, 2.5, 2.0], [6.5, 2.0, -2.5, 1.5]]
+
+
+def test_scheduled_changes_beyond_the_episode_budget_are_noted_at_run_start(cli) -> None:  # noqa: ANN001
+    late = cli("run", "hallway", "facl", "--episodes", "5", "--set", 'schedule={"3": {"m": 2}, "5000": {"m": 2}}')
+    assert late.exit_code == 0, late.output
+    assert ("note: schedule change at episode 5000 lies beyond the budget of 5 episodes: it will not happen"
+            in " ".join(late.output.split()))  # fmt: skip
+    periodic = cli("run", "ball-balance", "facl", "--episodes", "4", "--set", 'schedule={"every": 10}')
+    assert "first at episode 11, beyond the budget of 4 episodes: none will happen" in " ".join(periodic.output.split())
+    within = cli("run", "hallway", "facl", "--episodes", "5", "--set", 'schedule={"5": {"m": 2}}')
+    assert within.exit_code == 0 and "note:" not in within.output
+    params = Hallway.Params.from_dict({"schedule": {"1501": {"m": 2}, "1600": {"b": 0.0}}})
+    assert Hallway().run_notes(params, Budget(episodes=1500)) == [
+        "schedule changes at episodes 1501, 1600 lie beyond the budget of 1500 episodes: they will not happen"]
+    assert Hallway().run_notes(params, Budget(steps=10)) == []  # a step budget: episodes unknown

@@ -137,8 +137,8 @@ def fuzzy_game(env_params: Params) -> FuzzyGame:
         game_id, dyn = TERRITORY, territory.dynamics(env_params)
     else:
         raise IncompatiblePair(
-            "FACL plays only the two-agent games hallway, ball-balance and territory (its kernel compiles their "
-            f"dynamics); this env's params are {type(env_params).__name__}"
+            "FACL (facl, facl-adaptive, facl-threshold) drives only the two-agent games hallway, ball-balance and "
+            "territory, whose dynamics its kernel compiles; pick one of them, e.g. 'rltool run hallway facl'"
         )
     return FuzzyGame(
         game_id=game_id,

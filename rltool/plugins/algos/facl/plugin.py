@@ -7,6 +7,7 @@ Parameters left at ``None`` take the game's default (see docs/FUZZY.md).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
@@ -18,7 +19,7 @@ from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
 from rltool.errors import ParamError, UsageError
 from rltool.plugins.algos.facl.facl import Hyper
 from rltool.plugins.algos.facl.games import BALL, DEFAULTS, HALLWAY, TERRITORY, FuzzyGame, fuzzy_game, game_fis
-from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, final_consequents_path, load_consequents
+from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, load_consequents, resolve_consequents
 from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch
 from rltool.plugins.algos.facl.trainer import (
     EVAL_STREAM,
@@ -33,6 +34,10 @@ from rltool.plugins.algos.facl.trainer import (
 )
 
 _POS = (0.0, None)
+#: Learning modes that belong to one plugin each: ``learning=switch`` on ``facl`` points there.
+_MODE_PLUGIN = {"switch": "facl-adaptive", "threshold": "facl-threshold"}
+#: The env each game is registered as (a source run must have played the same one).
+_GAME_ENV = {HALLWAY: "hallway", BALL: "ball-balance", TERRITORY: "territory"}
 
 
 def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
@@ -42,16 +47,77 @@ def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
     ctx.event("loaded", {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
 
 
-def _refuse_unfinished(store: Any, key: str, ref: str) -> None:
+def _resolve(store: Any, key: str, ref: str) -> tuple[str, int | None]:
+    """The consequents file ``key=ref`` names and its run (None for a file), as a usage error naming the key."""
+    try:
+        return resolve_consequents(SimpleNamespace(store=store), ref)
+    except UsageError as exc:
+        raise ParamError(f"{key}={ref!r}: {exc}") from None
+
+
+def _recorded_source(ctx: RunContext, key: str) -> str | None:
+    """The run id that ``key`` resolved to when this run started (its config's ``sources``), so that the run
+    loads the very run its config names even when a newer run took the name since."""
+    store, run_id = getattr(ctx, "store", None), getattr(ctx, "run_id", None)
+    if store is None or run_id is None:
+        return None
+    from rltool.store import read
+
+    try:
+        config = read.run(store, run_id)["config"] or {}
+    except UsageError:
+        return None
+    source = ((config.get("sources") or {}).get(key) or {}).get("run")
+    return None if source is None else str(source)
+
+
+def _refuse_unfinished(store: Any, key: str, ref: str, run_id: int) -> None:
     """A name means its newest run: refuse it when that run did not complete (a re-run stopped with Ctrl-C
     would silently hand over a half-trained policy); its id still takes it on purpose."""
     from rltool.store import read
 
-    run_id = read.resolve_run(store, ref)
     status = read.run(store, run_id)["status"]
     if status != "completed":
         raise ParamError(f"{key}={ref!r}: the newest run named {ref!r} (run {run_id}) is {status}; "
                          f"give its id ({key}={run_id}) to use it anyway, or the id of the completed one")  # fmt: skip
+
+
+def _same_game(key: str, ref: str, run_id: int, source: Mapping[str, Any], game: FuzzyGame, env_params: Params) -> None:
+    """Refuse consequents a run learned on another game (equal array shapes say nothing about that), and, for
+    the policy, in another hallway input layout (``first_input``)."""
+    this = _GAME_ENV[game.game_id]
+    if str(source["env"]) != this:
+        raise ParamError(f"{key}={ref!r}: run {run_id} was trained on {source['env']}, this run plays {this}; "
+                         f"give a run of {this}")  # fmt: skip
+    theirs = (source["env_params"] or {}).get("first_input")
+    ours = getattr(env_params, "first_input", None)
+    if key == "init_from" and theirs is not None and ours is not None and theirs != ours:
+        raise ParamError(f"{key}={ref!r}: run {run_id} learned with first_input={theirs!r}, this run has "
+                         f"first_input={ours!r} (the FIS's first input means something else); set "
+                         f"first_input={theirs}")  # fmt: skip
+
+
+def _check_switch_shape(ref: str, loaded: FACLPolicy, game: FuzzyGame, params: Params) -> None:
+    """The loaded switches fit this configuration: as many as it has, of as many rules."""
+    d = game.defaults
+    mfs = _or(getattr(params, "switch_mfs", None), d.switch_mfs)
+    shared = _or(getattr(params, "switch_source", None), d.switch_source) == "first"
+    need = (1 if shared else 2, mfs * mfs)
+    if loaded.switch_actor is not None and loaded.switch_actor.shape != need:
+        raise ParamError(f"switch_from={ref!r}: switch shape {loaded.switch_actor.shape}, this configuration "
+                         f"needs {need} (switch_source first: one switch, own: one each; switch_mfs²)")  # fmt: skip
+
+
+def _check_switch_ranges(ref: str, run_id: int, source: Mapping[str, Any], game: FuzzyGame, params: Params) -> None:
+    """The source run's switch read the TD statistics over the ranges this run's switch reads them over."""
+    d = game.defaults
+    stored = source["algo_params"] or {}
+    for name, what in (("switch_mean_range", "TD mean"), ("switch_std_range", "TD std")):
+        theirs = [float(v) for v in _or(stored.get(name), getattr(d, name))]
+        ours = [float(v) for v in _or(getattr(params, name, None), getattr(d, name))]
+        if theirs != ours:
+            raise ParamError(f"switch_from={ref!r}: run {run_id}'s switch reads the {what} over {theirs}, this "
+                             f"run's over {ours}; set {name}={json.dumps(theirs)} to use it")  # fmt: skip
 
 
 def _per_game(field: str) -> str:
@@ -98,7 +164,13 @@ class FACLParams(Params):
     )
 
     def check(self) -> None:
-        """Ranges and choices."""
+        """Ranges and choices; a learning mode of a sibling plugin names that plugin."""
+        offered = type(self).__dataclass_fields__["learning"].metadata["choices"]
+        if self.learning in _MODE_PLUGIN and self.learning not in offered:
+            raise ParamError(
+                f"learning={self.learning!r} is the mode of {_MODE_PLUGIN[self.learning]} (rltool run ENV "
+                f"{_MODE_PLUGIN[self.learning]}); this algo's modes are {', '.join(offered)}"
+            )
         super().check()
 
 
@@ -120,10 +192,12 @@ class FACLAdaptiveParams(FACLParams):
         None, f"[lo, hi] of the TD-std input (None: {_per_game('switch_std_range')})"
     )
     switch_a: float | None = param(
-        None, f"a > 0 of the switch reward exp(−μ²/a²) (None: {_per_game('switch_a')})", range=_POS
+        None, f"a > 0 of the switch reward exp(−μ²/a²) (None: {_per_game('switch_a')})", range=_POS,
+        exclusive_lo=True,
     )
     switch_d: float | None = param(
-        None, f"d > 0 of the switch reward exp(−σ²/d²) (None: {_per_game('switch_d')})", range=_POS
+        None, f"d > 0 of the switch reward exp(−σ²/d²) (None: {_per_game('switch_d')})", range=_POS,
+        exclusive_lo=True,
     )
     switch_gamma: float | None = param(
         None, "switch discount (None: hallway 0, others 0.5)", range=(0.0, 1.0)
@@ -145,10 +219,10 @@ class FACLAdaptiveParams(FACLParams):
 
     def check(self) -> None:
         """Ranges, choices and the [lo, hi] pairs; a and d divide, so they must be > 0."""
-        super().check()
         for name in ("switch_a", "switch_d"):
             if getattr(self, name) == 0:
                 raise ParamError(f"{name}=0 is out of range; it must be > 0 (it divides in Eq. 18)")
+        super().check()
         costs = as_costs(self.switch_cost)
         if self.switch_cost is not None and (len(costs) not in (1, 2) or any(c < 0 for c in costs)):
             raise ParamError(f"switch_cost={self.switch_cost!r}: expected c or [c_first, c_second], each ≥ 0")
@@ -166,18 +240,20 @@ class FACLThresholdParams(FACLParams):
     switch_source: str | None = param(None, "first | own: whose TD the threshold watches (None: per game)",
                                       choices=(None, "first", "own"))  # fmt: skip
     threshold_mean: float | None = param(
-        None, f"learn when |TD mean| exceeds this, > 0 (None: {_per_game('threshold_mean')})", range=_POS
+        None, f"learn when |TD mean| exceeds this, > 0 (None: {_per_game('threshold_mean')})", range=_POS,
+        exclusive_lo=True,
     )
     threshold_std: float | None = param(
-        None, f"learn when TD std exceeds this, > 0 (None: {_per_game('threshold_std')})", range=_POS
+        None, f"learn when TD std exceeds this, > 0 (None: {_per_game('threshold_std')})", range=_POS,
+        exclusive_lo=True,
     )
 
     def check(self) -> None:
         """Ranges and choices; a threshold of 0 would divide by zero in the switch's output."""
-        super().check()
         for name in ("threshold_mean", "threshold_std"):
             if getattr(self, name) == 0:
                 raise ParamError(f"{name}=0 is out of range; it must be > 0")
+        super().check()
 
 
 def as_costs(cost: float | Sequence[float] | None) -> list[float]:
@@ -211,26 +287,50 @@ class FACL(AlgoPlugin):
 
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
         """One of the fuzzy games, ``frozen`` names its agents, and the runs or files that ``init_from`` and
-        ``switch_from`` name exist and hold FACL consequents."""
+        ``switch_from`` name exist, hold FACL consequents of this game and fit this configuration's FIS and
+        switches: refused now, not after the run has started."""
         game = fuzzy_game(env_params)
         frozen_mask(list(getattr(params, "frozen", [])), game.dynamics.agents)
-        lookup = SimpleNamespace(store=store)
         for key in ("init_from", "switch_from"):
             ref = str(getattr(params, key, "") or "")
-            if ref and (store is not None or ref.endswith(".npz")):
-                try:
-                    path = final_consequents_path(lookup, ref)
-                except UsageError as exc:
-                    raise ParamError(f"{key}={ref!r}: {exc}") from None
-                if store is not None and not ref.endswith(".npz") and not ref.strip().isdigit():
-                    _refuse_unfinished(store, key, ref)
-                loaded = load_consequents(path)
-                if key == "init_from":  # a policy of another game or FIS layout: refused now, not after start
-                    n_rules = game_fis(game.defaults, getattr(params, "mfs", None)).n_rules
-                    check_shape(loaded, len(game.dynamics.agents), n_rules, ref)
-                if key == "switch_from" and loaded.switch_actor is None:
-                    raise ParamError(f"switch_from={ref!r}: that run saved no learning switch (a facl-adaptive "
-                                     "run that trained one is needed)")  # fmt: skip
+            if not ref or (store is None and not ref.endswith(".npz")):
+                continue
+            path, run_id = _resolve(store, key, ref)
+            if run_id is not None and not ref.strip().isdigit():
+                _refuse_unfinished(store, key, ref, run_id)
+            loaded = load_consequents(path)
+            uses_switch = key == "switch_from" and getattr(params, "learning", None) == "switch"
+            if key == "init_from":  # a policy of another FIS layout
+                n_rules = game_fis(game.defaults, getattr(params, "mfs", None)).n_rules
+                check_shape(loaded, len(game.dynamics.agents), n_rules, ref)
+            if key == "switch_from" and loaded.switch_actor is None:
+                raise ParamError(f"switch_from={ref!r}: that run saved no learning switch (a facl-adaptive "
+                                 "run that trained one is needed)")  # fmt: skip
+            if uses_switch:
+                _check_switch_shape(ref, loaded, game, params)
+            if run_id is not None:  # arrays of the right shape may still come from another game
+                from rltool.store import read
+
+                source = read.run(store, run_id)
+                _same_game(key, ref, run_id, source, game, env_params)
+                if uses_switch:
+                    _check_switch_ranges(ref, run_id, source, game, params)
+
+    def sources(self, env_params: Params, params: Params, *, store: Any = None) -> dict[str, Any]:
+        """The run (or file) and sha256 that ``init_from`` and, when the switch is used, ``switch_from`` resolved
+        to: stored in the run's config, so that runs of one config that loaded different runs differ."""
+        from rltool.store.runs import sha256_of
+
+        keys = ["init_from"] + (["switch_from"] if getattr(params, "learning", None) == "switch" else [])
+        out: dict[str, Any] = {}
+        for key in keys:
+            ref = str(getattr(params, key, "") or "")
+            if not ref or (store is None and not ref.endswith(".npz")):
+                continue
+            path, run_id = _resolve(store, key, ref)
+            out[key] = {"run": run_id} if run_id is not None else {"file": path}
+            out[key]["sha256"] = sha256_of(path)
+        return out
 
     # -- building blocks ---------------------------------------------------------------------------------
     def setup(self, ctx: RunContext, params: FACLParams) -> Setup:
@@ -254,7 +354,7 @@ class FACL(AlgoPlugin):
         n_rules = setup.fis.n_rules
         if not params.init_from:
             return FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
-        path = final_consequents_path(ctx, params.init_from)
+        path, _ = resolve_consequents(ctx, _recorded_source(ctx, "init_from") or params.init_from)
         policy = load_consequents(path)
         check_shape(policy, 2, n_rules, params.init_from)
         _record_loaded(ctx, "init_from", params.init_from, path)
@@ -319,7 +419,7 @@ class FACLAdaptive(FACL):
         costs = costs * n if len(costs) == 1 else costs[:n]
         switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
         if params.switch_from:
-            path = final_consequents_path(ctx, params.switch_from)
+            path, _ = resolve_consequents(ctx, _recorded_source(ctx, "switch_from") or params.switch_from)
             loaded = load_consequents(path)
             _record_loaded(ctx, "switch_from", params.switch_from, path)
             if loaded.switch_actor is None or loaded.switch_critic is None:

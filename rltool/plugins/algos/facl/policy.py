@@ -61,10 +61,15 @@ def load_consequents(path: str) -> FACLPolicy:
 
 def final_consequents_path(ctx: Any, ref: str) -> str:
     """The final consequents of run ``ref`` (id, name or ``latest``), or ``ref`` itself when it is a file."""
+    return resolve_consequents(ctx, ref)[0]
+
+
+def resolve_consequents(ctx: Any, ref: str) -> tuple[str, int | None]:
+    """The final consequents file of run ``ref`` and that run's id; ``(ref, None)`` when ``ref`` is a file."""
     if ref.endswith(".npz") or os.path.isfile(ref):
         if not os.path.isfile(ref):
             raise ParamError(f"init file '{ref}' does not exist")
-        return ref
+        return ref, None
     store = getattr(ctx, "store", None)
     if store is None:
         raise ParamError(f"cannot look up run '{ref}': this run context has no store; give an .npz path")
@@ -73,10 +78,27 @@ def final_consequents_path(ctx: Any, ref: str) -> str:
     run_id = read.resolve_run(store, ref)
     rows = read.artifacts(store, run_id, kind=FINAL_KIND)
     if rows.empty:
-        raise ParamError(
-            f"run {run_id} has no final FACL consequents (artifact '{FINAL_KIND}'); was it a FACL run?"
-        )
-    return read.verified_file(rows.iloc[-1])
+        raise ParamError(_no_final_message(read.run(store, run_id), run_id))
+    return read.verified_file(rows.iloc[-1]), run_id
+
+
+#: Why a run has no final consequents, by its status (a completed FACL run always saves them).
+_ENDED_EARLY = {
+    "crashed": "crashed before saving its final consequents",
+    "failed": "failed before saving its final consequents",
+    "interrupted": "was interrupted before saving its final consequents",
+    "running": "is still running: its final consequents are saved when it ends",
+}
+
+
+def _no_final_message(row: Any, run_id: int) -> str:
+    """Why run ``run_id`` has no final consequents: how it ended, or that it was not a FACL run."""
+    algo, status = str(row["algo"]), str(row["status"])
+    if not algo.startswith("facl"):
+        return f"run {run_id} is a {algo} run, not a FACL one: it has no FACL consequents"
+    if status in _ENDED_EARLY:
+        return f"run {run_id} {_ENDED_EARLY[status]}"
+    return f"run {run_id} ({algo}, {status}) saved no final FACL consequents (artifact '{FINAL_KIND}')"
 
 
 def check_shape(policy: FACLPolicy, n_agents: int, n_rules: int, ref: str) -> None:
