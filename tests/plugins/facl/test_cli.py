@@ -205,3 +205,20 @@ def test_rltool_eval_replays_a_facl_runs_final_consequents(cli, store) -> None: 
     child = read.episodes(store, 2)
     assert not child["learning"].any() and set(child["mode"]) == {"deterministic", "stochastic"}
     assert read.run(store, 2)["config"]["evaluation"]["of_run"] == 1
+
+
+def test_consequents_table_prints_whole_mf_feet_and_keeps_float_columns(cli, store) -> None:  # noqa: ANN001
+    schedule = json.dumps({"3": {"goal_x": 40.0}})
+    assert cli("run", "territory", "facl", "--episodes", "4", "--seed", "1", "-q",
+               "--set", f"schedule={schedule}").exit_code == 0  # fmt: skip
+    md = cli("export", "consequents", "1", "--opt", "top=40", "-f", "md")
+    assert md.exit_code == 0, md.output
+    assert "e-16" not in md.output and "e-15" not in md.output and "-1.0472, 0]" in md.output
+    from rltool.plugins.algos.facl.plugin import FACL
+
+    run = read.run(store, 1)
+    table = FACL().table("consequents", run, read.artifacts(store, 1), {"rules": "1"})
+    empty = FACL().table("consequents", run, read.artifacts(store, 1), {"agent": "invader", "top": "0"})
+    for df in (table, empty):
+        assert df[["actor_before", "actor_after", "critic_after"]].dtypes.tolist() == [np.float64] * 3
+        assert df["rule"].dtype == np.int64

@@ -77,3 +77,13 @@ def test_sparse_firing_equals_dense_firing(case: tuple[FIS, list[float]]) -> Non
     np.testing.assert_allclose(expected, dense, atol=1e-12)
     consequents = np.linspace(-1, 1, fis.n_rules)
     assert fis.output(consequents, x) == pytest.approx(float(dense @ consequents), abs=1e-12)
+
+
+def test_rule_mfs_carry_no_rounding_noise_of_the_grid() -> None:
+    # territory's heading input over [-π, π] with 5 MFs: the grid arithmetic puts a foot at -4.4e-16, not 0
+    fis = FIS([-np.pi], [np.pi], [5])
+    feet = [v for r in range(1, 6) for mf in fis.rule_mfs(r) for v in mf]
+    assert 0.0 in feet and all(v == 0.0 or abs(v) > 1e-9 for v in feet)
+    assert all(not (v == 0.0 and np.signbit(v)) for v in feet)  # no negative zero either
+    assert fis.rule_mfs(1)[0] == pytest.approx((-np.pi, -2 * np.pi / 3, -np.pi / 3), abs=1e-12)
+    assert fis.rule_mfs(2)[0][2] == 0.0

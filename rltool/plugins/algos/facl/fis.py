@@ -51,11 +51,13 @@ class FIS:
         return out
 
     def rule_mfs(self, rule: int) -> list[tuple[float, float, float]]:
-        """(left foot, centre, right foot) of each input's MF in 1-based ``rule``."""
+        """(left foot, centre, right foot) of each input's MF in 1-based ``rule``, rounded to 12 decimals for
+        tables: the grid arithmetic leaves feet like -4.4e-16 where the partition puts 0 (inference is unrounded)."""
         out = []
         for i, k in enumerate(self.mf_indices(rule)):
             centre = float(self.first_centres[i] + self.widths[i] * k)
-            out.append((centre - float(self.widths[i]), centre, centre + float(self.widths[i])))
+            width = float(self.widths[i])
+            out.append((_tidy(centre - width), _tidy(centre), _tidy(centre + width)))
         return out
 
     # -- inference -------------------------------------------------------------------------------------------
@@ -105,6 +107,11 @@ class FIS:
         """Σ φ_l c_l over the fired rules (sequential sum, as in the kernel)."""
         idx, phi = self.fire(x)
         return weighted_sum(consequents, idx, phi)
+
+
+def _tidy(x: float) -> float:
+    """``x`` rounded to 12 decimals, with no negative zero."""
+    return round(x, 12) + 0.0
 
 
 def locate(x: float, first_centre: float, width: float, count: int) -> tuple[int, float]:

@@ -22,6 +22,8 @@ from rltool.plugins.algos.facl.games import fuzzy_game, game_fis
 from rltool.plugins.algos.facl.policy import FINAL_KIND, SNAPSHOT_KIND, load_consequents
 
 OPTIONS = ("rules", "top", "agent")
+#: The consequent columns: float64 in every row.
+_VALUES = ("actor_before", "actor_after", "actor_change", "critic_before", "critic_after")
 
 
 def run_fis(run: Mapping[str, Any]) -> FIS:
@@ -92,5 +94,7 @@ def consequents_table(run: Mapping[str, Any], artifacts: pd.DataFrame, options: 
                     "actor_change": float(moved[i]),
                     "critic_before": float(before.critic[a, i]), "critic_after": float(after.critic[a, i]),
                 })  # fmt: skip
-    return pd.DataFrame(rows, columns=["change_at", "next_snapshot", "agent", "rule", "mfs", "actor_before",
-                                       "actor_after", "actor_change", "critic_before", "critic_after"])  # fmt: skip
+    table = pd.DataFrame(rows, columns=["change_at", "next_snapshot", "agent", "rule", "mfs", *_VALUES])
+    # typed even when empty, so that the tables of several runs concatenate to the same dtypes
+    ints = dict.fromkeys(("change_at", "next_snapshot", "rule"), "int64")
+    return table.astype({**ints, **dict.fromkeys(_VALUES, "float64")})
