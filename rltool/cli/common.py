@@ -14,9 +14,25 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of 
 
 
 def open_db(db: str | None) -> Any:
-    """Open the store named by ``--db`` (or the default)."""
-    from rltool.store.db import open_store
+    """Open the store named by ``--db`` (or the default); a directory is named as one, not as a file SQLite could
+    not open."""
+    from pathlib import Path
 
+    from rltool.errors import StoreError
+    from rltool.store.db import default_url, normalise_url, open_store
+
+    url = normalise_url(db or default_url())
+    if url.startswith("sqlite:"):
+        from sqlalchemy.engine import make_url
+        from sqlalchemy.exc import ArgumentError
+
+        try:
+            path = make_url(url).database
+        except ArgumentError:  # open_store says what is wrong with the URL
+            path = None
+        if path and path != ":memory:" and Path(path).is_dir():
+            raise StoreError(f"cannot open database '{path}': it is a directory; give an SQLite file in it (e.g. "
+                             f"{Path(path) / 'rltool.db'}) or a database URL")
     return open_store(db)
 
 
@@ -92,8 +108,9 @@ def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag:
     keep = [i for i in dict.fromkeys(named) if i in pool]
     if not keep:
         which = " with ".join(w for w in (f"sweep {sweep!r}" if sweep else "", f"tag {tag!r}" if tag else "") if w)
-        among = "among the runs named " if refs else ""
-        raise UsageError(f"no runs {among}of {which} (see 'rltool runs')")
+        if refs and len(found):
+            raise UsageError(f"none of the runs named ({', '.join(refs)}) is in {which} (see 'rltool runs')")
+        raise UsageError(f"no runs in {which} (see 'rltool runs')")
     return [str(i) for i in keep]
 
 

@@ -18,6 +18,8 @@ def load_config(path: str) -> dict[str, Any]:
     import tomllib
 
     p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"config file '{path}' is a directory; give a TOML file (e.g. experiments/fuzzy/demo.toml)")
     if not p.is_file():
         raise UsageError(f"config file '{path}' does not exist")
     try:
@@ -37,6 +39,10 @@ def load_config(path: str) -> dict[str, Any]:
         )  # fmt: skip
         if not ok:
             raise UsageError(f"config file '{path}': {key} = {value!r} should be {what}")
+    modes = ("deterministic", "stochastic", "both")  # runner.EVAL_MODES, named here by the file's own key
+    if data.get("eval_mode") is not None and data["eval_mode"] not in modes:
+        raise UsageError(f"config file '{path}': eval_mode = {data['eval_mode']!r} is not valid; choose "
+                         f"{', '.join(modes)}")
     params = data.get("params", {})
     bad = set(params) - {"env", "algo"}
     if bad or not all(isinstance(v, dict) for v in params.values()):

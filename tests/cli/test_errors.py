@@ -78,6 +78,21 @@ def test_a_file_that_is_not_a_database_is_named(tmp_path) -> None:
 
 
 @pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["runs", "--db", "{d}"], "error: cannot open database '{d}': it is a directory; give an SQLite file in it"),
+        (["runs", "--db", "sqlite:///{d}"], "error: cannot open database '{d}': it is a directory"),
+        (["run", "--config", "{d}"], "error: config file '{d}' is a directory; give a TOML file"),
+    ],
+)
+def test_a_directory_given_for_a_file_is_named_as_one(tmp_path, args: list[str], expected: str) -> None:
+    res = CliRunner().invoke(app, [a.format(d=tmp_path) for a in args])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(expected.format(d=tmp_path)), res.output
+
+
+@pytest.mark.parametrize(
     ("line", "expected"),
     [
         ('steps = "300"', "steps = '300' should be an integer"),
@@ -85,6 +100,7 @@ def test_a_file_that_is_not_a_database_is_named(tmp_path) -> None:
         ("[params.agl]\nn_steps = 128", "[params] holds only the tables [params.env] and [params.algo]; found agl"),
         ("[params]\nn_epochs = 2", "found n_epochs"),
         ("colour = 1", "unknown keys colour; valid: algo, env"),
+        ('eval_mode = "xx"', "eval_mode = 'xx' is not valid; choose deterministic, stochastic, both"),
     ],
 )
 def test_bad_config_files_are_usage_errors(tmp_path, line: str, expected: str) -> None:
