@@ -19,10 +19,11 @@ sample of the bin, so their resolution is ``resolution_`` samples.
 
 from __future__ import annotations
 
+import difflib
 import inspect
 import math
-from collections.abc import Callable
-from typing import ClassVar, Protocol, Self, runtime_checkable
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
@@ -50,6 +51,21 @@ class Detector(Protocol):
 # ---------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------
+class DetectorParamError(UsageError):
+    """A detector parameter out of range, with its name, value and the rule it breaks, so that a caller can
+    name the option that set it (``--penalty`` sets bocpd's ``threshold``)."""
+
+    def __init__(self, detector: str, key: str, value: Any, rule: str) -> None:
+        self.detector, self.key, self.value, self.rule = detector, key, value, rule
+        super().__init__(f"{detector}: {key}={value!r} must be {rule}")
+
+
+def _require(detector: str, key: str, value: Any, ok: bool, rule: str) -> None:
+    """Raise :class:`DetectorParamError` unless ``ok``."""
+    if not ok:
+        raise DetectorParamError(detector, key, value, rule)
+
+
 def as_signal(signal: np.ndarray) -> np.ndarray:
     """The signal as a finite float array of shape ``(n, d)``; NaN is a usage error."""
     x = np.asarray(signal, dtype=float)
@@ -93,6 +109,8 @@ class _Offline:
     """Shared machinery: standardise, bin, segment with ruptures, map indices back."""
 
     online: ClassVar[bool] = False
+    #: The detector's name in messages (its entry-point name).
+    label: ClassVar[str] = "offline detector"
     #: Penalty per change in units of log(n), times (d + 1) when ``_scale_with_dim``.
     _scale_with_dim: ClassVar[bool] = True
 
@@ -104,12 +122,10 @@ class _Offline:
         min_size: int = 5,
         max_points: int | None = 2000,
     ) -> None:
-        if penalty is not None and penalty <= 0:
-            raise UsageError(f"penalty={penalty} must be > 0")
-        if n_changes is not None and n_changes < 0:
-            raise UsageError(f"n_changes={n_changes} must be >= 0")
-        if min_size < 1:
-            raise UsageError(f"min_size={min_size} must be >= 1")
+        _require(self.label, "penalty", penalty, penalty is None or penalty > 0, "> 0")
+        _require(self.label, "n_changes", n_changes, n_changes is None or n_changes >= 0, ">= 0")
+        _require(self.label, "min_size", min_size, min_size >= 1, ">= 1")
+        _require(self.label, "max_points", max_points, max_points is None or max_points >= 2, ">= 2")
         self.penalty = penalty
         self.n_changes = n_changes
         self.min_size = min_size
@@ -131,10 +147,17 @@ class _Offline:
         n, d = z.shape
         min_size = max(2, math.ceil(self.min_size / self.resolution_))
         self._choose_cost(x)
+        if self.n_changes is not None:  # an exact count: no penalty is used, and it must fit the series
+            most = max(0, n // min_size - 1)
+            _require(self.label, "n_changes", self.n_changes, self.n_changes <= most,
+                     f"<= {most} (a series of {len(x)} holds at most {most + 1} segments of at least "
+                     f"{min_size * self.resolution_})")  # fmt: skip
+            self.penalty_ = None
         if n < 2 * min_size or (self.n_changes == 0):
             self._changes = []
             return self
-        self.penalty_ = self.penalty if self.penalty is not None else self.default_penalty(n, d)
+        if self.n_changes is None:
+            self.penalty_ = self.penalty if self.penalty is not None else self.default_penalty(n, d)
         bkps = self._segment(z, min_size)
         self._changes = [int(starts[b]) for b in bkps[:-1]]
         return self
@@ -158,6 +181,7 @@ class Pelt(_Offline):
     ``n_changes`` it solves the exact dynamic program for that many changes.
     """
 
+    label: ClassVar[str] = "pelt"
     #: Segment cost: ``normal`` (−2 log-likelihood of a Gaussian with the segment's own mean and
     #: variance) or ``l2`` (squared deviations from the segment mean).
     cost: ClassVar[str] = "normal"
@@ -186,6 +210,7 @@ class Pelt(_Offline):
 class PeltL2(Pelt):
     """PELT with the l2 cost: changes of the mean only, the noise taken as constant."""
 
+    label: ClassVar[str] = "pelt-l2"
     cost: ClassVar[str] = "l2"
     cost_: str = "l2"
 
@@ -273,6 +298,8 @@ def optimal_partition(cost: SegmentCost, n: int, n_changes: int, min_size: int) 
 class Binseg(_Offline):
     """Binary segmentation (ruptures ``Binseg``, l2 cost): fast, approximate, greedy splits."""
 
+    label: ClassVar[str] = "binseg"
+
     def _segment(self, z: np.ndarray, min_size: int) -> list[int]:
         import ruptures as rpt
 
@@ -285,6 +312,7 @@ class Binseg(_Offline):
 class KernelCPD(_Offline):
     """Kernel change-point detection (ruptures ``KernelCPD``, rbf kernel): changes in distribution."""
 
+    label: ClassVar[str] = "kernel"
     _scale_with_dim = False
 
     def __init__(
@@ -297,8 +325,7 @@ class KernelCPD(_Offline):
         kernel: str = "rbf",
     ) -> None:
         super().__init__(penalty=penalty, n_changes=n_changes, min_size=min_size, max_points=max_points)
-        if kernel not in ("rbf", "linear", "cosine"):
-            raise UsageError(f"kernel={kernel!r} is not allowed; choose one of rbf, linear, cosine")
+        _require(self.label, "kernel", kernel, kernel in ("rbf", "linear", "cosine"), "one of rbf, linear, cosine")
         self.kernel = kernel
 
     def default_penalty(self, n: int, d: int) -> float:
@@ -352,10 +379,9 @@ class Cusum:
     online: ClassVar[bool] = True
 
     def __init__(self, *, threshold: float = 10.0, drift: float = 0.5, warmup: int = 50) -> None:
-        if threshold <= 0 or drift < 0 or warmup < 3:
-            raise UsageError(
-                f"cusum needs threshold > 0, drift >= 0, warmup >= 3 (got {threshold}, {drift}, {warmup})"
-            )
+        _require("cusum", "threshold", threshold, threshold > 0, "> 0")
+        _require("cusum", "drift", drift, drift >= 0, ">= 0")
+        _require("cusum", "warmup", warmup, warmup >= 3, ">= 3")
         self.threshold = threshold
         self.drift = drift
         self.warmup = warmup
@@ -406,11 +432,9 @@ class PageHinkley:
     online: ClassVar[bool] = True
 
     def __init__(self, *, threshold: float = 12.0, delta: float = 0.5, warmup: int = 50) -> None:
-        if threshold <= 0 or delta < 0 or warmup < 3:
-            raise UsageError(
-                f"page-hinkley needs threshold > 0, delta >= 0, warmup >= 3 (got "
-                f"{threshold}, {delta}, {warmup})"
-            )
+        _require("page-hinkley", "threshold", threshold, threshold > 0, "> 0")
+        _require("page-hinkley", "delta", delta, delta >= 0, ">= 0")
+        _require("page-hinkley", "warmup", warmup, warmup >= 3, ">= 3")
         self.threshold = threshold
         self.delta = delta
         self.warmup = warmup
@@ -477,10 +501,12 @@ class Bocpd:
         max_run: int = 300,
         max_points: int | None = 20000,
     ) -> None:
-        if not 0 < threshold < 1 or expected_run <= 1 or lag < 1 or warmup < 3 or max_run <= lag:
-            raise UsageError(
-                "bocpd needs 0 < threshold < 1, expected_run > 1, lag >= 1, warmup >= 3, max_run > lag"
-            )
+        _require("bocpd", "threshold", threshold, 0 < threshold < 1, "in (0, 1)")
+        _require("bocpd", "expected_run", expected_run, expected_run > 1, "> 1")
+        _require("bocpd", "lag", lag, lag >= 1, ">= 1")
+        _require("bocpd", "warmup", warmup, warmup >= 3, ">= 3")
+        _require("bocpd", "max_run", max_run, max_run > lag, f"> lag ({lag})")
+        _require("bocpd", "max_points", max_points, max_points is None or max_points >= 2, ">= 2")
         self.threshold = threshold
         self.expected_run = expected_run
         self.lag = lag
@@ -581,17 +607,101 @@ def detector_names() -> list[str]:
     return list(registry.discover("detector"))
 
 
-def make_detector(name: str, *, penalty: float | None = None, n_changes: int | None = None) -> Detector:
-    """Instantiate detector ``name``; ``penalty`` is the alarm threshold for online detectors.
+#: Parameters set by their own option, not by ``--detector-opt``.
+_OWN_OPTIONS = {"penalty": "--penalty", "threshold": "--penalty", "n_changes": "--n-changes"}
 
-    Raises :class:`UsageError` for an unknown name (with a suggestion) or an option the
-    detector does not take.
+
+def detector_params(name: str) -> dict[str, inspect.Parameter]:
+    """The keyword parameters detector ``name`` takes (what ``--detector-opt KEY=VALUE`` may set, plus
+    penalty/threshold and n_changes)."""
+    from rltool import registry
+
+    params = inspect.signature(registry.get("detector", name).load()).parameters
+    return {k: p for k, p in params.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+
+
+def _option_value(name: str, key: str, param: inspect.Parameter, text: Any) -> Any:
+    """``text`` (a ``--detector-opt`` value) as the type of the parameter's default or annotation."""
+    if not isinstance(text, str):
+        return text
+    default, note = param.default, str(param.annotation)
+    kind = type(default) if default not in (None, inspect.Parameter.empty) else None
+    if kind is None:
+        kind = int if "int" in note else float if "float" in note else str
+    if text.strip().lower() == "none" and (default is None or "None" in note):
+        return None
+    if kind is bool:
+        if text.strip().lower() in ("true", "1", "yes", "false", "0", "no"):
+            return text.strip().lower() in ("true", "1", "yes")
+        raise UsageError(f"--detector-opt {key}={text}: {name}'s {key} is true or false")
+    try:
+        return kind(text) if kind is not int else int(text.strip())
+    except ValueError:
+        what = "a whole number" if kind is int else "a number" if kind is float else kind.__name__
+        raise UsageError(f"--detector-opt {key}={text}: {name}'s {key} must be {what}") from None
+
+
+def parse_detector_opts(items: list[str] | None) -> dict[str, str]:
+    """``KEY=VALUE`` pairs of repeated ``--detector-opt``; a malformed one is a usage error."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"--detector-opt '{item}': expected KEY=VALUE, e.g. min_size=10")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def option_error(
+    exc: DetectorParamError, *, penalty: float | None = None, options: Mapping[str, Any] | None = None
+) -> Exception:
+    """``exc`` phrased for the option that set the parameter: ``--penalty 5 (bocpd's threshold) must be in (0, 1)``."""
+    key, options = exc.key, options or {}
+    if key in ("penalty", "threshold") and penalty is not None and key not in options:
+        return UsageError(f"--penalty {penalty:g} ({exc.detector}'s {key}) must be {exc.rule}")
+    if key == "n_changes":
+        return UsageError(f"--n-changes {exc.value} must be {exc.rule}")
+    if key in options:
+        return UsageError(f"--detector-opt {key}={options[key]}: {exc.detector}'s {key} must be {exc.rule}")
+    return exc
+
+
+def detector_options(name: str, options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``options`` (``--detector-opt`` KEY=VALUE text) checked against detector ``name``'s parameters and
+    converted to their types; an unknown key is a usage error with the closest one."""
+    params = detector_params(name)
+    settable = [k for k in params if k not in _OWN_OPTIONS]
+    out: dict[str, Any] = {}
+    for key, text in (options or {}).items():
+        if key in _OWN_OPTIONS and key in params:
+            raise UsageError(f"--detector-opt {key}: set {name}'s {key} with {_OWN_OPTIONS[key]}")
+        if key not in params:
+            close = difflib.get_close_matches(key, settable, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise UsageError(f"--detector-opt {key}: {name} has no parameter '{key}'{hint} "
+                             f"(valid: {', '.join(settable) or 'none'})")  # fmt: skip
+        out[key] = _option_value(name, key, params[key], text)
+    return out
+
+
+def make_detector(
+    name: str,
+    *,
+    penalty: float | None = None,
+    n_changes: int | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> Detector:
+    """Instantiate detector ``name``; ``penalty`` is the alarm threshold for online detectors, ``options``
+    any other keyword parameters (text from ``--detector-opt`` is converted to the parameter's type).
+
+    Raises :class:`UsageError` for an unknown name (with a suggestion), an option the detector does not
+    take (with the closest one) or a value out of range (naming the option that set it).
     """
     from rltool import registry
 
     cls = registry.get("detector", name).load()
-    params = inspect.signature(cls).parameters
-    kwargs: dict[str, float | int] = {}
+    params = detector_params(name)
+    kwargs: dict[str, Any] = {}
     if penalty is not None:
         key = "penalty" if "penalty" in params else "threshold" if "threshold" in params else None
         if key is None:
@@ -604,7 +714,11 @@ def make_detector(name: str, *, penalty: float | None = None, n_changes: int | N
                 "use an offline one (pelt, binseg, kernel)"
             )
         kwargs["n_changes"] = n_changes
-    detector = cls(**kwargs)
+    kwargs.update(detector_options(name, options))
+    try:
+        detector = cls(**kwargs)
+    except DetectorParamError as exc:
+        raise option_error(exc, penalty=penalty, options=options or {}) from None
     if not (callable(getattr(detector, "fit", None)) and callable(getattr(detector, "predict", None))):
         raise PluginBroken(f"detector plugin '{name}' has no fit(signal) / predict() methods")
     return detector

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import difflib
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from rltool.analysis.changepoints import make_detector
+from rltool.analysis.changepoints import DetectorParamError, make_detector, option_error
 from rltool.analysis.rules import rule_shifts, top_rules
 from rltool.analysis.scoring import adaptation, rolling_rate, score_changes
 from rltool.analysis.sparkline import sparkline
@@ -76,6 +77,7 @@ def section(
     n_changes: int | None,
     tolerance: int,
     window: int = 100,
+    detector_opts: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The report of one (agent, mode): counts, trends, detected vs true changes, switch, rules."""
     agent, mode = str(episodes["agent"].iloc[0]), str(episodes["mode"].iloc[0])
@@ -102,25 +104,37 @@ def section(
     # ---- change points --------------------------------------------------------------
     signal = episodes[series].astype(float).to_numpy(na_value=np.nan)
     valid = np.isfinite(signal).all(axis=1)
-    det = make_detector(detector, penalty=penalty, n_changes=n_changes)
+    det = make_detector(detector, penalty=penalty, n_changes=n_changes, options=detector_opts)
     truth = true_changes(events, mode=mode, agent=agent)
     found: list[int] = []
-    if valid.sum() >= 10:
-        det.fit(signal[valid])
-        found = [int(e) for e in ep[valid][det.predict()]]
+    notes: list[str] = []
+    n_used = int(valid.sum())
+    if n_used >= 10:
+        try:
+            det.fit(signal[valid])
+        except DetectorParamError as exc:
+            if exc.key != "n_changes" or mode == "train":
+                raise option_error(exc, penalty=penalty, options=detector_opts) from None
+            notes.append(f"not segmented: --n-changes {n_changes} does not fit {n_used} episodes")  # short eval
+        else:
+            found = [int(e) for e in ep[valid][det.predict()]]
     resolution = int(getattr(det, "resolution_", 1))
     online = bool(getattr(det, "online", False))
     early = 0 if online else max(3, resolution)
+    notes += short_series_notes(det, detector, n_used, found)
     out["changes"] = {
         "series": series,
         "detector": detector,
         "online": online,
         "penalty": getattr(det, "penalty_", None) if not online else getattr(det, "threshold", None),
+        "n_changes": n_changes,
+        "detector_opts": dict(detector_opts or {}),
         "resolution": resolution,
-        "n_used": int(valid.sum()),
+        "n_used": n_used,
         "detected": found,
         "true": truth,
         "score": score_changes(truth, found, tolerance=tolerance, early=early) if truth else None,
+        "notes": notes,
     }
     # ---- learning switch ------------------------------------------------------------
     if has_learning:
@@ -145,6 +159,35 @@ def section(
     return out
 
 
+#: An offline detector's segmentation of fewer than this many minimum segments gets a note: the cost of a
+#: segment of a few samples fits their noise (a Gaussian cost most of all: their spread looks small).
+SHORT_SEGMENTS = 20
+
+
+def short_series_notes(det: Any, name: str, n_used: int, found: list[int]) -> list[str]:
+    """Say when a series is too short for the detector to be trusted: under :data:`SHORT_SEGMENTS` minimum
+    segments (offline), or not longer than the warm-up (online), and when detections sit at the minimum spacing."""
+    if n_used < 10:
+        return []
+    notes = []
+    min_size = getattr(det, "min_size", None)
+    warmup = getattr(det, "warmup", None)
+    if not getattr(det, "online", False) and isinstance(min_size, int):
+        if n_used < SHORT_SEGMENTS * min_size:
+            notes.append(f"{n_used} episodes are few for {name} (segments of at least {min_size}): short segments "
+                         "fit noise, so detections here are unreliable; --penalty higher or "
+                         "--detector-opt min_size=N larger to be stricter")  # fmt: skip
+        gaps = np.diff(found)
+        spacing = min_size * int(getattr(det, "resolution_", 1))
+        forced = getattr(det, "n_changes", None) is not None  # a count asked for: no penalty to raise
+        if not forced and int((gaps == spacing).sum()) >= 2 and n_used >= SHORT_SEGMENTS * min_size:
+            notes.append(f"detections {spacing} episodes apart, the minimum segment: the cost is fitting noise "
+                         "there; --penalty higher to be stricter")  # fmt: skip
+    elif isinstance(warmup, int) and n_used <= warmup:
+        notes.append(f"{n_used} episodes are no longer than {name}'s warm-up ({warmup}): nothing can be signalled")
+    return notes
+
+
 def build_report(
     run: dict[str, Any],
     episodes: pd.DataFrame,
@@ -156,6 +199,7 @@ def build_report(
     penalty: float | None = None,
     n_changes: int | None = None,
     tolerance: int = 50,
+    detector_opts: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The whole report of one run from its read-API frames (see :func:`section` for each part)."""
     columns = parse_series(series)
@@ -176,6 +220,7 @@ def build_report(
                 penalty=penalty,
                 n_changes=n_changes,
                 tolerance=tolerance,
+                detector_opts=detector_opts,
             )
         )
     n_switch = int((events["kind"] == "switch").sum()) if not events.empty else 0
@@ -192,6 +237,7 @@ def run_report(
     penalty: float | None = None,
     n_changes: int | None = None,
     tolerance: int = 50,
+    detector_opts: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Read one run through the store's read API and build its report."""
     from rltool.store import read
@@ -208,4 +254,5 @@ def run_report(
         penalty=penalty,
         n_changes=n_changes,
         tolerance=tolerance,
+        detector_opts=detector_opts,
     )

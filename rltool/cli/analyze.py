@@ -32,6 +32,14 @@ def analyze(
     tolerance: Annotated[
         int, typer.Option(help="Episodes after a true change in which a detection counts.")
     ] = 50,
+    detector_opt: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--detector-opt",
+            help="KEY=VALUE for another parameter of the detector (repeatable; e.g. min_size=10, drift=1, "
+            "lag=20; 'rltool plugins show DETECTOR' lists them).",
+        ),
+    ] = None,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
@@ -42,12 +50,13 @@ def analyze(
     which they signal, so the delay is a true detection delay.  Precision, recall and F1 match
     detections one-to-one to the env's change events within the tolerance window.
     """
-    from rltool.analysis.changepoints import make_detector
+    from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
     from rltool.analysis.report import parse_series, run_report
     from rltool.analysis.tables import jsonable
 
     parse_series(series)
-    make_detector(detector, penalty=penalty, n_changes=n_changes)
+    options = detector_options(detector, parse_detector_opts(detector_opt))
+    make_detector(detector, penalty=penalty, n_changes=n_changes, options=options)
     report = run_report(
         open_db(db),
         run,
@@ -56,6 +65,7 @@ def analyze(
         penalty=penalty,
         n_changes=n_changes,
         tolerance=tolerance,
+        detector_opts=options,
     )
     if as_json:
         typer.echo(json.dumps(jsonable(report), indent=2))
@@ -96,19 +106,28 @@ def render(report: dict[str, Any]) -> None:
 
 
 def _render_changes(out: Any, ch: dict[str, Any]) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     kind = "online: episode of the signal" if ch["online"] else "offline"
     res = f", resolution {ch['resolution']} episodes" if ch["resolution"] > 1 else ""
+    if ch.get("n_changes") is not None:
+        setting = f"n_changes {ch['n_changes']}"
+    else:
+        setting = f"{'threshold' if ch['online'] else 'penalty'} {fmt_number(ch['penalty'], 2)}"
+    opts = "".join(f"; {k}={v}" for k, v in (ch.get("detector_opts") or {}).items())
     out.print(
         f"\n[bold]changes[/] in {'+'.join(ch['series'])} by {ch['detector']} ({kind}; "
-        f"penalty/threshold {fmt_number(ch['penalty'], 2)}{res}; {ch['n_used']} episodes with data)"
+        f"{setting}{opts}{res}; {ch['n_used']} episodes with data)",
+        highlight=False,
     )
     if ch["n_used"] < 10:
         out.print("  too few episodes with this series to segment")
     else:
         out.print(f"  detected: {', '.join(map(str, ch['detected'])) or 'none'}")
     out.print(f"  true:     {', '.join(map(str, ch['true'])) or 'no change events stored'}")
+    for note in ch.get("notes", []):
+        out.print(f"  [yellow]note[/]: {escape(note)}", highlight=False)
     score = ch["score"]
     if score is None:
         return

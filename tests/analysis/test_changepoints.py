@@ -229,3 +229,25 @@ def test_page_hinkley_ignores_a_trend_inside_its_warm_up() -> None:
     assert PageHinkley().fit(settling).predict() == []
     shifted = np.concatenate([rng.normal(0, 0.3, 300), rng.normal(1.5, 0.3, 200)])
     assert PageHinkley().fit(shifted).predict() == [302]
+
+
+def test_detector_options_are_typed_and_out_of_range_values_name_their_option() -> None:
+    from rltool.analysis.changepoints import DetectorParamError, make_detector
+
+    det = make_detector("bocpd", options={"lag": "20", "expected_run": "500", "max_points": "none"})
+    assert (det.lag, det.expected_run, det.max_points) == (20, 500.0, None)
+    assert make_detector("pelt", options={"min_size": "12"}).min_size == 12
+    with pytest.raises(DetectorParamError) as exc:  # the Python API names the keyword
+        Bocpd(threshold=5)
+    assert (exc.value.key, exc.value.value, str(exc.value)) == ("threshold", 5, "bocpd: threshold=5 must be in (0, 1)")
+    with pytest.raises(UsageError, match=r"^--penalty 5 \(bocpd's threshold\) must be in \(0, 1\)$"):
+        make_detector("bocpd", penalty=5)
+    with pytest.raises(UsageError, match="min_size must be a whole number"):
+        make_detector("pelt", options={"min_size": "1.5"})
+    with pytest.raises(UsageError, match=r"--n-changes 30 must be <= 19"):
+        from rltool.analysis.changepoints import option_error
+
+        try:
+            Pelt(n_changes=30).fit(piecewise()[:100])
+        except DetectorParamError as err:
+            raise option_error(err) from None
