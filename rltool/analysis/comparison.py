@@ -279,7 +279,8 @@ def _flat(blob: Any, prefix: str) -> dict[str, str]:
 
 def _params(run: pd.Series) -> dict[str, str]:
     """A run's algo and env parameters and its budget as ``algo_params.KEY`` / ``env_params.KEY`` /
-    ``config.budget.KEY`` -> JSON text: what makes two runs of one seed the same experiment."""
+    ``config.budget.KEY`` / ``config.sources.KEY`` -> JSON text: what makes two runs of one seed the same
+    experiment."""
     out: dict[str, str] = {}
     for head in ("algo_params", "env_params"):
         blob = run[head] if head in run.index else None
@@ -288,6 +289,8 @@ def _params(run: pd.Series) -> dict[str, str]:
     config = run["config"] if "config" in run.index and isinstance(run["config"], dict) else {}
     if isinstance(config.get("budget"), dict):
         out.update(_flat(config["budget"], "config.budget."))
+    if isinstance(config.get("sources"), dict):  # the runs a name like init_from resolved to, with their sha256
+        out.update(_flat(config["sources"], "config.sources."))
     return out
 
 
@@ -444,10 +447,9 @@ def compare(
     if per_seed.empty:
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
     notes += mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed) + window_notes(per_seed, window)
-    agents = sorted(map(str, episodes["agent"].unique()))
-    if len(agents) > 1:
-        notes.append(f"returns are averaged over the agents {', '.join(agents)} of each game; --agent NAME "
-                     "compares one (for a competitive game, the only meaningful choice)")  # fmt: skip
+    pooled = pooled_agents_note(episodes)
+    if pooled:
+        notes.append(pooled)
     auc: dict[str, tuple[float, float]] | None = None
     how = "no training episodes: no learning curve"
     # Curves and AUC over the runs the tables compare (with --mode both, runs without evaluations are not).
@@ -515,10 +517,38 @@ def _same(stored: Any, wanted: str) -> bool:
         return False
 
 
+def _set_keys(runs: pd.DataFrame) -> list[str]:
+    """Every ``--set`` key some run has: algo params bare, ``env.KEY``, ``config.A.B``."""
+    keys: set[str] = set()
+    for _, run in runs.iterrows():
+        keys.update(_keys(run["algo_params"] or {}))
+        keys.update("env." + k for k in _keys(run["env_params"] or {}))
+        keys.update("config." + k for k in _keys(run["config"] or {}))
+    return sorted(keys)
+
+
+def check_set_keys(runs: pd.DataFrame, sets: dict[str, str]) -> None:
+    """A ``--set`` key none of ``runs`` has is a usage error: the closest key, or ``env.KEY`` for an env
+    parameter given without its prefix."""
+    for key in sets:
+        if any(_lookup(run, key)[0] for _, run in runs.iterrows()):
+            continue
+        known = _set_keys(runs)
+        if "env." + key in known:
+            hint = f"; an env parameter needs its prefix: env.{key}"
+        else:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise UsageError(f"--set {key}: no parameter '{key}' in the selected runs{hint} (bare keys are algo "
+                         "params; env.KEY, config.KEY)")  # fmt: skip
+
+
 def select_runs(runs: pd.DataFrame, sets: dict[str, str]) -> pd.DataFrame:
-    """Runs whose parameters match every ``key=value`` (keys as in ``rltool run --set``)."""
+    """Runs whose parameters match every ``key=value`` (keys as in ``rltool run --set``); a key that none
+    of the runs has is a usage error (see :func:`check_set_keys`), not an empty selection."""
     if not sets or runs.empty:
         return runs
+    check_set_keys(runs, sets)
     keep = []
     for _, run in runs.iterrows():
         ok = True
@@ -565,11 +595,7 @@ def compare_from_store(
         store, runs["id"].astype(int).tolist(),
         columns=("run_id", "mode", "agent", "episode", "step", "return", "length", "success"),
     )  # fmt: skip
-    if agent is not None:
-        stored = sorted(map(str, episodes["agent"].unique()))
-        if agent not in stored:
-            raise UsageError(f"--agent {agent!r}: the selected runs have agents {', '.join(stored) or 'none'}")
-        episodes = episodes[episodes["agent"] == agent]
+    episodes = select_agent(episodes, agent)
     result = compare(
         runs,
         episodes,
@@ -588,6 +614,28 @@ def compare_from_store(
         if by != "grid" and len(grids) > 1 and "{}" not in grids else []  # fmt: skip
     result["notes"] = replays + hint + list(result.get("notes", []))
     return result
+
+
+def pooled_agents_note(episodes: pd.DataFrame) -> str | None:
+    """A note when the episodes hold several agents, whose returns are then averaged per game."""
+    agents = sorted(map(str, episodes["agent"].unique())) if len(episodes) else []
+    if len(agents) < 2:
+        return None
+    return (f"returns are averaged over the agents {', '.join(agents)} of each game; --agent NAME "
+            "takes one (for a competitive game, the only meaningful choice)")  # fmt: skip
+
+
+def select_agent(episodes: pd.DataFrame, agent: str | None) -> pd.DataFrame:
+    """Only ``agent``'s episodes (``--agent``; all when None); an agent the runs do not have is a usage error
+    naming the ones they have, with the closest."""
+    if agent is None:
+        return episodes
+    stored = sorted(map(str, episodes["agent"].unique()))
+    if agent not in stored:
+        close = difflib.get_close_matches(agent, stored, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise UsageError(f"--agent {agent!r}: the selected runs have agents {', '.join(stored) or 'none'}{hint}")
+    return episodes[episodes["agent"] == agent]
 
 
 def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:

@@ -9,6 +9,9 @@ import pandas as pd
 
 from rltool.errors import UsageError
 
+#: Points of the common grid that learning curves are aligned on, in ``compare`` and in every figure.
+N_POINTS = 200
+
 
 @dataclass
 class AlignedCurves:
@@ -58,7 +61,7 @@ def align_curves(
     *,
     x: str = "episode",
     y: str = "return",
-    n_points: int = 200,
+    n_points: int = N_POINTS,
     smooth: int | None = None,
 ) -> AlignedCurves:
     """Align per-run curves of ``y`` against ``x`` ('episode' or 'step') on their common range.

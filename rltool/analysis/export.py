@@ -13,7 +13,17 @@ import pandas as pd
 
 from rltool.errors import UsageError
 
-TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules", "metrics")
+TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules", "metrics", "events")
+#: The ``rltool export`` options each built-in table reads; any other option given is refused, not ignored.
+TABLE_OPTIONS: dict[str, tuple[str, ...]] = {
+    "summary": ("--window", "--mode"),
+    "compare": ("--by", "--window", "--mode", "--agent", "--include-incomplete"),
+    "compare-seeds": ("--by", "--window", "--mode", "--agent", "--include-incomplete"),
+    "changes": ("--series", "--detector", "--penalty", "--n-changes", "--tolerance", "--detector-opt"),
+    "events": ("--opt",),
+}
+#: ``--opt`` keys of the built-in tables (plugin tables check their own).
+TABLE_OPTS: dict[str, tuple[str, ...]] = {"events": ("kind",)}
 RUN_COLUMNS = (
     "id",
     "name",
@@ -37,21 +47,96 @@ RUN_COLUMNS = (
 )
 
 
-def check_table(name: str) -> str:
-    """The table name, or a usage error with the closest valid one."""
+def plugin_tables() -> dict[str, list[str]]:
+    """Table name -> the algo plugins that offer it (``AlgoPlugin.tables``); broken plugins are skipped."""
+    from rltool import registry
+
+    out: dict[str, list[str]] = {}
+    for name, info in registry.discover("algo").items():
+        try:
+            offered = getattr(info.load(), "tables", None) or {}
+        except UsageError:
+            continue
+        for table in offered:
+            out.setdefault(str(table), []).append(name)
+    return out
+
+
+def check_table(name: str, *, has_runs: bool = False) -> str:
+    """The table name, or a usage error: a plugin table without a RUN says so; an unknown name gets the
+    closest valid one (plugin tables included)."""
     if name in TABLES:
         return name
     import difflib
 
-    close = difflib.get_close_matches(name, TABLES, n=1)
+    from rltool.analysis.tables import FORMAT_ALIASES, FORMATS
+
+    offered = plugin_tables()
+    if name in offered:
+        if has_runs:
+            return name
+        raise UsageError(f"the {name} table ({', '.join(offered[name])} runs) needs a RUN: "
+                         f"rltool export {name} RUN [--opt KEY=VALUE]")  # fmt: skip
+    valid = [*TABLES, *offered]
+    if name.lower() in FORMATS or name.lower() in FORMAT_ALIASES:
+        raise UsageError(f"'{name}' is a format, not a table: rltool export TABLE -f {name} "
+                         f"(tables: {', '.join(valid)})")  # fmt: skip
+    close = difflib.get_close_matches(name, valid, n=1)
     hint = f"; did you mean '{close[0]}'?" if close else ""
-    raise UsageError(f"unknown table '{name}'{hint} (valid: {', '.join(TABLES)})")
+    raise UsageError(f"unknown table '{name}'{hint} (valid: {', '.join(valid)})")
 
 
-def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame, window: int | None = 100) -> pd.DataFrame:
-    """One row per (run, mode, agent): episodes, return mean/SD/median/min/max, mean length, success, TD over
-    all its episodes, then ``last_n``, ``return_last`` and ``success_last`` over the last ``window`` training
-    episodes (all of an evaluation mode's), the window ``compare`` scores runs by."""
+def check_options(name: str, given: Sequence[str]) -> None:
+    """Refuse an ``rltool export`` option that table ``name`` does not read (it would be silently ignored)."""
+    if name not in TABLES:  # a plugin table reads --opt only
+        reads: tuple[str, ...] = ("--opt",)
+    else:
+        reads = TABLE_OPTIONS.get(name, ())
+    for option in given:
+        if option not in reads:
+            users = [t for t, opts in TABLE_OPTIONS.items() if option in opts]
+            if option == "--opt":
+                users.append("plugin tables such as consequents")
+            raise UsageError(f"{option} does not apply to the {name} table; it is for {', '.join(users)}")
+
+
+def check_opts(name: str, options: Mapping[str, str]) -> None:
+    """The ``--opt`` keys of a built-in table, or a usage error with the closest valid key."""
+    import difflib
+
+    valid = TABLE_OPTS.get(name, ())
+    for key in options:
+        if key not in valid:
+            close = difflib.get_close_matches(key, valid, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise UsageError(f"--opt {key}: the {name} table has no option '{key}'{hint} "
+                             f"(valid: {', '.join(valid) or 'none'})")  # fmt: skip
+
+
+def grid_columns(runs: pd.DataFrame) -> pd.DataFrame:
+    """One column per ``--grid`` key of the runs (the value each run was given, as typed), and ``run_id``; a key
+    that is also a table column gets the prefix ``grid.``."""
+    configs = runs["config"] if "config" in runs else [None] * len(runs)
+    grids = [(c.get("grid") or {}) if isinstance(c, dict) else {} for c in configs]
+    keys = list(dict.fromkeys(k for g in grids for k in g))
+    out = pd.DataFrame({"run_id": runs["id"].astype(int).to_numpy()})
+    for key in keys:
+        out[key] = [g.get(key) for g in grids]
+    return out
+
+
+def summary_table(
+    runs: pd.DataFrame,
+    episodes: pd.DataFrame,
+    window: int | None = 100,
+    modes: Sequence[str] | None = None,
+) -> pd.DataFrame:
+    """One row per (run, mode, agent): the run's name and ``--grid`` values, episodes, the step at the end of its
+    last episode, return mean/SD/median/min/max, mean length, success, TD over all its episodes, then ``last_n``,
+    ``return_last`` and ``success_last`` over the last ``window`` training episodes (all of an evaluation mode's),
+    the window ``compare`` scores runs by.  ``modes`` keeps only those episode modes (default: all)."""
+    if modes is not None and not episodes.empty:
+        episodes = episodes[episodes["mode"].isin(list(modes))]
     if episodes.empty:
         return pd.DataFrame(columns=["run_id", "mode", "agent", "episodes"])
     ep = episodes.assign(success=episodes["success"].astype("Float64").astype(float))
@@ -59,7 +144,7 @@ def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame, window: int | None
     g = ep.groupby(keys, sort=True)
     out = g.agg(
         episodes=("episode", "size"),
-        steps=("step", "max"),
+        last_episode_step=("step", "max"),
         return_mean=("return", "mean"),
         return_std=("return", "std"),
         return_median=("return", "median"),
@@ -79,11 +164,15 @@ def summary_table(runs: pd.DataFrame, episodes: pd.DataFrame, window: int | None
     )
     out = out.merge(tail.reset_index(), on=keys, how="left")
     meta = runs[["id", "name", "env", "algo", "seed"]].rename(columns={"id": "run_id"})
-    return meta.merge(out, on="run_id", how="right")
+    grid = grid_columns(runs)
+    taken = set(meta.columns) | set(out.columns)
+    grid = grid.rename(columns={k: f"grid.{k}" for k in grid.columns if k != "run_id" and k in taken})
+    return meta.merge(grid, on="run_id").merge(out, on="run_id", how="right")
 
 
 def changes_table(report: dict[str, Any]) -> pd.DataFrame:
-    """One row per true or detected change of a run report: agent, mode, true, detected, delay."""
+    """One row per true or detected change of a run report: agent, mode, the detector's settings (penalty or
+    threshold used, n_changes, tolerance, other detector options), true, detected, delay."""
     rows = []
     for sec in report["sections"]:
         ch = sec["changes"]
@@ -93,6 +182,10 @@ def changes_table(report: dict[str, Any]) -> pd.DataFrame:
             "mode": sec["mode"],
             "series": "+".join(ch["series"]),
             "detector": ch["detector"],
+            "penalty": ch.get("penalty"),
+            "n_changes": ch.get("n_changes"),
+            "tolerance": report.get("tolerance"),
+            "detector_opts": dict(ch.get("detector_opts") or {}),
         }
         matched = set()
         if ch["score"] is not None:
@@ -102,26 +195,54 @@ def changes_table(report: dict[str, Any]) -> pd.DataFrame:
         for d in ch["detected"]:
             if d not in matched:
                 rows.append({**base, "true": None, "detected": d, "delay": None})
-    cols = ["run_id", "agent", "mode", "series", "detector", "true", "detected", "delay"]
+    cols = ["run_id", "agent", "mode", "series", "detector", "penalty", "n_changes", "tolerance", "detector_opts",
+            "true", "detected", "delay"]  # fmt: skip
     df = pd.DataFrame(rows, columns=cols)
-    for c in ("true", "detected", "delay"):
+    for c in ("true", "detected", "delay", "n_changes", "tolerance"):
         df[c] = df[c].astype("Int64")
+    df["penalty"] = df["penalty"].astype(float)
     return df
 
 
+def events_table(events: pd.DataFrame, kinds: Sequence[str] | None = None) -> pd.DataFrame:
+    """One row per stored event (``change``: the dynamics' new values; ``switch``; ``loaded``: a file a run
+    read, with its sha256; ``checkpoint``): run_id, mode, episode, agent, kind, ``data`` (the payload, JSON text
+    outside JSON output) and one ``data.KEY`` column per top-level payload key."""
+    base = ["run_id", "mode", "episode", "agent", "kind", "data"]
+    if events.empty:
+        return pd.DataFrame(columns=base)
+    if kinds:
+        events = events[events["kind"].isin(list(kinds))]
+    out = events[base].reset_index(drop=True).copy()
+    payloads = [d if isinstance(d, dict) else {} for d in out["data"]]
+    for key in dict.fromkeys(k for d in payloads for k in d):
+        out[f"data.{key}"] = [d.get(key) for d in payloads]
+    return out
+
+
+def rule_kind(names: pd.Series) -> pd.Series:
+    """``fuzzy`` for a numbered rule (of an algo's rule base, e.g. FACL's 1..n), ``scripted`` for a named one
+    (an env's scripted rule such as ``wall_hit`` or ``boundary_hit``)."""
+    return names.astype(str).map(lambda r: "fuzzy" if r.isdigit() else "scripted")
+
+
 def rules_table(rules: pd.DataFrame) -> pd.DataFrame:
-    """Rule firings per (run, mode, agent, rule): steps fired, strength sum, episodes fired in."""
+    """Rule firings per (run, mode, agent, rule): kind (fuzzy, scripted), steps fired, strength sum, episodes
+    fired in.  ``rule`` is the rule's number (an integer, as in ``consequents``; empty for a scripted rule) and
+    ``name`` the stored name (the number as text, or e.g. ``wall_hit``)."""
+    cols = ["run_id", "mode", "agent", "kind", "rule", "name", "n_fired", "strength_sum", "episodes"]
     if rules.empty:
-        return pd.DataFrame(
-            columns=["run_id", "mode", "agent", "rule", "n_fired", "strength_sum", "episodes"]
-        )
+        return pd.DataFrame(columns=cols)
     g = rules.groupby(["run_id", "mode", "agent", "rule"], sort=True)
     out = g.agg(
         n_fired=("n_fired", "sum"), strength_sum=("strength_sum", "sum"), episodes=("episode", "nunique")
-    )
-    return out.reset_index().sort_values(
-        ["run_id", "mode", "agent", "n_fired"], ascending=[True, True, True, False]
-    )
+    ).reset_index()
+    out = out.rename(columns={"rule": "name"})
+    out["kind"] = rule_kind(out["name"])
+    numbers = [int(n) if k == "fuzzy" else None for n, k in zip(out["name"], out["kind"], strict=True)]
+    out["rule"] = pd.array(numbers, dtype="Int64")
+    return out[cols].sort_values(["run_id", "mode", "agent", "kind", "n_fired"],
+                                 ascending=[True, True, True, True, False])  # fmt: skip
 
 
 def table_from_store(
@@ -131,24 +252,34 @@ def table_from_store(
     *,
     series: str = "td_std",
     detector: str = "pelt",
+    penalty: float | None = None,
+    n_changes: int | None = None,
     tolerance: int = 50,
+    detector_opts: Mapping[str, Any] | None = None,
     by: str = "algo",
     window: int | None = 100,
-    modes: Sequence[str] = ("train",),
+    modes: Sequence[str] | None = ("train",),
+    agent: str | None = None,
     options: Mapping[str, str] | None = None,
     include_incomplete: bool = False,
     notes: list[str] | None = None,
 ) -> pd.DataFrame:
-    """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare)."""
-    from rltool.analysis.comparison import compare
+    """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare).
+
+    ``modes`` selects the episode modes of compare (default train) and summary (None: all); ``agent`` one
+    agent's episodes for compare; ``penalty``, ``n_changes``, ``tolerance`` and ``detector_opts`` are
+    ``rltool analyze``'s settings for the changes table.
+    """
+    from rltool.analysis.comparison import compare, select_agent
     from rltool.analysis.report import run_report
     from rltool.store import read
 
     ids = [read.resolve_run(store, r) for r in refs] if refs else None
-    if name not in TABLES and ids:
-        return plugin_table(store, name, ids, options or {})
-    check_table(name)
-    if name in ("changes", "rules", "episodes", "metrics") and not ids:
+    check_table(name, has_runs=bool(ids))
+    if name not in TABLES:
+        return plugin_table(store, name, ids or [], options or {}, notes=notes)
+    check_opts(name, options or {})
+    if name in ("changes", "rules", "episodes", "metrics", "events") and not ids:
         raise UsageError(f"the {name} table needs at least one run (id, name or 'latest')")
     runs = read.runs(store, ids=ids).sort_values("id").reset_index(drop=True)
     if name == "runs":
@@ -160,11 +291,16 @@ def table_from_store(
     if name == "episodes":
         return read.episodes(store, run_ids)
     if name == "summary":
-        return summary_table(runs, read.episodes(store, run_ids), window=window)
+        return summary_table(runs, read.episodes(store, run_ids), window=window, modes=modes)
     if name == "metrics":
         return read.metrics(store, run_ids)[["run_id", "key", "step", "value"]]
+    if name == "events":
+        kinds = [k.strip() for k in (options or {}).get("kind", "").split(",") if k.strip()]
+        frames = [read.events(store, r) for r in run_ids]
+        return events_table(pd.concat(frames, ignore_index=True), kinds or None)
     if name in ("compare", "compare-seeds"):
-        result = compare(runs, read.episodes(store, run_ids), by=by, window=window, modes=modes,
+        episodes = select_agent(read.episodes(store, run_ids), agent)
+        result = compare(runs, episodes, by=by, window=window, modes=modes or ("train",),
                          include_incomplete=include_incomplete)  # fmt: skip
         if notes is not None:
             notes.extend(result.get("notes", []))
@@ -172,20 +308,32 @@ def table_from_store(
     if name == "rules":
         return rules_table(pd.concat([read.rule_firings(store, r) for r in run_ids], ignore_index=True))
     frames = [
-        changes_table(run_report(store, str(r), series=series, detector=detector, tolerance=tolerance))
+        changes_table(run_report(store, str(r), series=series, detector=detector, penalty=penalty,
+                                 n_changes=n_changes, tolerance=tolerance, detector_opts=detector_opts))
         for r in run_ids
-    ]
+    ]  # fmt: skip
     return pd.concat(frames, ignore_index=True)
 
 
-def plugin_table(store: Any, name: str, run_ids: Sequence[int], options: Mapping[str, str]) -> pd.DataFrame:
-    """Table ``name`` built by the algo plugin of each run (rows of all runs, with a ``run_id`` column)."""
+def plugin_table(
+    store: Any,
+    name: str,
+    run_ids: Sequence[int],
+    options: Mapping[str, str],
+    *,
+    notes: list[str] | None = None,
+) -> pd.DataFrame:
+    """Table ``name`` built by the algo plugin of each run (rows of all runs, with a ``run_id`` column).
+
+    A run the plugin cannot build the table for (e.g. a FACL run that saved no snapshots) is skipped with a
+    note, as long as another run gives rows; when none does, the first run's reason is the error.
+    """
     import difflib
 
     from rltool import registry
     from rltool.store import read
 
-    frames = []
+    frames, skipped = [], []
     for run_id in run_ids:
         run = read.run(store, run_id)
         plugin = registry.get("algo", str(run["algo"])).instance()
@@ -194,9 +342,18 @@ def plugin_table(store: Any, name: str, run_ids: Sequence[int], options: Mapping
             valid = list(TABLES) + list(offered)
             close = difflib.get_close_matches(name, valid, n=1)
             hint = f"; did you mean '{close[0]}'?" if close else ""
-            raise UsageError(
+            skipped.append(UsageError(
                 f"unknown table '{name}' for run {run_id} ({run['algo']}){hint} (valid: {', '.join(valid)})"
-            )
-        df = plugin.table(name, run, read.artifacts(store, run_id), options)
+            ))  # fmt: skip
+            continue
+        try:
+            df = plugin.table(name, run, read.artifacts(store, run_id), options)
+        except UsageError as exc:
+            skipped.append(exc)
+            continue
         frames.append(df.assign(run_id=run_id)[["run_id", *[c for c in df.columns if c != "run_id"]]])
+    if not frames:
+        raise skipped[0]
+    if notes is not None:
+        notes.extend(f"skipped: {exc}" for exc in skipped)
     return pd.concat(frames, ignore_index=True)

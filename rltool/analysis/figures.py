@@ -11,8 +11,9 @@ import pandas as pd
 
 from rltool.analysis import plots, seeds
 from rltool.analysis.changepoints import make_detector
-from rltool.analysis.comparison import group_key, range_note, seed_table
-from rltool.analysis.curves import align_curves, team_episodes
+from rltool.analysis.comparison import group_key, pooled_agents_note, range_note, seed_table, select_agent
+from rltool.analysis.curves import N_POINTS, align_curves, team_episodes
+from rltool.analysis.export import rule_kind
 from rltool.analysis.report import parse_series
 from rltool.errors import UsageError
 
@@ -32,8 +33,12 @@ def curves_figure(
     detector: str | None = "pelt",
     x: str = "episode",
     notes: list[str] | None = None,
+    agent: str | None = None,
 ) -> Path:
     """Training curves per group (mean ± SD band), the detected series below, changes and learning marked.
+
+    ``agent`` names the one agent whose episodes ``episodes`` holds (in the title); several agents' returns
+    are averaged per game, and the title says so.
 
     When one run cuts the common range short, the figure says which, and so does ``notes`` (appended to).
     """
@@ -43,7 +48,7 @@ def curves_figure(
     column = parse_series(series)[0]
     labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
     team = team_episodes(train)
-    ret = align_curves(team, x=x, n_points=400)
+    ret = align_curves(team, x=x)
     short = range_note(team, x=x)
     if short and notes is not None:
         notes.append(short)
@@ -51,7 +56,7 @@ def curves_figure(
     first_agent = sorted(train["agent"].unique())[0]
     lead = train[train["agent"] == first_agent]
     has_series = bool(lead[column].notna().any())
-    ser = align_curves(lead, x=x, y=column, n_points=400, smooth=1) if has_series else None
+    ser = align_curves(lead, x=x, y=column, smooth=1) if has_series else None
     lower_label = column if train["agent"].nunique() == 1 else f"{column} ({first_agent})"
     groups = curve_groups(ret, labels)
     for group in groups if ser is not None else []:
@@ -78,6 +83,7 @@ def curves_figure(
     title = (
         ", ".join(sorted({str(e) for e in runs["env"]}))
         + f": training curves of {len(ret.run_ids)} run{'s' if len(ret.run_ids) != 1 else ''}"
+        + (f", agent '{agent}'" if agent else ", mean over agents" if train["agent"].nunique() > 1 else "")
     )
     return plots.learning_curves(
         groups,
@@ -117,6 +123,16 @@ def rules_figure(
             notes.append(f"rules of {agent} (the agent whose rules fired most; --agent NAME for another of "
                          f"{', '.join(stored)})")  # fmt: skip
     rules = rules[rules["agent"] == agent]
+    scripted = rules[rule_kind(rules["rule"]) == "scripted"]
+    if len(scripted) and len(scripted) < len(rules):  # an env's counter (e.g. wall_hit) would set the colour scale
+        rules = rules[rule_kind(rules["rule"]) == "fuzzy"]
+        n_ep = max(1, int((train["agent"] == agent).sum()))
+        rates = scripted.groupby("rule")["n_fired"].sum() / n_ep
+        if notes is not None:
+            shown = rates.sort_values(ascending=False).items()
+            listed = ", ".join(f"{r} ({v:.3g} steps per episode)" for r, v in shown)
+            notes.append(f"scripted rules left out of the heatmap of fuzzy rules: {listed}; "
+                         "'rltool export rules RUN' lists them")  # fmt: skip
     ep = train.loc[train["agent"] == agent, "episode"].to_numpy(int)
     edges = np.linspace(ep.min(), ep.max() + 1, min(n_bins, len(ep)) + 1)
     per_bin = np.histogram(ep, bins=edges)[0].clip(min=1)
@@ -155,13 +171,19 @@ def profile_figure(
     pad = 0.05 * (hi - lo) if hi > lo else 1.0
     tau = np.linspace(lo - pad, hi + pad, 200)
     profiles: dict[str, Any] = {}
+    group_of: dict[str, str] = {}
+    dashed = []
     for (mode, group), g in per_seed.groupby(["mode", "group"], sort=True):
         label = f"{group} ({mode}, n={len(g)})" if len(modes) > 1 else f"{group} (n={len(g)})"
         profiles[label] = seeds.performance_profile(g["mean"].to_numpy(), tau, seed=seed)
-    return plots.performance_profile(profiles, tau, path, title="performance profile, 95% bootstrap bands")
+        group_of[label] = str(group)
+        if len(modes) > 1 and mode != modes[0]:
+            dashed.append(label)
+    return plots.performance_profile(profiles, tau, path, title="performance profile, 95% bootstrap bands",
+                                     groups=group_of, dashed=dashed)  # fmt: skip
 
 
-def metric_groups(runs: pd.DataFrame, data: pd.DataFrame, *, by: str = "algo", n_points: int = 200) -> list[Any]:
+def metric_groups(runs: pd.DataFrame, data: pd.DataFrame, *, by: str = "algo", n_points: int = N_POINTS) -> list[Any]:
     """One metric's rows (run_id, step, value) per group, interpolated on the runs' common step range."""
     aligned = align_curves(data.rename(columns={"value": "metric"}), x="step", y="metric", n_points=n_points,
                            smooth=1)  # fmt: skip
@@ -260,10 +282,18 @@ def plot(
         return metrics_figure(runs, logged, path, key=key, by=by, notes=notes)
     episodes = read.episodes(store, ids)
     first_events = read.events(store, ids[0])
+    if kind in ("curves", "profile"):  # one agent's returns (--agent), or the mean over agents, said in a note
+        episodes = select_agent(episodes, agent)
+        pooled = pooled_agents_note(episodes)
+        if pooled and notes is not None:
+            notes.append(pooled)
     if kind == "rules":
         if len(ids) != 1:
             raise UsageError("a rule heatmap shows one run; name exactly one")
-        return rules_figure(read.rule_firings(store, ids[0]), episodes, first_events, path, agent=agent, notes=notes)
+        firings = read.rule_firings(store, ids[0])
+        if firings.empty and (runs["algo_params"].iloc[0] or {}).get("log_rules") is False:
+            raise UsageError(f"no rule firings stored for run {ids[0]}: it was run with log_rules=false")
+        return rules_figure(firings, episodes, first_events, path, agent=agent, notes=notes)
     if kind == "profile":
         from rltool.analysis.comparison import completed_runs
 
@@ -276,5 +306,5 @@ def plot(
     if len(unfinished) and notes is not None:
         notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
     return curves_figure(
-        runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes
+        runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes, agent=agent
     )

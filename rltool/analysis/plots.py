@@ -37,6 +37,12 @@ def _pyplot() -> Any:
     return plt
 
 
+def group_colors(labels: Sequence[str]) -> dict[str, str]:
+    """One colour per group, the same in every figure: the sorted group names take the colour cycle in turn."""
+    colors = _pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    return {label: colors[i % len(colors)] for i, label in enumerate(sorted(set(labels)))}
+
+
 def _save(fig: Any, path: str | Path) -> Path:
     target = Path(path)
     if target.suffix.lower() != ".png":
@@ -80,9 +86,9 @@ def learning_curves(
         2 if two else 1, 1, figsize=(10, 6.5 if two else 4.2), sharex=True, squeeze=False
     )
     axes = axes[:, 0]
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, g in enumerate(groups):
-        color = colors[i % len(colors)]
+    colors = group_colors([g.label for g in groups])
+    for g in groups:
+        color = colors[g.label]
         mean = g.values.mean(axis=0)
         n = len(g.values)
         label = f"{g.label} (n={n})"
@@ -170,13 +176,22 @@ def performance_profile(
     *,
     xlabel: str = "score (mean return per seed)",
     title: str = "",
+    groups: Mapping[str, str] | None = None,
+    dashed: Sequence[str] = (),
 ) -> Path:
-    """Fraction of runs scoring above each threshold per group, with its bootstrap 95% band."""
+    """Fraction of runs scoring above each threshold per group, with its bootstrap 95% band.
+
+    ``groups`` maps a label to its group, whose colour (:func:`group_colors`) it takes (default: the label
+    itself); labels in ``dashed`` are drawn dashed (e.g. the stochastic mode beside the deterministic one)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    group_of = dict(groups or {})
+    colors = group_colors([group_of.get(label, label) for label in profiles])
     for label, (frac, lo, hi) in profiles.items():
-        line = ax.step(thresholds, frac, where="post", lw=1.8, label=label)[0]
-        ax.fill_between(thresholds, lo, hi, step="post", color=line.get_color(), alpha=0.2, lw=0)
+        color = colors[group_of.get(label, label)]
+        ls = "--" if label in dashed else "-"
+        ax.step(thresholds, frac, where="post", lw=1.8, label=label, color=color, ls=ls)
+        ax.fill_between(thresholds, lo, hi, step="post", color=color, alpha=0.2, lw=0)
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("fraction of runs with score > τ")

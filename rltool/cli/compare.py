@@ -87,6 +87,8 @@ def compare(
 
     if window < 1:
         raise UsageError(f"--window {window} must be >= 1")
+    if power is not None and not power > 0:  # a difference of 0 or less needs no (or infinitely many) seeds
+        raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
     modes = episode_modes(mode)
     result = compare_from_store(
         open_db(db),

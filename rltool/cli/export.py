@@ -12,51 +12,114 @@ from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
 EMPTY_HINTS = {
     "rules": "no rule firings stored for these runs; only fuzzy or rule-reporting runs have them",
     "changes": "no true or detected changes for these runs",
+    "events": "no events stored for these runs (of the kinds asked for)",
 }
+
+
+#: File extensions that name an export format: ``-o x.md`` writes Markdown without ``-f``.
+EXTENSIONS = {".csv": "csv", ".md": "md", ".markdown": "md", ".tex": "latex", ".json": "json",
+              ".parquet": "parquet", ".pq": "parquet"}  # fmt: skip
+
+
+def output_format(fmt: str | None, output: Path | None) -> str:
+    """The format to write: ``-f`` if given, else the one ``-o``'s extension names, else CSV; an ``-f`` that
+    contradicts the extension (Markdown into ``x.parquet``) is a usage error."""
+    from rltool.analysis import tables
+    from rltool.errors import UsageError
+
+    implied = EXTENSIONS.get(output.suffix.lower()) if output is not None else None
+    if fmt is None:
+        return implied or "csv"
+    name = tables.check_format(fmt)
+    if implied is not None and implied != name:
+        ext = next(e for e, f in EXTENSIONS.items() if f == name)
+        raise UsageError(f"-f {fmt} contradicts the output file {output.name} ({implied}); "
+                         f"drop -f to write {implied}, or name a {ext} file")  # fmt: skip
+    return name
 
 
 def export(
     table: Annotated[
         str,
         typer.Argument(
-            help="runs | episodes | summary | compare | compare-seeds | changes | rules | metrics, or a table of "
-            "the runs' algo plugin (facl: consequents)."
+            help="runs | episodes | summary | compare | compare-seeds | changes | rules | metrics | events, or a "
+            "table of the runs' algo plugin (facl: consequents)."
         ),
     ],
     runs: Annotated[
         list[str] | None, typer.Argument(help="Run ids or names (runs/summary/compare: default all).")
     ] = None,
-    fmt: Annotated[str, typer.Option("--format", "-f", help="csv | md | latex | json | parquet.")] = "csv",
+    fmt: Annotated[
+        str | None,
+        typer.Option("--format", "-f", help="csv | md | latex | json | parquet (default: -o's extension, else csv).",
+                     show_default=False),
+    ] = None,
     output: Annotated[Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")] = None,
     by: Annotated[
-        str, typer.Option(help="compare: group by algo, env, name, grid, config.KEY or algo_params.KEY; "
-                               "several: algo,env.")
-    ] = "algo",
-    window: Annotated[int, typer.Option(help="compare, summary: last K training episodes per run.")] = 100,
+        str | None, typer.Option(help="compare: group by algo, env, name, grid, config.KEY or algo_params.KEY; "
+                                      "several: algo,env.  [default: algo]", show_default=False)
+    ] = None,
+    window: Annotated[
+        int | None, typer.Option(help="compare, summary: last K training episodes per run.  [default: 100]",
+                                 show_default=False)
+    ] = None,
     mode: Annotated[
-        str, typer.Option(help="compare: train | deterministic | stochastic | both (evaluation modes side by side).")
-    ] = "train",
-    series: Annotated[str, typer.Option(help="changes: the series to segment.")] = "td_std",
-    detector: Annotated[str, typer.Option(help="changes: the detector.")] = "pelt",
+        str | None,
+        typer.Option(help="compare: train | deterministic | stochastic | both (default train); summary: only "
+                     "these episodes (default all).", show_default=False),
+    ] = None,
+    agent: Annotated[
+        str | None, typer.Option(help="compare: only this agent's episodes (default: the mean over agents).")
+    ] = None,
+    series: Annotated[
+        str | None, typer.Option(help="changes: the series to segment.  [default: td_std]", show_default=False)
+    ] = None,
+    detector: Annotated[
+        str | None, typer.Option(help="changes: the detector.  [default: pelt]", show_default=False)
+    ] = None,
+    penalty: Annotated[
+        float | None, typer.Option(help="changes: penalty per change, or an online detector's threshold.")
+    ] = None,
+    n_changes: Annotated[int | None, typer.Option(help="changes: exact number of changes (offline).")] = None,
+    tolerance: Annotated[
+        int | None, typer.Option(help="changes: episodes after a true change in which a detection counts.  "
+                                      "[default: 50]", show_default=False)
+    ] = None,
+    detector_opt: Annotated[
+        list[str] | None,
+        typer.Option("--detector-opt", help="changes: KEY=VALUE for another detector parameter (repeatable)."),
+    ] = None,
     include_incomplete: Annotated[
         bool, typer.Option("--include-incomplete", help="compare: also count runs that did not complete.")
     ] = False,
     opt: Annotated[
-        list[str] | None, typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113).")
+        list[str] | None,
+        typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113) or events "
+                     "(kind=change,loaded)."),
     ] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
     db: DbOption = None,
 ) -> None:
-    """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '."""
+    """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '.
+
+    Each table reads only its own options (compare: --by, --window, --mode, --agent; changes: analyze's
+    --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another one is an error."""
     from rltool.analysis import tables
-    from rltool.analysis.export import check_table, table_from_store
+    from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
+    from rltool.analysis.export import check_options, check_table, table_from_store
     from rltool.errors import UsageError
 
     if not runs:
         check_table(table)
-    fmt = tables.check_format(fmt)
-    if window < 1:
+    given = {
+        "--by": by, "--window": window, "--mode": mode, "--agent": agent, "--series": series,
+        "--detector": detector, "--penalty": penalty, "--n-changes": n_changes, "--tolerance": tolerance,
+        "--detector-opt": detector_opt, "--include-incomplete": include_incomplete or None, "--opt": opt,
+    }  # fmt: skip
+    check_options(table, [k for k, v in given.items() if v is not None])
+    fmt = output_format(fmt, output)
+    if window is not None and window < 1:
         raise UsageError(f"--window {window} must be >= 1")
     options = {}
     for item in opt or []:
@@ -64,16 +127,24 @@ def export(
         if not sep or not key:
             raise UsageError(f"--opt '{item}': expected KEY=VALUE")
         options[key.strip()] = value.strip()
-    modes = episode_modes(mode)
+    modes = episode_modes(mode) if mode is not None else (None if table == "summary" else ("train",))
+    detector_opts = parse_detector_opts(detector_opt)
+    if table == "changes":
+        detector_opts = detector_options(detector or "pelt", detector_opts)
+        make_detector(detector or "pelt", penalty=penalty, n_changes=n_changes, options=detector_opts)
+        if tolerance is not None and tolerance < 0:
+            raise UsageError(f"--tolerance {tolerance} must be >= 0")
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     notes: list[str] = []
     store = open_db(db)
     runs = selected_runs(store, runs or [], sweep=sweep, tag=tag)
     df = table_from_store(
-        store, table, runs or [], series=series, detector=detector, by=by, window=window, modes=modes,
-        options=options, include_incomplete=include_incomplete, notes=notes,
-    )
+        store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,
+        n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,
+        by=by or "algo", window=100 if window is None else window, modes=modes, agent=agent, options=options,
+        include_incomplete=include_incomplete, notes=notes,
+    )  # fmt: skip
     if df.empty:
         notes.append(EMPTY_HINTS.get(table, f"the {table} table has no rows for these runs"))
     text = tables.write(df, fmt, output)

@@ -32,7 +32,9 @@ def plot(
         bool, typer.Option("--include-incomplete", help="profile: also count runs that did not complete.")
     ] = False,
     agent: Annotated[
-        str | None, typer.Option(help="rules: the agent whose rules to show (default: the one that fired most).")
+        str | None,
+        typer.Option(help="rules: the agent whose rules to show (default: the one that fired most); curves, "
+                     "profile: only this agent's returns (default: the mean over agents, with a note)."),
     ] = None,
     key: Annotated[
         str | None, typer.Option(help="metrics: the logged metric (default: the periodic evaluation's return).")

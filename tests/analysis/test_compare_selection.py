@@ -246,7 +246,7 @@ def test_players_of_a_game_are_averaged_with_a_note_or_compared_one_at_a_time(cl
     for seed in (1, 2):
         assert cli("run", "territory", "facl", "--episodes", "3", "--seed", str(seed), "-q").exit_code == 0
     both = _compare(cli)
-    assert ("returns are averaged over the agents defender, invader of each game; --agent NAME compares one "
+    assert ("returns are averaged over the agents defender, invader of each game; --agent NAME takes one "
             "(for a competitive game, the only meaningful choice)") in both["notes"]  # fmt: skip
     per = {a: _compare(cli, "--agent", a)["seeds"] for a in ("defender", "invader")}
     means = [[s["mean"] for s in per[a]] for a in ("defender", "invader")]

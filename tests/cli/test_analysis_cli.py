@@ -248,7 +248,7 @@ def test_a_table_no_core_or_plugin_offers_is_a_usage_error(cli, filled) -> None:
     res = cli("export", "consequents", "ppo-0")
     assert res.exit_code == 2
     assert "unknown table 'consequents' for run" in res.output and "(ppo)" in res.output
-    assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules, metrics)" in res.output
+    assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules, metrics, events)" in res.output
     res = cli("export", "rulez")
     assert res.exit_code == 2 and "did you mean 'rules'" in res.output
 
@@ -258,7 +258,7 @@ def test_plot_selects_runs_by_tag_or_sweep(cli, filled, tmp_path: Path) -> None:
     res = cli("plot", "metrics", "--tag", "plain", "-o", str(out))  # ppo-1, ppo-2, a2c-1, a2c-2
     assert res.exit_code == 0 and out.read_bytes()[:4] == b"\x89PNG"
     res = cli("plot", "curves", "--sweep", "nope", "-o", str(out))
-    assert res.exit_code == 2 and "no runs of sweep 'nope'" in res.output
+    assert res.exit_code == 2 and "no runs in sweep 'nope'" in res.output
     res = cli("plot", "curves", "-o", str(out))
     assert res.exit_code == 2 and "select them with --sweep or --tag" in res.output
     res = cli("plot", "curves", "hall")
@@ -269,7 +269,7 @@ def test_export_selects_runs_by_tag(cli, filled) -> None:
     df = pd.read_csv(io.StringIO(cli("export", "summary", "--tag", "plain").stdout))
     assert sorted(set(df["name"])) == ["a2c-1", "a2c-2", "ppo-1", "ppo-2"]
     res = cli("export", "compare", "--sweep", "nope")
-    assert res.exit_code == 2 and "no runs of sweep 'nope'" in res.output
+    assert res.exit_code == 2 and "no runs in sweep 'nope'" in res.output
 
 
 def test_compare_by_filter_leaves_out_evaluation_replays(cli, filled, db_path) -> None:
@@ -319,3 +319,81 @@ def test_export_by_tag_leaves_out_evaluation_replays_too(cli, filled, db_path) -
     store_runs.finish_run(store, rid, status="completed", n_episodes=0, n_steps=0)
     res = cli("export", "runs", "--tag", "plain")
     assert "replay" not in res.stdout and f"left out 1 evaluation run ({rid})" in res.output
+
+
+def test_analyze_with_n_changes_reports_the_count_not_a_penalty(cli, filled) -> None:
+    res = cli("analyze", "hall", "--n-changes", "2")
+    assert res.exit_code == 0, res.output
+    assert "(offline; n_changes 2; 1000 episodes with data)" in res.output and "penalty" not in res.output
+    assert "detected: 301, 701" in res.output
+    ch = json.loads(cli("analyze", "hall", "--n-changes", "2", "--json").stdout)["sections"][0]["changes"]
+    assert ch["n_changes"] == 2 and ch["penalty"] is None
+    res = cli("analyze", "hall", "--n-changes", "5000")
+    assert res.exit_code == 2
+    assert res.output.strip() == ("error: --n-changes 5000 must be <= 199 (a series of 1000 holds at most 200 "
+                                  "segments of at least 5)")  # fmt: skip
+
+
+def test_analyze_detector_opts_are_checked_and_used(cli, filled) -> None:
+    res = cli("analyze", "hall", "--detector", "cusum", "--detector-opt", "drfit=1")
+    assert res.exit_code == 2
+    assert res.output.strip() == ("error: --detector-opt drfit: cusum has no parameter 'drfit'; did you mean "
+                                  "'drift'? (valid: drift, warmup)")  # fmt: skip
+    res = cli("analyze", "hall", "--detector", "cusum", "--detector-opt", "warmup=2")
+    assert res.exit_code == 2 and res.output.strip() == "error: --detector-opt warmup=2: cusum's warmup must be >= 3"
+    res = cli("analyze", "hall", "--detector-opt", "penalty=3")
+    assert res.exit_code == 2 and "set pelt's penalty with --penalty" in res.output
+    late = json.loads(cli("analyze", "hall", "--detector", "cusum", "--detector-opt", "warmup=400", "--json").stdout)
+    ch = late["sections"][0]["changes"]
+    assert ch["detector_opts"] == {"warmup": 400} and 301 not in ch["detected"] and ch["detected"][0] > 400
+    assert "warmup=400" in cli("analyze", "hall", "--detector", "cusum", "--detector-opt", "warmup=400").output
+
+
+def test_analyze_names_the_option_behind_a_bad_threshold(cli, filled) -> None:
+    res = cli("analyze", "hall", "--detector", "bocpd", "--penalty", "5")
+    assert res.exit_code == 2 and res.output.strip() == "error: --penalty 5 (bocpd's threshold) must be in (0, 1)"
+    res = cli("analyze", "hall", "--detector", "bocpd", "--detector-opt", "lag=0")
+    assert res.exit_code == 2 and res.output.strip() == "error: --detector-opt lag=0: bocpd's lag must be >= 1"
+
+
+def test_analyze_warns_that_a_short_series_is_unreliable(cli, filled) -> None:
+    res = cli("analyze", "ppo-1")  # 60 training and 5 + 5 evaluation episodes
+    assert res.exit_code == 0, res.output
+    assert "note: 60 episodes are few for pelt (segments of at least 5)" in res.output
+    assert "note: 1000 episodes" not in cli("analyze", "hall").output
+
+
+def test_compare_set_names_an_unknown_key(cli, filled) -> None:
+    res = cli("compare", "--set", "lrr=0.001")
+    assert res.exit_code == 2 and "--set lrr: no parameter 'lrr' in the selected runs; did you mean 'lr'?" in res.output
+    assert cli("compare", "--set", "lr=0.001", "--env", "CartPole-v1").exit_code == 0
+
+
+def test_compare_set_hints_the_env_prefix(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "1", "-q").exit_code == 0
+    res = cli("compare", "--set", "m=1")
+    assert res.exit_code == 2 and "an env parameter needs its prefix: env.m" in res.output
+    assert cli("compare", "--set", "env.m=1").exit_code == 0
+
+
+def test_compare_power_must_be_positive(cli, filled) -> None:
+    for bad in ("-1", "0"):
+        res = cli("compare", "--env", "CartPole-v1", "--power", bad)
+        assert res.exit_code == 2 and f"--power {bad} must be > 0" in res.output
+
+
+def test_summary_of_a_grid_sweep_names_each_cell(cli, store) -> None:
+    for i, lr in enumerate(("1e-3", "3e-4")):
+        rid = store_runs.create_run(
+            store, name=f"cell-{i}", env="CartPole-v1", algo="ppo", seed=0, config={"grid": {"learning_rate": lr}},
+            env_params={}, algo_params={"learning_rate": float(lr)}, versions={}, tags=[], sweep_id="lr",
+        )  # fmt: skip
+        w = StoreWriter(store, run_id=rid, background=False)
+        w.add_many("episodes", [(rid, *_episode("train", e, 1.0 * e)) for e in (1, 2)])
+        w.close()
+        store_runs.finish_run(store, rid, status="completed", n_episodes=2, n_steps=25)
+    res = cli("export", "summary", "--sweep", "lr")
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(io.StringIO(res.stdout), dtype={"learning_rate": str})
+    assert table[["name", "learning_rate"]].values.tolist() == [["cell-0", "1e-3"], ["cell-1", "3e-4"]]
+    assert table["last_episode_step"].tolist() == [20, 20] and "steps" not in table

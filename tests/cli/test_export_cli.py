@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 
 import pandas as pd
 
@@ -28,7 +29,7 @@ def test_format_names_are_case_blind_and_markdown_is_md(cli) -> None:
 def test_an_empty_table_says_why_on_stderr(cli) -> None:
     assert cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
     res = cli("export", "rules", "latest")
-    assert res.exit_code == 0 and res.stdout.strip() == "run_id,mode,agent,rule,n_fired,strength_sum,episodes"
+    assert res.exit_code == 0 and res.stdout.strip() == "run_id,mode,agent,kind,rule,name,n_fired,strength_sum,episodes"
     assert res.stderr.strip() == (
         "note: no rule firings stored for these runs; only fuzzy or rule-reporting runs have them"
     )
@@ -40,3 +41,105 @@ def test_exported_parent_ids_are_integers(cli) -> None:
     table = pd.read_csv(io.StringIO(cli("export", "runs").stdout))
     assert ",1.0," not in cli("export", "runs").stdout
     assert table["parent_id"].dropna().tolist() == [1]
+
+
+def test_export_changes_takes_the_settings_of_analyze(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "40", "--seed", "1", "-q").exit_code == 0
+    res = cli("export", "changes", "latest", "--n-changes", "1", "--detector-opt", "min_size=8")
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(io.StringIO(res.stdout))
+    assert len(table) == 2 and table["n_changes"].tolist() == [1, 1] and table["penalty"].isna().all()
+    assert table["detector_opts"].tolist() == ['{"min_size": 8}'] * 2
+    report = cli("analyze", "latest", "--n-changes", "1", "--detector-opt", "min_size=8", "--json")
+    detected = [s["changes"]["detected"][0] for s in json.loads(report.stdout)["sections"]]
+    assert table["detected"].tolist() == detected
+    res = pd.read_csv(io.StringIO(cli("export", "changes", "latest", "--penalty", "2", "--tolerance", "7").stdout))
+    assert len(res) > 2 and set(res["penalty"]) == {2.0} and set(res["tolerance"]) == {7}
+    res = cli("export", "changes", "latest", "--detector", "bocpd", "--penalty", "5")
+    assert res.exit_code == 2 and res.output.strip() == "error: --penalty 5 (bocpd's threshold) must be in (0, 1)"
+
+
+def test_options_a_table_does_not_read_are_refused(cli, tmp_path) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "3", "--seed", "1", "-q").exit_code == 0
+    for args, message in (
+        (["rules", "1", "--opt", "episodes=1-500"], "--opt does not apply to the rules table"),
+        (["summary", "--by", "env"], "--by does not apply to the summary table; it is for compare, compare-seeds"),
+        (["events", "1", "--opt", "kinds=change"], "--opt kinds: the events table has no option 'kinds'; did you "
+                                                   "mean 'kind'?"),
+        (["episodes", "1", "-f", "md", "-o", str(tmp_path / "x.parquet")], "-f md contradicts the output file "
+                                                                           "x.parquet (parquet)"),
+    ):  # fmt: skip
+        res = cli("export", *args)
+        assert res.exit_code == 2 and message in res.output, res.output
+    assert not (tmp_path / "x.parquet").exists()
+    assert cli("export", "episodes", "1", "-o", str(tmp_path / "x.md")).exit_code == 0
+    assert (tmp_path / "x.md").read_text().startswith("| run_id |")
+
+
+def test_summary_honours_mode(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "3", "--eval-episodes", "2", "--seed", "1", "-q").exit_code == 0
+    every = pd.read_csv(io.StringIO(cli("export", "summary").stdout))
+    assert sorted(set(every["mode"])) == ["deterministic", "train"]
+    det = pd.read_csv(io.StringIO(cli("export", "summary", "--mode", "deterministic").stdout))
+    assert set(det["mode"]) == {"deterministic"} and det["episodes"].tolist() == [2, 2]
+
+
+def test_a_plugin_table_needs_a_run_and_a_format_is_not_a_table(cli) -> None:
+    res = cli("export", "consequents")
+    assert res.exit_code == 2
+    assert "the consequents table (facl, facl-adaptive, facl-threshold runs) needs a RUN" in res.output
+    res = cli("export", "latex")
+    assert res.exit_code == 2 and "'latex' is a format, not a table: rltool export TABLE -f latex" in res.output
+    assert "metrics, events, consequents)" in res.output
+
+
+def test_consequents_skip_runs_without_snapshots(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "3", "--seed", "1", "-q").exit_code == 0
+    schedule = json.dumps({"3": {"m": 0.5}})
+    assert cli("run", "hallway", "facl", "--episodes", "4", "--seed", "1", "-q", "--set", f"schedule={schedule}",
+               "--tag", "sched").exit_code == 0  # fmt: skip
+    res = cli("export", "consequents", "1", "2", "--opt", "top=2")
+    assert res.exit_code == 0, res.output
+    assert "note: skipped: run 1 stored no consequents snapshots" in res.stderr
+    assert set(pd.read_csv(io.StringIO(res.stdout))["run_id"]) == {2}
+    res = cli("export", "consequents", "1")
+    assert res.exit_code == 2 and "run 1 stored no consequents snapshots" in res.output
+    res = cli("export", "consequents", "1", "--sweep", "nosuch")
+    assert res.exit_code == 2 and res.output.strip() == "error: no runs in sweep 'nosuch' (see 'rltool runs')"
+    res = cli("export", "consequents", "1", "--tag", "sched")
+    assert res.exit_code == 2 and "none of the runs named (1) is in tag 'sched'" in res.output
+
+
+def test_events_table_shows_what_a_schedule_drew(cli) -> None:
+    schedule = json.dumps({"3": {"m": 0.5, "b": 0.2}})
+    assert cli("run", "hallway", "facl", "--episodes", "4", "--seed", "1", "-q", "--set",
+               f"schedule={schedule}").exit_code == 0  # fmt: skip
+    res = cli("export", "events", "1", "--opt", "kind=change")
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(io.StringIO(res.stdout))
+    assert table[["episode", "kind", "data.m", "data.b"]].values.tolist() == [[3, "change", 0.5, 0.2]]
+    rows = json.loads(cli("export", "events", "1", "-f", "json").stdout)
+    assert {r["kind"] for r in rows} >= {"change"} and rows[0]["data"] == {"m": 0.5, "b": 0.2}
+
+
+def test_rules_table_keeps_fuzzy_rule_numbers_apart_from_scripted_rules(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "3", "--seed", "1", "-q").exit_code == 0
+    rows = json.loads(cli("export", "rules", "1", "-f", "json").stdout)
+    fuzzy = [r for r in rows if r["kind"] == "fuzzy"]
+    scripted = [r for r in rows if r["kind"] == "scripted"]
+    assert fuzzy and all(isinstance(r["rule"], int) and r["name"] == str(r["rule"]) for r in fuzzy)
+    assert {r["name"] for r in scripted} == {"wall_hit"} and all(r["rule"] is None for r in scripted)
+
+
+def test_export_compare_takes_one_agent(cli) -> None:
+    for seed in (1, 2):
+        assert cli("run", "territory", "facl", "--episodes", "3", "--seed", str(seed), "-q").exit_code == 0
+    pooled = cli("export", "compare-seeds")
+    assert "note: returns are averaged over the agents defender, invader" in pooled.stderr
+    one = cli("export", "compare-seeds", "--agent", "defender")
+    assert one.exit_code == 0 and "averaged over the agents" not in one.stderr
+    mine = pd.read_csv(io.StringIO(one.stdout))["mean"].tolist()
+    both = pd.read_csv(io.StringIO(pooled.stdout))["mean"].tolist()
+    assert mine != both
+    res = cli("export", "compare", "--agent", "defendr")
+    assert res.exit_code == 2 and "did you mean 'defender'?" in res.output
