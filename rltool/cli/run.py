@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from rltool.cli.common import MODES, DbOption, note_name_taken, open_db, parse_sets
-from rltool.errors import UsageError
+from rltool.errors import RltoolError, UsageError
 
 
 def load_config(path: str) -> dict[str, Any]:
@@ -192,6 +192,13 @@ def run(
         )  # fmt: skip
         if progress:
             progress.finish(store, result.run_id)
+    except RltoolError:  # interrupted (also during the final evaluation) or failed: the train bar ends at its count
+        if progress and progress.run_id is not None:
+            try:
+                progress.finish(store, progress.run_id)
+            except Exception:  # noqa: BLE001, S110 - the bar is cosmetic; the error above is what matters
+                pass
+        raise
     finally:
         if progress:
             progress.stop()
@@ -321,10 +328,13 @@ class _Progress:
         self.eval_done = 0
         self.eval_total = eval_total
         self.eval_modes = eval_modes or set()
+        self.agent: str | None = None
+        self.run_id: int | None = None
 
     def start(self, run_id: int, res: Any) -> None:
         """Open the bar once the run row exists; say when SB3's whole rollouts will overrun a step budget."""
         b = res.budget
+        self.run_id = run_id
         self.by_steps = b.episodes is None
         total = b.steps if self.by_steps else b.episodes
         rollout = getattr(res.algo_plugin, "rollout_steps", lambda _p: None)(res.algo_params)
@@ -347,8 +357,13 @@ class _Progress:
         )
 
     def episode(self, s: Any) -> None:
-        """Advance on each finished episode (at most every 0.1 s; the last one is shown by :meth:`stop`)."""
+        """Advance on each finished episode (at most every 0.1 s; the last one is shown by :meth:`stop`). A
+        multi-agent run shows one agent's return, the first one's, named in the bar."""
         if self.task is None:
+            return
+        if self.agent is None:
+            self.agent = s.agent
+        if s.agent != self.agent:
             return
         self.latest = s
         now = time.perf_counter()
@@ -359,6 +374,7 @@ class _Progress:
 
     def _show(self, s: Any) -> None:
         td = "-" if s.td.std is None else f"{s.td.std:.3g}"
+        ret = f"{s.ret:.3g}" if s.agent in ("agent", "team") else f"{s.ret:.3g} ({s.agent})"
         if s.mode != "train":  # the final evaluation: its own bar, counted in games
             if self.eval_task is None or self.eval_mode != s.mode:
                 self.eval_mode = s.mode
@@ -367,13 +383,13 @@ class _Progress:
                 )
                 self.eval_done = 0
             self.eval_done = max(self.eval_done, s.episode)
-            self.progress.update(self.eval_task, completed=self.eval_done, ret=f"{s.ret:.3g}", td=td)
+            self.progress.update(self.eval_task, completed=self.eval_done, ret=ret, td=td)
             return
         done = s.step if self.by_steps else s.episode
         task = self.progress.tasks[self.task]
         if task.total is not None and done > task.total:  # SB3 finishing its last rollout past the budget
             self.progress.update(self.task, total=done)
-        self.progress.update(self.task, completed=done, ret=f"{s.ret:.3g}", td=td, description="train")
+        self.progress.update(self.task, completed=done, ret=ret, td=td, description="train")
 
     def finish(self, store: Any, run_id: int) -> None:
         """Set the training bar to the run's final count (steps past the last finished episode included)."""

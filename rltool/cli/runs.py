@@ -199,7 +199,7 @@ def show(
     )
     plain = {"markup": False, "highlight": False, "soft_wrap": True}  # stored text: no markup, one line each
     con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])} UTC  host {row['host']}", **plain)
-    con.print("rows: " + ", ".join(f"{k} {v}" for k, v in counts.items()), **plain)
+    con.print("rows: " + ", ".join(_count_text(k, v, tail) for k, v in counts.items()), **plain)
     con.print("env params: " + json.dumps(row["env_params"], default=str), **plain)
     con.print("algo params: " + json.dumps(row["algo_params"], default=str), **plain)
     sources = (row["config"] or {}).get("sources") or {}  # what a run name in the params resolved to at start
@@ -246,6 +246,15 @@ def show(
             "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
         )  # fmt: skip
     print_table(con, table)
+
+
+def _count_text(table: str, n: int, tail: Any) -> str:
+    """A row count of ``show``; episode rows of several agents say how many games they are (one row per agent)."""
+    agents = sorted(set(tail["agent"])) if len(tail) else []
+    if table != "episodes" or len(agents) < 2:
+        return f"{table} {n}"
+    games = f"{n // len(agents)} episodes × {len(agents)} agents" if n % len(agents) == 0 else f"{len(agents)} agents"
+    return f"episode rows {n} ({games})"
 
 
 def _episodes_title(tail: Any) -> str:

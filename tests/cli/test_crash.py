@@ -105,3 +105,22 @@ def test_ctrl_c_during_the_final_evaluation_stops_it(tmp_path: Path) -> None:
     eps = read.episodes(store, int(row["id"]))
     assert row["status"] == "interrupted" and (eps["mode"] == "train").sum() == 2
     assert 28 <= (eps["mode"] == "deterministic").sum() < 100000000
+
+
+def test_ctrl_c_during_the_final_evaluation_leaves_the_train_bar_at_its_final_count(tmp_path: Path) -> None:
+    db = tmp_path / "b.db"
+    code = "from rltool.cli.main import main; main()"
+    args = ["run", "CartPole-v1", "random", "--steps", "128", "--eval-episodes", "100000000", "--seed", "0", "--db",
+            str(db)]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        _wait_for_episodes(proc, db, 30)
+    except AssertionError:
+        proc.kill()
+        raise
+    proc.send_signal(signal.SIGINT)
+    out_b, err = proc.communicate(timeout=60)
+    out = out_b.decode()
+    assert proc.returncode == 130, err
+    train = [line for line in out.splitlines() if line.startswith("train")]
+    assert train and "128/128 steps" in train[-1], out

@@ -206,3 +206,12 @@ def test_both_budgets_stop_at_whichever_runs_out_first_and_say_which(cli) -> Non
     assert summary["budget"] == {"episodes": 2, "steps": 100000}
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0")
     assert "ran out before" not in res.output
+
+
+def test_the_bar_of_a_multi_agent_run_names_the_agent_whose_return_it_shows(cli) -> None:
+    res = cli("run", "hallway", "facl", "--episodes", "3", "--seed", "0")
+    assert res.exit_code == 0, res.output
+    bar = next(line for line in res.output.splitlines() if "3/3 episodes" in line)
+    assert "(agent_0)" in bar and "agent_1" not in bar
+    res = cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0")
+    assert "(agent)" not in next(line for line in res.output.splitlines() if "3/3 episodes" in line)

@@ -259,3 +259,11 @@ def test_a_tag_with_a_comma_is_refused(cli, db_path) -> None:
     assert res.exit_code == 2 and res.output.strip() == (
         "error: tag 'a,b' contains a comma, which listings use between tags; give one tag per --add (--add a --add b)")
     assert read.run(open_store(str(db_path)), 1)["tags"] == ["good"]
+
+
+def test_show_counts_the_episode_rows_of_several_agents_as_episodes_times_agents(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "4", "--seed", "0", "-q").exit_code == 0
+    res = cli("show", "1", "--last", "1")
+    assert "rows: episode rows 8 (4 episodes × 2 agents), episode_rules" in res.output
+    _cartpole(cli)
+    assert "rows: episodes 5, episode_rules" in cli("show", "2", "--last", "1").output
