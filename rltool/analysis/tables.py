@@ -125,7 +125,8 @@ def _text(value: Any) -> str:
             return str(int(value)) if abs(value) >= 1e4 else f"{value:.1f}"
         if abs(value) >= 1e6 or abs(value) < 1e-3:
             return f"{value:.4g}"
-        return f"{value:.4f}".rstrip("0").rstrip(".")
+        text = f"{value:.4f}".rstrip("0")
+        return text + "0" if text.endswith(".") else text  # -2.99999 reads -3.0, as a whole -3.0 does
     if isinstance(value, dict | list):
         return json.dumps(value, sort_keys=True)
     return str(value)

@@ -142,7 +142,7 @@ def show(
         con.print("parameters: none")
 
 
-#: Which command-line option sets a detector's keyword parameter (the others are for the Python API).
+#: Which command-line option sets a detector's keyword parameter (the others: --detector-opt KEY=VALUE).
 _DETECTOR_OPTIONS = {"penalty": "--penalty", "threshold": "--penalty", "n_changes": "--n-changes"}
 
 
@@ -155,7 +155,7 @@ def _detector_fields(cls: type) -> list[dict[str, Any]]:
         if p.kind is not inspect.Parameter.KEYWORD_ONLY:
             continue
         option = _DETECTOR_OPTIONS.get(p.name)
-        doc = f"set with {option}" if option else "Python API (the detector class's keyword argument)"
+        doc = f"set with {option}" if option else f"set with --detector-opt {p.name}=VALUE"
         annotation = p.annotation if isinstance(p.annotation, str) else getattr(p.annotation, "__name__", "")
         out.append({"name": p.name, "type": annotation, "default": p.default, "doc": doc})
     return out

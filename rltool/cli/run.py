@@ -210,9 +210,9 @@ def run(
         from rltool.cli.common import console
 
         out = console()
-        per_agent = summary.get("return_last100_by_agent")
+        per_agent = summary.get("return_last_by_agent")
         returns = (", ".join(f"{a} {_fmt(v)}" for a, v in per_agent.items()) if per_agent
-                   else _fmt(summary["return_last100"]))  # fmt: skip
+                   else _fmt(summary["return_last"]))  # fmt: skip
         first = summary.get("stopped_by")
         other = {"episodes": "steps", "steps": "episodes"}.get(first or "")
         why = (f" (the {first[:-1]} budget, {summary['budget'][first]}, ran out before the {other[:-1]} budget, "
@@ -284,10 +284,10 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     last = train.sort_values(["agent", "episode"]).groupby("agent", sort=True).tail(100)
     by_agent = last.groupby("agent", sort=True)["return"].mean()
     out["window"] = int(last.groupby("agent").size().max()) if len(last) else 0
-    out["return_last100"] = float(by_agent.mean()) if len(by_agent) else None  # mean over agents
+    out["return_last"] = float(by_agent.mean()) if len(by_agent) else None  # mean over agents
     if len(by_agent) > 1:
-        out["return_last100_by_agent"] = {str(k): float(v) for k, v in by_agent.items()}
-    out["td_std_last100"] = float(last["td_std"].mean()) if len(last) and last["td_std"].notna().any() else None
+        out["return_last_by_agent"] = {str(k): float(v) for k, v in by_agent.items()}
+    out["td_std_last"] = float(last["td_std"].mean()) if len(last) and last["td_std"].notna().any() else None
     for mode in ("deterministic", "stochastic"):
         ev = eps[eps["mode"] == mode]
         if len(ev):

@@ -300,11 +300,19 @@ def _line(res: dict[str, Any], keys: list[str]) -> str:
     who = ", ".join([f"{k}={res[k]}" for k in keys] + [f"seed {res['seed']}"])
     if "run_id" not in res:
         return f"{who}: {res['status']}: {res.get('error', '')}"
-    ret = res.get("return_last100")
     text = f"{who}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
-    text += f", mean return (last {res['window']}) {ret:.3f}" if ret is not None and res["window"] > 1 else ""
-    text += f", return {ret:.3f}" if ret is not None and res["window"] == 1 else ""
+    if res.get("return_last") is not None:
+        label = f"mean return (last {res['window']})" if res["window"] > 1 else "return"
+        text += f", {label} {_returns(res)}"
     return text + (f": {res['error']}" if res.get("error") else "")
+
+
+def _returns(res: dict[str, Any]) -> str:
+    """The run's mean return over its last episodes: one per agent where there are several, as run prints it."""
+    per_agent = res.get("return_last_by_agent")
+    if per_agent:
+        return ", ".join(f"{agent} {value:.3f}" for agent, value in per_agent.items())
+    return f"{res['return_last']:.3f}"
 
 
 def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) -> None:
@@ -316,9 +324,9 @@ def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) ->
     for col in [*keys, "seed", "run", "status", "episodes", "steps", "return (last 100)", "wall s"]:
         table.add_column(col, justify="left" if col == "status" or col in keys else "right")
     for r in rows:
-        ret = r.get("return_last100")
+        ret = _returns(r) if r.get("return_last") is not None else "-"
         table.add_row(*[str(r[k]) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
-                      str(r.get("episodes", "-")), str(r.get("steps", "-")), f"{ret:.3f}" if ret is not None else "-",
+                      str(r.get("episodes", "-")), str(r.get("steps", "-")), ret,
                       f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
     print_table(out, table)
     done = [r for r in rows if r.get("status") == "completed"]

@@ -74,6 +74,11 @@ def test_markdown_table() -> None:
     assert md.splitlines() == ["| group | mean |", "| --- | ---: |", "| a\\|b | 25.605 |"]
 
 
+def test_whole_and_nearly_whole_floats_read_alike() -> None:
+    md = tables.to_markdown(pd.DataFrame({"actor": [-3.0, -2.99999, 2.5, 0.12345]}))
+    assert md.splitlines()[2:] == ["| -3.0 |", "| -3.0 |", "| 2.5 |", "| 0.1235 |"]
+
+
 def test_parquet_round_trips(tmp_path: Path) -> None:
     path = tmp_path / "t.parquet"
     tables.write(frame(), "parquet", path)

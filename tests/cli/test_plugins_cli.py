@@ -74,3 +74,10 @@ def test_plugins_check_fails_when_a_plugin_is_broken(tmp_path: Path) -> None:
 def test_plugins_check_passes_when_every_plugin_loads() -> None:
     res = CliRunner().invoke(app, ["plugins", "--check", "--kind", "algo"])
     assert res.exit_code == 0 and "broken" not in res.output
+
+
+def test_detector_parameters_name_the_option_that_sets_them() -> None:
+    out = CliRunner().invoke(app, ["plugins", "show", "cusum"], env={"COLUMNS": "400"}).output
+    assert "set with --detector-opt drift=VALUE" in out and "set with --penalty" in out
+    res = CliRunner().invoke(app, ["plugins", "show", "bocpd"], env={"COLUMNS": "400"})
+    assert "set with --detector-opt expected_run=VALUE" in res.output and "Python API" not in res.output

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from rltool.store import read
 from rltool.store.db import open_store
@@ -44,6 +45,10 @@ def test_json_summary_and_evaluation_in_both_modes(cli, db_path) -> None:
     store = open_store(str(db_path))
     eps = read.episodes(store, read.resolve_run(store, "tiny"))
     assert eps[eps["mode"] == "deterministic"]["td_n"].gt(0).all()
+    train = eps[eps["mode"] == "train"].sort_values("episode").tail(100)
+    assert "return_last100" not in summary and summary["window"] == len(train)  # the key names no fixed window
+    assert summary["return_last"] == pytest.approx(train["return"].mean())
+    assert summary["td_std_last"] == pytest.approx(train["td_std"].mean())
     arts = read.artifacts(store, summary["run_id"])
     assert arts["kind"].tolist() == ["checkpoint"] and len(arts["sha256"].iloc[0]) == 64
 
