@@ -57,20 +57,8 @@ def test_bad_input_is_refused_before_any_seed_runs(cli, db_path) -> None:
 
 def test_ctrl_c_stops_the_running_seeds_and_starts_no_more(tmp_path: Path) -> None:
     db = tmp_path / "s.db"
-    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seeds", "0-3", "--jobs", "2", "--db", str(db)]
-    proc = subprocess.Popen([sys.executable, "-m", "rltool", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env={**os.environ}, text=True)  # fmt: skip
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        time.sleep(0.3)
-        assert proc.poll() is None, proc.communicate()
-        try:
-            with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as conn:
-                per_run = conn.execute("SELECT run_id, count(*) FROM episodes GROUP BY run_id").fetchall()
-        except sqlite3.OperationalError:
-            continue
-        if len(per_run) == 2 and min(n for _, n in per_run) >= 20:
-            break
+    proc = _sweep(db, "--episodes", "100000000", "--seeds", "0-3", "--jobs", "2")
+    _wait_for_episodes(proc, db, n_runs=2)
     proc.send_signal(signal.SIGINT)  # to the sweep only: it passes the stop on to its seeds
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
