@@ -154,10 +154,10 @@ def test_a_run_without_checkpoints_says_why_it_cannot_be_evaluated(tmp_path) -> 
 
 def test_from_a_run_of_an_algo_without_checkpoints_says_it_starts_fresh(tmp_path) -> None:
     db = str(tmp_path / "q.db")
-    rid = _run(db, "run", "gridworld", "q-learning", "--episodes", "3", "--seed", "0")
-    res = _invoke(db, "run", "--from", str(rid), "--set", "alpha=0.2", "-q")
+    rid = _run(db, "run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0")
+    res = _invoke(db, "run", "--from", str(rid), "--episodes", "2", "-q")
     assert res.exit_code == 0, res.output
-    assert res.output.strip() == (f"note: q-learning saves no checkpoints, so this run repeats run {rid}'s config "
+    assert res.output.strip() == (f"note: random saves no checkpoints, so this run repeats run {rid}'s config "
                                   "from scratch (a fresh stage), not from its learned state")  # fmt: skip
     assert read.run(open_store(db), rid + 1)["config"]["lineage"]["kind"] == "fresh"
 

@@ -17,7 +17,7 @@ TINY_PPO = ["--steps", "64", "--seed", "0", "-q", "--set", "n_steps=64", "--set"
 def test_a_run_into_an_in_memory_database_is_refused_and_makes_no_folder(cli, tmp_path, monkeypatch, url) -> None:
     monkeypatch.chdir(tmp_path)
     before = sorted(tmp_path.iterdir())
-    res = cli("run", "gridworld", "q-learning", "--episodes", "3", "--db", url)
+    res = cli("run", "CartPole-v1", "random", "--episodes", "3", "--db", url)
     assert res.exit_code == 2
     assert res.output.strip() == (
         f"error: '{url}' is an in-memory database, discarded when this command ends: nothing would be kept; "
