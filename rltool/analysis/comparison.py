@@ -88,11 +88,13 @@ def seed_table(
     by: str = "algo",
     window: int | None = 100,
     modes: Sequence[str] = ("train",),
+    episode_range: tuple[int, int] | None = None,
 ) -> pd.DataFrame:
     """One row per (run, mode): return mean, SD (ddof=1), median, p25, mean length, success rate.
 
-    Training episodes are taken over the last ``window`` episodes of each run (all when None);
-    an evaluation mode uses all its episodes.  Multi-agent returns are averaged over agents.
+    Training episodes are taken over the last ``window`` episodes of each run (all when None), or over the
+    episodes numbered ``episode_range`` (first, last; e.g. the 500 after a change) when given; an evaluation
+    mode uses all its episodes.  Multi-agent returns are averaged over agents.
     """
     labels = group_key(runs, by)
     meta = pd.DataFrame(
@@ -104,7 +106,10 @@ def seed_table(
         }
     )
     ep = team_episodes(episodes[episodes["mode"].isin(list(modes))])
-    if window is not None and "train" in modes:
+    if episode_range is not None:
+        first, last = episode_range
+        ep = ep[(ep["mode"] != "train") | ep["episode"].between(first, last)]
+    elif window is not None and "train" in modes:
         train = ep["mode"] == "train"
         rank = ep[train].groupby("run_id")["episode"].rank(ascending=False, method="first")
         keep = pd.Series(True, index=ep.index)
@@ -406,11 +411,21 @@ def range_note(curves: pd.DataFrame, *, x: str = "episode", y: str = "return") -
 MIN_SEEDS = 3  # below this a group's bootstrap CI collapses and the tests have (almost) no power
 
 
-def window_notes(per_seed: pd.DataFrame, window: int | None) -> list[str]:
-    """Say when the training window is longer than some runs: their rows then average early training in."""
+def window_notes(per_seed: pd.DataFrame, window: int | None,
+                 episode_range: tuple[int, int] | None = None) -> list[str]:
+    """Say when the training window is longer than some runs (their rows then average early training in), or
+    when some runs end inside the episode range (their rows cover only its start)."""
+    train = per_seed[per_seed["mode"] == "train"]
+    if episode_range is not None:
+        first, last = episode_range
+        short = train[train["n"] < last - first + 1]
+        if short.empty:
+            return []
+        low = short.sort_values("n").iloc[0]
+        return [f"{len(short)} of {len(train)} runs have fewer than {last - first + 1} training episodes in "
+                f"{first}-{last} (fewest: run {int(low['run_id'])}, {int(low['n'])})"]  # fmt: skip
     if window is None:
         return []
-    train = per_seed[per_seed["mode"] == "train"]
     short = train[train["n"] < window]
     if short.empty:
         return []
@@ -418,6 +433,19 @@ def window_notes(per_seed: pd.DataFrame, window: int | None) -> list[str]:
     return [f"{len(short)} of {len(train)} runs have fewer than {window} training episodes (shortest: run "
             f"{int(first['run_id'])}, {int(first['n'])}); their rows cover the whole run, early training "
             "included"]  # fmt: skip
+
+
+def parse_episode_range(text: str) -> tuple[int, int]:
+    """``FIRST-LAST`` (training episode numbers, both counted, from 1) as a pair; a usage error otherwise."""
+    first, sep, last = text.partition("-")
+    try:
+        lo, hi = int(first), int(last)
+    except ValueError:
+        lo = hi = 0
+        sep = ""
+    if not sep or lo < 1 or hi < lo:
+        raise UsageError(f"--episodes '{text}' must be FIRST-LAST with 1 <= FIRST <= LAST, e.g. 501-1000")
+    return lo, hi
 
 
 def compare(
@@ -433,20 +461,24 @@ def compare(
     n_boot: int = seeds.DEFAULT_BOOT,
     seed: int = seeds.DEFAULT_SEED,
     include_incomplete: bool = False,
+    episode_range: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Every table of ``rltool compare``: seeds, groups, pairs, how the curves were aligned, and notes.
 
     Only completed runs count unless ``include_incomplete``; ``notes`` says what was left out or pooled.
+    ``episode_range`` scores the training episodes so numbered instead of the last ``window``.
     """
     if runs.empty:
         raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
     runs, status_note = completed_runs(runs, include_incomplete=include_incomplete)
     notes = [status_note] if status_note else []
     episodes = episodes[episodes["run_id"].isin(runs["id"].astype(int))]
-    per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes)
+    per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes, episode_range=episode_range)
     if per_seed.empty:
-        raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
-    notes += mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed) + window_notes(per_seed, window)
+        within = f" within training episodes {episode_range[0]}-{episode_range[1]}" if episode_range else ""
+        raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}")
+    notes += (mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed)
+              + window_notes(per_seed, window, episode_range))  # fmt: skip
     pooled = pooled_agents_note(episodes)
     if pooled:
         notes.append(pooled)
@@ -476,7 +508,8 @@ def compare(
                         "or no power: run more seeds ('--power DIFF' says how many)")  # fmt: skip
     return {
         "by": by,
-        "window": window,
+        "window": None if episode_range else window,
+        "episodes": list(episode_range) if episode_range else None,
         "modes": list(modes),
         "target": target,
         "n_boot": n_boot,
@@ -578,6 +611,7 @@ def compare_from_store(
     seed: int = seeds.DEFAULT_SEED,
     include_incomplete: bool = False,
     agent: str | None = None,
+    episode_range: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Select runs by ids/names and filters through the read API, then :func:`compare` them (one ``agent``'s
     episodes when given: the players of a competitive game should not be averaged)."""
@@ -608,6 +642,7 @@ def compare_from_store(
         n_boot=n_boot,
         seed=seed,
         include_incomplete=include_incomplete,
+        episode_range=episode_range,
     )
     grids = {json.dumps((c or {}).get("grid") or {}, sort_keys=True) for c in runs["config"]}
     hint = ["these runs come from a --grid sweep: --by grid compares its combinations"] \

@@ -17,8 +17,8 @@ TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", 
 #: The ``rltool export`` options each built-in table reads; any other option given is refused, not ignored.
 TABLE_OPTIONS: dict[str, tuple[str, ...]] = {
     "summary": ("--window", "--mode"),
-    "compare": ("--by", "--window", "--mode", "--agent", "--include-incomplete"),
-    "compare-seeds": ("--by", "--window", "--mode", "--agent", "--include-incomplete"),
+    "compare": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
+    "compare-seeds": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
     "changes": ("--series", "--detector", "--penalty", "--n-changes", "--tolerance", "--detector-opt"),
     "events": ("--opt",),
 }
@@ -263,12 +263,13 @@ def table_from_store(
     options: Mapping[str, str] | None = None,
     include_incomplete: bool = False,
     notes: list[str] | None = None,
+    episode_range: tuple[int, int] | None = None,
 ) -> pd.DataFrame:
     """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare).
 
     ``modes`` selects the episode modes of compare (default train) and summary (None: all); ``agent`` one
-    agent's episodes for compare; ``penalty``, ``n_changes``, ``tolerance`` and ``detector_opts`` are
-    ``rltool analyze``'s settings for the changes table.
+    agent's episodes for compare, ``episode_range`` the training episodes it scores; ``penalty``, ``n_changes``,
+    ``tolerance`` and ``detector_opts`` are ``rltool analyze``'s settings for the changes table.
     """
     from rltool.analysis.comparison import compare, select_agent
     from rltool.analysis.report import run_report
@@ -301,7 +302,7 @@ def table_from_store(
     if name in ("compare", "compare-seeds"):
         episodes = select_agent(read.episodes(store, run_ids), agent)
         result = compare(runs, episodes, by=by, window=window, modes=modes or ("train",),
-                         include_incomplete=include_incomplete)  # fmt: skip
+                         include_incomplete=include_incomplete, episode_range=episode_range)  # fmt: skip
         if notes is not None:
             notes.extend(result.get("notes", []))
         return result["groups"] if name == "compare" else result["seeds"]

@@ -47,8 +47,13 @@ def compare(
                                "algo_params.KEY; several: algo,env.")
     ] = "algo",
     window: Annotated[
-        int, typer.Option(help="Last K training episodes per seed (eval modes use all).")
-    ] = 100,
+        int | None, typer.Option(help="Last K training episodes per seed (eval modes use all).  [default: 100]",
+                                 show_default=False)
+    ] = None,
+    episodes: Annotated[
+        str | None, typer.Option("--episodes", help="Training episodes FIRST-LAST per seed instead of the last "
+                                                    "--window (e.g. 1001-1500: the 500 after a change).")
+    ] = None,
     mode: Annotated[
         str, typer.Option(help="train | deterministic | stochastic | both (eval side by side).")
     ] = "train",
@@ -82,11 +87,14 @@ def compare(
     Only completed runs count unless --include-incomplete; pairs of groups sharing no env are not
     tested, and notes name groups that pool several envs or configs.
     """
-    from rltool.analysis.comparison import compare_from_store
+    from rltool.analysis.comparison import compare_from_store, parse_episode_range
     from rltool.errors import UsageError
 
-    if window < 1:
+    if window is not None and episodes is not None:
+        raise UsageError("give --window (the last K training episodes) or --episodes FIRST-LAST, not both")
+    if window is not None and window < 1:
         raise UsageError(f"--window {window} must be >= 1")
+    episode_range = parse_episode_range(episodes) if episodes is not None else None
     if power is not None and not power > 0:  # a difference of 0 or less needs no (or infinitely many) seeds
         raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
     modes = episode_modes(mode)
@@ -99,7 +107,7 @@ def compare(
         sweep=sweep,
         sets=parse_sets(sets),
         by=by,
-        window=window,
+        window=100 if window is None else window,
         modes=modes,
         target=target,
         power_diff=power,
@@ -107,6 +115,7 @@ def compare(
         seed=seed,
         include_incomplete=include_incomplete,
         agent=agent,
+        episode_range=episode_range,
     )
     if as_json:
         from rltool.analysis.tables import jsonable
@@ -123,9 +132,9 @@ def render(result: dict[str, Any]) -> None:
 
     out = wide_console()
     seeds, groups, pairs = result["seeds"], result["groups"], result["pairs"]
-    t = Table(
-        title=f"per seed (return over the last {result['window']} training episodes, or all eval episodes)"
-    )
+    scored = (f"training episodes {result['episodes'][0]}-{result['episodes'][1]}" if result.get("episodes")
+              else f"the last {result['window']} training episodes")  # fmt: skip
+    t = Table(title=f"per seed (return over {scored}, or all eval episodes)")
     cols = ("mode", "group", "run", "seed", "n", "mean", "std", "median", "p25", "mean length", "success")
     for c in cols:
         t.add_column(c, justify="left" if c in ("mode", "group") else "right", overflow="fold")

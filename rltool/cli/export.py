@@ -63,6 +63,10 @@ def export(
         int | None, typer.Option(help="compare, summary: last K training episodes per run.  [default: 100]",
                                  show_default=False)
     ] = None,
+    episodes: Annotated[
+        str | None, typer.Option("--episodes", help="compare: training episodes FIRST-LAST instead of the last "
+                                                    "--window.")
+    ] = None,
     mode: Annotated[
         str | None,
         typer.Option(help="compare: train | deterministic | stochastic | both (default train); summary: only "
@@ -103,17 +107,18 @@ def export(
 ) -> None:
     """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '.
 
-    Each table reads only its own options (compare: --by, --window, --mode, --agent; changes: analyze's
+    Each table reads only its own options (compare: --by, --window or --episodes, --mode, --agent; changes: analyze's
     --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another one is an error."""
     from rltool.analysis import tables
     from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
+    from rltool.analysis.comparison import parse_episode_range
     from rltool.analysis.export import check_options, check_table, table_from_store
     from rltool.errors import UsageError
 
     if not runs:
         check_table(table)
     given = {
-        "--by": by, "--window": window, "--mode": mode, "--agent": agent, "--series": series,
+        "--by": by, "--window": window, "--episodes": episodes, "--mode": mode, "--agent": agent, "--series": series,
         "--detector": detector, "--penalty": penalty, "--n-changes": n_changes, "--tolerance": tolerance,
         "--detector-opt": detector_opt, "--include-incomplete": include_incomplete or None, "--opt": opt,
     }  # fmt: skip
@@ -121,6 +126,9 @@ def export(
     fmt = output_format(fmt, output)
     if window is not None and window < 1:
         raise UsageError(f"--window {window} must be >= 1")
+    if window is not None and episodes is not None:
+        raise UsageError("give --window (the last K training episodes) or --episodes FIRST-LAST, not both")
+    episode_range = parse_episode_range(episodes) if episodes is not None else None
     options = {}
     for item in opt or []:
         key, sep, value = item.partition("=")
@@ -143,7 +151,7 @@ def export(
         store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,
         n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,
         by=by or "algo", window=100 if window is None else window, modes=modes, agent=agent, options=options,
-        include_incomplete=include_incomplete, notes=notes,
+        include_incomplete=include_incomplete, notes=notes, episode_range=episode_range,
     )  # fmt: skip
     if df.empty:
         notes.append(EMPTY_HINTS.get(table, f"the {table} table has no rows for these runs"))

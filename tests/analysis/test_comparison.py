@@ -113,6 +113,30 @@ def test_train_window_takes_the_last_k_episodes() -> None:
     assert seed_table(runs, eps, window=None)["mean"].iloc[0] == pytest.approx(0.1)
 
 
+def test_an_episode_range_scores_the_episodes_so_numbered() -> None:
+    runs = make_runs({"ppo": 2})
+    # run 1: 0 for 50 episodes, then 1, 2, ... (episode 51 scores 1); run 2 ends at episode 60
+    eps = pd.DataFrame(episode_rows(1, "train", [0.0] * 50 + [float(k) for k in range(1, 51)])
+                       + episode_rows(2, "train", [3.0] * 60))  # fmt: skip
+    tbl = seed_table(runs, eps, episode_range=(51, 70))
+    assert tbl["n"].tolist() == [20, 10]
+    assert tbl["mean"].tolist() == [pytest.approx(10.5), 3.0]  # mean of 1..20; run 2's 51..60
+    out = compare(runs, eps, episode_range=(51, 70), n_boot=200)
+    assert out["episodes"] == [51, 70] and out["window"] is None
+    assert "1 of 2 runs have fewer than 20 training episodes in 51-70 (fewest: run 2, 10)" in out["notes"]
+    with pytest.raises(UsageError, match="no episodes in mode train within training episodes 200-300"):
+        compare(runs, eps, episode_range=(200, 300))
+
+
+@pytest.mark.parametrize("text", ["5", "10-5", "0-3", "a-b", "5-"])
+def test_a_bad_episode_range_is_refused(text: str) -> None:
+    from rltool.analysis.comparison import parse_episode_range
+
+    with pytest.raises(UsageError, match=f"--episodes '{text}' must be FIRST-LAST with 1 <= FIRST <= LAST"):
+        parse_episode_range(text)
+    assert parse_episode_range("501-1000") == (501, 1000)
+
+
 def test_group_by_config_key_and_its_errors() -> None:
     runs = make_runs({"ppo": 2})
     assert group_key(runs, "config.algo.lr").tolist() == ["algo.lr=0.001", "algo.lr=0.002"]

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from rltool.store import read
 from rltool.store import runs as store_runs
 from rltool.store.writer import StoreWriter, dumps
 
@@ -397,3 +398,17 @@ def test_summary_of_a_grid_sweep_names_each_cell(cli, store) -> None:
     table = pd.read_csv(io.StringIO(res.stdout), dtype={"learning_rate": str})
     assert table[["name", "learning_rate"]].values.tolist() == [["cell-0", "1e-3"], ["cell-1", "3e-4"]]
     assert table["last_episode_step"].tolist() == [20, 20] and "steps" not in table
+
+
+def test_compare_and_export_score_an_episode_range(cli, filled, store) -> None:
+    out = json.loads(cli("compare", "ppo-0", "ppo-1", "--episodes", "11-20", "--json").stdout)
+    assert out["episodes"] == [11, 20] and out["window"] is None
+    ids = [read.resolve_run(store, n) for n in ("ppo-0", "ppo-1")]
+    eps = read.episodes(store, ids, mode="train")
+    expected = eps[eps["episode"].between(11, 20)].groupby("run_id")["return"].mean()
+    assert {s["run_id"]: s["mean"] for s in out["seeds"]} == pytest.approx(expected.to_dict())
+    assert "return over training episodes 11-20" in cli("compare", "ppo-0", "ppo-1", "--episodes", "11-20").stdout
+    both = cli("compare", "ppo-0", "--episodes", "11-20", "--window", "5")
+    assert both.exit_code == 2 and "give --window (the last K training episodes) or --episodes" in both.output
+    table = cli("export", "compare-seeds", "ppo-0", "ppo-1", "--episodes", "11-20", "-f", "json")
+    assert [r["n"] for r in json.loads(table.stdout)] == [10, 10]
