@@ -95,6 +95,16 @@ def test_facl_refuses_other_envs_and_bad_values(cli) -> None:  # noqa: ANN001
     assert result.exit_code != 0 and "nosuchrun" in result.output
 
 
+def test_init_from_a_directory_or_a_file_of_another_kind_says_what_it_is(cli, tmp_path) -> None:  # noqa: ANN001
+    (tmp_path / "returns.csv").write_text("a,b\n1,2\n")
+    for ref, message in [
+        (tmp_path, f"init_from='{tmp_path}': it is a directory; give a run id or name, or an .npz file"),
+        (tmp_path / "returns.csv", "not an .npz archive of consequents (a FACL run saves its own as final.npz"),
+    ]:
+        refused = cli("run", "hallway", "facl", "--episodes", "2", "--set", f"init_from={ref}")
+        assert refused.exit_code == 2 and message in refused.output, refused.output
+
+
 def test_evaluation_plays_without_learning(cli, store) -> None:  # noqa: ANN001
     result = cli("run", "ball-balance", "facl", "--episodes", "5", "--seed", "6", "-q",
                  "--eval-episodes", "3", "--eval-mode", "both")  # fmt: skip

@@ -56,7 +56,10 @@ def load_consequents(path: str) -> FACLPolicy:
                 switch_critic=np.array(data["switch_critic"]) if "switch_critic" in data else None,
             )
     except (OSError, KeyError, ValueError) as exc:
-        raise ParamError(f"cannot read FACL consequents from '{path}': {exc}") from None
+        # numpy's own words about another kind of file's bytes (pickled data...) would only mislead
+        reason = (str(exc) if str(path).endswith(".npz") else
+                  "not an .npz archive of consequents (a FACL run saves its own as final.npz; or give a run id)")
+        raise ParamError(f"cannot read FACL consequents from '{path}': {reason}") from None
 
 
 def final_consequents_path(ctx: Any, ref: str) -> str:
@@ -70,6 +73,8 @@ def resolve_consequents(ctx: Any, ref: str) -> tuple[str, int | None]:
         if not os.path.isfile(ref):
             raise ParamError(f"init file '{ref}' does not exist")
         return ref, None
+    if os.path.isdir(ref):
+        raise ParamError("it is a directory; give a run id or name, or an .npz file of consequents")
     store = getattr(ctx, "store", None)
     if store is None:
         raise ParamError(f"cannot look up run '{ref}': this run context has no store; give an .npz path")
