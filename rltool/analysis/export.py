@@ -120,9 +120,26 @@ def grid_columns(runs: pd.DataFrame) -> pd.DataFrame:
     grids = [(c.get("grid") or {}) if isinstance(c, dict) else {} for c in configs]
     keys = list(dict.fromkeys(k for g in grids for k in g))
     out = pd.DataFrame({"run_id": runs["id"].astype(int).to_numpy()})
+    params = [(_mapping(r.get("env_params")), _mapping(r.get("algo_params"))) for r in runs.to_dict("records")]
     for key in keys:
-        out[key] = [g.get(key) for g in grids]
+        out[key] = [_typed(g.get(key), key, env, algo) if key in g else None
+                    for g, (env, algo) in zip(grids, params, strict=True)]  # fmt: skip
     return out
+
+
+def _mapping(value: Any) -> Mapping[str, Any]:
+    return value if isinstance(value, Mapping) else {}
+
+
+def _typed(given: Any, key: str, env: Mapping[str, Any], algo: Mapping[str, Any]) -> Any:
+    """A grid value as the run's param holds it (typed: 0.1, not '0.1'); the text as given when the run's params
+    do not name it (``env.KEY`` / ``algo.KEY``, else a bare key of the algo's, then the env's params)."""
+    prefix, _, rest = key.partition(".")
+    if rest and prefix in ("env", "algo"):
+        found = (env if prefix == "env" else algo).get(rest, given)
+    else:
+        found = algo.get(key, env.get(key, given))
+    return found if isinstance(found, bool | int | float | str) else given
 
 
 def summary_table(
@@ -137,8 +154,6 @@ def summary_table(
     the window ``compare`` scores runs by.  ``modes`` keeps only those episode modes (default: all)."""
     if modes is not None and not episodes.empty:
         episodes = episodes[episodes["mode"].isin(list(modes))]
-    if episodes.empty:
-        return pd.DataFrame(columns=["run_id", "mode", "agent", "episodes"])
     ep = episodes.assign(success=episodes["success"].astype("Float64").astype(float))
     keys = ["run_id", "mode", "agent"]
     g = ep.groupby(keys, sort=True)

@@ -17,7 +17,7 @@ EMPTY_HINTS = {
 
 
 #: File extensions that name an export format: ``-o x.md`` writes Markdown without ``-f``.
-EXTENSIONS = {".csv": "csv", ".md": "md", ".markdown": "md", ".tex": "latex", ".json": "json",
+EXTENSIONS = {".csv": "csv", ".md": "md", ".markdown": "md", ".tex": "latex", ".latex": "latex", ".json": "json",
               ".parquet": "parquet", ".pq": "parquet"}  # fmt: skip
 
 
@@ -29,6 +29,9 @@ def output_format(fmt: str | None, output: Path | None) -> str:
 
     implied = EXTENSIONS.get(output.suffix.lower()) if output is not None else None
     if fmt is None:
+        if output is not None and output.suffix and implied is None:  # out.xlsx, out.txt: not CSV by surprise
+            raise UsageError(f"cannot tell the format of {output.name} from its extension; give -f csv, md, latex, "
+                             "json or parquet, or name a .csv, .md, .tex, .json or .parquet file")  # fmt: skip
         return implied or "csv"
     name = tables.check_format(fmt)
     if implied is not None and implied != name:

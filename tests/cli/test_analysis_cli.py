@@ -395,9 +395,14 @@ def test_summary_of_a_grid_sweep_names_each_cell(cli, store) -> None:
         store_runs.finish_run(store, rid, status="completed", n_episodes=2, n_steps=25)
     res = cli("export", "summary", "--sweep", "lr")
     assert res.exit_code == 0, res.output
-    table = pd.read_csv(io.StringIO(res.stdout), dtype={"learning_rate": str})
-    assert table[["name", "learning_rate"]].values.tolist() == [["cell-0", "1e-3"], ["cell-1", "3e-4"]]
+    table = pd.read_csv(io.StringIO(res.stdout))
+    assert table[["name", "learning_rate"]].values.tolist() == [["cell-0", 0.001], ["cell-1", 0.0003]]
     assert table["last_episode_step"].tolist() == [20, 20] and "steps" not in table
+    rows = json.loads(cli("export", "summary", "--sweep", "lr", "-f", "json").stdout)
+    assert [r["learning_rate"] for r in rows] == [0.001, 0.0003]  # typed as the params, not the text given
+    empty = cli("export", "summary", "--sweep", "lr", "--mode", "deterministic")  # no such episodes
+    assert empty.stdout.splitlines()[0].split(",")[:7] == ["run_id", "name", "env", "algo", "seed", "learning_rate",
+                                                            "mode"]  # the same columns, no rows  # fmt: skip
 
 
 def test_compare_and_export_score_an_episode_range(cli, filled, store) -> None:

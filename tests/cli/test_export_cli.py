@@ -68,12 +68,17 @@ def test_options_a_table_does_not_read_are_refused(cli, tmp_path) -> None:
                                                    "mean 'kind'?"),
         (["episodes", "1", "-f", "md", "-o", str(tmp_path / "x.parquet")], "-f md contradicts the output file "
                                                                            "x.parquet (parquet)"),
+        (["episodes", "1", "-o", str(tmp_path / "x.xlsx")], "cannot tell the format of x.xlsx from its extension; "
+                                                            "give -f csv, md, latex, json or parquet"),
     ):  # fmt: skip
         res = cli("export", *args)
         assert res.exit_code == 2 and message in res.output, res.output
-    assert not (tmp_path / "x.parquet").exists()
+    assert not (tmp_path / "x.parquet").exists() and not (tmp_path / "x.xlsx").exists()
     assert cli("export", "episodes", "1", "-o", str(tmp_path / "x.md")).exit_code == 0
     assert (tmp_path / "x.md").read_text().startswith("| run_id |")
+    assert cli("export", "episodes", "1", "-o", str(tmp_path / "x.latex")).exit_code == 0
+    assert (tmp_path / "x.latex").read_text().startswith("\\begin{tabular}")
+    assert cli("export", "episodes", "1", "-f", "csv", "-o", str(tmp_path / "x.txt")).exit_code == 0  # -f says
 
 
 def test_summary_honours_mode(cli) -> None:
