@@ -76,3 +76,27 @@ def test_a_device_this_machine_lacks_is_refused(cli, db_path) -> None:
     assert res.exit_code == 2 and f"device '{device}' is not available here" in res.output, res.output
     assert "valid: cpu, auto" in res.output
     assert read.runs(open_store(str(db_path)), status=None).empty
+
+
+@pytest.mark.parametrize(
+    ("algo", "value", "expected"),
+    [
+        ("ppo", '{"optimizer_kwargs": {"bogus": 1}}', "policy_kwargs.optimizer_kwargs: Adam takes no keyword 'bogus'"),
+        ("dqn", '{"optimizer_kwargs": {"ep": 1e-5}}', "did you mean 'eps'?"),
+        ("ppo", '{"optimizer_kwargs": {"lr": 0.1}}', "SB3 sets it itself from learning_rate"),
+        ("ppo", '{"features_extractor_kwargs": {"z": 1}}', "FlattenExtractor takes no keyword 'z' (valid: none)"),
+        ("dqn", '{"features_extractor_kwargs": [1]}', "expected an object of keyword arguments"),
+    ],
+)
+def test_nested_policy_kwargs_are_checked_against_their_classes_before_the_run_row(cli, db_path, algo, value,
+                                                                                    expected) -> None:
+    res = cli("run", "CartPole-v1", algo, "--steps", "64", "--set", f"policy_kwargs={value}")
+    assert res.exit_code == 2, res.output
+    assert expected in res.output and len(res.output.strip().splitlines()) == 1, res.output
+    assert read.runs(open_store(str(db_path)), status=None).empty
+
+
+def test_valid_optimizer_kwargs_still_train(cli) -> None:
+    res = cli("run", "CartPole-v1", "ppo", "--steps", "64", "-q", "--set", "n_steps=64", "--set", "batch_size=32",
+              "--set", 'policy_kwargs={"optimizer_kwargs": {"eps": 1e-5, "weight_decay": 0.0}}')  # fmt: skip
+    assert res.exit_code == 0, res.output

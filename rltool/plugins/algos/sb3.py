@@ -226,6 +226,52 @@ def _check_net_arch(algo_cls: type, value: Any) -> None:
         raise ParamError(f"policy_kwargs.net_arch={value!r}: expected {shape}")
 
 
+#: Nested ``policy_kwargs``: the class each is passed to (the ``*_class`` key naming it) and what SB3 passes itself.
+_NESTED = {
+    "optimizer_kwargs": ("optimizer_class", {"self", "params", "lr"}),
+    "features_extractor_kwargs": ("features_extractor_class", {"self", "observation_space"}),
+}
+
+
+def check_nested_kwargs(algo_cls: type, params: Params, observation_space: Any) -> None:
+    """Refuse keys of ``policy_kwargs.optimizer_kwargs`` / ``features_extractor_kwargs`` that the optimizer or
+    features extractor (the one given, else the policy's default for this observation space) does not take."""
+    import difflib
+
+    given = getattr(params, "policy_kwargs", None) or {}
+    policy_cls = None
+    for field_name, (class_key, reserved) in _NESTED.items():
+        kwargs = given.get(field_name)
+        if kwargs is None:
+            continue
+        where = f"policy_kwargs.{field_name}"
+        if not isinstance(kwargs, dict):
+            raise ParamError(f"{where}={kwargs!r}: expected an object of keyword arguments, e.g. {{}}")
+        cls = given.get(class_key)
+        if not isinstance(cls, type):
+            if policy_cls is None:
+                name = SB3Plugin.resolve_policy(getattr(params, "policy", "auto"), observation_space)
+                policy_cls = algo_cls.policy_aliases.get(name)
+                if policy_cls is None:
+                    return
+            cls = inspect.signature(policy_cls.__init__).parameters[class_key].default
+        sig = inspect.signature(cls.__init__).parameters
+        if any(p.kind is p.VAR_KEYWORD for p in sig.values()):
+            continue
+        taken = [p for p in sig if p not in reserved]
+        for key in kwargs:
+            if key == "lr" and field_name == "optimizer_kwargs":
+                raise ParamError(f"{where}.lr: SB3 sets it itself from learning_rate (--set learning_rate=...); "
+                                 f"leave it out of {field_name}")
+            if key in reserved:
+                raise ParamError(f"{where}.{key}: SB3 sets it itself; leave it out of {field_name}")
+            if key not in taken:
+                close = difflib.get_close_matches(key, taken, n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise ParamError(f"{where}: {cls.__name__} takes no keyword '{key}'{hint} "
+                                 f"(valid: {', '.join(taken) or 'none'})")
+
+
 # ---------------------------------------------------------------------------------------------
 # TD errors
 # ---------------------------------------------------------------------------------------------
@@ -450,6 +496,11 @@ class SB3Plugin(AlgoPlugin):
             except RuntimeError:
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
             _check_device_here(device, dev)
+
+    def check_spaces(self, params: Params, observation_space: Any) -> None:
+        """Checks that need the env's (one agent's) observation space, made by the runner before the run row: the
+        nested optimizer and features extractor kwargs, against the classes this space's policy would use."""
+        check_nested_kwargs(self.algo_class(), params, observation_space)
 
     def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
         """What the user should know before the run starts: a deterministic actor's stochastic evaluation."""
