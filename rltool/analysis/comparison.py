@@ -524,7 +524,8 @@ def compare(
 
 
 def _lookup(run: pd.Series, key: str) -> tuple[bool, Any]:
-    """The value of a ``--set`` key for one run: ``env.X`` (env param), ``config.A.B`` or an algo param."""
+    """The value of a ``--set`` key for one run: ``env.X`` (env param), ``algo.X``, ``config.A.B``, or, bare as
+    ``rltool run --set`` takes it, the algo's param of that name, else the env's."""
     if key.startswith("env."):
         blob, path = run["env_params"] or {}, key[4:]
     elif key.startswith("algo."):
@@ -532,7 +533,8 @@ def _lookup(run: pd.Series, key: str) -> tuple[bool, Any]:
     elif key.startswith("config."):
         blob, path = run["config"] or {}, key[7:]
     else:
-        blob, path = run["algo_params"] or {}, key
+        found = _lookup(run, "algo." + key)
+        return found if found[0] else _lookup(run, "env." + key)
     value: Any = blob
     for part in path.split("."):
         if not isinstance(value, dict) or part not in value:
@@ -567,13 +569,11 @@ def check_set_keys(runs: pd.DataFrame, sets: dict[str, str]) -> None:
         if any(_lookup(run, key)[0] for _, run in runs.iterrows()):
             continue
         known = _set_keys(runs)
-        if "env." + key in known:
-            hint = f"; an env parameter needs its prefix: env.{key}"
-        else:
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-        raise UsageError(f"--set {key}: no parameter '{key}' in the selected runs{hint} (bare keys are algo "
-                         "params; env.KEY, config.KEY)")  # fmt: skip
+        known += [k[4:] for k in known if k.startswith("env.")]  # bare, as a bare key finds them
+        close = difflib.get_close_matches(key, known, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise UsageError(f"--set {key}: no parameter '{key}' in the selected runs{hint} (a bare key is an algo "
+                         "param, else an env param; or algo.KEY, env.KEY, config.KEY)")  # fmt: skip
 
 
 def select_runs(runs: pd.DataFrame, sets: dict[str, str]) -> pd.DataFrame:

@@ -370,11 +370,14 @@ def test_compare_set_names_an_unknown_key(cli, filled) -> None:
     assert cli("compare", "--set", "lr=0.001", "--env", "CartPole-v1").exit_code == 0
 
 
-def test_compare_set_hints_the_env_prefix(cli) -> None:
-    assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "1", "-q").exit_code == 0
-    res = cli("compare", "--set", "m=1")
-    assert res.exit_code == 2 and "an env parameter needs its prefix: env.m" in res.output
-    assert cli("compare", "--set", "env.m=1").exit_code == 0
+def test_compare_set_takes_bare_env_keys_as_run_does(cli) -> None:
+    for m in ("1.0", "2.0"):
+        assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "1", "-q", "--set", f"m={m}").exit_code == 0
+    for key in ("m", "env.m"):
+        out = json.loads(cli("compare", "--set", f"{key}=2", "--json", "--include-incomplete").stdout)
+        assert [s["run_id"] for s in out["seeds"]] == [2], key
+    res = cli("compare", "--set", "mm=1")
+    assert res.exit_code == 2 and "--set mm: no parameter 'mm' in the selected runs; did you mean 'm'?" in res.output
 
 
 def test_compare_power_must_be_positive(cli, filled) -> None:
