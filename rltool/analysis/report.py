@@ -109,19 +109,22 @@ def section(
     found: list[int] = []
     notes: list[str] = []
     n_used = int(valid.sum())
-    if n_used >= 10:
+    segmented = n_used >= 10
+    if segmented:
         try:
             det.fit(signal[valid])
         except DetectorParamError as exc:
             if exc.key != "n_changes" or mode == "train":
                 raise option_error(exc, penalty=penalty, options=detector_opts) from None
             notes.append(f"not segmented: --n-changes {n_changes} does not fit {n_used} episodes")  # short eval
+            segmented = False
         else:
             found = [int(e) for e in ep[valid][det.predict()]]
     resolution = int(getattr(det, "resolution_", 1))
     online = bool(getattr(det, "online", False))
     early = 0 if online else max(3, resolution)
-    notes += short_series_notes(det, detector, n_used, found)
+    if segmented:  # a section left unsegmented has no detections to doubt
+        notes += short_series_notes(det, detector, n_used, found)
     out["changes"] = {
         "series": series,
         "detector": detector,
@@ -173,13 +176,14 @@ def short_series_notes(det: Any, name: str, n_used: int, found: list[int]) -> li
     min_size = getattr(det, "min_size", None)
     warmup = getattr(det, "warmup", None)
     if not getattr(det, "online", False) and isinstance(min_size, int):
+        forced = getattr(det, "n_changes", None) is not None  # a count asked for: no penalty to raise
         if n_used < SHORT_SEGMENTS * min_size:
+            stricter = "" if forced else "--penalty higher or "
             notes.append(f"{n_used} episodes are few for {name} (segments of at least {min_size}): short segments "
-                         "fit noise, so detections here are unreliable; --penalty higher or "
-                         "--detector-opt min_size=N larger to be stricter")  # fmt: skip
+                         f"fit noise, so detections here are unreliable; {stricter}--detector-opt min_size=N larger "
+                         "to be stricter")  # fmt: skip
         gaps = np.diff(found)
         spacing = min_size * int(getattr(det, "resolution_", 1))
-        forced = getattr(det, "n_changes", None) is not None  # a count asked for: no penalty to raise
         if not forced and int((gaps == spacing).sum()) >= 2 and n_used >= SHORT_SEGMENTS * min_size:
             notes.append(f"detections {spacing} episodes apart, the minimum segment: the cost is fitting noise "
                          "there; --penalty higher to be stricter")  # fmt: skip

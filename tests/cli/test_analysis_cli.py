@@ -362,6 +362,9 @@ def test_analyze_warns_that_a_short_series_is_unreliable(cli, filled) -> None:
     assert res.exit_code == 0, res.output
     assert "note: 60 episodes are few for pelt (segments of at least 5)" in res.output
     assert "note: 1000 episodes" not in cli("analyze", "hall").output
+    forced = " ".join(cli("analyze", "ppo-1", "--n-changes", "3").output.split())  # a count asked for: no penalty
+    assert "detections here are unreliable; --detector-opt min_size=N larger to be stricter" in forced
+    assert "--penalty" not in forced
 
 
 def test_compare_set_names_an_unknown_key(cli, filled) -> None:
