@@ -128,6 +128,7 @@ def compare(
 
 def render(result: dict[str, Any]) -> None:
     """Print the seed, group and pair tables."""
+    from rich.markup import escape
     from rich.table import Table
 
     out = wide_console()
@@ -140,8 +141,8 @@ def render(result: dict[str, Any]) -> None:
         t.add_column(c, justify="left" if c in ("mode", "group") else "right", overflow="fold")
     for r in seeds.to_dict(orient="records"):
         t.add_row(
-            r["mode"],
-            r["group"],
+            escape(str(r["mode"])),
+            escape(str(r["group"])),
             str(r["run_id"]),
             str(r["seed"]),
             str(r["n"]),
@@ -161,8 +162,8 @@ def render(result: dict[str, Any]) -> None:
         t.add_column(c, justify="left" if c in ("mode", "group") else "right", overflow="fold")
     for r in groups.to_dict(orient="records"):
         cells = [
-            r["mode"],
-            r["group"],
+            escape(str(r["mode"])),
+            escape(str(r["group"])),
             str(r["n_seeds"]),
             fmt_number(r["mean"]),
             fmt_number(r["sd"]),
@@ -185,9 +186,9 @@ def render(result: dict[str, Any]) -> None:
             t.add_column(c, justify="left" if c in ("mode", "a", "b") else "right", overflow="fold")
         for r in pairs.to_dict(orient="records"):
             cells = [
-                r["mode"],
-                r["a"],
-                r["b"],
+                escape(str(r["mode"])),
+                escape(str(r["a"])),
+                escape(str(r["b"])),
                 fmt_number(r["diff"]),
                 fmt_number(r["p_improve"]),
                 f"[{fmt_number(r['p_improve_low'])}, {fmt_number(r['p_improve_high'])}]",
@@ -202,8 +203,6 @@ def render(result: dict[str, Any]) -> None:
                 cells.append(fmt_number(r["seeds_needed"]))
             t.add_row(*cells)
         print_table(out, t)
-    from rich.markup import escape
-
     for note in result.get("notes", []):
         out.print(f"[yellow]note[/]: {escape(note)}", highlight=False)
     out.print(f"curves: {result['alignment']}", highlight=False)

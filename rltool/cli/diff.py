@@ -63,6 +63,7 @@ def diff(
         values = {k: {str(rid): jsonable(f.get(k)) for rid, f in zip(ids, flats, strict=True)} for k in rows}
         typer.echo(json.dumps({"runs": ids, "keys": values}, indent=2, default=str))
         return
+    from rich.markup import escape
     from rich.table import Table
 
     same = len(keys) - sum(1 for k in keys if len(set(cells[k])) > 1)
@@ -75,7 +76,7 @@ def diff(
     for rid in ids:
         table.add_column(f"run {rid}")
     for key, values in rows.items():
-        table.add_row(key, *values)
+        table.add_row(*(escape(v) for v in (key, *values)))  # stored text: '[red]' shows as typed
     print_table(con, table)
 
 

@@ -207,11 +207,13 @@ def run(
     if as_json:
         typer.echo(json.dumps(summary, indent=2, default=str))
     elif not quiet:
+        from rich.markup import escape
+
         from rltool.cli.common import console
 
         out = console()
         per_agent = summary.get("return_last_by_agent")
-        returns = (", ".join(f"{a} {_fmt(v)}" for a, v in per_agent.items()) if per_agent
+        returns = (", ".join(f"{escape(a)} {_fmt(v)}" for a, v in per_agent.items()) if per_agent
                    else _fmt(summary["return_last"]))  # fmt: skip
         first = summary.get("stopped_by")
         other = {"episodes": "steps", "steps": "episodes"}.get(first or "")
@@ -228,7 +230,7 @@ def run(
             if ev:
                 spread = f" ± {ev['std_return']:.3f} (SD)" if ev["std_return"] is not None else ""
                 agents = ev.get("mean_return_by_agent")
-                value = (", ".join(f"{a} {v:.3f}" for a, v in agents.items()) if agents
+                value = (", ".join(f"{escape(a)} {v:.3f}" for a, v in agents.items()) if agents
                          else f"{ev['mean_return']:.3f}{spread}")  # fmt: skip
                 out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {value}", soft_wrap=True)
 
@@ -349,8 +351,8 @@ class _Progress:
                 )
         notes = [*getattr(res.algo_plugin, "run_notes", lambda _p, _m: [])(res.algo_params, self.eval_modes),
                  *getattr(res.env_plugin, "run_notes", lambda _p, _b: [])(res.env_params, b)]  # fmt: skip
-        for note in notes:
-            self.progress.console.print(f"note: {note}", soft_wrap=True)
+        for note in notes:  # plugin text ('[0, 1]'): no markup
+            self.progress.console.print(f"note: {note}", soft_wrap=True, markup=False)
         self.progress.start()
         self.task = self.progress.add_task(
             f"run {run_id}", total=total, unit="steps" if self.by_steps else "episodes", ret="-", td="-"

@@ -66,6 +66,7 @@ def runs(
             typer.echo(note, err=True)
         return
     from rich import box
+    from rich.markup import escape
     from rich.table import Table
 
     if lineage is not None:
@@ -102,7 +103,7 @@ def runs(
             st = _stage(r["config"])
             cells.append(st["kind"] if st["stage"] is None else f"{st['stage']} {st['kind']}")
         if has_sweep:
-            cells.append(r["sweep_id"] if isinstance(r["sweep_id"], str) else "-")
+            cells.append(escape(r["sweep_id"]) if isinstance(r["sweep_id"], str) else "-")
         table.add_row(*cells)
     print_table(console(), table)
     for note in notes:
@@ -189,11 +190,13 @@ def show(
         payload["last_episodes"] = jsonable(tail.drop(columns=["extra"]).to_dict(orient="records"))
         typer.echo(json.dumps(payload, indent=2, default=str, allow_nan=False))
         return
+    from rich.markup import escape
     from rich.table import Table
 
     con = console()
     con.print(
-        f"[bold]run {run_id}[/] {_name_cell({'name': row['name'], 'tags': []})}  {row['env']} × {row['algo']}  "
+        f"[bold]run {run_id}[/] {_name_cell({'name': row['name'], 'tags': []})}  {escape(row['env'])} × "
+        f"{escape(row['algo'])}  "
         f"seed {row['seed']}  "
         f"status [bold]{row['status']}[/]"
     )
@@ -241,7 +244,8 @@ def show(
         table.add_column(c, justify="left" if c in ("mode", "agent") else "right")
     for r in tail.to_dict(orient="records"):
         table.add_row(
-            r["mode"], r["agent"], str(r["episode"]), f"{r['return']:.4g}", str(r["length"]), str(r["td_n"]),
+            escape(r["mode"]), escape(r["agent"]), str(r["episode"]), f"{r['return']:.4g}", str(r["length"]),
+            str(r["td_n"]),
             *(_num(r[k]) for k in ("td_mean", "td_std", "td_min", "td_max")),
             "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
         )  # fmt: skip
@@ -268,9 +272,12 @@ def _episodes_title(tail: Any) -> str:
 
 
 def _name_cell(r: dict) -> str:
-    tags = f" [dim]\\[{','.join(r['tags'])}][/]" if r["tags"] else ""
+    """Name and tags as Rich markup: the user's text escaped, so '[red]' shows as typed."""
+    from rich.markup import escape
+
+    tags = f" [dim]\\[{escape(','.join(r['tags']))}][/]" if r["tags"] else ""
     name = r["name"] if isinstance(r["name"], str) and r["name"] else "-"
-    return name + tags
+    return escape(name) + tags
 
 
 def _num(x: Any) -> str:
@@ -326,6 +333,13 @@ def rm(
         gone = store_runs.delete_run(store, rid)
         typer.echo(f"deleted run {rid}: {_plural(gone['episodes'], 'episode row')}, "
                    f"{_plural(gone['files'], 'file')} ({gone['bytes'] / 1e6:.1f} MB)")  # fmt: skip
+        if gone["left"]:  # not deleted: another copy of the database may use them
+            from pathlib import Path
+
+            where = gone["left"][0] if len(gone["left"]) == 1 else "in " + ", ".join(
+                sorted({str(Path(p).parent) for p in gone["left"]}))
+            typer.echo(f"left {_plural(len(gone['left']), 'file')} outside this store's artifacts folder (another "
+                       f"copy of the database may use them): {where}")  # fmt: skip
     for _, child in children.iterrows():
         typer.echo(f"note: run {child['id']} was started from deleted run {int(child['parent_id'])}; its lineage "
                    "keeps the id", err=True)  # fmt: skip

@@ -183,6 +183,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                 continue
 
     if not quiet and not as_json:
+        from rich.markup import escape
+
         from rltool.store import read
 
         held = len(read.runs(store, sweep=spec.sweep_id))
@@ -192,7 +194,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         what = f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''}"
         if grid:
             what = " × ".join([f"{len(v)} {k}" for k, v in grid] + [what]) + f" = {len(work)} runs"
-        out.print(f"sweep [bold]{spec.sweep_id}[/]: {what} of {spec.env} × {spec.algo}, "
+        out.print(f"sweep [bold]{escape(spec.sweep_id)}[/]: {escape(what)} of {escape(spec.env)} × "
+                  f"{escape(spec.algo)}, "
                   f"{min(jobs, len(work))} at a time", soft_wrap=True)  # fmt: skip
     in_main = threading.current_thread() is threading.main_thread()
     bar = None if quiet or as_json else _bar(out)
@@ -218,7 +221,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                     shown.add(fut)
                     res = fut.result()
                     if bar and res["status"] != "not started":
-                        bar.console.print(_line(res, [k for k, _ in grid]), soft_wrap=True)
+                        bar.console.print(_line(res, [k for k, _ in grid]), soft_wrap=True, markup=False)
                         bar.advance(task)
                 break
             except KeyboardInterrupt:
@@ -316,23 +319,27 @@ def _returns(res: dict[str, Any]) -> str:
 
 
 def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     from rltool.cli.common import print_table
 
-    table = Table(title=f"sweep {sweep}")
-    for col in [*keys, "seed", "run", "status", "episodes", "steps", "return (last 100)", "wall s"]:
+    table = Table(title=f"sweep {escape(sweep)}")
+    windows = sorted({int(r["window"]) for r in rows if r.get("return_last") is not None and r.get("window")})
+    ret_col = ("return" if windows in ([], [1]) else f"return (last {windows[0]})" if len(windows) == 1
+               else f"return (last ≤ {windows[-1]})")  # the runs' own windows, as their lines say
+    for col in [*keys, "seed", "run", "status", "episodes", "steps", ret_col, "wall s"]:
         table.add_column(col, justify="left" if col == "status" or col in keys else "right")
     for r in rows:
         ret = _returns(r) if r.get("return_last") is not None else "-"
-        table.add_row(*[str(r[k]) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
-                      str(r.get("episodes", "-")), str(r.get("steps", "-")), ret,
+        table.add_row(*[escape(str(r[k])) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
+                      str(r.get("episodes", "-")), str(r.get("steps", "-")), escape(ret),
                       f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
     print_table(out, table)
     done = [r for r in rows if r.get("status") == "completed"]
     if len(done) > 1:
         group = " --by grid" if keys else ""
-        out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True)
+        out.print(f"compare them: rltool compare --sweep {sweep}{group}", soft_wrap=True, markup=False)
 
 
 def _announce(started: list[int], run_id: int) -> None:

@@ -267,3 +267,21 @@ def test_show_counts_the_episode_rows_of_several_agents_as_episodes_times_agents
     assert "rows: episode rows 8 (4 episodes × 2 agents), episode_rules" in res.output
     _cartpole(cli)
     assert "rows: episodes 5, episode_rules" in cli("show", "2", "--last", "1").output
+
+
+def test_names_and_tags_that_look_like_markup_are_shown_as_typed(cli) -> None:
+    for seed in ("0", "1"):
+        _cartpole(cli, "--seed", seed, "--tag", "sp ace")
+    assert cli("tag", "1", "--add", "[red]", "--add", "[x]", "--name", "[bold]nm").exit_code == 0
+    assert cli("tag", "2", "--name", "[b]z").exit_code == 0
+    for args in (("runs",), ("runs", "--lineage", "1")):
+        res = cli(*args)
+        assert res.exit_code == 0 and "[bold]nm [sp ace,[red],[x]]" in res.output, res.output
+    res = cli("show", "1")
+    assert res.exit_code == 0 and "run 1 [bold]nm  CartPole-v1" in res.output, res.output
+    res = cli("diff", "1", "2")
+    assert res.exit_code == 0 and "[bold]nm" in res.output and "[b]z" in res.output, res.output
+    res = cli("compare", "1", "2", "--by", "name")
+    assert res.exit_code == 0, res.output
+    group_cells = {c.strip() for line in res.output.splitlines() for c in line.split("│")[2:3]}
+    assert {"[bold]nm", "[b]z"} <= group_cells, res.output

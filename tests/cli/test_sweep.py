@@ -268,3 +268,27 @@ def test_a_key_in_both_set_and_grid_is_refused(cli, db_path, tmp_path: Path) -> 
     assert res.exit_code == 0, res.output
     runs = read.runs(open_store(str(db_path)))
     assert sorted(r["max_episode_steps"] for r in runs["env_params"]) == [5, 9]
+
+
+def _header(output: str) -> list[str]:
+    """The column names of the sweep table."""
+    line = next(ln for ln in output.splitlines() if "┃" in ln and "seed" in ln)
+    return [c.strip() for c in line.split("┃")[1:-1]]
+
+
+def test_the_sweep_table_says_the_window_its_returns_are_over(cli) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "5", "--seeds", "0-1", "--jobs", "2")
+    assert res.exit_code == 0 and "mean return (last 5)" in res.stdout, res.output
+    assert "return (last 5)" in _header(res.stdout), res.output
+    # Runs of different lengths: the header gives the longest window (the lines say each run's own).
+    res = cli("run", "CartPole-v1", "random", "--steps", "40", "--grid", "max_episode_steps=5,20", "--seed", "0")
+    assert res.exit_code == 0 and "mean return (last 8)" in res.stdout, res.output
+    assert "return (last ≤ 8)" in _header(res.stdout), res.output
+
+
+def test_a_sweep_shows_names_that_look_like_markup_as_typed(cli) -> None:
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seeds", "0-1", "--jobs", "2", "--sweep", "[s]w")
+    assert res.exit_code == 0, res.output
+    lines = [ln.strip() for ln in res.stdout.splitlines()]
+    assert "sweep [s]w: 2 seeds of CartPole-v1 × random, 2 at a time" in lines, res.output
+    assert "sweep [s]w" in lines and "compare them: rltool compare --sweep [s]w" in lines, res.output
