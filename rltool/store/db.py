@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, inspect, text
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, DatabaseError, SQLAlchemyError
 
 from rltool.errors import StoreError
@@ -27,7 +27,22 @@ def normalise_url(url_or_path: str) -> str:
     """Accept any SQLAlchemy URL, or a plain file path meaning an SQLite file."""
     if "://" in url_or_path:
         return url_or_path
+    if url_or_path == ":memory:":  # SQLite's own name for an in-memory database, not a file called so
+        return "sqlite:///:memory:"
     return f"sqlite:///{os.path.abspath(url_or_path)}"
+
+
+def _is_memory_url(parsed: URL) -> bool:
+    """True for an SQLite URL of an in-memory database: ``sqlite://``, ``sqlite:///:memory:``, or a ``file:`` URI
+    (``uri=true``) named ``:memory:`` or with ``mode=memory``."""
+    if parsed.get_backend_name() != "sqlite":
+        return False
+    db = parsed.database
+    if db in (None, "", ":memory:"):
+        return True
+    if str(parsed.query.get("uri", "")).lower() in ("true", "1"):
+        return db.removeprefix("file:").split("?")[0] == ":memory:" or parsed.query.get("mode") == "memory"
+    return parsed.query.get("mode") == "memory"
 
 
 @dataclass
@@ -50,14 +65,29 @@ class Store:
         ``$RLTOOL_ARTIFACTS`` when set. A shared directory gets one subfolder per database, so that two
         databases' run N never write the same files."""
         if self.owns_artifacts_folder:
-            p = Path(self.engine.url.database or "")
-            return p.with_name(p.stem + "-artifacts")
+            return self.own_folders[0]
         return Path(os.environ.get("RLTOOL_ARTIFACTS") or "rltool-artifacts").absolute() / self.key
 
     @property
+    def own_folders(self) -> list[Path]:
+        """An SQLite file's own ``<stem>-artifacts`` folders, whatever ``$RLTOOL_ARTIFACTS`` says: first the one
+        beside the file itself (links resolved), then, for a file opened through a link, the one beside the link
+        (where runs stored through the link before links were resolved have their files). Empty for others."""
+        if not self.is_sqlite or self.is_memory or not self.engine.url.database:
+            return []
+        given = Path(self.engine.url.database).absolute()
+        return list(dict.fromkeys(p.with_name(p.stem + "-artifacts") for p in (given.resolve(), given)))
+
+    @property
+    def artifact_folders(self) -> list[Path]:
+        """Every folder whose files are this store's: its own folders (an SQLite file) and its artifacts root."""
+        return list(dict.fromkeys([*self.own_folders, self.artifacts_root.absolute()]))
+
+    @property
     def is_memory(self) -> bool:
-        """True for an in-memory SQLite database (``sqlite://``): nothing written to it outlives the process."""
-        return self.is_sqlite and self.engine.url.database in (None, "", ":memory:")
+        """True for an in-memory SQLite database (``sqlite://``, ``:memory:``, a ``file::memory:`` URI): nothing
+        written to it outlives the process."""
+        return self.is_sqlite and _is_memory_url(self.engine.url)
 
     @property
     def owns_artifacts_folder(self) -> bool:
@@ -77,26 +107,31 @@ class Store:
         return str(full)
 
     def artifact_file(self, stored: str, run_id: int) -> Path:
-        """The file an artifact row names, by :meth:`artifact_ref`'s rule. A file not found there (a row written
-        before paths were relative, a moved folder) or one outside this store's artifacts root is looked for at
-        its ``run-N/...`` part under that root, so that a database copied with its folder uses its own copy."""
-        root = self.artifacts_root.absolute()
+        """The file an artifact row names, by :meth:`artifact_ref`'s rule: a relative path is looked for in the
+        database's own folder (also with ``$RLTOOL_ARTIFACTS`` set: rows written without it are relative). A file
+        not found there (a row written before paths were relative, a moved folder) or one outside this store's
+        folders is looked for at its ``run-N/...`` part under each of them, so that a database copied with its
+        folder uses its own copy."""
+        folders = self.artifact_folders
         p = Path(stored)
-        if not p.is_absolute() and (root / p).is_file():
-            return root / p
+        if not p.is_absolute():
+            for root in folders:
+                if (root / p).is_file():
+                    return root / p
         parts, mark = p.parts, f"run-{run_id}"
         if mark in parts:
             last = len(parts) - 1 - parts[::-1].index(mark)
-            rebased = root.joinpath(*parts[last:])
-            if rebased.is_file():
-                return rebased
+            for root in folders:
+                rebased = root.joinpath(*parts[last:])
+                if rebased.is_file():
+                    return rebased
         if p.is_absolute():
             return p
-        return p.absolute() if p.is_file() else root / p  # older rows: relative to the working directory
+        return p.absolute() if p.is_file() else folders[0] / p  # older rows: relative to the working directory
 
     def owns_file(self, path: str | Path) -> bool:
-        """True for a file inside this store's artifacts root: the only files ``rm`` may delete."""
-        return _inside(Path(path), self.artifacts_root)
+        """True for a file inside one of this store's :attr:`artifact_folders`: the only files ``rm`` may delete."""
+        return any(_inside(Path(path), root) for root in self.artifact_folders)
 
     @property
     def key(self) -> str:
@@ -172,7 +207,7 @@ def sqlite_read_only(url: str) -> bool:
     except ArgumentError:
         return False
     db = parsed.database if parsed.get_backend_name() == "sqlite" else None
-    if not db or db == ":memory:" or not Path(db).is_file():
+    if not db or _is_memory_url(parsed) or not Path(db).is_file():
         return False
     asked = parsed.query.get("mode") == "ro"
     return asked or not (os.access(db, os.W_OK) and os.access(Path(db).parent, os.W_OK))
@@ -192,7 +227,7 @@ def make_engine(url: str, *, read_only: bool = False) -> Engine:
             engine = create_engine(plain, creator=lambda: _connect_read_only(db))
             event.listen(engine, "connect", _read_only_pragmas)
             return engine
-        if db and db != ":memory:":
+        if db and not _is_memory_url(parsed):
             parent = Path(db).parent
             if not parent.exists():
                 raise StoreError(f"cannot open database '{db}': directory '{parent}' does not exist")
@@ -316,7 +351,7 @@ def _check_is_rltool(engine: Engine, url: str) -> None:
     """Refuse another application's database before anything is written to it: an SQLite file is looked at
     through a read-only connection (the engine's own connections switch the file to WAL mode)."""
     db = engine.url.database if engine.dialect.name == "sqlite" else None
-    if db and db != ":memory:":
+    if db and not _is_memory_url(engine.url):
         if not Path(db).is_file() or Path(db).stat().st_size == 0:
             return
         probe = make_engine(url, read_only=True)
@@ -337,7 +372,7 @@ def _check_is_rltool(engine: Engine, url: str) -> None:
 def _file_or_url(url: str) -> str:
     """An SQLite database named by its file, any other by its URL without the password."""
     parsed = make_url(url)
-    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+    if parsed.get_backend_name() == "sqlite" and parsed.database and not _is_memory_url(parsed):
         return parsed.database
     return _display(url)
 

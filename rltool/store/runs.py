@@ -85,17 +85,20 @@ def finish_run(
 
 def delete_run(store: Store, run_id: int) -> dict[str, Any]:
     """Delete a run's episodes, rule firings, events, metrics and files; its row stays, marked ``deleted``, so
-    that the id is not given to a later run. Returns what was removed (rows per table, files, bytes)."""
+    that the id is not given to a later run. Returns what was removed (rows per table, files, bytes) and the
+    files ``left`` because they lie outside this store's folders (another copy of the database may use them)."""
     removed: dict[str, Any] = {}
     with store.engine.begin() as conn:
         paths = [p for (p,) in conn.execute(select(Artifact.path).where(Artifact.run_id == run_id))]
         for model in (Episode, EpisodeRules, Event, Metric, Artifact):
             removed[model.__tablename__] = conn.execute(delete(model).where(model.run_id == run_id)).rowcount
         conn.execute(update(Run).where(Run.id == run_id).values(status=DELETED, error=None))
-    files, size = 0, 0
+    files, size, left = 0, 0, []
     # only files in this database's own artifacts folder: a copy of a database must not delete the original's
     for path in dict.fromkeys(store.artifact_file(p, run_id) for p in paths):
         if not store.owns_file(path):
+            if path.is_file():  # e.g. under $RLTOOL_ARTIFACTS's folder of this file before it was moved
+                left.append(str(path))
             continue
         try:
             size += os.path.getsize(path)
@@ -103,10 +106,11 @@ def delete_run(store: Store, run_id: int) -> dict[str, Any]:
             files += 1
         except OSError:  # already gone: nothing to free
             pass
-    run_dir = store.artifacts_root / f"run-{run_id}"
-    if run_dir.is_dir():  # what else the run wrote there (files it never registered)
-        shutil.rmtree(run_dir)
-    removed.update(files=files, bytes=size)
+    for root in store.artifact_folders:
+        run_dir = root / f"run-{run_id}"
+        if run_dir.is_dir():  # what else the run wrote there (files it never registered)
+            shutil.rmtree(run_dir)
+    removed.update(files=files, bytes=size, left=left)
     return removed
 
 

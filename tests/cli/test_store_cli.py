@@ -26,6 +26,54 @@ def test_a_run_into_an_in_memory_database_is_refused_and_makes_no_folder(cli, tm
     assert sorted(tmp_path.iterdir()) == before  # no rltool-artifacts/memory-... folder
 
 
+@pytest.mark.parametrize(
+    ("given", "shown"),
+    [(":memory:", "sqlite:///:memory:"), *[(u, u) for u in ("sqlite:///file::memory:?cache=shared&uri=true",
+                                                           "sqlite:///file::memory:?uri=true")]],
+)  # fmt: skip
+def test_memory_given_as_a_path_or_a_file_uri_is_in_memory_too(cli, tmp_path, monkeypatch, given, shown) -> None:
+    """Not a file called ':memory:' (or 'file::memory:') in the working directory, with its artifacts folder."""
+    monkeypatch.chdir(tmp_path)
+    for args in (["run", "CartPole-v1", "random", "--episodes", "3"], ["tag", "1", "--add", "x"], ["rm", "1", "-y"]):
+        res = cli(*args, "--db", given)
+        assert res.exit_code == 2
+        assert res.output.startswith(f"error: '{shown}' is an in-memory database, discarded when this command ends")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_database_written_without_rltool_artifacts_is_read_with_it_set_and_through_a_link(
+    cli, tmp_path, monkeypatch
+) -> None:
+    """Its rows are relative to its own a-artifacts/, found whatever $RLTOOL_ARTIFACTS says, and beside the
+    linked file, not the link."""
+    db = tmp_path / "a.db"
+    assert cli("run", "CartPole-v1", "ppo", *TINY_PPO, "--db", str(db)).exit_code == 0
+    (tmp_path / "lk").mkdir()
+    (tmp_path / "lk" / "link.db").symlink_to(db)
+    res = cli("eval", "1", "-e", "1", "--db", str(tmp_path / "lk" / "link.db"))
+    assert res.exit_code == 0, res.output
+    store_db.close_all()
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "shared"))
+    res = cli("eval", "1", "-e", "1", "--db", f"sqlite:///{db}")
+    assert res.exit_code == 0, res.output
+    assert not (tmp_path / "lk" / "link-artifacts").exists()
+
+
+def test_rm_says_which_files_it_left_outside_the_stores_folder(cli, tmp_path, monkeypatch) -> None:
+    """$RLTOOL_ARTIFACTS and a moved database: the files of the old subfolder stay (another copy may use them)."""
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "shared"))
+    assert cli("run", "CartPole-v1", "ppo", *TINY_PPO, "--db", str(tmp_path / "s2.db")).exit_code == 0
+    (left,) = (tmp_path / "shared").glob("s2-*/run-1/final.zip")
+    store_db.close_all()
+    (tmp_path / "moved").mkdir()
+    shutil.move(tmp_path / "s2.db", tmp_path / "moved" / "s2.db")
+    res = cli("rm", "1", "--yes", "--db", str(tmp_path / "moved" / "s2.db"))
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines()[1] == (f"left 1 file outside this store's artifacts folder (another copy of the "
+                                          f"database may use them): {left}")  # fmt: skip
+    assert left.is_file()
+
+
 def test_eval_and_rm_of_a_database_copied_with_its_folder_use_the_copys_files(cli, tmp_path) -> None:
     """eval of the copy works with the original folder gone; rm in the copy leaves the original's checkpoint."""
     db = tmp_path / "a.db"

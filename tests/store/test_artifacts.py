@@ -6,6 +6,9 @@ import shutil
 import sqlite3
 from pathlib import Path
 
+import pytest
+
+from rltool.errors import StoreError
 from rltool.store import db as store_db
 from rltool.store import read
 from rltool.store.db import Store, open_store
@@ -90,3 +93,74 @@ def test_a_shared_artifacts_directory_keeps_absolute_paths(tmp_path, monkeypatch
     assert path.is_relative_to(tmp_path / "shared")
     assert _stored_paths(tmp_path / "a.db") == [str(path)]
     assert read.artifacts(store, run_id)["path"].tolist() == [str(path)]
+
+
+def test_rows_written_without_rltool_artifacts_are_found_in_the_own_folder_with_it_set(tmp_path, monkeypatch) -> None:
+    """Relative rows name the database's own folder whatever $RLTOOL_ARTIFACTS says; absolute rows under a shared
+    root keep working once it is unset; rm deletes the own folder's files with the variable set."""
+    store = open_store(str(tmp_path / "a.db"))
+    own_id, own = _run_with_checkpoint(store)
+    store_db.close_all()
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "shared"))
+    store = open_store(str(tmp_path / "a.db"))
+    assert read.artifacts(store, own_id)["path"].tolist() == [str(own)]
+    shared_id, shared = _run_with_checkpoint(store)
+    assert shared.is_relative_to(tmp_path / "shared")
+    store_db.close_all()
+    monkeypatch.delenv("RLTOOL_ARTIFACTS")
+    store = open_store(str(tmp_path / "a.db"))
+    assert read.artifacts(store, shared_id)["path"].tolist() == [str(shared)]
+    store_db.close_all()
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "shared"))
+    removed = delete_run(open_store(str(tmp_path / "a.db")), own_id)
+    assert (removed["files"], removed["left"]) == (1, [])
+    assert not own.exists() and not own.parent.exists()
+
+
+def test_a_database_opened_through_a_link_keeps_its_files_beside_the_linked_file(tmp_path) -> None:
+    """The own folder is the real file's (eval through the link finds what was stored through the file); rows
+    stored through a link before links were resolved, with their files beside the link, are still found."""
+    store = open_store(str(tmp_path / "a.db"))
+    run_id, path = _run_with_checkpoint(store)
+    (tmp_path / "lk").mkdir()
+    (tmp_path / "lk" / "link.db").symlink_to(tmp_path / "a.db")
+    linked = open_store(str(tmp_path / "lk" / "link.db"))
+    assert linked.artifacts_root == tmp_path / "a-artifacts"
+    assert read.artifacts(linked, run_id)["path"].tolist() == [str(path)]
+    new_id, new = _run_with_checkpoint(linked)
+    assert new == tmp_path / "a-artifacts" / f"run-{new_id}" / "final.zip"
+    assert _stored_paths(tmp_path / "a.db")[-1] == f"run-{new_id}/final.zip"
+    old = tmp_path / "lk" / "link-artifacts" / f"run-{new_id}" / "final.zip"  # where it was written before
+    old.parent.mkdir(parents=True)
+    shutil.move(new, old)
+    assert read.artifacts(linked, new_id)["path"].tolist() == [str(old)]
+    assert delete_run(linked, new_id)["files"] == 1
+    assert not old.parent.exists()
+
+
+def test_rm_names_the_files_it_leaves_outside_the_stores_folders(tmp_path, monkeypatch) -> None:
+    """Under $RLTOOL_ARTIFACTS a moved database gets a new subfolder: the old one's files are another copy's to
+    keep, so rm leaves them (and says so, through ``left``)."""
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "shared"))
+    store = open_store(str(tmp_path / "s2.db"))
+    run_id, path = _run_with_checkpoint(store)
+    store_db.close_all()
+    (tmp_path / "moved").mkdir()
+    shutil.move(tmp_path / "s2.db", tmp_path / "moved" / "s2.db")
+    removed = delete_run(open_store(str(tmp_path / "moved" / "s2.db")), run_id)
+    assert (removed["files"], removed["left"]) == (0, [str(path)])
+    assert path.read_bytes() == b"weights"
+
+
+@pytest.mark.parametrize(
+    "url", ["sqlite://", ":memory:", "sqlite:///:memory:", "sqlite:///file::memory:?cache=shared&uri=true",
+            pytest.param("sqlite:///file:mem1?mode=memory&cache=shared&uri=true", marks=pytest.mark.filterwarnings(
+                "ignore:Selection of the SingletonThreadPool"))],
+)  # fmt: skip
+def test_in_memory_databases_are_seen_as_such_and_make_no_file(tmp_path, monkeypatch, url) -> None:
+    monkeypatch.chdir(tmp_path)
+    store = open_store(url)
+    assert store.is_memory and not store.owns_artifacts_folder and store.own_folders == []
+    with pytest.raises(StoreError, match="is an in-memory database"):
+        store.require_writable("x")
+    assert list(tmp_path.iterdir()) == []
