@@ -354,11 +354,15 @@ def _check_is_rltool(engine: Engine, url: str) -> None:
     if db and not _is_memory_url(engine.url):
         if not Path(db).is_file() or Path(db).stat().st_size == 0:
             return
+        beside = [Path(f"{Path(db).resolve()}{end}") for end in ("-wal", "-shm")]
+        had_wal = any(p.exists() for p in beside)
         probe = make_engine(url, read_only=True)
         try:
             tables = _foreign_tables(probe)
         finally:
             probe.dispose()
+        if tables and not had_wal and any(p.exists() for p in beside):
+            _drop_wal_files(Path(db).resolve())
     else:
         tables = _foreign_tables(engine)
     if tables:
@@ -367,6 +371,24 @@ def _check_is_rltool(engine: Engine, url: str) -> None:
             f"'{_file_or_url(url)}' is not an rltool database (it has tables: {shown}); "
             "use a new file or an rltool database with --db"
         )
+
+
+def _drop_wal_files(db: Path) -> None:
+    """Remove the -wal and -shm files a read-only look at a WAL-mode file made beside it, through SQLite: the last
+    connection to close removes them, and only if no other connection has the file open (a read-only one cannot).
+    The connection only reads: the file itself is not changed."""
+    import sqlite3
+
+    if Path(f"{db}-journal").exists():  # a hot journal would be rolled back by a writable connection
+        return
+    try:
+        conn = sqlite3.connect(f"{db.as_uri()}?mode=rw", uri=True, timeout=0)
+        try:
+            conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        finally:
+            conn.close()
+    except sqlite3.Error:  # not writable here, or in use: the files stay
+        pass
 
 
 def _file_or_url(url: str) -> str:

@@ -307,6 +307,34 @@ def test_another_applications_database_is_refused_and_left_as_it_was(tmp_path, d
     assert sha256_of(path) == before  # not even switched to WAL mode
 
 
+def test_a_refused_wal_mode_file_gets_no_wal_or_shm_files_beside_it(tmp_path) -> None:
+    """A read-only look at a WAL-mode file makes its -shm and -wal; those it made are removed once it is refused,
+    and those another connection has open are left alone."""
+    from rltool.store.runs import sha256_of
+
+    path = tmp_path / "f5.db"
+    conn = sqlite3.connect(path)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.execute("CREATE TABLE users (id INTEGER)")
+    conn.commit()
+    conn.close()
+    before, stamp = sha256_of(path), path.stat().st_mtime_ns
+    for url in (str(path), f"sqlite:///{path}?mode=ro"):
+        with pytest.raises(StoreError, match="is not an rltool database"):
+            store_db.open_store(url)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["f5.db"]
+    assert (sha256_of(path), path.stat().st_mtime_ns) == (before, stamp)
+    other = sqlite3.connect(path)  # the other application, with the file open
+    other.execute("SELECT * FROM users").fetchall()
+    with pytest.raises(StoreError, match="is not an rltool database"):
+        store_db.open_store(str(path))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f5.db", "f5.db-shm", "f5.db-wal"]
+    other.execute("INSERT INTO users VALUES (1)")
+    other.commit()
+    assert other.execute("SELECT count(*) FROM users").fetchone() == (1,)
+    other.close()
+
+
 def test_an_empty_file_and_a_first_migration_under_way_are_not_refused(tmp_path) -> None:
     """A 0-byte file is a blank database; a file where another process has begun rltool's first migration
     (alembic's table, no revision yet, some of rltool's tables) is rltool's."""
