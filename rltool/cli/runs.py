@@ -315,15 +315,17 @@ def rm(
             raise UsageError(f"run {rid} is running (pid {rows.loc[rid, 'pid']} on {rows.loc[rid, 'host']}): stop it "
                              "first, then delete it")  # fmt: skip
     what = ", ".join(f"{rid} ({_plural(int(rows.loc[rid, 'n_episodes']), 'episode')})" for rid in ids)
+    what = f"run {what}" if len(ids) == 1 else f"runs {what}"
+    ask = f"delete {what} and {'its' if len(ids) == 1 else 'their'} files?"
     if not yes:
         if sys.stdin.isatty():
-            typer.confirm(f"delete run {what} and its files?", abort=True)
+            typer.confirm(ask, abort=True)
         else:  # a piped answer (`echo y | rltool rm 3`) counts; no answer at all is a refusal
-            typer.echo(f"delete run {what} and its files? [y/N]: ", err=True, nl=False)
+            typer.echo(f"{ask} [y/N]: ", err=True, nl=False)
             answer = sys.stdin.readline()
             typer.echo(answer.strip(), err=True)
             if not answer:
-                raise UsageError(f"rm asks before deleting run {what} and stdin gave no answer: add --yes to delete "
+                raise UsageError(f"rm asks before deleting {what} and stdin gave no answer: add --yes to delete "
                                  "without asking")
             if answer.strip().lower() not in ("y", "yes"):
                 raise typer.Abort()

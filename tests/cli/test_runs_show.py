@@ -285,3 +285,19 @@ def test_names_and_tags_that_look_like_markup_are_shown_as_typed(cli) -> None:
     assert res.exit_code == 0, res.output
     group_cells = {c.strip() for line in res.output.splitlines() for c in line.split("│")[2:3]}
     assert {"[bold]nm", "[b]z"} <= group_cells, res.output
+
+
+def test_rm_asks_about_one_runs_files_or_several_runs_files(db_path) -> None:
+    from typer.testing import CliRunner
+
+    from rltool.cli.main import app
+
+    runner = CliRunner()
+    for _ in range(2):
+        assert runner.invoke(app, ["run", "CartPole-v1", "random", "--episodes", "1", "-q"]).exit_code == 0
+    res = runner.invoke(app, ["rm", "1"], input="n\n")
+    assert "delete run 1 (1 episode) and its files? [y/N]" in res.output, res.output
+    res = runner.invoke(app, ["rm", "1", "2"], input="n\n")
+    assert "delete runs 1 (1 episode), 2 (1 episode) and their files? [y/N]" in res.output, res.output
+    res = runner.invoke(app, ["rm", "1", "2"], input="")
+    assert res.exit_code == 2 and "rm asks before deleting runs 1 (1 episode), 2 (1 episode) and stdin" in res.output
