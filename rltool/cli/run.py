@@ -39,6 +39,14 @@ def load_config(path: str) -> dict[str, Any]:
         )  # fmt: skip
         if not ok:
             raise UsageError(f"config file '{path}': {key} = {value!r} should be {what}")
+    for t in data.get("tags") or []:  # the runner's --tag checks, named here by the file's own key
+        if "," in t:
+            parts = ", ".join(f'"{p.strip()}"' for p in t.split(",") if p.strip())
+            raise UsageError(f"config file '{path}': tags holds {t!r}, which contains a comma (listings use it between "
+                             f"tags); give each tag as its own string: tags = [{parts}]")
+        if not t.strip() or t != t.strip():
+            raise UsageError(f"config file '{path}': tags holds {t!r}; give a word without surrounding spaces (it is "
+                             "matched exactly)")
     modes = ("deterministic", "stochastic", "both")  # runner.EVAL_MODES, named here by the file's own key
     if data.get("eval_mode") is not None and data["eval_mode"] not in modes:
         raise UsageError(f"config file '{path}': eval_mode = {data['eval_mode']!r} is not valid; choose "

@@ -101,6 +101,9 @@ def test_a_directory_given_for_a_file_is_named_as_one(tmp_path, args: list[str],
         ("[params]\nn_epochs = 2", "found n_epochs"),
         ("colour = 1", "unknown keys colour; valid: algo, env"),
         ('eval_mode = "xx"', "eval_mode = 'xx' is not valid; choose deterministic, stochastic, both"),
+        ('tags = ["ok", "p,q"]', "tags holds 'p,q', which contains a comma (listings use it between tags); give each "
+                                 'tag as its own string: tags = ["p", "q"]'),
+        ('tags = [" a"]', "tags holds ' a'; give a word without surrounding spaces"),
     ],
 )
 def test_bad_config_files_are_usage_errors(tmp_path, line: str, expected: str) -> None:
