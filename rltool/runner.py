@@ -394,6 +394,10 @@ def execute(
         raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
     if status == "interrupted":
         what = "evaluation games" if load_from else "episodes"
+        games = 0 if load_from else sum(recorder.episodes_done(m) for m in ("deterministic", "stochastic"))
+        if games:  # stopped in the final evaluation: its games are stored too
+            raise Interrupted(f"run {run_id} stopped after {n_episodes} training episodes and {games} evaluation "
+                              f"game{'' if games == 1 else 's'}; both so far are stored")
         raise Interrupted(f"run {run_id} stopped after {n_episodes} {what}; {what} so far are stored")
     return result
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -10,7 +11,7 @@ from typing import Annotated, Any
 import typer
 
 from rltool.cli.common import MODES, DbOption, note_name_taken, open_db, parse_sets
-from rltool.errors import RltoolError, UsageError
+from rltool.errors import Interrupted, RltoolError, UsageError
 
 
 def load_config(path: str) -> dict[str, Any]:
@@ -192,20 +193,30 @@ def run(
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
                                                          eval_modes=final_modes if spec.eval_episodes else set())
     t0 = time.perf_counter()
+    started: list[int] = []
+
+    def on_start(run_id: int, res: Any) -> None:
+        started.append(run_id)
+        if progress:
+            progress.start(run_id, res)
+
     try:
         result = runner.execute(
             store, spec,
-            on_start=progress.start if progress else None,
+            on_start=on_start,
             on_episode=progress.episode if progress else None,
         )  # fmt: skip
         if progress:
             progress.finish(store, result.run_id)
-    except RltoolError:  # interrupted (also during the final evaluation) or failed: the train bar ends at its count
+    except RltoolError as exc:  # interrupted (also during the final evaluation) or failed: the bar ends at its count
         if progress and progress.run_id is not None:
             try:
                 progress.finish(store, progress.run_id)
             except Exception:  # noqa: BLE001, S110 - the bar is cosmetic; the error above is what matters
                 pass
+        if as_json and started and isinstance(exc, Interrupted):  # a script still gets the summary (status etc.)
+            with contextlib.suppress(Exception):
+                typer.echo(json.dumps(_summary(store, started[0], time.perf_counter() - t0), indent=2, default=str))
         raise
     finally:
         if progress:

@@ -104,7 +104,33 @@ def test_ctrl_c_during_the_final_evaluation_stops_it(tmp_path: Path) -> None:
     row = read.runs(store).iloc[0]
     eps = read.episodes(store, int(row["id"]))
     assert row["status"] == "interrupted" and (eps["mode"] == "train").sum() == 2
-    assert 28 <= (eps["mode"] == "deterministic").sum() < 100000000
+    games = int((eps["mode"] == "deterministic").sum())
+    assert 28 <= games < 100000000
+    assert err.decode().strip().splitlines()[-1] == (
+        f"interrupted: run 1 stopped after 2 training episodes and {games} evaluation games; both so far are stored")
+
+
+def test_ctrl_c_with_json_still_prints_the_summary(tmp_path: Path) -> None:
+    """A script reading ``run --json`` gets the run's summary (status interrupted, its counts so far) on stdout."""
+    import json
+
+    db = tmp_path / "j.db"
+    code = "from rltool.cli.main import main; main()"
+    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seed", "0", "--json", "--db", str(db)]
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        _wait_for_episodes(proc, db, 20)
+    except AssertionError:
+        proc.kill()
+        raise
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    summary = json.loads(out)
+    row = read.runs(open_store(str(db))).iloc[0]
+    assert (summary["run_id"], summary["status"]) == (1, "interrupted")
+    assert (summary["episodes"], summary["steps"]) == (row["n_episodes"], row["n_steps"]) and summary["episodes"] > 0
+    assert err.decode().strip().splitlines()[-1].startswith("interrupted: run 1 stopped after "), err
 
 
 def test_ctrl_c_during_the_final_evaluation_leaves_the_train_bar_at_its_final_count(tmp_path: Path) -> None:
