@@ -460,6 +460,11 @@ class AlgoPlugin:
         both sides, or stored runs that params refer to, looked up in ``store``); called before the run row
         exists, so bad input is a usage error, not a failed run."""
 
+    def check_spaces(self, params: Params, observation_space: Any) -> None:
+        """Raise :class:`rltool.errors.ParamError` when ``params`` cannot build a policy for this observation space
+        (SB3: nested policy kwargs against the features extractor it picks); called before the run row, with the
+        env built by the pairing check. Nothing to check by default."""
+
     def sources(self, env_params: Params, params: Params, *, store: Any = None) -> dict[str, Any]:
         """The stored runs or files ``params`` start from, resolved now (``{param: {"run": id, "sha256": ...}}``):
         kept in the run's config as ``sources``, so that runs whose names resolved to different runs differ in

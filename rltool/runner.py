@@ -175,10 +175,9 @@ def check_pairing(
             raise IncompatiblePair(
                 f"{algo_name} supports {', '.join(sup.action_spaces)} action spaces; {env_name} has {kind}"
             )
-        check_spaces = getattr(algo_plugin, "check_spaces", None)  # SB3: nested policy kwargs vs the obs space
-        if algo_params is not None and callable(check_spaces):
+        if algo_params is not None:  # e.g. SB3's nested policy kwargs against the observation space
             obs_space = env.observation_space(env.possible_agents[0]) if is_parallel_env(env) else env.observation_space
-            check_spaces(algo_params, obs_space)
+            algo_plugin.check_spaces(algo_params, obs_space)
     finally:
         try:
             env.close()
