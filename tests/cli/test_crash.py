@@ -14,10 +14,10 @@ from rltool.store import read
 from rltool.store.db import open_store
 
 
-def _start(db: Path, *budget: str) -> subprocess.Popen:
+def _start(db: Path, *budget: str, flags: tuple[str, ...] = ("-q",)) -> subprocess.Popen:
     code = "from rltool.cli.main import main; main()"
     budget = budget or ("--episodes", "100000000")
-    args = ["run", "CartPole-v1", "random", *budget, "--seed", "0", "-q", "--db", str(db)]
+    args = ["run", "CartPole-v1", "random", *budget, "--seed", "0", *flags, "--db", str(db)]
     env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
     return subprocess.Popen(
         [sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
@@ -70,14 +70,18 @@ def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
 
 def _interrupt_after(proc: subprocess.Popen, db: Path, n: int) -> bytes:
     """Ctrl-C once ``n`` episodes are stored; the process's stderr once it has ended."""
+    return _interrupt_and_read(proc, db, n)[1]
+
+
+def _interrupt_and_read(proc: subprocess.Popen, db: Path, n: int) -> tuple[bytes, bytes]:
+    """Ctrl-C once ``n`` episodes are stored; the process's stdout and stderr once it has ended."""
     try:
         _wait_for_episodes(proc, db, n)
     except AssertionError:
         proc.kill()
         raise
     proc.send_signal(signal.SIGINT)
-    _out, err = proc.communicate(timeout=60)
-    return err
+    return proc.communicate(timeout=60)
 
 
 def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
@@ -115,16 +119,8 @@ def test_ctrl_c_with_json_still_prints_the_summary(tmp_path: Path) -> None:
     import json
 
     db = tmp_path / "j.db"
-    code = "from rltool.cli.main import main; main()"
-    args = ["run", "CartPole-v1", "random", "--episodes", "100000000", "--seed", "0", "--json", "--db", str(db)]
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        _wait_for_episodes(proc, db, 20)
-    except AssertionError:
-        proc.kill()
-        raise
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    proc = _start(db, flags=("--json",))
+    out, err = _interrupt_and_read(proc, db, 20)
     assert proc.returncode == 130, err
     summary = json.loads(out)
     row = read.runs(open_store(str(db))).iloc[0]
@@ -135,17 +131,8 @@ def test_ctrl_c_with_json_still_prints_the_summary(tmp_path: Path) -> None:
 
 def test_ctrl_c_during_the_final_evaluation_leaves_the_train_bar_at_its_final_count(tmp_path: Path) -> None:
     db = tmp_path / "b.db"
-    code = "from rltool.cli.main import main; main()"
-    args = ["run", "CartPole-v1", "random", "--steps", "128", "--eval-episodes", "100000000", "--seed", "0", "--db",
-            str(db)]  # fmt: skip
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        _wait_for_episodes(proc, db, 30)
-    except AssertionError:
-        proc.kill()
-        raise
-    proc.send_signal(signal.SIGINT)
-    out_b, err = proc.communicate(timeout=60)
+    proc = _start(db, "--steps", "128", "--eval-episodes", "100000000", flags=())
+    out_b, err = _interrupt_and_read(proc, db, 30)
     out = out_b.decode()
     assert proc.returncode == 130, err
     train = [line for line in out.splitlines() if line.startswith("train")]
