@@ -302,6 +302,22 @@ def artifacts(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataF
     return df
 
 
+def artifact_run(store: Store, path: str | Path, *, kind: str | None = None) -> int | None:
+    """The run that keeps the file at ``path`` as an artifact (of ``kind``), or None when no row names it: what
+    a file given by path came from."""
+    target = Path(path).resolve()
+    t = Artifact.__table__
+    q = select(t.c.run_id, t.c.path)
+    if kind:
+        q = q.where(t.c.kind == kind)
+    with store.engine.connect() as conn:
+        rows = conn.execute(q.order_by(t.c.id)).all()
+    for run_id, stored in rows:
+        if Path(store.artifact_file(stored, int(run_id))).resolve() == target:
+            return int(run_id)
+    return None
+
+
 def checkpoint_name(path: Any) -> str:
     """What a checkpoint file is called by (``final``, ``best``, ``step-N``): its name without folder or suffix."""
     return str(path).rsplit("/", 1)[-1].split(".")[0]

@@ -50,6 +50,9 @@ def test_a_switch_or_policy_of_another_game_is_refused_before_the_run_row(cli, s
     assert small.exit_code == 0, small.output
     policy = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "mfs=2", "--set", "init_from=2")
     assert policy.exit_code == 2 and "init_from='2': run 2 was trained on ball-balance" in policy.output
+    final = read.artifacts(store, 2, kind="consequents-final")["path"].iloc[0]  # the same file, named by path
+    by_path = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "mfs=2", "--set", f"init_from={final}")
+    assert by_path.exit_code == 2 and "run 2 was trained on ball-balance, this run plays hallway" in by_path.output
     assert read.runs(store)["id"].tolist() == [2, 1]
     assert cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "first_input=position").exit_code == 0
     layout = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "init_from=3")

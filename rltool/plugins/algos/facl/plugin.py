@@ -19,7 +19,13 @@ from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
 from rltool.errors import ParamError, UsageError
 from rltool.plugins.algos.facl.facl import Hyper
 from rltool.plugins.algos.facl.games import BALL, DEFAULTS, HALLWAY, TERRITORY, FuzzyGame, fuzzy_game, game_fis
-from rltool.plugins.algos.facl.policy import FACLPolicy, check_shape, load_consequents, resolve_consequents
+from rltool.plugins.algos.facl.policy import (
+    FINAL_KIND,
+    FACLPolicy,
+    check_shape,
+    load_consequents,
+    resolve_consequents,
+)
 from rltool.plugins.algos.facl.switch import LearningSwitch, SwitchConfig, ThresholdSwitch
 from rltool.plugins.algos.facl.trainer import (
     EVAL_STREAM,
@@ -308,6 +314,10 @@ class FACL(AlgoPlugin):
                                  "run that trained one is needed)")  # fmt: skip
             if uses_switch:
                 _check_switch_shape(ref, loaded, game, params)
+            if run_id is None and store is not None:  # a file by path: the run that saved it, if this store's
+                from rltool.store import read
+
+                run_id = read.artifact_run(store, path, kind=FINAL_KIND)
             if run_id is not None:  # arrays of the right shape may still come from another game
                 from rltool.store import read
 
