@@ -99,10 +99,12 @@ def neutralise(value: Any) -> Any:
 
 
 def to_csv(df: pd.DataFrame) -> str:
-    """CSV text with formula-like cells neutralised; floats at full precision."""
+    """CSV text with formula-like cells neutralised; floats at full precision; times as ISO text in UTC."""
     flat = flatten(df)
     for col in flat.columns:
-        if _textual(flat[col]):
+        if pd.api.types.is_datetime64_any_dtype(flat[col]):  # as JSON writes them: 2026-12-15T08:01:13+00:00
+            flat[col] = flat[col].map(jsonable)
+        elif _textual(flat[col]):
             flat[col] = flat[col].map(neutralise)
     return flat.to_csv(index=False, lineterminator="\n")
 

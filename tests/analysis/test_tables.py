@@ -79,6 +79,11 @@ def test_whole_and_nearly_whole_floats_read_alike() -> None:
     assert md.splitlines()[2:] == ["| -3.0 |", "| -3.0 |", "| 2.5 |", "| 0.1235 |"]
 
 
+def test_csv_writes_times_as_iso_text_in_utc() -> None:
+    df = pd.DataFrame({"id": [1, 2], "created_at": pd.to_datetime(["2026-12-15 08:01:13.5", None])})
+    assert tables.to_csv(df).splitlines() == ["id,created_at", "1,2026-12-15T08:01:13.500000+00:00", "2,"]
+
+
 def test_parquet_round_trips(tmp_path: Path) -> None:
     path = tmp_path / "t.parquet"
     tables.write(frame(), "parquet", path)
