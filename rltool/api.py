@@ -433,6 +433,8 @@ class EnvPlugin:
     description: ClassVar[str] = ""
     #: Names of the agents, for multi-agent envs (informational).
     multi_agent: ClassVar[bool] = False
+    #: True when every agent gets the team's reward (Pistonball): a game's return is then one agent's, not a sum.
+    team_reward: ClassVar[bool] = False
 
     def make(self, params: Params, *, seed: int | None = None, render_mode: str | None = None) -> Any:
         """Build a ``gymnasium.Env`` or ``pettingzoo.ParallelEnv`` from ``params``."""
@@ -454,6 +456,20 @@ class AlgoPlugin:
     reports_td: ClassVar[bool] = False
     #: Tables this plugin builds from a stored run for ``rltool export NAME RUN``: name → one-line description.
     tables: ClassVar[dict[str, str]] = {}
+    #: The budget of a run that names none (``--episodes``/``--steps``).
+    default_budget: ClassVar[Budget] = Budget(steps=100_000)
+    #: Params a ``--from`` stage may change while continuing the parent's learned state (the rest rebuild it).
+    surgical_params: ClassVar[frozenset[str]] = frozenset()
+
+    def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
+        """Notes printed when a run starts, on settings that are valid but will not do what they seem to (SB3:
+        a stochastic evaluation of a policy with no noise to play); none by default."""
+        return []
+
+    def rollout_steps(self, params: Params) -> int | None:
+        """Steps the algorithm always learns in whole multiples of (SB3 on-policy: n_steps × n_envs), so that the
+        progress bar and a note can say a --steps budget runs to the end of one; None when it stops anywhere."""
+        return None
 
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
         """Raise :class:`rltool.errors.ParamError` when ``params`` cannot run with ``env_params`` (checks that need

@@ -130,7 +130,7 @@ def resolve(spec: RunSpec) -> Resolved:
     if spec.eval_mode not in EVAL_MODES:
         raise ParamError(f"--eval-mode '{spec.eval_mode}' is not valid; choose {', '.join(EVAL_MODES)}")
     if spec.episodes is None and spec.steps is None:
-        budget = getattr(algo_plugin, "default_budget", Budget(steps=100_000))
+        budget = algo_plugin.default_budget
     else:
         budget = Budget(episodes=spec.episodes, steps=spec.steps)
     seed = spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)
@@ -311,8 +311,8 @@ def execute(
     res = prepare(store, spec)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
-    sources = getattr(res.algo_plugin, "sources", None)  # what a run name in the params resolved to, now
-    if sources is not None and not load_from and (found := sources(res.env_params, res.algo_params, store=store)):
+    found = None if load_from else res.algo_plugin.sources(res.env_params, res.algo_params, store=store)
+    if found:  # what a run name in the params resolved to, now
         config["sources"] = found
     config.update(extra_config or {})
     run_id = store_runs.create_run(
@@ -325,7 +325,7 @@ def execute(
     recorder = EpisodeRecorder(writer, run_id, wait_for_algo=res.algo_plugin.reports_td, on_episode=on_episode)
     ctx = Context(
         store=store, writer=writer, recorder=recorder, run_id=run_id, seed=res.seed, budget=res.budget,
-        env_plugin=res.env_plugin, env_params=res.env_params, team=getattr(res.env_plugin, "team_reward", False),
+        env_plugin=res.env_plugin, env_params=res.env_params, team=res.env_plugin.team_reward,
         parent_id=spec.parent_id,
     )  # fmt: skip
     ctx.lineage = config["lineage"]
@@ -440,7 +440,7 @@ def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | N
         diff = {k: [old.get(k), v] for k, v in new.items() if old.get(k) != v}
         if diff:
             changed[group] = diff
-    surgical = getattr(res.algo_plugin, "surgical_params", frozenset())
+    surgical = res.algo_plugin.surgical_params
     is_surgical = "env" not in changed and set(changed.get("algo", {})) <= set(surgical)
     finals = _checkpoints(store, spec.parent_id, "final")
     kind = ("surgical" if is_surgical else "rebuild") if len(finals) else "fresh"  # fresh: no weights to start from

@@ -479,6 +479,12 @@ def compare(
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}")
     notes += (mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed)
               + window_notes(per_seed, window, episode_range))  # fmt: skip
+    if episode_range is not None and "train" in modes:
+        scored = set(per_seed.loc[per_seed["mode"] == "train", "run_id"].astype(int))
+        missing = sorted(set(runs["id"].astype(int)) - scored)
+        if missing:
+            notes.append(f"left out run{'s' if len(missing) > 1 else ''} {_ids(missing)}: no training episodes in "
+                         f"{episode_range[0]}-{episode_range[1]}")  # fmt: skip
     pooled = pooled_agents_note(episodes)
     if pooled:
         notes.append(pooled)

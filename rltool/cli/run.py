@@ -198,7 +198,7 @@ def run(
     def on_start(run_id: int, res: Any) -> None:
         started.append(run_id)
         if progress:
-            progress.start(run_id, res)
+            progress.start(run_id, res, algo=spec.algo)
 
     try:
         result = runner.execute(
@@ -238,10 +238,10 @@ def run(
         other = {"episodes": "steps", "steps": "episodes"}.get(first or "")
         why = (f" (the {first[:-1]} budget, {summary['budget'][first]}, ran out before the {other[:-1]} budget, "
                f"{summary['budget'][other]})" if first and other else "")  # fmt: skip
+        mean = f"mean return (last {summary['window']}) {returns}; " if summary["window"] else ""  # none finished
         out.print(
             f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['episodes'], 'episode')}, "
-            f"{_count(summary['steps'], 'step')} in {wall:.1f} s{why}; mean return (last {summary['window']}) "
-            f"{returns}; see 'rltool show {result.run_id}'",
+            f"{_count(summary['steps'], 'step')} in {wall:.1f} s{why}; {mean}see 'rltool show {result.run_id}'",
             soft_wrap=True,
         )
         for mode in ("deterministic", "stochastic"):
@@ -352,24 +352,24 @@ class _Progress:
         self.agent: str | None = None
         self.run_id: int | None = None
 
-    def start(self, run_id: int, res: Any) -> None:
+    def start(self, run_id: int, res: Any, *, algo: str) -> None:
         """Open the bar once the run row exists; say when SB3's whole rollouts will overrun a step budget."""
         b = res.budget
         self.run_id = run_id
         self.by_steps = b.episodes is None
         total = b.steps if self.by_steps else b.episodes
-        rollout = getattr(res.algo_plugin, "rollout_steps", lambda _p: None)(res.algo_params)
+        rollout = res.algo_plugin.rollout_steps(res.algo_params)
         if self.by_steps and b.steps and rollout:
             total = -(-b.steps // rollout) * rollout  # whole rollouts
             if total > 1.1 * b.steps:
                 self.progress.console.print(
-                    f"note: {res.algo_plugin.algo_name.lower()} learns in whole rollouts of n_steps × n_envs = "
+                    f"note: {algo} learns in whole rollouts of n_steps × n_envs = "
                     f"{rollout} steps (× agents for a shared policy), so --steps {b.steps} runs to the end of a "
                     "rollout",
                     soft_wrap=True,
                 )
-        notes = [*getattr(res.algo_plugin, "run_notes", lambda _p, _m: [])(res.algo_params, self.eval_modes),
-                 *getattr(res.env_plugin, "run_notes", lambda _p, _b: [])(res.env_params, b)]  # fmt: skip
+        notes = [*res.algo_plugin.run_notes(res.algo_params, self.eval_modes),
+                 *res.env_plugin.run_notes(res.env_params, b)]  # fmt: skip
         for note in notes:  # plugin text ('[0, 1]'): no markup
             self.progress.console.print(f"note: {note}", soft_wrap=True, markup=False)
         self.progress.start()

@@ -124,6 +124,7 @@ def test_an_episode_range_scores_the_episodes_so_numbered() -> None:
     out = compare(runs, eps, episode_range=(51, 70), n_boot=200)
     assert out["episodes"] == [51, 70] and out["window"] is None
     assert "1 of 2 runs have fewer than 20 training episodes in 51-70 (fewest: run 2, 10)" in out["notes"]
+    assert "left out run 2: no training episodes in 61-70" in compare(runs, eps, episode_range=(61, 70))["notes"]
     with pytest.raises(UsageError, match="no episodes in mode train within training episodes 200-300"):
         compare(runs, eps, episode_range=(200, 300))
 

@@ -211,6 +211,8 @@ def test_both_budgets_stop_at_whichever_runs_out_first_and_say_which(cli) -> Non
     assert summary["budget"] == {"episodes": 2, "steps": 100000}
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0")
     assert "ran out before" not in res.output
+    res = cli("run", "CartPole-v1", "random", "--steps", "5", "--seed", "0")  # no episode finishes in 5 steps
+    assert res.exit_code == 0 and "0 episodes, 5 steps" in res.output and "mean return" not in res.output
 
 
 def test_the_bar_of_a_multi_agent_run_names_the_agent_whose_return_it_shows(cli) -> None:
