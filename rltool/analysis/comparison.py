@@ -25,7 +25,8 @@ from rltool.errors import UsageError
 EVAL_MODES = ("deterministic", "stochastic")
 METHOD = (
     "per seed: the mean return over the window; per group: mean of seed means, SD across seeds "
-    "(ddof=1), median, IQM (scipy trim_mean 0.25) with a stratified bootstrap 95% CI and the "
+    "(ddof=1), median, IQM (scipy trim_mean 0.25, which trims nothing below 4 seeds: the mean there) with a "
+    "stratified bootstrap 95% CI and the "
     "probability of improvement with its CI (Agarwal et al. 2021), Welch's t-test and Mann-Whitney U "
     "(two-sided; Holm-corrected when more than two groups), seeds needed for Welch at alpha=0.05, "
     "power 0.8 (Colas et al. 2018)"
@@ -498,13 +499,17 @@ def compare(
         short = range_note(team, x=align)
         if short:
             notes.append(short)
-        labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
-        per_run = pd.DataFrame({"group": [labels[r] for r in curves.run_ids], "auc": curves.auc()})
-        auc = {
-            g: (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else math.nan)
-            for g, v in per_run.groupby("group")["auc"]
-        }
         how = curves.how
+        if len(curves.grid) < 2:  # an "area" over one point is the first episode's return: not a learning curve
+            notes.append("no AUC: the runs' training curves share a single point (a run with one training episode "
+                         "cuts the common range); leave that run out for an area under the curves")  # fmt: skip
+        else:
+            labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
+            per_run = pd.DataFrame({"group": [labels[r] for r in curves.run_ids], "auc": curves.auc()})
+            auc = {
+                g: (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else math.nan)
+                for g, v in per_run.groupby("group")["auc"]
+            }
     groups = group_table(per_seed, target=target, auc=auc, n_boot=n_boot, seed=seed, power_diff=power_diff)
     pairs = pair_table(per_seed, n_boot=n_boot, seed=seed, power_diff=power_diff)
     few = groups[groups["n_seeds"] < MIN_SEEDS] if len(groups) else groups

@@ -158,3 +158,14 @@ def test_align_curves_on_the_common_range() -> None:
     assert curves.auc() == pytest.approx([25.5, 51.0])
     by_step = align_curves(eps, x="step", n_points=5, smooth=1)
     assert by_step.grid.tolist() == [10.0, 132.5, 255.0, 377.5, 500.0]
+
+
+def test_no_auc_over_curves_that_share_one_point() -> None:
+    runs = make_runs({"ppo": 2, "random": 1})
+    eps = pd.DataFrame(episode_rows(1, "train", [1.0, 2.0, 3.0]) + episode_rows(2, "train", [2.0, 4.0, 6.0])
+                       + episode_rows(3, "train", [5.0]))  # fmt: skip
+    out = compare(runs, eps, n_boot=200)
+    assert "auc" not in out["groups"] and any(n.startswith("no AUC: the runs' training curves share a single point")
+                                              for n in out["notes"])  # fmt: skip
+    two = compare(runs[runs["id"] != 3], eps[eps["run_id"] != 3], n_boot=200)
+    assert two["groups"]["auc"].tolist() == pytest.approx([3.0])  # mean of the areas 2.0 and 4.0 (normalised)
