@@ -25,6 +25,9 @@ def eval_run(
         typer.Option("--final-regime", help="Play the env params the run's training ended with (every scheduled "
                      "change applied, no schedule) instead of its params as at episode 1."),
     ] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No table and no notes (the exit code tells the status).")
+    ] = False,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
@@ -43,8 +46,10 @@ def eval_run(
     note = regime_note(store, parent, final_regime)
     result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed,
                                  final_regime=final_regime)  # fmt: skip
-    if note:
+    if note and not quiet:
         typer.echo(f"note: {note}", err=True)
+    if quiet and not as_json:
+        return
     rows = summarise(read.episodes(store, result.run_id))
     if as_json:
         typer.echo(json.dumps({"run_id": result.run_id, "modes": rows}, indent=2))

@@ -165,6 +165,15 @@ def test_from_a_run_of_an_algo_without_checkpoints_says_it_starts_fresh(tmp_path
 SCHEDULED = ["hallway", "facl", "--episodes", "12", "--seed", "1", "--set", 'schedule={"6": {"m": 2.5}}']
 
 
+def test_eval_quiet_prints_nothing_and_stores_the_games(tmp_path) -> None:
+    db = str(tmp_path / "q.db")
+    rid = _run(db, "run", *SCHEDULED)
+    res = _invoke(db, "eval", str(rid), "--episodes", "2", "--mode", "deterministic", "-q")
+    assert res.exit_code == 0 and res.output == ""  # not even the schedule note
+    games = read.episodes(open_store(db), rid + 1)
+    assert games["mode"].tolist() == ["deterministic"] * 4  # 2 games × 2 agents
+
+
 def test_eval_of_a_scheduled_run_says_which_env_params_it_plays(tmp_path) -> None:
     db = str(tmp_path / "sched.db")
     rid = _run(db, "run", *SCHEDULED)
