@@ -436,6 +436,16 @@ def window_notes(per_seed: pd.DataFrame, window: int | None,
             "included"]  # fmt: skip
 
 
+def scored_episodes(window: int | None, episodes: str | None) -> tuple[int, tuple[int, int] | None]:
+    """``--window`` (default 100) and ``--episodes FIRST-LAST`` checked together: the window and the range to
+    score (None: the last ``window`` training episodes); giving both, or a window below 1, is a usage error."""
+    if window is not None and episodes is not None:
+        raise UsageError("give --window (the last K training episodes) or --episodes FIRST-LAST, not both")
+    if window is not None and window < 1:
+        raise UsageError(f"--window {window} must be >= 1")
+    return (100 if window is None else window), (parse_episode_range(episodes) if episodes is not None else None)
+
+
 def parse_episode_range(text: str) -> tuple[int, int]:
     """``FIRST-LAST`` (training episode numbers, both counted, from 1) as a pair; a usage error otherwise."""
     first, sep, last = text.partition("-")

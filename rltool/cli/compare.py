@@ -87,14 +87,10 @@ def compare(
     Only completed runs count unless --include-incomplete; pairs of groups sharing no env are not
     tested, and notes name groups that pool several envs or configs.
     """
-    from rltool.analysis.comparison import compare_from_store, parse_episode_range
+    from rltool.analysis.comparison import compare_from_store, scored_episodes
     from rltool.errors import UsageError
 
-    if window is not None and episodes is not None:
-        raise UsageError("give --window (the last K training episodes) or --episodes FIRST-LAST, not both")
-    if window is not None and window < 1:
-        raise UsageError(f"--window {window} must be >= 1")
-    episode_range = parse_episode_range(episodes) if episodes is not None else None
+    window, episode_range = scored_episodes(window, episodes)
     if power is not None and not power > 0:  # a difference of 0 or less needs no (or infinitely many) seeds
         raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
     modes = episode_modes(mode)
@@ -107,7 +103,7 @@ def compare(
         sweep=sweep,
         sets=parse_sets(sets),
         by=by,
-        window=100 if window is None else window,
+        window=window,
         modes=modes,
         target=target,
         power_diff=power,

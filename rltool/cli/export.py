@@ -114,7 +114,7 @@ def export(
     --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another one is an error."""
     from rltool.analysis import tables
     from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
-    from rltool.analysis.comparison import parse_episode_range
+    from rltool.analysis.comparison import scored_episodes
     from rltool.analysis.export import check_options, check_table, table_from_store
     from rltool.errors import UsageError
 
@@ -127,11 +127,7 @@ def export(
     }  # fmt: skip
     check_options(table, [k for k, v in given.items() if v is not None])
     fmt = output_format(fmt, output)
-    if window is not None and window < 1:
-        raise UsageError(f"--window {window} must be >= 1")
-    if window is not None and episodes is not None:
-        raise UsageError("give --window (the last K training episodes) or --episodes FIRST-LAST, not both")
-    episode_range = parse_episode_range(episodes) if episodes is not None else None
+    window, episode_range = scored_episodes(window, episodes)
     options = {}
     for item in opt or []:
         key, sep, value = item.partition("=")
@@ -153,7 +149,7 @@ def export(
     df = table_from_store(
         store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,
         n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,
-        by=by or "algo", window=100 if window is None else window, modes=modes, agent=agent, options=options,
+        by=by or "algo", window=window, modes=modes, agent=agent, options=options,
         include_incomplete=include_incomplete, notes=notes, episode_range=episode_range,
     )  # fmt: skip
     if df.empty:
