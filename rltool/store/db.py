@@ -364,13 +364,33 @@ def _check_is_rltool(engine: Engine, url: str) -> None:
         if tables and not had_wal and any(p.exists() for p in beside):
             _drop_wal_files(Path(db).resolve())
     else:
-        tables = _foreign_tables(engine)
+        tables = _server_clashes(engine)
+        if tables:
+            raise StoreError(
+                f"'{_file_or_url(url)}' holds tables of another application that rltool's would clash with "
+                f"({', '.join(tables)}); use another database or schema with --db"
+            )
     if tables:
         shown = ", ".join(tables[:8]) + (f" and {len(tables) - 8} more" if len(tables) > 8 else "")
         raise StoreError(
             f"'{_file_or_url(url)}' is not an rltool database (it has tables: {shown}); "
             "use a new file or an rltool database with --db"
         )
+
+
+def _server_clashes(engine: Engine) -> list[str]:
+    """A server database is often shared by several applications: rltool's tables may stand beside others'.
+    What it refuses is a clash: another application's table of one of rltool's names, or its alembic_version
+    (rltool's migrations would read that application's revision as their own)."""
+    foreign = _foreign_tables(engine)
+    if not foreign:
+        return []
+    from rltool.store.models import Base
+
+    with engine.connect() as conn:
+        present = set(inspect(conn).get_table_names())
+    ours = {t.name for t in Base.metadata.sorted_tables} | {"alembic_version"}
+    return sorted(present & ours)
 
 
 def _drop_wal_files(db: Path) -> None:

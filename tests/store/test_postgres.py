@@ -77,3 +77,32 @@ def test_runs_store_and_read_back_on_postgresql(pg_url: str, tmp_path, monkeypat
     assert read.events(store, result.run_id, kind="change")["episode"].tolist() == [4]
     extra = read.episodes(store, result.run_id)["extra"]
     assert extra.map(lambda e: isinstance(e, dict) and "switch_output" in e).sum() == 10
+
+
+def test_a_shared_server_database_takes_rltool_beside_other_tables_but_not_over_them(pg_url: str, tmp_path,
+                                                                                      monkeypatch) -> None:
+    """Unlike an SQLite file, a server database is often shared: another application's tables may stay beside
+    rltool's, but a table of one of rltool's names (or another alembic_version) is refused before any write."""
+    from sqlalchemy import create_engine, inspect, text
+
+    from rltool.errors import StoreError
+
+    monkeypatch.setenv("RLTOOL_ARTIFACTS", str(tmp_path / "artifacts"))
+    admin = create_engine(pg_url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text("CREATE DATABASE shared"))
+        conn.execute(text("CREATE DATABASE clash"))
+    admin.dispose()
+    for name, table in (("shared", "users"), ("clash", "runs")):
+        engine = create_engine(pg_url.replace("/postgres?", f"/{name}?"))
+        with engine.begin() as conn:
+            conn.execute(text(f"CREATE TABLE {table} (id integer primary key, who text)"))
+        engine.dispose()
+    store = open_store(pg_url.replace("/postgres?", "/shared?"))
+    assert {"users", "runs", "episodes", "alembic_version"} <= set(inspect(store.engine).get_table_names())
+    with pytest.raises(StoreError, match=r"holds tables of another application that rltool's would clash with "
+                                         r"\(runs\); use another database or schema"):  # fmt: skip
+        open_store(pg_url.replace("/postgres?", "/clash?"))
+    engine = create_engine(pg_url.replace("/postgres?", "/clash?"))
+    assert inspect(engine).get_table_names() == ["runs"]  # nothing written
+    engine.dispose()
