@@ -331,12 +331,14 @@ def execute(
     ctx.lineage = config["lineage"]
     recorder.stop_requested = lambda: ctx.stop_requested
 
-    def done() -> tuple[int, int]:
-        """Training games and steps; for an evaluation (nothing trained) its games and steps in every mode."""
-        if not load_from:
-            return ctx.episodes_done, ctx.steps_done
+    def evaluated() -> tuple[int, int]:
+        """Evaluation games and steps stored so far, over both modes."""
         modes = ("deterministic", "stochastic")
         return sum(recorder.episodes_done(m) for m in modes), sum(recorder.steps_done(m) for m in modes)
+
+    def done() -> tuple[int, int]:
+        """Training games and steps; for an evaluation (nothing trained) its games and steps in every mode."""
+        return evaluated() if load_from else (ctx.episodes_done, ctx.steps_done)
 
     def counts() -> dict[str, int]:
         try:
@@ -393,7 +395,7 @@ def execute(
         raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
     if status == "interrupted":
         what = "evaluation games" if load_from else "episodes"
-        games = 0 if load_from else sum(recorder.episodes_done(m) for m in ("deterministic", "stochastic"))
+        games = 0 if load_from else evaluated()[0]
         if games:  # stopped in the final evaluation: its games are stored too
             raise Interrupted(f"run {run_id} stopped after {n_episodes} training episodes and {games} evaluation "
                               f"game{'' if games == 1 else 's'}; both so far are stored")
