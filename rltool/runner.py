@@ -257,7 +257,7 @@ def config_of(spec: RunSpec, res: Resolved) -> dict[str, Any]:
         "seed": res.seed,
         "budget": {"episodes": res.budget.episodes, "steps": res.budget.steps},
         "eval": {"episodes": spec.eval_episodes, "mode": spec.eval_mode},
-        "overrides": {k: _plain(v) for k, v in spec.overrides.items()},
+        "overrides": _typed_overrides(spec, res),
         "env_params": res.env_params.to_dict(),
         "algo_params": res.algo_params.to_dict(),
         "name": spec.name,
@@ -265,6 +265,20 @@ def config_of(spec: RunSpec, res: Resolved) -> dict[str, Any]:
         "parent_id": spec.parent_id,
         "argv": sys.argv[1:],
     }
+
+
+def _typed_overrides(spec: RunSpec, res: Resolved) -> dict[str, Any]:
+    """The ``--set``/config overrides as the values they resolved to (``--set gamma=0.9`` is stored as 0.9)."""
+    _, algo_vals = split_overrides(spec.overrides, type(res.env_params), type(res.algo_params), spec.env, spec.algo)
+    env_d, algo_d = res.env_params.to_dict(), res.algo_params.to_dict()
+    typed: dict[str, Any] = {}
+    for key, raw in spec.overrides.items():
+        group, _, bare = key.partition(".") if key.startswith(("env.", "algo.")) else ("", "", key)
+        if group == "algo" or (not group and bare in algo_vals):
+            typed[key] = algo_d.get(bare, _plain(raw))
+        else:
+            typed[key] = env_d.get(bare, _plain(raw))
+    return typed
 
 
 def _plain(v: Any) -> Any:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import sys
-from typing import Any
+import warnings
+from pathlib import Path
+from typing import Any, TextIO
 
 import typer
 from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
@@ -19,6 +21,7 @@ class RltoolGroup(TyperGroup):
         """Parse and run; a usage error (unknown command or option, bad value) is one line, not a framed box."""
         if not standalone_mode:
             return super().main(*args, standalone_mode=False, **kwargs)
+        shown, warnings.showwarning = warnings.showwarning, _warning_line
         try:
             code = super().main(*args, standalone_mode=False, **kwargs)
         except NoArgsIsHelpError as exc:  # the help was printed when the error was made
@@ -36,6 +39,8 @@ class RltoolGroup(TyperGroup):
         except typer.Abort:
             typer.echo("aborted", err=True)
             sys.exit(1)
+        finally:
+            warnings.showwarning = shown
         sys.exit(code if isinstance(code, int) else 0)
 
     def invoke(self, ctx: typer.Context) -> Any:
@@ -63,6 +68,16 @@ class RltoolGroup(TyperGroup):
             reason = " ".join(str(orig).split()) if orig else str(exc).strip().splitlines()[0]
             typer.echo(f"error: database error: {reason}", err=True)
             raise typer.Exit(1) from None
+
+
+def _warning_line(
+    message: Warning | str, category: type[Warning], filename: str, lineno: int, file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
+    """A library's warning as one line naming its package (SB3's span three lines and quote its source)."""
+    parts = Path(filename).parts
+    where = parts[parts.index("site-packages") + 1] if "site-packages" in parts[:-1] else Path(filename).stem
+    print(f"warning: {_one_line(str(message))} [{where}]", file=file or sys.stderr)
 
 
 def _one_line(message: str) -> str:

@@ -169,3 +169,17 @@ def test_init_from_a_name_whose_newest_run_did_not_complete_is_refused(tmp_path)
     by_id = CliRunner().invoke(app, ["run", "hallway", "facl", "--episodes", "2", "--set", "init_from=1", "-q",
                                      "--db", db])  # fmt: skip
     assert by_id.exit_code == 0, by_id.output
+
+
+def test_a_library_warning_is_one_line_naming_its_package(tmp_path) -> None:
+    """SB3's batch-size warning spans three lines and quotes its own source line; the CLI shows one line."""
+    import warnings
+
+    before = warnings.showwarning
+    res = CliRunner().invoke(app, ["run", "CartPole-v1", "ppo", "--steps", "20", "--set", "n_steps=10", "-q",
+                                   "--db", str(tmp_path / "w.db")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(lines) == 1 and lines[0].startswith("warning: You have specified a mini-batch size of 64")
+    assert lines[0].endswith("n_envs=1) [stable_baselines3]") and "warnings.warn(" not in res.stderr
+    assert warnings.showwarning is before  # restored when the command ends

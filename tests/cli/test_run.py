@@ -64,11 +64,13 @@ def test_td3_td_errors_are_nonzero_and_move_with_training(cli, db_path) -> None:
 
 
 def test_run_record_holds_the_resolved_config(cli, db_path) -> None:
-    assert cli("run", "CartPole-v1", "a2c", "--steps", "50", "--seed", "5", "-q", "--set", "gamma=0.9").exit_code == 0
+    assert cli("run", "CartPole-v1", "a2c", "--steps", "50", "--seed", "5", "-q", "--set", "gamma=0.9",
+               "--set", "env.max_episode_steps=40").exit_code == 0
     store = open_store(str(db_path))
     row = read.run(store, read.resolve_run(store, "latest"))
     assert row["algo_params"]["gamma"] == 0.9 and row["algo_params"]["n_steps"] == 5  # SB3's A2C default
-    assert row["config"]["overrides"] == {"gamma": "0.9"} and row["seed"] == 5
+    # stored as the values they resolved to, not as the strings typed
+    assert row["config"]["overrides"] == {"gamma": 0.9, "env.max_episode_steps": 40} and row["seed"] == 5
     assert {"python", "torch", "gymnasium", "stable-baselines3", "rltool"} <= set(row["versions"])
     assert row["status"] == "completed" and row["n_steps"] == 50
 
