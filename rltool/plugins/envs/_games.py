@@ -100,7 +100,9 @@ def parse_schedule(
         if "ranges" in raw and "regimes" in raw:
             raise ParamError("schedule: give either 'ranges' or 'regimes', not both")
         if "regimes" in raw:
-            regimes_raw = list(raw["regimes"])
+            regimes_raw = list(raw["regimes"]) if isinstance(raw["regimes"], list | tuple) else [raw["regimes"]]
+            if not regimes_raw:
+                raise ParamError("schedule.regimes is empty: give at least one {param: [lo, hi]} table to draw from")
         else:
             regimes_raw = [raw.get("ranges", {k: list(v) for k, v in changeable.items()})]
         regimes = tuple(_parse_ranges(r, changeable, allowed) for r in regimes_raw)

@@ -55,7 +55,8 @@ class BallBalanceParams(ScheduledParams, Params):
     schedule: dict[str, Any] = param(
         {},
         "changes of m, c, length: scripted {episode: {param: value}} (1-based) or periodic "
-        "{every: N, seed: S, ranges|regimes: ...} (default: the paper's two alternating regimes)",
+        "{every: N, seed: S, ranges|regimes: ...} (default seed 0 and the paper's two alternating regimes: m "
+        "[0.01, 1], c [0, 1], length 3, then m [0.01, 0.1], c [0, 0.1], length 1)",
     )
 
 

@@ -57,7 +57,8 @@ class HallwayParams(ScheduledParams, Params):
     schedule: dict[str, Any] = param(
         {},
         "changes of m, b: scripted {episode: {param: value}} (1-based) or periodic "
-        "{every: N, seed: S, ranges: {m: [lo, hi], b: [lo, hi]}}",
+        "{every: N, seed: S, ranges: {m: [lo, hi], b: [lo, hi]}} (default ranges m [0.1, 1.5], b [0.01, 0.2], "
+        "seed 0)",
     )
 
 

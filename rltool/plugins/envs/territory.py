@@ -18,6 +18,7 @@ import numpy as np
 from numba.extending import register_jitable
 
 from rltool.api import Params, param
+from rltool.errors import ParamError
 from rltool.plugins.envs._games import (
     FLAG_RULE,
     FLAG_SUCCESS,
@@ -61,8 +62,21 @@ class TerritoryParams(ScheduledParams, Params):
     schedule: dict[str, Any] = param(
         {},
         "goal moves: scripted {episode: {goal_x: X, goal_y: Y}} (1-based) or periodic "
-        "{every: N, seed: S, ranges: {goal_x: [lo, hi], goal_y: [lo, hi]}}",
+        "{every: N, seed: S, ranges: {goal_x: [lo, hi], goal_y: [lo, hi]}} (default ranges [5, 45] each, "
+        "seed 0); goals must lie on the field",
     )
+
+    def check(self) -> None:
+        """The fields' ranges and the schedule, then every goal (nominal, scheduled, drawn) on the field."""
+        super().check()
+        sched = self.parsed_schedule()
+        goals = [(name, getattr(self, name)) for name in self.CHANGEABLE]
+        goals += [(f"schedule[{ep}].{name}", v) for ep, items in sched.scripted for name, v in items]
+        goals += [(f"schedule range {name}", b) for regime in sched.regimes for name, *bs in regime for b in bs]
+        for where, value in goals:
+            if not 0.0 <= value <= self.field_size:
+                raise ParamError(f"{where}={value!r} lies off the field; goals must be in [0, {self.field_size:g}] "
+                                 "(field_size)")  # fmt: skip
 
 
 def physics(values: dict[str, float], params: TerritoryParams) -> np.ndarray:

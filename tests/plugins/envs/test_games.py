@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -237,11 +238,28 @@ def test_ball_periodic_schedule_alternates_the_papers_regimes() -> None:
         ({"soon": {"m": 1.0}}, "expected a 1-based episode number"),
         ({"every": 0}, "expected an integer ≥ 1"),
         ({"every": 5, "ranges": {"b": [1, 0]}}, "lo must not exceed hi"),
+        ({"every": 5, "regimes": []}, "schedule.regimes is empty"),
     ],
 )
 def test_bad_schedules_are_param_errors_naming_the_entry(schedule: dict, message: str) -> None:
     with pytest.raises(ParamError, match=message.replace("(", r"\(")):
         hallway.HallwayParams.from_dict({"schedule": schedule})
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"goal_x": 1e155}, "goal_x=1e+155 lies off the field; goals must be in [0, 50] (field_size)"),
+        ({"goal_y": -5.0}, "goal_y=-5.0 lies off the field"),
+        ({"schedule": {"2": {"goal_x": 1e200}}}, "schedule[2].goal_x=1e+200 lies off the field"),
+        ({"schedule": {"every": 5, "ranges": {"goal_y": [5, 60]}}}, "schedule range goal_y=60.0 lies off the field"),
+    ],
+)
+def test_territory_goals_off_the_field_are_refused(values: dict, message: str) -> None:
+    """A goal far off the field overflowed the squared distances (NaN observations) instead of being bad input."""
+    with pytest.raises(ParamError, match=re.escape(message)):
+        territory.TerritoryParams.from_dict(values)
+    assert territory.TerritoryParams.from_dict({"field_size": 100.0, "goal_x": 80.0}).goal_x == 80.0
 
 
 def test_hallway_first_input_is_distance_to_the_end_or_position() -> None:

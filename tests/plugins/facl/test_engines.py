@@ -78,3 +78,17 @@ def test_both_engines_store_the_same_run(store) -> None:  # noqa: ANN001
     np.testing.assert_allclose(rows["compiled"][2], rows["python"][2], rtol=1e-12, atol=1e-15)
     assert rows["compiled"][1].equals(rows["python"][1])
     assert len(rows["compiled"][1]) > 16 and rows["compiled"][1]["n_fired"].min() >= 1
+
+
+def test_a_nan_observation_is_an_error_in_both_engines_not_a_wild_rule_index() -> None:
+    """floor(NaN) cast to an integer indexed outside the consequent arrays in the compiled engine (a segfault)."""
+    from rltool.plugins.algos.facl import fis as fis_mod
+
+    f = FIS([-3.0, -4.0], [3.0, 4.0], [15, 15])
+    idx, phi = np.zeros(4, dtype=np.int64), np.zeros(4)
+    with pytest.raises(ValueError, match="an observation is NaN"):
+        kernels._fire(np.array([0.1, np.nan]), f.first_centres, f.widths, f.counts, f.strides, idx, phi)
+    with pytest.raises(ValueError, match="an observation is NaN"):
+        fis_mod.locate(float("nan"), -2.625, 0.375, 15)  # the first input's first centre and half-width
+    kernels._fire(np.array([0.1, -0.1]), f.first_centres, f.widths, f.counts, f.strides, idx, phi)
+    assert (idx + 1).tolist() == [112, 113, 127, 128]  # the ball game's test vector, unchanged

@@ -116,6 +116,8 @@ def _tidy(x: float) -> float:
 
 def locate(x: float, first_centre: float, width: float, count: int) -> tuple[int, float]:
     """Lower MF index k of the clamped input and the strength t of MF k+1 (MF k has 1 − t)."""
+    if x != x:
+        raise ValueError("an observation is NaN; the game's dynamics overflowed")
     last = first_centre + width * (count - 1)
     xc = min(max(x, first_centre), last)
     pos = (xc - first_centre) / width

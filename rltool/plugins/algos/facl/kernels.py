@@ -76,6 +76,8 @@ def _fire(x, first_centres, widths, counts, strides, idx, phi):  # noqa: ANN001,
     base = 0
     t = np.empty(d)
     for i in range(d):
+        if x[i] != x[i]:  # a NaN would index outside the consequent arrays
+            raise ValueError("an observation is NaN; the game's dynamics overflowed")
         last = first_centres[i] + widths[i] * (counts[i] - 1)
         xc = min(max(x[i], first_centres[i]), last)
         pos = (xc - first_centres[i]) / widths[i]
