@@ -11,6 +11,7 @@ from typing import Any
 
 import pandas as pd
 
+from rltool.api import EVENT_CHANGE, EVENT_CHECKPOINT, EVENT_SWITCH
 from rltool.errors import UsageError
 
 TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules", "metrics", "events")
@@ -24,6 +25,15 @@ TABLE_OPTIONS: dict[str, tuple[str, ...]] = {
 }
 #: ``--opt`` keys of the built-in tables (plugin tables check their own).
 TABLE_OPTS: dict[str, tuple[str, ...]] = {"events": ("kind",)}
+#: The event kinds rltool and its built-in plugins store (``RunContext.event``); a plugin's own kinds are valid
+#: ``--opt kind=`` values too, once a run named stored them.
+EVENT_KINDS = (EVENT_CHANGE, EVENT_SWITCH, "loaded", EVENT_CHECKPOINT)
+#: Why a table can be empty, said on stderr beside its header (default: the table has no rows for these runs).
+EMPTY_NOTES = {
+    "rules": "no rule firings stored for these runs; only fuzzy or rule-reporting runs have them",
+    "changes": "no true or detected changes for these runs",
+    "events": "no events stored for these runs (of the kinds asked for)",
+}
 RUN_COLUMNS = (
     "id",
     "name",
@@ -111,6 +121,43 @@ def check_opts(name: str, options: Mapping[str, str]) -> None:
             hint = f"; did you mean '{close[0]}'?" if close else ""
             raise UsageError(f"--opt {key}: the {name} table has no option '{key}'{hint} "
                              f"(valid: {', '.join(valid) or 'none'})")  # fmt: skip
+
+
+def check_event_kinds(kinds: Sequence[str], stored: Sequence[str] = ()) -> None:
+    """Refuse an ``--opt kind=`` value that is neither an event kind rltool stores nor one stored for the runs
+    (it would select nothing), naming the closest valid kind."""
+    import difflib
+
+    valid = list(dict.fromkeys([*EVENT_KINDS, *sorted(str(k) for k in stored)]))
+    for kind in kinds:
+        if kind not in valid:
+            close = difflib.get_close_matches(kind, valid, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise UsageError(f"--opt kind={kind}: unknown event kind '{kind}'{hint} (valid: {', '.join(valid)})")
+
+
+def without_rule_log(runs: pd.DataFrame) -> list[int]:
+    """Ids of the runs whose algo params say ``log_rules=false``: fuzzy runs that stored no rule firings on purpose."""
+    if runs.empty or "algo_params" not in runs:
+        return []
+    return [int(r["id"]) for r in runs.to_dict("records")
+            if isinstance(r["algo_params"], Mapping) and r["algo_params"].get("log_rules") is False]  # fmt: skip
+
+
+def empty_note(store: Any, name: str, refs: Sequence[str]) -> str:
+    """Why table ``name`` of the runs ``refs`` has no rows: for rules, the runs made with ``log_rules=false``."""
+    from rltool.store import read
+
+    if name == "rules" and refs:
+        runs = read.runs(store, ids=[read.resolve_run(store, r) for r in refs]).sort_values("id")
+        off = without_rule_log(runs)
+        if off:
+            which = f"run {off[0]} was" if len(off) == 1 else f"runs {', '.join(map(str, off))} were"
+            if len(off) == len(runs):
+                return f"no rule firings stored for these runs: {which} run with log_rules=false"
+            return (f"no rule firings stored for these runs: {which} run with log_rules=false, and only fuzzy or "
+                    "rule-reporting runs have them")  # fmt: skip
+    return EMPTY_NOTES.get(name, f"the {name} table has no rows for these runs")
 
 
 def grid_columns(runs: pd.DataFrame) -> pd.DataFrame:
@@ -312,8 +359,9 @@ def table_from_store(
         return read.metrics(store, run_ids)[["run_id", "key", "step", "value"]]
     if name == "events":
         kinds = [k.strip() for k in (options or {}).get("kind", "").split(",") if k.strip()]
-        frames = [read.events(store, r) for r in run_ids]
-        return events_table(pd.concat(frames, ignore_index=True), kinds or None)
+        events = pd.concat([read.events(store, r) for r in run_ids], ignore_index=True)
+        check_event_kinds(kinds, events["kind"].unique().tolist())
+        return events_table(events, kinds or None)
     if name in ("compare", "compare-seeds"):
         episodes = select_agent(read.episodes(store, run_ids), agent)
         result = compare(runs, episodes, by=by, window=window, modes=modes or ("train",),

@@ -9,13 +9,6 @@ import typer
 
 from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
 
-EMPTY_HINTS = {
-    "rules": "no rule firings stored for these runs; only fuzzy or rule-reporting runs have them",
-    "changes": "no true or detected changes for these runs",
-    "events": "no events stored for these runs (of the kinds asked for)",
-}
-
-
 #: File extensions that name an export format: ``-o x.md`` writes Markdown without ``-f``.
 EXTENSIONS = {".csv": "csv", ".md": "md", ".markdown": "md", ".tex": "latex", ".latex": "latex", ".json": "json",
               ".parquet": "parquet", ".pq": "parquet"}  # fmt: skip
@@ -115,7 +108,7 @@ def export(
     from rltool.analysis import tables
     from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
     from rltool.analysis.comparison import scored_episodes
-    from rltool.analysis.export import check_options, check_table, table_from_store
+    from rltool.analysis.export import check_options, check_table, empty_note, table_from_store
     from rltool.errors import UsageError
 
     if not runs:
@@ -153,7 +146,7 @@ def export(
         include_incomplete=include_incomplete, notes=notes, episode_range=episode_range,
     )  # fmt: skip
     if df.empty:
-        notes.append(EMPTY_HINTS.get(table, f"the {table} table has no rows for these runs"))
+        notes.append(empty_note(store, table, runs or []))
     text = tables.write(df, fmt, output)
     for note in notes:  # on stderr: stdout holds the table
         typer.echo(f"note: {note}", err=True)

@@ -6,6 +6,7 @@ import io
 import json
 
 import pandas as pd
+import pytest
 
 
 def test_export_compare_prints_its_notes_beside_the_table(cli) -> None:
@@ -148,3 +149,36 @@ def test_export_compare_takes_one_agent(cli) -> None:
     assert mine != both
     res = cli("export", "compare", "--agent", "defendr")
     assert res.exit_code == 2 and "did you mean 'defender'?" in res.output
+
+
+def test_an_empty_rules_table_names_the_runs_made_with_log_rules_false(cli) -> None:
+    assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "1", "-q", "--set", "log_rules=false",
+               "--name", "quiet").exit_code == 0  # fmt: skip
+    res = cli("export", "rules", "quiet")
+    assert res.exit_code == 0 and res.stdout.strip() == "run_id,mode,agent,kind,rule,name,n_fired,strength_sum,episodes"
+    assert res.stderr.strip() == "note: no rule firings stored for these runs: run 1 was run with log_rules=false"
+    assert cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
+    res = cli("export", "rules", "1", "2")
+    assert res.exit_code == 0 and res.stderr.strip() == (
+        "note: no rule firings stored for these runs: run 1 was run with log_rules=false, and only fuzzy or "
+        "rule-reporting runs have them"
+    )
+
+
+def test_an_unknown_event_kind_is_refused_with_the_valid_ones(cli) -> None:
+    from rltool.analysis.export import check_event_kinds
+    from rltool.errors import UsageError
+
+    assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "1", "-q").exit_code == 0
+    res = cli("export", "events", "1", "--opt", "kind=bogus")
+    assert res.exit_code == 2 and res.output.strip() == (
+        "error: --opt kind=bogus: unknown event kind 'bogus' (valid: change, switch, loaded, checkpoint)"
+    )
+    res = cli("export", "events", "1", "--opt", "kind=change,chnage")
+    assert res.exit_code == 2 and "unknown event kind 'chnage'; did you mean 'change'?" in res.output
+    res = cli("export", "events", "1", "--opt", "kind=checkpoint")  # a kind this run has none of: empty, said so
+    assert res.exit_code == 0 and res.stderr.strip() == "note: no events stored for these runs (of the kinds asked for)"
+    check_event_kinds(["reset_seed"], stored=["reset_seed"])  # a plugin's own kind, once stored, is valid
+    with pytest.raises(UsageError, match=r"did you mean 'reset_seed'\? \(valid: change, switch, loaded, checkpoint, "
+                                         r"reset_seed\)"):  # fmt: skip
+        check_event_kinds(["reset_sed"], stored=["reset_seed"])
