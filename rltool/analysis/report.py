@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from rltool.analysis.changepoints import DetectorParamError, make_detector, option_error
-from rltool.analysis.rules import rule_shifts, top_rules
+from rltool.analysis.rules import rule_shifts, shift_windows, top_rules
 from rltool.analysis.scoring import adaptation, rolling_rate, score_changes
 from rltool.analysis.sparkline import sparkline
 from rltool.errors import UsageError
@@ -57,13 +57,24 @@ def _trend(values: np.ndarray, *, lo: float | None = None, hi: float | None = No
     }
 
 
-def true_changes(events: pd.DataFrame, *, mode: str, agent: str) -> list[int]:
-    """Episodes where the env's dynamics changed, for this mode and agent (agent-less events apply to all)."""
+def true_changes(
+    events: pd.DataFrame, *, mode: str, agent: str | None = None, episodes: np.ndarray | None = None
+) -> list[int]:
+    """Episodes where the env's dynamics changed, for this mode and agent (None: any; agent-less events apply
+    to all): the truth that analyze's scores, switch figures and rule shifts and export's changes table use.
+
+    The dynamics in force from the first episode (1, or the first of ``episodes``, the episode numbers played)
+    are no change; with ``episodes``, a change after the last one played is left out too (nothing saw it).
+    """
     if events.empty:
         return []
     ev = events[(events["kind"] == "change") & (events["mode"] == mode)]
-    ev = ev[ev["agent"].isna() | (ev["agent"] == agent)]
-    return sorted({int(e) for e in ev["episode"]})
+    if agent is not None:
+        ev = ev[ev["agent"].isna() | (ev["agent"] == agent)]
+    played = None if episodes is None else np.asarray(episodes, dtype=int)
+    first = 1 if played is None or not len(played) else int(played.min())
+    last = None if played is None or not len(played) else int(played.max())
+    return sorted({int(e) for e in ev["episode"] if int(e) > first and (last is None or int(e) <= last)})
 
 
 def section(
@@ -105,7 +116,7 @@ def section(
     signal = episodes[series].astype(float).to_numpy(na_value=np.nan)
     valid = np.isfinite(signal).all(axis=1)
     det = make_detector(detector, penalty=penalty, n_changes=n_changes, options=detector_opts)
-    truth = true_changes(events, mode=mode, agent=agent)
+    truth = true_changes(events, mode=mode, agent=agent, episodes=ep)
     found: list[int] = []
     notes: list[str] = []
     n_used = int(valid.sum())
@@ -155,7 +166,12 @@ def section(
         out["rules"] = {
             "top": top_rules(rules, n=10),
             "around_changes": [
-                {"change": c, "window": window, "shifts": rule_shifts(rules, ep, c, window=window, n=5)}
+                {
+                    "change": c,
+                    "window": window,
+                    **shift_windows(ep, c, truth, window=window),
+                    "shifts": rule_shifts(rules, ep, c, window=window, n=5, changes=truth),
+                }
                 for c in truth
             ],
         }

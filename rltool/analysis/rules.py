@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -27,23 +28,49 @@ def top_rules(rules: pd.DataFrame, *, n: int = 10) -> list[dict[str, Any]]:
     ]
 
 
+def shift_windows(
+    episodes: np.ndarray, change: int, changes: Sequence[int] = (), *, window: int = 100
+) -> dict[str, Any]:
+    """The episodes played before and after ``change`` that :func:`rule_shifts` compares: at most ``window`` on
+    each side, cut at the neighbouring ``changes`` so that neither side mixes in another change's dynamics.
+
+    Returns ``before`` and ``after`` as ``[first, last]`` episode numbers (None when empty) and their counts.
+    """
+    ep = np.asarray(episodes, dtype=int)
+    others = sorted(int(c) for c in changes if int(c) != change)
+    lo = max([change - window] + [c for c in others if c < change])
+    hi = min([change + window] + [c for c in others if c > change])
+    out: dict[str, Any] = {}
+    for side, mask in (("before", (ep >= lo) & (ep < change)), ("after", (ep >= change) & (ep < hi))):
+        used = ep[mask]
+        out[side] = [int(used.min()), int(used.max())] if len(used) else None
+        out[f"n_{side}"] = int(len(used))
+    return out
+
+
 def rule_shifts(
-    rules: pd.DataFrame, episodes: np.ndarray, change: int, *, window: int = 100, n: int = 5
+    rules: pd.DataFrame,
+    episodes: np.ndarray,
+    change: int,
+    *,
+    window: int = 100,
+    n: int = 5,
+    changes: Sequence[int] = (),
 ) -> list[dict[str, Any]]:
-    """Rules whose firing steps per episode differ most in the ``window`` episodes before vs after ``change``.
+    """Rules whose firing steps per episode differ most in the episodes before vs after ``change`` (the
+    :func:`shift_windows`: up to ``window`` each side, cut at the other true ``changes``).
 
     Rates divide by the number of episodes played in each window (``episodes``: the episode
     numbers of this agent and mode), so episodes in which a rule did not fire count as zero.
     """
-    ep = np.asarray(episodes, dtype=int)
-    n_before = int(((ep >= change - window) & (ep < change)).sum())
-    n_after = int(((ep >= change) & (ep < change + window)).sum())
-    if n_before == 0 or n_after == 0 or rules.empty:
+    win = shift_windows(episodes, change, changes, window=window)
+    if win["before"] is None or win["after"] is None or rules.empty:
         return []
-    near = rules[(rules["episode"] >= change - window) & (rules["episode"] < change + window)]
-    after = near["episode"] >= change
-    before_rate = near[~after].groupby("rule")["n_fired"].sum() / n_before
-    after_rate = near[after].groupby("rule")["n_fired"].sum() / n_after
+    (b0, b1), (a0, a1) = win["before"], win["after"]
+    before = rules[(rules["episode"] >= b0) & (rules["episode"] <= b1)]
+    after = rules[(rules["episode"] >= a0) & (rules["episode"] <= a1)]
+    before_rate = before.groupby("rule")["n_fired"].sum() / win["n_before"]
+    after_rate = after.groupby("rule")["n_fired"].sum() / win["n_after"]
     both = pd.concat([before_rate.rename("before"), after_rate.rename("after")], axis=1).fillna(0.0)
     both["delta"] = both["after"] - both["before"]
     both = both.reindex(both["delta"].abs().sort_values(ascending=False, kind="stable").index).head(n)

@@ -149,15 +149,16 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
     from rich.table import Table
 
     if sw["learning_episodes"] in (0, sw["episodes"]):
-        # No switch acted (learning always or never): counts of "false alarms" would mislead.
+        # Learning the same in every episode (never switched, or no switch): false-alarm counts would mislead,
+        # but how success fared after each change is still a result.
         state = "off" if sw["learning_episodes"] == 0 else "on"
-        out.print(f"\n[bold]learning[/] {state} in all {sw['episodes']} episodes (no switch acted)")
-        return
-    out.print(
-        f"\n[bold]learning switch[/] {sw['learning_spark']}  {sw['learning_episodes']} learning episodes; "
-        f"{sw['false_alarms']} in stationary stretches (false alarms) of {sw['stationary_episodes']}; "
-        f"{sw['learning_before_first_change']} before the first change"
-    )
+        out.print(f"\n[bold]learning[/] {state} in all {sw['episodes']} episodes")
+    else:
+        out.print(
+            f"\n[bold]learning switch[/] {sw['learning_spark']}  {sw['learning_episodes']} learning episodes; "
+            f"{sw['false_alarms']} in stationary stretches (false alarms) of {sw['stationary_episodes']}; "
+            f"{sw['learning_before_first_change']} before the first change"
+        )
     if not sw["changes"]:
         return
     table = Table(box=None, pad_edge=False)
@@ -177,7 +178,7 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
         table.add_row(
             str(c["change"]),
             str(c["until"]),
-            fmt_number(c.get("first_learning_delay")),
+            "never" if c["first_learning_delay"] is None else str(c["first_learning_delay"]),
             fmt_number(c.get("learning_episodes")),
             fmt_number(c.get("pre_success"), 2),
             fmt_number(c.get("min_success"), 2),
@@ -197,7 +198,8 @@ def _render_rules(out: Any, rules: dict[str, Any]) -> None:
             continue
         out.print(
             f"rules changing most around episode {around['change']} "
-            f"(firing steps per episode, {around['window']} episodes before vs after):"
+            f"(firing steps per episode, episodes {_span(around['before'], around['n_before'])} vs "
+            f"{_span(around['after'], around['n_after'])}):"
         )
         table = Table(box=None, pad_edge=False)
         for c in ("rule", "before", "after", "change"):
@@ -205,6 +207,12 @@ def _render_rules(out: Any, rules: dict[str, Any]) -> None:
         for s in around["shifts"]:
             table.add_row(s["rule"], fmt_number(s["before"], 2), fmt_number(s["after"], 2), f"{s['delta']:+.2f}")
         print_table(out, table)
+
+
+def _span(first_last: list[int], n: int) -> str:
+    """``1–30``: the episodes a side of a rule shift used, with their count when some are missing."""
+    first, last = first_last
+    return f"{first}–{last}" + (f" ({n} played)" if n != last - first + 1 else "")
 
 
 def register(app: typer.Typer) -> None:
