@@ -88,3 +88,26 @@ def test_periodic_checkpoints_are_kept_and_can_be_evaluated(store) -> None:
     assert read.run(store, child.run_id)["config"]["evaluation"]["checkpoint"] == "step-128"
     with pytest.raises(ParamError, match="save_freq=-1 is out of range"):
         execute(store, RunSpec(env="CartPole-v1", algo="ppo", steps=64, seed=0, overrides={"save_freq": "-1"}))
+
+
+@pytest.mark.parametrize(
+    ("algo", "steps", "sets"),
+    [
+        ("ppo", 1024, {"n_steps": "512", "eval_freq": "512"}),
+        ("dqn", 600, {"learning_starts": "100", "exploration_final_eps": "0.5", "eval_freq": "300",
+                      "eval_modes": "stochastic", "best_by": "stochastic"}),
+    ],
+)
+def test_rltool_eval_of_the_best_checkpoint_reproduces_its_stochastic_score(store, algo, steps, sets) -> None:
+    """The periodic evaluation and `rltool eval` play game k alike: reset seed and action sampling from the same
+    seed, reseeded per game, so the stored score of the best checkpoint is what `rltool eval` of it gives."""
+    from rltool.runner import evaluate_run
+
+    run = execute(store, RunSpec(env="CartPole-v1", algo=algo, steps=steps, seed=4,
+                                 overrides={**sets, "eval_games": "3"})).run_id  # fmt: skip
+    best = read.events(store, run, kind="checkpoint")["data"].iloc[-1]
+    scores = read.metrics(store, run, key="eval/stochastic_return")
+    assert best["score"] == pytest.approx(scores.set_index("step")["value"][best["step"]])
+    assert scores["value"].nunique() > 1  # the scores differ, so matching one of them is not a coincidence
+    child = evaluate_run(store, str(run), checkpoint="best", episodes=3, mode="stochastic").run_id
+    assert read.episodes(store, child, mode="stochastic")["return"].mean() == pytest.approx(best["score"])

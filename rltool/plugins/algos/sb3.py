@@ -605,11 +605,13 @@ class SB3Plugin(AlgoPlugin):
 
         env = ctx.make_env(slot=0)
         discrete = isinstance(env.action_space, spaces.Discrete)
-        first = ctx.seed + sb3_multi.EVAL_SEED_OFFSET  # game k from reset seed first + k, as periodic evaluation
-        _seed_sampling(policy, first)  # stochastic games replay the same under `rltool eval`
+        first = ctx.seed + sb3_multi.EVAL_SEED_OFFSET
         for k in range(episodes):
             if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
                 break
+            # Game k as the periodic evaluation plays it (play_episode): reset seed and action sampling from first + k,
+            # so `rltool eval` of a checkpoint replays the games that scored it, and game k is the same for any count.
+            _seed_sampling(policy, first + k)
             obs, _ = env.reset(seed=first + k)
             traj: list[tuple] = []
             done = False
