@@ -481,10 +481,13 @@ class AlgoPlugin:
         (SB3: nested policy kwargs against the features extractor it picks); called before the run row, with the
         env built by the pairing check. Nothing to check by default."""
 
-    def sources(self, env_params: Params, params: Params, *, store: Any = None) -> dict[str, Any]:
+    def sources(
+        self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """The stored runs or files ``params`` start from, resolved now (``{param: {"run": id, "sha256": ...}}``):
         kept in the run's config as ``sources``, so that runs whose names resolved to different runs differ in
-        ``rltool diff`` and ``compare``. Called after :meth:`check_pairing`; none by default."""
+        ``rltool diff`` and ``compare``. ``lineage`` is a ``--from`` stage's (parent, kind, changed params,
+        parent checkpoint), None otherwise. Called after :meth:`check_pairing`; none by default."""
         return {}
 
     def table(self, name: str, run: Mapping[str, Any], artifacts: Any, options: Mapping[str, str]) -> Any:

@@ -325,7 +325,8 @@ def execute(
     res = prepare(store, spec)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
-    found = None if load_from else res.algo_plugin.sources(res.env_params, res.algo_params, store=store)
+    found = None if load_from else res.algo_plugin.sources(res.env_params, res.algo_params, store=store,
+                                                           lineage=config["lineage"])  # fmt: skip
     if found:  # what a run name in the params resolved to, now
         config["sources"] = found
     config.update(extra_config or {})

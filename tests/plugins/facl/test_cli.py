@@ -30,7 +30,7 @@ def test_rltool_run_game_facl_20_episodes(cli, store, game: str, n_rules: int) -
     if game == "hallway":  # learning in every episode: analyze says so instead of counting false alarms
         report = cli("analyze", "1")
         assert report.exit_code == 0, report.output
-        assert report.output.count("learning on in all 20 episodes (no switch acted)") == 2
+        assert report.output.count("learning on in all 20 episodes") == 2
         assert "false alarms" not in report.output
 
 
@@ -228,7 +228,77 @@ def test_consequents_table_prints_whole_mf_feet_and_keeps_float_columns(cli, sto
 
     run = read.run(store, 1)
     table = FACL().table("consequents", run, read.artifacts(store, 1), {"rules": "1"})
-    empty = FACL().table("consequents", run, read.artifacts(store, 1), {"agent": "invader", "top": "0"})
+    arts = read.artifacts(store, 1)
+    empty = FACL().table("consequents", run, arts[arts["kind"] != FINAL_KIND], {})  # one snapshot: nothing to pair
+    assert empty.empty
     for df in (table, empty):
         assert df[["actor_before", "actor_after", "critic_after"]].dtypes.tolist() == [np.float64] * 3
         assert df["rule"].dtype == np.int64
+
+
+def _episode_numbers(store, run_id: int):  # noqa: ANN001, ANN202
+    eps = read.episodes(store, run_id).sort_values(["episode", "agent"])
+    return eps[["agent", "episode", "return", "length", "td_mean", "td_std", "learning"]].reset_index(drop=True)
+
+
+def test_a_from_stage_goes_on_from_the_parents_final_consequents_and_switch(cli, store) -> None:  # noqa: ANN001
+    """--from of a FACL run started from zero consequents (the inherited init_from at best) and was labelled
+    'surgical'; it must play exactly as a run started by hand from the parent's final consequents and switch."""
+    sched = json.dumps({"every": 10, "seed": 3})
+    assert cli("run", "hallway", "facl", "--episodes", "30", "--seed", "1", "-q", "--name", "pre").exit_code == 0
+    assert cli("run", "hallway", "facl-adaptive", "--episodes", "30", "--seed", "2", "-q", "--name", "sw",
+               "--set", "init_from=pre", "--set", f"schedule={sched}").exit_code == 0  # fmt: skip
+    staged = cli("run", "--from", "sw", "--episodes", "12", "--seed", "7", "-q")  # run 3
+    assert staged.exit_code == 0, staged.output
+    by_hand = cli("run", "hallway", "facl-adaptive", "--episodes", "12", "--seed", "7", "-q",  # run 4
+                  "--set", "init_from=sw", "--set", "switch_from=sw", "--set", f"schedule={sched}")  # fmt: skip
+    assert by_hand.exit_code == 0, by_hand.output
+    assert _episode_numbers(store, 3).equals(_episode_numbers(store, 4))
+    assert _episode_numbers(store, 3)["learning"].nunique() == 2  # the loaded switch decides, both ways
+    child = read.run(store, 3)
+    assert child["config"]["lineage"]["kind"] == "surgical" and "sources" not in child["config"]
+    loaded = read.events(store, 3, kind="loaded")
+    assert loaded["data"].map(lambda d: d["param"]).tolist() == ["--from"]
+    assert loaded["data"].iloc[0]["path"].endswith("run-2/final.npz")
+    # an init_from the stage changes (the parent had 'pre') wins over the parent's state
+    assert cli("run", "--from", "sw", "--episodes", "3", "--seed", "7", "-q", "--set", "init_from=1",
+               "--set", "learning=never").exit_code == 0  # fmt: skip
+    pre = load_consequents(read.artifacts(store, 1, kind=FINAL_KIND)["path"].iloc[0])
+    np.testing.assert_array_equal(load_consequents(read.artifacts(store, 5, kind=FINAL_KIND)["path"].iloc[0]).actor,
+                                  pre.actor)  # fmt: skip
+    assert read.run(store, 5)["config"]["lineage"]["kind"] == "rebuild"
+
+
+def test_two_switch_costs_for_one_switch_are_refused(cli, store) -> None:  # noqa: ANN001
+    res = cli("run", "hallway", "facl-adaptive", "--episodes", "2", "--set", "switch_cost=[0.1,0.5]")
+    assert res.exit_code == 2
+    assert res.output.strip() == ("error: switch_cost=[0.1, 0.5] gives two costs, but with switch_source=first "
+                                  "there is one switch (for both agents); give one cost, or switch_source=own for "
+                                  "one switch each")  # fmt: skip
+    assert cli("run", "hallway", "facl-adaptive", "--episodes", "2", "-q", "--set", "switch_cost=[0.1,0.5]",
+               "--set", "switch_source=own").exit_code == 0  # fmt: skip
+    assert len(read.runs(store)) == 1
+
+
+def test_a_frozen_untrained_switch_is_noted(cli) -> None:  # noqa: ANN001
+    res = cli("run", "hallway", "facl-adaptive", "--episodes", "2", "--set", "switch_train=false")
+    assert res.exit_code == 0
+    assert ("note: switch_train=false without switch_from: the switch starts untrained (output 0, learning off) "
+            "and stays so") in res.output  # fmt: skip
+    assert "note: switch_train" not in cli("run", "hallway", "facl-adaptive", "--episodes", "2").output
+
+
+def test_export_consequents_of_a_run_that_never_learned_says_nothing_changed(cli, store) -> None:  # noqa: ANN001
+    sched = json.dumps({"3": {"b": 0.01}})
+    assert cli("run", "hallway", "facl", "--episodes", "6", "--seed", "1", "-q", "--set", "learning=never",
+               "--set", f"schedule={sched}").exit_code == 0  # fmt: skip
+    result = cli("export", "consequents", "1")
+    assert result.exit_code == 2
+    assert result.output.strip() == ("error: no consequent of any agent changed across the stored snapshots of run 1 "
+                                     "(learning was off, or the agent is frozen); name rules with --opt rules=... to "
+                                     "list them anyway")  # fmt: skip
+    listed = cli("export", "consequents", "1", "--opt", "rules=1200", "-f", "csv")
+    assert listed.exit_code == 0 and listed.output.count(",1200,") == 2  # both agents
+    for top in ("0", "-1"):
+        refused = cli("export", "consequents", "1", "--opt", f"top={top}")
+        assert refused.exit_code == 2 and f"consequents: top={top}: must be ≥ 1" in refused.output

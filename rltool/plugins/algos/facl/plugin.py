@@ -53,6 +53,15 @@ def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
     ctx.event("loaded", {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
 
 
+def _parent_final(ctx: RunContext | None, key: str, lineage: Mapping[str, Any] | None = None) -> str | None:
+    """A ``--from`` stage's parent final consequents, unless the stage itself changed ``key`` (init_from or
+    switch_from: an explicit source wins; the one it inherits from the parent was the parent's start)."""
+    lineage = lineage or getattr(ctx, "lineage", None) or {}
+    if not lineage.get("checkpoint") or key in (lineage.get("changed") or {}).get("algo", {}):
+        return None
+    return str(lineage["checkpoint"])
+
+
 def _resolve(store: Any, key: str, ref: str) -> tuple[str, int | None]:
     """The consequents file ``key=ref`` names and its run (None for a file), as a usage error naming the key."""
     try:
@@ -267,6 +276,16 @@ def as_costs(cost: float | Sequence[float] | None) -> list[float]:
     return list(cost) if isinstance(cost, list | tuple) else [cost]  # type: ignore[list-item]
 
 
+#: Params that change what the consequents or the switch mean: a ``--from`` stage changing one is a rebuild.
+_LAYOUT_PARAMS = frozenset({"mfs", "init_from", "switch_from", "switch_mfs", "switch_source", "switch_mean_range",
+                            "switch_std_range"})  # fmt: skip
+
+
+def _surgical(params: type[Params]) -> frozenset[str]:
+    """Rates, noise, learning mode and switch settings: a stage changing only these goes on learning."""
+    return frozenset(params.field_names()) - _LAYOUT_PARAMS
+
+
 def _or(value: Any, default: Any) -> Any:
     return default if value is None else value
 
@@ -275,6 +294,7 @@ class FACL(AlgoPlugin):
     """Algo plugin ``facl``: fuzzy actor-critic learning for the two agents of a differential game."""
 
     Params: ClassVar[type[Params]] = FACLParams
+    surgical_params: ClassVar[frozenset[str]] = _surgical(FACLParams)
     description = (
         "Fuzzy actor-critic (zero-order TSK actor and critic per agent), compiled, TD and rules logged"
     )
@@ -297,6 +317,11 @@ class FACL(AlgoPlugin):
         switches: refused now, not after the run has started."""
         game = fuzzy_game(env_params)
         frozen_mask(list(getattr(params, "frozen", [])), game.dynamics.agents)
+        cost = getattr(params, "switch_cost", None)
+        source = _or(getattr(params, "switch_source", None), game.defaults.switch_source)
+        if getattr(params, "learning", None) == "switch" and len(as_costs(cost)) == 2 and source == "first":
+            raise ParamError(f"switch_cost={cost!r} gives two costs, but with switch_source=first there is one "
+                             "switch (for both agents); give one cost, or switch_source=own for one switch each")
         for key in ("init_from", "switch_from"):
             ref = str(getattr(params, key, "") or "")
             if not ref or (store is None and not ref.endswith(".npz")):
@@ -326,16 +351,19 @@ class FACL(AlgoPlugin):
                 if uses_switch:
                     _check_switch_ranges(ref, run_id, source, game, params)
 
-    def sources(self, env_params: Params, params: Params, *, store: Any = None) -> dict[str, Any]:
+    def sources(
+        self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """The run (or file) and sha256 that ``init_from`` and, when the switch is used, ``switch_from`` resolved
-        to: stored in the run's config, so that runs of one config that loaded different runs differ."""
+        to: stored in the run's config, so that runs of one config that loaded different runs differ. A ``--from``
+        stage starts from its parent instead of the source it inherits: none is recorded for that."""
         from rltool.store.runs import sha256_of
 
         keys = ["init_from"] + (["switch_from"] if getattr(params, "learning", None) == "switch" else [])
         out: dict[str, Any] = {}
         for key in keys:
             ref = str(getattr(params, key, "") or "")
-            if not ref or (store is None and not ref.endswith(".npz")):
+            if not ref or (store is None and not ref.endswith(".npz")) or _parent_final(None, key, lineage):
                 continue
             path, run_id = _resolve(store, key, ref)
             out[key] = {"run": run_id} if run_id is not None else {"file": path}
@@ -360,8 +388,18 @@ class FACL(AlgoPlugin):
                      snapshots=params.snapshots, account=params.log_rules)  # fmt: skip
 
     def initial_policy(self, ctx: RunContext, params: FACLParams, setup: Setup) -> FACLPolicy:
-        """Zero consequents, or another run's final ones (``init_from``) without its switch."""
+        """Zero consequents, another run's final ones (``init_from``) without its switch, or, for a ``--from``
+        stage, the parent's final consequents and switch (unless the stage sets init_from itself)."""
         n_rules = setup.fis.n_rules
+        parent = _parent_final(ctx, "init_from")
+        if parent is not None:
+            if "first_input" in (ctx.lineage.get("changed") or {}).get("env", {}):  # type: ignore[union-attr]
+                raise ParamError(f"--from run {ctx.lineage['parent_id']}: a stage cannot change first_input "  # type: ignore[index]
+                                 "(the parent's FIS reads the other input); set init_from to start another policy")
+            policy = load_consequents(parent)
+            check_shape(policy, 2, n_rules, f"--from run {ctx.lineage['parent_id']}")  # type: ignore[index]
+            _record_loaded(ctx, "--from", str(ctx.lineage["parent_id"]), parent)  # type: ignore[index]
+            return policy
         if not params.init_from:
             return FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
         path, _ = resolve_consequents(ctx, _recorded_source(ctx, "init_from") or params.init_from)
@@ -406,6 +444,15 @@ class FACLAdaptive(FACL):
     """Algo plugin ``facl-adaptive``: FACL with the TD-driven learning switch (a higher-level FACL)."""
 
     Params: ClassVar[type[Params]] = FACLAdaptiveParams
+    surgical_params: ClassVar[frozenset[str]] = _surgical(FACLAdaptiveParams)
+
+    def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
+        """A frozen switch that was never trained: all-zero consequents output 0, so learning never turns on."""
+        if getattr(params, "learning", None) == "switch" and not getattr(params, "switch_train", True) \
+                and not getattr(params, "switch_from", ""):  # fmt: skip
+            return ["switch_train=false without switch_from: the switch starts untrained (output 0, learning off) "
+                    "and stays so, unless this is a --from stage of a run that trained one"]
+        return []
     description = "FACL with a learned switch that turns learning on/off per episode from TD mean and std"
 
     def controller(
@@ -428,7 +475,16 @@ class FACLAdaptive(FACL):
         costs = as_costs(_or(params.switch_cost, d.switch_cost))
         costs = costs * n if len(costs) == 1 else costs[:n]
         switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
-        if params.switch_from:
+        parent = _parent_final(ctx, "switch_from")
+        if parent is not None and policy.switch_actor is not None and policy.switch_critic is not None:
+            if policy.switch_actor.shape != (n, switches[0].fis.n_rules):  # switch_source or switch_mfs changed
+                raise ParamError(f"--from run {ctx.lineage['parent_id']}: its switch has shape "  # type: ignore[index]
+                                 f"{policy.switch_actor.shape}, this configuration needs ({n}, "
+                                 f"{switches[0].fis.n_rules}); keep switch_source and switch_mfs")  # fmt: skip
+            for k, sw in enumerate(switches):  # the stage goes on with the parent's switch
+                sw.actor[:] = policy.switch_actor[k]
+                sw.critic[:] = policy.switch_critic[k]
+        elif params.switch_from:
             path, _ = resolve_consequents(ctx, _recorded_source(ctx, "switch_from") or params.switch_from)
             loaded = load_consequents(path)
             _record_loaded(ctx, "switch_from", params.switch_from, path)
@@ -455,6 +511,7 @@ class FACLThreshold(FACL):
     """Algo plugin ``facl-threshold``: FACL learning when the last episode's TD std or |mean| is too large."""
 
     Params: ClassVar[type[Params]] = FACLThresholdParams
+    surgical_params: ClassVar[frozenset[str]] = _surgical(FACLThresholdParams)
     description = "FACL with a threshold switch on TD statistics (the baseline the paper found lacking)"
 
     def controller(

@@ -52,6 +52,9 @@ def _options(options: Mapping[str, str], n_rules: int) -> tuple[list[int] | None
         top = int(options.get("top", "16"))
     except ValueError:
         raise UsageError(f"consequents: top={options['top']!r}: expected a whole number") from None
+    if top < 1:
+        raise UsageError(f"consequents: top={top}: must be ≥ 1 (how many of the rules that moved most to list per "
+                         "change and agent)")  # fmt: skip
     return rules, top, options.get("agent") or None
 
 
@@ -94,6 +97,10 @@ def consequents_table(run: Mapping[str, Any], artifacts: pd.DataFrame, options: 
                     "actor_change": float(moved[i]),
                     "critic_before": float(before.critic[a, i]), "critic_after": float(after.critic[a, i]),
                 })  # fmt: skip
+    if not rows and rules_opt is None and len(policies) > 1:
+        who = f"agent {agent_opt}" if agent_opt is not None else "any agent"
+        raise UsageError(f"no consequent of {who} changed across the stored snapshots of run {run['id']} (learning "
+                         "was off, or the agent is frozen); name rules with --opt rules=... to list them anyway")
     table = pd.DataFrame(rows, columns=["change_at", "next_snapshot", "agent", "rule", "mfs", *_VALUES])
     # typed even when empty, so that the tables of several runs concatenate to the same dtypes
     ints = dict.fromkeys(("change_at", "next_snapshot", "rule"), "int64")
