@@ -170,8 +170,8 @@ def change_metrics(success: np.ndarray, learning: np.ndarray, changes: list[int]
         on = np.flatnonzero(learning[start - 1 : end - 1])
         dropped = bool(stretch_rate.min() < before - 1e-9)
         regain = None
-        if dropped:
-            low = int(np.argmax(stretch_rate < before - 1e-9))
+        if dropped:  # back at the old rate after the minimum (as rltool analyze's "recovered after")
+            low = int(np.argmin(stretch_rate))
             back = np.flatnonzero(stretch_rate[low:] >= before - 1e-9)
             regain = int(low + back[0]) + 1 if len(back) else None
         rows.append({
@@ -359,7 +359,8 @@ def write_report(db: str, walls: dict[str, dict[str, float]], out: Path, games: 
         '"first learning after" counts episodes from the change (0 = the changed '
         'episode itself); "episodes to regain" counts from the change to the first episode whose '
         "running rate is "
-        "back at the rate before the change (– when it never dropped or never came back).",
+        "back at the rate before the change after its minimum, as `rltool analyze`'s \"recovered after\" "
+        "(– when it never dropped or never came back).",
         "",
         "## Acceptance",
         "",
