@@ -322,6 +322,10 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list
     used = set(per_seed["run_id"].astype(int))
     runs = runs.assign(_group=labels.to_numpy())
     runs = runs[runs["id"].astype(int).isin(used)]
+    stages = continued_from(runs)
+    staged = stage_note(stages)
+    if staged:
+        notes.append(staged)
     for group, g in runs.groupby("_group", sort=True):
         envs = sorted({str(e) for e in g["env"]})
         if len(envs) > 1:
@@ -349,6 +353,7 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list
         for (_, r), p in zip(g.iterrows(), params, strict=True):
             key = (str(r["env"]), str(r["seed"]), json.dumps(p, sort_keys=True))
             same.setdefault(key, []).append(int(r["id"]))
+        same = {k: [i for i in ids if stages.get(i) not in ids] for k, ids in same.items()}  # noted above
         dups = [(k[1], ids) for k, ids in same.items() if len(ids) > 1]
         if dups:
             listed = "; ".join(f"runs {_ids(sorted(ids))} (seed {s})" for s, ids in dups)
@@ -694,14 +699,56 @@ def select_agent(episodes: pd.DataFrame, agent: str | None) -> pd.DataFrame:
     return episodes[episodes["agent"] == agent]
 
 
+def continued_from(runs: pd.DataFrame) -> dict[int, int]:
+    """Run id -> parent id of each ``--from`` stage among ``runs`` whose parent is among them too and that
+    continued from the parent's trained weights (a ``fresh`` stage, whose parent kept no checkpoint, starts
+    from new weights: it is not a continuation)."""
+    if runs.empty or "parent_id" not in runs:
+        return {}
+    ids = set(runs["id"].astype(int))
+    out: dict[int, int] = {}
+    for rid, parent, config in zip(runs["id"], runs["parent_id"], runs["config"], strict=True):
+        lineage = (config or {}).get("lineage") if isinstance(config, dict) else None
+        if pd.isna(parent) or int(parent) not in ids or not isinstance(lineage, dict):
+            continue
+        if lineage.get("kind") != "fresh":
+            out[int(rid)] = int(parent)
+    return out
+
+
+def stage_note(stages: dict[int, int]) -> str | None:
+    """Say which selected runs continue another selected run (:func:`continued_from`): counted as seeds, they are
+    not independent ones."""
+    if not stages:
+        return None
+    listed = "; ".join(f"run {child} continues run {parent}" for child, parent in sorted(stages.items()))
+    if len(stages) == 1:
+        return f"{listed} (a --from stage, from its trained weights): not an independent seed, though counted as one"
+    return (f"{listed} (--from stages, from their parents' trained weights): not independent seeds, though counted "
+            "as such")  # fmt: skip
+
+
 def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
-    """Leave out ``rltool eval`` runs picked by a filter (they carry their parent's tags): a replay of a stored
-    run's checkpoint is not another seed. Named by id, they count."""
+    """Leave out what a filter picks that is no seed of its own: ``rltool eval`` runs (they carry their parent's
+    tags), a replay of a stored run's checkpoint, and ``--from`` stages whose parent is selected too (they carry
+    its tags and continue from its trained weights). Named by id, they count."""
+    notes: list[str] = []
     is_replay = [bool((c or {}).get("evaluation")) for c in runs["config"]] if len(runs) else []
-    if not any(is_replay):
-        return runs, []
-    mask = np.asarray(is_replay, dtype=bool)
-    left = ", ".join(str(int(i)) for i in runs.loc[mask, "id"])
-    note = (f"left out {int(mask.sum())} evaluation run{'s' if mask.sum() > 1 else ''} ({left}): replays of "
-            "stored runs' checkpoints, not seeds; name them to include them")  # fmt: skip
-    return runs[~mask].reset_index(drop=True), [note]
+    if any(is_replay):
+        mask = np.asarray(is_replay, dtype=bool)
+        left = ", ".join(str(int(i)) for i in runs.loc[mask, "id"])
+        notes.append(f"left out {int(mask.sum())} evaluation run{'s' if mask.sum() > 1 else ''} ({left}): replays "
+                     "of stored runs' checkpoints, not seeds; name them to include them")  # fmt: skip
+        runs = runs[~mask].reset_index(drop=True)
+    stages = continued_from(runs)
+    if stages:
+        if len(stages) == 1:
+            ((child, parent),) = stages.items()
+            notes.append(f"left out run {child}, a --from stage of run {parent} (continued from its trained weights, "
+                         "not a seed); name it to include it")  # fmt: skip
+        else:
+            listed = ", ".join(f"{child} (a --from stage of run {parent})" for child, parent in sorted(stages.items()))
+            notes.append(f"left out runs {listed}: continued from their parents' trained weights, not seeds; name "
+                         "them to include them")  # fmt: skip
+        runs = runs[~runs["id"].astype(int).isin(list(stages))].reset_index(drop=True)
+    return runs, notes

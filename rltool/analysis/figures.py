@@ -11,7 +11,15 @@ import pandas as pd
 
 from rltool.analysis import plots, seeds
 from rltool.analysis.changepoints import make_detector
-from rltool.analysis.comparison import group_key, pooled_agents_note, range_note, seed_table, select_agent
+from rltool.analysis.comparison import (
+    continued_from,
+    group_key,
+    pooled_agents_note,
+    range_note,
+    seed_table,
+    select_agent,
+    stage_note,
+)
 from rltool.analysis.curves import N_POINTS, align_curves, team_episodes
 from rltool.analysis.export import rule_kind
 from rltool.analysis.report import parse_series
@@ -285,8 +293,10 @@ def plot(
     if kind in ("curves", "profile"):  # one agent's returns (--agent), or the mean over agents, said in a note
         episodes = select_agent(episodes, agent)
         pooled = pooled_agents_note(episodes)
-        if pooled and notes is not None:
-            notes.append(pooled)
+        staged = stage_note(continued_from(runs))  # named with their parent (a filter leaves them out)
+        for note in (pooled, staged):
+            if note and notes is not None:
+                notes.append(note)
     if kind == "rules":
         if len(ids) != 1:
             raise UsageError("a rule heatmap shows one run; name exactly one")

@@ -1,0 +1,65 @@
+"""``--from`` stages are not seeds: a filter leaves out a stage whose parent it selects; named, it is noted."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+PPO = ("CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=32", "--set", "batch_size=32", "--tag", "exp")
+STAGE_NOTE = "run 3 continues run 2 (a --from stage, from its trained weights): not an independent seed, though " \
+             "counted as one"  # fmt: skip
+LEFT_OUT = "left out run 3, a --from stage of run 2 (continued from its trained weights, not a seed); name it to " \
+           "include it"  # fmt: skip
+
+
+@pytest.fixture
+def staged(cli) -> None:
+    """PPO seeds 0 and 1 tagged exp (runs 1, 2), run 3 continuing run 2 with its tags, and a random run 4."""
+    for seed in ("0", "1"):
+        assert cli("run", *PPO, "--seed", seed, "-q").exit_code == 0
+    res = cli("run", "--from", "2", "-q")
+    assert res.exit_code == 0, res.output
+    assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "1", "-q").exit_code == 0
+
+
+def _compare(cli, *args: str) -> dict:
+    res = cli("compare", *args, "--window", "1", "--json")
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)
+
+
+def test_a_filter_leaves_out_a_stage_whose_parent_it_selects(cli, staged) -> None:
+    data = _compare(cli, "--tag", "exp")
+    assert [s["run_id"] for s in data["seeds"]] == [1, 2]
+    assert data["groups"][0]["n_seeds"] == 2
+    assert data["notes"][0] == LEFT_OUT
+    assert not any("identical config" in n or "continues" in n for n in data["notes"])
+    assert [s["run_id"] for s in _compare(cli, "--algo", "ppo")["seeds"]] == [1, 2]  # any filter, not only a tag
+    assert cli("tag", "3", "--add", "cont").exit_code == 0  # a filter that does not select its parent keeps it
+    alone = _compare(cli, "--tag", "cont")
+    assert [s["run_id"] for s in alone["seeds"]] == [3] and not any("--from" in n for n in alone["notes"])
+
+
+def test_named_with_its_parent_a_stage_counts_with_a_note_saying_it_continues_it(cli, staged) -> None:
+    data = _compare(cli, "1", "2", "3")
+    assert [s["run_id"] for s in data["seeds"]] == [1, 2, 3]
+    assert STAGE_NOTE in data["notes"]
+    assert not any("identical config" in n for n in data["notes"])  # the same seed and config: a stage, said so
+
+
+def test_plots_selected_by_tag_leave_the_stage_out_and_named_ones_say_it_continues(cli, staged, tmp_path) -> None:
+    for kind in ("curves", "profile"):
+        res = cli("plot", kind, "--tag", "exp", "-o", str(tmp_path / f"{kind}.png"))
+        assert res.exit_code == 0, res.output
+        assert f"note: {LEFT_OUT}" in res.output and "continues" not in res.output.replace(LEFT_OUT, "")
+        res = cli("plot", kind, "2", "3", "-o", str(tmp_path / f"{kind}2.png"))
+        assert res.exit_code == 0 and f"note: {STAGE_NOTE}" in res.output, res.output
+
+
+def test_a_fresh_stage_starts_from_new_weights_and_stays_a_seed(cli) -> None:
+    assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "--tag", "r", "-q").exit_code == 0
+    assert cli("run", "--from", "1", "--episodes", "2", "-q").exit_code == 0  # random keeps no weights: fresh
+    data = _compare(cli, "--tag", "r")
+    assert [s["run_id"] for s in data["seeds"]] == [1, 2]
+    assert not any("--from" in n for n in data["notes"])
