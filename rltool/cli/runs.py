@@ -372,6 +372,8 @@ def tag(
             raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a word")
     for bad in [t for t in (add or []) + (remove or []) if not t.strip()]:
         raise UsageError(f"tag {bad!r} is empty")
+    for bad in [t for t in add or [] if t != t.strip()]:  # as run --tag: tags are matched exactly
+        raise UsageError(f"tag {bad!r}: give a word without surrounding spaces (it is matched exactly)")
     for bad in [t for t in add or [] if "," in t]:  # listings join tags with commas: 'a,b' would read as two
         parts = " ".join(f"--add {p.strip()}" for p in bad.split(",") if p.strip())
         raise UsageError(f"tag {bad!r} contains a comma, which listings use between tags; give one tag per --add "

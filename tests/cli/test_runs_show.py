@@ -258,6 +258,9 @@ def test_a_tag_with_a_comma_is_refused(cli, db_path) -> None:
     res = cli("tag", "1", "--add", "a,b")
     assert res.exit_code == 2 and res.output.strip() == (
         "error: tag 'a,b' contains a comma, which listings use between tags; give one tag per --add (--add a --add b)")
+    res = cli("tag", "1", "--add", " x")  # refused by run --tag too: tags are matched exactly
+    assert res.exit_code == 2 and res.output.strip() == (
+        "error: tag ' x': give a word without surrounding spaces (it is matched exactly)")
     assert read.run(open_store(str(db_path)), 1)["tags"] == ["good"]
 
 
