@@ -414,6 +414,33 @@ def range_note(curves: pd.DataFrame, *, x: str = "episode", y: str = "return") -
     )
 
 
+def env_aucs(team: pd.DataFrame, runs: pd.DataFrame, *, x: str = "episode") -> tuple[dict[int, float], str, list[str]]:
+    """Each run's normalised AUC with the runs' curves aligned per env (returns of different envs share no range:
+    a group's area does not depend on another env's runs), how they were aligned, and notes on short ranges."""
+    env_of = dict(zip(runs["id"].astype(int), runs["env"].astype(str), strict=True))
+    envs = sorted({env_of[int(r)] for r in team["run_id"].unique()})
+    per_run: dict[int, float] = {}
+    hows, notes, single = [], [], []
+    for env in envs:
+        part = team[team["run_id"].astype(int).map(env_of) == env]
+        prefix = f"{env}: " if len(envs) > 1 else ""
+        curves = align_curves(part, x=x)
+        hows.append(prefix + curves.how)
+        short = range_note(part, x=x)
+        if short:
+            notes.append(prefix + short)
+        if len(curves.grid) < 2:  # an "area" over one point is the first episode's return: not a learning curve
+            single.append(env)
+        else:
+            per_run.update(zip(curves.run_ids, curves.auc().tolist(), strict=True))
+    if single:
+        which = "the runs' training curves" if len(envs) == 1 else f"the training curves of {', '.join(single)}"
+        notes.append(f"no AUC: {which} share a single point (a run with one training episode cuts the common "
+                     "range); leave that run out for an area under the curves")  # fmt: skip
+    how = "; ".join(hows) if len(envs) == 1 else "aligned per env: " + "; ".join(hows)
+    return per_run, how, notes
+
+
 MIN_SEEDS = 3  # below this a group's bootstrap CI collapses and the tests have (almost) no power
 
 
@@ -509,22 +536,18 @@ def compare(
     # Curves and AUC over the runs the tables compare (with --mode both, runs without evaluations are not).
     train = episodes[(episodes["mode"] == "train") & episodes["run_id"].isin(per_seed["run_id"])]
     if not train.empty:
-        team = team_episodes(train)
-        curves = align_curves(team, x=align)
-        short = range_note(team, x=align)
-        if short:
-            notes.append(short)
-        how = curves.how
-        if len(curves.grid) < 2:  # an "area" over one point is the first episode's return: not a learning curve
-            notes.append("no AUC: the runs' training curves share a single point (a run with one training episode "
-                         "cuts the common range); leave that run out for an area under the curves")  # fmt: skip
-        else:
+        per_run, how, curve_notes = env_aucs(team_episodes(train), runs, x=align)
+        notes += curve_notes
+        if per_run:
             labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
-            per_run = pd.DataFrame({"group": [labels[r] for r in curves.run_ids], "auc": curves.auc()})
-            auc = {
-                g: (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else math.nan)
-                for g, v in per_run.groupby("group")["auc"]
-            }
+            members: dict[str, list[int]] = {}
+            for rid in sorted(set(train["run_id"].astype(int))):
+                members.setdefault(labels[rid], []).append(rid)
+            auc = {}  # a group with a run of no area (its env's curves share one point) gets none
+            for g, rids in members.items():
+                v = np.array([per_run.get(r, math.nan) for r in rids])
+                auc[g] = (math.nan, math.nan) if np.isnan(v).any() else (
+                    float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else math.nan)
     groups = group_table(per_seed, target=target, auc=auc, n_boot=n_boot, seed=seed, power_diff=power_diff)
     pairs = pair_table(per_seed, n_boot=n_boot, seed=seed, power_diff=power_diff)
     few = groups[groups["n_seeds"] < MIN_SEEDS] if len(groups) else groups
