@@ -58,8 +58,10 @@ def curves_figure(
     team = team_episodes(train)
     ret = align_curves(team, x=x)
     short = range_note(team, x=x)
-    if short and notes is not None:
-        notes.append(short)
+    mixed = envs_note(runs[runs["id"].isin(train["run_id"])], "drawn on one return axis and cut to one common range")
+    for note in (mixed, short):
+        if note and notes is not None:
+            notes.append(note)
     # The lower panel follows one agent (the first), as a learning switch reads one agent's TD.
     first_agent = sorted(train["agent"].unique())[0]
     lead = train[train["agent"] == first_agent]
@@ -101,8 +103,18 @@ def curves_figure(
         true_changes=truth,
         learning=learning,
         title=title,
-        note=ret.how + (f"\n{short}" if short else ""),
+        note=ret.how + "".join(f"\n{n}" for n in (mixed, short) if n),
     )
+
+
+def envs_note(runs: pd.DataFrame, how: str) -> str | None:
+    """A note when the figure's runs span several envs, whose returns are not comparable (``compare`` tests no
+    pair of groups across envs); ``how`` says what the figure does with them."""
+    envs = sorted({str(e) for e in runs["env"]})
+    if len(envs) < 2:
+        return None
+    return (f"runs of {len(envs)} envs ({', '.join(envs)}) {how}, though returns of different envs are not "
+            "comparable; plot each env's runs apart")  # fmt: skip
 
 
 def rules_figure(
@@ -170,11 +182,16 @@ def profile_figure(
     window: int | None = 100,
     modes: Sequence[str] = ("train",),
     seed: int = seeds.DEFAULT_SEED,
+    notes: list[str] | None = None,
 ) -> Path:
-    """Performance profile (score distribution) of each group's per-seed mean returns."""
+    """Performance profile (score distribution) of each group's per-seed mean returns; ``notes`` (appended to)
+    says when the seeds span several envs."""
     per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes)
     if per_seed.empty:
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}")
+    mixed = envs_note(runs[runs["id"].isin(per_seed["run_id"])], "pooled on one score axis")
+    if mixed and notes is not None:
+        notes.append(mixed)
     lo, hi = float(per_seed["mean"].min()), float(per_seed["mean"].max())
     pad = 0.05 * (hi - lo) if hi > lo else 1.0
     tau = np.linspace(lo - pad, hi + pad, 200)
@@ -311,7 +328,7 @@ def plot(
         if status_note and notes is not None:
             notes.append(status_note)
         episodes = episodes[episodes["run_id"].isin(runs["id"])]
-        return profile_figure(runs, episodes, path, by=by, window=window, modes=modes)
+        return profile_figure(runs, episodes, path, by=by, window=window, modes=modes, notes=notes)
     unfinished = runs[runs["status"] != "completed"]
     if len(unfinished) and notes is not None:
         notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
