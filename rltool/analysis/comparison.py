@@ -33,6 +33,11 @@ METHOD = (
 )
 
 
+#: The run columns ``--by`` groups on, besides ``grid`` and ``config.KEY`` / ``algo_params.KEY`` / ``env_params.KEY``.
+BY_COLUMNS = ("algo", "env", "name", "seed", "sweep_id", "status")
+BY_KEYS = f"{', '.join(BY_COLUMNS)}, grid or config.KEY / algo_params.KEY / env_params.KEY (several: algo,env)"
+
+
 def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
     """The label of each run under ``by``: a run column (algo, env, name) or ``config.KEY`` (dotted).
 
@@ -44,18 +49,20 @@ def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
             raise UsageError(f"--by {by!r}: an empty key between commas")
         keys = [group_key(runs, p) for p in parts]
         return pd.Series(["/".join(v) for v in zip(*keys, strict=True)], index=runs.index, dtype=object)
-    if by in ("algo", "env", "name", "seed", "sweep_id", "status"):  # a run without a name or sweep: "-"
+    if by in BY_COLUMNS:  # a run without a name or sweep: "-"
         return pd.Series(["-" if pd.isna(v) else str(v) for v in runs[by]], index=runs.index, dtype=object)
     if by == "grid":  # the values a `run --grid` sweep gave each run, as typed
         grids = [(c or {}).get("grid") or {} for c in runs["config"]]
+        if len(runs) and not any(grids):  # one group "-" of every run: no grouping at all
+            raise UsageError(f"--by grid: the selected runs have no grid values (none comes from a 'run --grid' "
+                             f"sweep); use {BY_KEYS.replace(', grid or', ' or')}")  # fmt: skip
         labels = ["/".join(f"{k}={v}" for k, v in g.items()) or "-" for g in grids]
         return pd.Series(labels, index=runs.index, dtype=object)
     head, _, path = by.partition(".")
     if head not in ("config", "algo_params", "env_params") or not path:
-        raise UsageError(
-            f"--by {by!r}: use algo, env, name, grid or config.KEY / algo_params.KEY / env_params.KEY "
-            "(several: algo,env)"
-        )
+        close = difflib.get_close_matches(by, [*BY_COLUMNS, "grid"], n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise UsageError(f"--by {by!r}: {hint}use {BY_KEYS}")
     labels = []
     for blob in runs[head]:
         value: Any = blob or {}

@@ -263,3 +263,19 @@ def test_runs_of_one_seed_with_different_budgets_are_not_called_identical(cli) -
     notes = json.loads(cli("compare", "--json").stdout)["notes"]
     assert any("mixes configs: config.budget.episodes ∈ {3, 5}" in n for n in notes), notes
     assert not any("identical config" in n for n in notes)
+
+
+def test_grouping_by_grid_runs_of_no_grid_sweep_is_a_usage_error(cli, store, tmp_path: Path) -> None:
+    """Every run in one group "-" was no grouping at all, and nothing said why."""
+    for seed in range(2):
+        _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[1.0 + seed] * 4)
+    valid = "algo, env, name, seed, sweep_id, status or config.KEY / algo_params.KEY / env_params.KEY (several: " \
+            "algo,env)"  # fmt: skip
+    for args in (("compare", "--by", "grid"), ("compare", "--by", "algo,grid"),
+                 ("plot", "curves", "1", "2", "--by", "grid", "-o", str(tmp_path / "c.png"))):  # fmt: skip
+        res = cli(*args)
+        assert res.exit_code == 2
+        assert _flat(res.output) == ("error: --by grid: the selected runs have no grid values (none comes from a "
+                                     f"'run --grid' sweep); use {valid}")  # fmt: skip
+    res = cli("compare", "--by", "alog")
+    assert res.exit_code == 2 and _flat(res.output).startswith("error: --by 'alog': did you mean 'algo'? use algo,")
