@@ -196,9 +196,10 @@ def summary_table(
     modes: Sequence[str] | None = None,
 ) -> pd.DataFrame:
     """One row per (run, mode, agent): the run's name and ``--grid`` values, episodes, the step at the end of its
-    last episode, return mean/SD/median/min/max, mean length, success, TD over all its episodes, then ``last_n``,
-    ``return_last`` and ``success_last`` over the last ``window`` training episodes (all of an evaluation mode's),
-    the window ``compare`` scores runs by.  ``modes`` keeps only those episode modes (default: all)."""
+    last episode, return mean/SD/median/min/max, mean length, success, TD over all its episodes (:func:`td_pooled`),
+    then ``last_n``, ``return_last`` and ``success_last`` over the last ``window`` training episodes (all of an
+    evaluation mode's), the window ``compare`` scores runs by.  ``modes`` keeps only those episode modes (default:
+    all)."""
     if modes is not None and not episodes.empty:
         episodes = episodes[episodes["mode"].isin(list(modes))]
     ep = episodes.assign(success=episodes["success"].astype("Float64").astype(float))
@@ -214,9 +215,8 @@ def summary_table(
         return_max=("return", "max"),
         length_mean=("length", "mean"),
         success_rate=("success", "mean"),
-        td_mean=("td_mean", "mean"),
-        td_std=("td_std", "mean"),
     ).reset_index()
+    out = out.merge(td_pooled(ep, keys), on=keys, how="left")
     last = ep
     if window is not None:
         rank = ep.groupby(keys)["episode"].rank(method="first", ascending=False)
@@ -230,6 +230,33 @@ def summary_table(
     taken = set(meta.columns) | set(out.columns)
     grid = grid.rename(columns={k: f"grid.{k}" for k in grid.columns if k != "run_id" and k in taken})
     return meta.merge(grid, on="run_id").merge(out, on="run_id", how="right")
+
+
+def td_pooled(episodes: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
+    """TD errors over all transitions of each ``keys`` group, pooled from each episode's (td_n, td_mean, td_std):
+    ``td_n`` transitions, ``td_mean`` their mean (weighted by td_n), ``td_std`` their SD (ddof=1:
+    ``sqrt((sum (n_i - 1) s_i^2 + sum n_i (m_i - M)^2) / (N - 1))``), and ``td_std_episode_mean``, the unweighted
+    mean of the per-episode SDs (the level of the ``td_std`` series the detectors read)."""
+    cols = ["td_n", "td_mean", "td_std"]
+    ep = episodes[list(keys)].copy()
+    for c in cols:
+        ep[c] = pd.to_numeric(episodes[c], errors="coerce").astype(float) if c in episodes else float("nan")
+    n, m, sd = ep["td_n"], ep["td_mean"], ep["td_std"]
+    ok = (n >= 1) & m.notna() & ((n == 1) | sd.notna())  # an SD is undefined for one transition only
+    w = n.where(ok, 0.0)
+    ep = ep.assign(_w=w, _wm=(w * m).where(ok, 0.0), _within=((n - 1) * sd.fillna(0.0) ** 2).where(ok, 0.0))
+    g = ep.groupby(list(keys), sort=True)
+    total = g["_w"].transform("sum")
+    mean = g["_wm"].transform("sum") / total.where(total > 0)
+    ep = ep.assign(_between=(w * (m - mean) ** 2).where(ok, 0.0))
+    g = ep.groupby(list(keys), sort=True)
+    out = g.agg(td_n=("_w", "sum"), _wm=("_wm", "sum"), _within=("_within", "sum"), _between=("_between", "sum"),
+                td_std_episode_mean=("td_std", "mean")).reset_index()  # fmt: skip
+    big_n = out["td_n"]
+    out["td_mean"] = out["_wm"] / big_n.where(big_n > 0)
+    out["td_std"] = ((out["_within"] + out["_between"]) / (big_n - 1).where(big_n > 1)) ** 0.5
+    out["td_n"] = out["td_n"].astype("int64")
+    return out[[*keys, "td_n", "td_mean", "td_std", "td_std_episode_mean"]]
 
 
 def changes_table(report: dict[str, Any]) -> pd.DataFrame:

@@ -94,3 +94,35 @@ def test_welch_has_no_answer_without_spread_and_power_searches_up_to_its_cap() -
     assert all(math.isnan(v) for v in welch(np.array([1.0, 1.0, 1.0]), np.array([2.0, 2.0, 2.0])))
     assert seeds_needed(5.0, 5.0, 0.2) == 9813  # between 8,192 and the 10,000 cap
     assert seeds_needed(5.0, 5.0, 0.1) is None
+
+
+def test_export_summary_pools_td_over_all_transitions(cli, store) -> None:
+    """td_mean and td_std of ``export summary`` are those of every transition of the run, pooled from each
+    episode's (td_n, td_mean, td_std); the unweighted mean of the episodes' SDs is td_std_episode_mean."""
+    import json
+
+    from rltool.stats import TDStats
+    from rltool.store import runs as store_runs
+    from rltool.store.writer import StoreWriter
+
+    deltas = [np.array([1.0, 2.0, 3.0]), np.array([10.0, 14.0]), np.array([5.0]), np.array([])]
+    rid = store_runs.create_run(store, name="td", env="e", algo="a", seed=0, config={}, env_params={},
+                                algo_params={}, versions={}, tags=[])  # fmt: skip
+    w = StoreWriter(store, run_id=rid, background=False)
+    rows = []
+    for i, d in enumerate(deltas, start=1):
+        st = TDStats.of(d)
+        rows.append((rid, "train", "agent", i, 10 * i, 1.0, 10, st.n, st.mean, st.std, st.min, st.max, st.abs_mean,
+                     None, None, True, 0.01, None))  # fmt: skip
+    w.add_many("episodes", rows)
+    w.close()
+    store_runs.finish_run(store, rid, status="completed", n_episodes=4, n_steps=40)
+    res = cli("export", "summary", "td", "-f", "json")
+    assert res.exit_code == 0, res.output
+    (row,) = json.loads(res.stdout)
+    everything = np.concatenate(deltas)  # 1, 2, 3, 10, 14, 5
+    assert row["td_n"] == 6
+    assert row["td_mean"] == pytest.approx(35 / 6) and row["td_mean"] == pytest.approx(everything.mean())
+    assert row["td_std"] == pytest.approx(math.sqrt(785 / 6 / 5)) and row["td_std"] == pytest.approx(
+        everything.std(ddof=1))
+    assert row["td_std_episode_mean"] == pytest.approx((1.0 + math.sqrt(8.0)) / 2)  # episodes with an SD only
