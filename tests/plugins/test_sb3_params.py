@@ -100,3 +100,61 @@ def test_valid_optimizer_kwargs_still_train(cli) -> None:
     res = cli("run", "CartPole-v1", "ppo", "--steps", "64", "-q", "--set", "n_steps=64", "--set", "batch_size=32",
               "--set", 'policy_kwargs={"optimizer_kwargs": {"eps": 1e-5, "weight_decay": 0.0}}')  # fmt: skip
     assert res.exit_code == 0, res.output
+
+
+@pytest.mark.parametrize(
+    ("env", "algo", "sets", "expected"),
+    [
+        ("CartPole-v1", "ppo", ["policy=CnnPolicy"],
+         "policy=CnnPolicy needs image observations (a Box of shape (C, H, W) or (H, W, C), uint8 in [0, 255]); "
+         "this env's are a Box of shape (4,), float32: use MlpPolicy (or auto)"),
+        ("CartPole-v1", "dqn", ["policy=MultiInputPolicy"],
+         "policy=MultiInputPolicy is for Dict observations; this env's are a Box of shape (4,), float32"),
+        ("CartPole-v1", "ppo", ["n_steps=1"], "n_steps=1 with n_envs=1: PPO normalises the advantages over each "
+                                              "rollout of n_steps × n_envs steps, which must be >= 2"),
+        ("CartPole-v1", "ppo", ["n_steps=64", "batch_size=1"], "batch_size=1: PPO normalises the advantages of each "
+                                                               "minibatch, so batch_size must be >= 2"),
+        ("CartPole-v1", "ppo", ['policy_kwargs={"optimizer_kwargs":{"eps":"x"}}'],
+         "policy_kwargs.optimizer_kwargs.eps='x': expected a number (Adam's default is 1e-08)"),
+        ("CartPole-v1", "ppo", ['policy_kwargs={"optimizer_kwargs":{"betas":[0.9]}}'],
+         "policy_kwargs.optimizer_kwargs.betas=[0.9]: expected a list of 2 numbers (Adam's default is [0.9, 0.999])"),
+        ("CartPole-v1", "dqn", ['policy_kwargs={"optimizer_kwargs":{"eps":-1}}'],
+         "Adam refuses them (ValueError: Invalid epsilon value: -1)"),
+        ("CartPole-v1", "a2c", ['policy_kwargs={"optimizer_kwargs":{"eps":1e-6}}'],
+         "with use_rms_prop=true, A2C builds its RMSprop optimiser itself"),
+        ("CartPole-v1", "ppo", ["clip_range_vf=0"], "clip_range_vf=0.0 is out of range; it must be > 0.0"),
+        ("Pendulum-v1", "sac", ["ent_coef=auto_0"], "ent_coef='auto_0': expected a number (fixed), auto"),
+        ("Pendulum-v1", "sac", ["target_entropy=x"], "target_entropy='x': expected a number or auto"),
+        ("CartPole-v1", "dqn", ["optimize_memory_usage=true"],
+         "optimize_memory_usage=true: SB3's ReplayBuffer cannot also handle timeouts"),
+    ],
+)
+def test_values_sb3_asserts_on_are_refused_before_the_run_row(cli, db_path, env, algo, sets, expected) -> None:
+    res = cli("run", env, algo, "--steps", "64", *[a for s in sets for a in ("--set", s)])
+    assert res.exit_code == 2, res.output
+    assert expected in res.output and len(res.output.strip().splitlines()) == 1, res.output
+    assert read.runs(open_store(str(db_path)), status=None).empty
+
+
+@pytest.mark.parametrize(
+    ("env", "algo", "sets"),
+    [
+        ("CartPole-v1", "ppo", ["n_steps=64", "batch_size=1", "normalize_advantage=false"]),
+        ("CartPole-v1", "a2c", ["n_steps=1"]),
+        ("CartPole-v1", "a2c", ["use_rms_prop=false", 'policy_kwargs={"optimizer_kwargs":{"eps":1e-6}}']),
+        ("Pendulum-v1", "sac", ["ent_coef=auto_0.1", "learning_starts=32"]),
+        ("CartPole-v1", "dqn", ["optimize_memory_usage=true", "learning_starts=32",
+                                'replay_buffer_kwargs={"handle_timeout_termination":false}']),
+    ],
+)
+def test_the_valid_neighbours_of_those_values_still_train(cli, env, algo, sets) -> None:
+    res = cli("run", env, algo, "--steps", "64", "-q", *[a for s in sets for a in ("--set", s)])
+    assert res.exit_code == 0, res.output
+
+
+def test_auto_picks_multi_input_policy_for_dict_observations() -> None:
+    from gymnasium import spaces
+
+    box = spaces.Box(0, 1, (3,))
+    assert sb3.SB3Plugin.resolve_policy("auto", spaces.Dict({"a": box})) == "MultiInputPolicy"
+    assert sb3.SB3Plugin.resolve_policy("auto", box) == "MlpPolicy"

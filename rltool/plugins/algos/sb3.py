@@ -80,8 +80,10 @@ SB3_RANGES: dict[str, tuple[float | None, float | None]] = {
     "target_update_interval": (1, None), "policy_delay": (1, None), "clip_range": (0.0, None),
     "vf_coef": (0.0, None), "max_grad_norm": (0.0, None), "exploration_fraction": (0.0, 1.0),
     "exploration_initial_eps": (0.0, 1.0), "exploration_final_eps": (0.0, 1.0), "target_policy_noise": (0.0, None),
-    "target_noise_clip": (0.0, None), "rms_prop_eps": (0.0, None),
+    "target_noise_clip": (0.0, None), "rms_prop_eps": (0.0, None), "clip_range_vf": (0.0, None),
 }  # fmt: skip
+#: Ranges whose lower bound itself is refused by SB3 (PPO asserts ``clip_range_vf > 0``; None turns it off).
+_EXCLUSIVE_LO = frozenset({"clip_range_vf"})
 
 
 def _numeric(tp: Any) -> bool:
@@ -120,10 +122,13 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
         doc = docs.get(pname, "")
         meta: dict[str, Any] = {"doc": doc}
         if pname == "policy":
-            meta["doc"] = "policy class: MlpPolicy, CnnPolicy, MultiInputPolicy, or auto (CnnPolicy for images)"
+            meta["doc"] = ("policy class: MlpPolicy, CnnPolicy, MultiInputPolicy, or auto (CnnPolicy for images, "
+                            "MultiInputPolicy for Dict observations)")
             meta["choices"] = POLICIES
         if pname in SB3_RANGES and _numeric(tp):
             meta["range"] = SB3_RANGES[pname]
+            if pname in _EXCLUSIVE_LO:
+                meta["exclusive_lo"] = True
         fields.append((pname, tp, dataclasses.field(default=default, metadata=meta)))
     for fname, tp, default, doc in extra:
         limits = {"range": _EXTRA_RANGES[fname]} if fname in _EXTRA_RANGES else {}
@@ -247,6 +252,10 @@ def check_nested_kwargs(algo_cls: type, params: Params, observation_space: Any) 
         where = f"policy_kwargs.{field_name}"
         if not isinstance(kwargs, dict):
             raise ParamError(f"{where}={kwargs!r}: expected an object of keyword arguments, e.g. {{}}")
+        if field_name == "optimizer_kwargs" and getattr(params, "use_rms_prop", False) and class_key not in given:
+            raise ParamError(f"{where}: with use_rms_prop=true, A2C builds its RMSprop optimiser itself (alpha 0.99, "
+                             "eps from rms_prop_eps, no weight decay) and ignores these; set use_rms_prop=false to "
+                             "give Adam's keywords here, or --set rms_prop_eps=... for RMSprop's eps")
         cls = given.get(class_key)
         if not isinstance(cls, type):
             if policy_cls is None:
@@ -270,6 +279,130 @@ def check_nested_kwargs(algo_cls: type, params: Params, observation_space: Any) 
                 hint = f"; did you mean '{close[0]}'?" if close else ""
                 raise ParamError(f"{where}: {cls.__name__} takes no keyword '{key}'{hint} "
                                  f"(valid: {', '.join(taken) or 'none'})")
+        if field_name == "optimizer_kwargs":
+            _try_optimizer(cls, kwargs, where, str(getattr(params, "device", "auto")))
+        else:
+            _try_extractor(cls, kwargs, where, observation_space, given)
+
+
+def _first_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"
+
+
+def _try_optimizer(cls: type, kwargs: dict[str, Any], where: str, device: str) -> None:
+    """Values of ``optimizer_kwargs`` the optimiser would refuse (``eps: "x"``, one beta), found by building it on a
+    dummy parameter and taking one step: torch checks them there, SB3 only when the run has started."""
+    import torch
+    from stable_baselines3.common.utils import get_device
+
+    sig = inspect.signature(cls.__init__).parameters
+    for key, value in kwargs.items():
+        default = sig[key].default if key in sig else None
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if isinstance(default, bool) and not isinstance(value, bool):
+            raise ParamError(f"{where}.{key}={value!r}: expected true or false ({cls.__name__}'s default is "
+                             f"{str(default).lower()})")
+        if isinstance(default, int | float) and not isinstance(default, bool) and not number:
+            raise ParamError(f"{where}.{key}={value!r}: expected a number ({cls.__name__}'s default is {default!r})")
+        if isinstance(default, tuple) and not (isinstance(value, list | tuple) and len(value) == len(default) and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in value)):  # fmt: skip
+            raise ParamError(f"{where}.{key}={value!r}: expected a list of {len(default)} numbers ({cls.__name__}'s "
+                             f"default is {list(default)})")
+    try:
+        weight = torch.zeros(2, device=get_device(device), requires_grad=True)
+        optimizer = cls([weight], lr=1e-3, **kwargs)
+        weight.grad = torch.zeros_like(weight)
+        optimizer.step()
+    except Exception as exc:  # noqa: BLE001 - whatever the optimiser refuses, it would refuse in the run
+        raise ParamError(f"{where}={kwargs!r}: {cls.__name__} refuses them ({_first_line(exc)})") from None
+
+
+def _try_extractor(cls: type, kwargs: dict[str, Any], where: str, observation_space: Any, given: dict) -> None:
+    """Values of ``features_extractor_kwargs`` the extractor would refuse, found by building it for this (Box)
+    observation space as the policy would (images channels first, ``normalize_images`` passed on)."""
+    from gymnasium import spaces
+    from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+    from stable_baselines3.common.vec_env import VecTransposeImage
+
+    if not isinstance(observation_space, spaces.Box):
+        return
+    space = observation_space
+    if is_image_space(space) and not is_image_space_channels_first(space):
+        space = VecTransposeImage.transpose_space(space)
+    kw = dict(kwargs)
+    takes = inspect.signature(cls.__init__).parameters
+    if given.get("normalize_images", True) is False and "normalized_image" in takes:
+        kw["normalized_image"] = True
+    try:
+        cls(space, **kw)
+    except Exception as exc:  # noqa: BLE001 - whatever the extractor refuses, it would refuse in the run
+        raise ParamError(f"{where}={kwargs!r}: {cls.__name__} refuses them ({_first_line(exc)})") from None
+
+
+def _space_text(space: Any) -> str:
+    """An observation space in a few words (a Box's own text lists every bound)."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Box):
+        return f"a Box of shape {tuple(space.shape)}, {space.dtype}"
+    return f"a {type(space).__name__} space"
+
+
+def check_policy_space(params: Params, observation_space: Any) -> None:
+    """The policy class against the observation space, which SB3 checks only inside the run: CnnPolicy needs
+    images, MultiInputPolicy a Dict space, and a Dict space MultiInputPolicy."""
+    from gymnasium import spaces
+    from stable_baselines3.common.preprocessing import is_image_space
+
+    policy = str(getattr(params, "policy", "auto"))
+    if policy == "auto":
+        return
+    seen = _space_text(observation_space)
+    is_dict = isinstance(observation_space, spaces.Dict)
+    if policy == "MultiInputPolicy" and not is_dict:
+        raise ParamError(f"policy=MultiInputPolicy is for Dict observations; this env's are {seen}: use auto (or "
+                         "MlpPolicy / CnnPolicy)")
+    if is_dict and policy != "MultiInputPolicy":
+        raise ParamError(f"policy={policy}: this env's observations are a Dict space, which needs MultiInputPolicy "
+                         "(or auto)")
+    normalize = (getattr(params, "policy_kwargs", None) or {}).get("normalize_images", True) is not False
+    if policy == "CnnPolicy" and not is_image_space(observation_space, check_channels=False,
+                                                     normalized_image=not normalize):  # fmt: skip
+        what = "a Box of shape (C, H, W) or (H, W, C)" + (", uint8 in [0, 255]" if normalize else "")
+        raise ParamError(f"policy=CnnPolicy needs image observations ({what}); this env's are {seen}: use MlpPolicy "
+                         "(or auto)")
+
+
+def check_values(algo: str, params: Params) -> None:
+    """Values inside their ranges that SB3 still refuses once the run has started (its own asserts)."""
+    get = lambda name, default=None: getattr(params, name, default)  # noqa: E731
+    if algo == "PPO" and get("normalize_advantage", False):
+        if int(get("batch_size")) < 2:
+            raise ParamError(f"batch_size={get('batch_size')}: PPO normalises the advantages of each minibatch, so "
+                             "batch_size must be >= 2 (or set normalize_advantage=false)")
+        n_steps, n_envs = int(get("n_steps")), int(get("n_envs", 1))
+        if n_steps * n_envs < 2:
+            raise ParamError(f"n_steps={n_steps} with n_envs={n_envs}: PPO normalises the advantages over each "
+                             "rollout of n_steps × n_envs steps, which must be >= 2 (raise n_steps or n_envs, or set "
+                             "normalize_advantage=false)")
+    ent = get("ent_coef")
+    if isinstance(ent, str):
+        m = re.fullmatch(r"auto(?:_(.+))?", ent)
+        try:
+            init = float(m.group(1)) if m and m.group(1) is not None else 1.0
+        except ValueError:
+            init = None
+        if not m or init is None or not init > 0:
+            raise ParamError(f"ent_coef={ent!r}: expected a number (fixed), auto (learned, from 1.0) or "
+                             "auto_X with X > 0 (learned, from X), e.g. auto_0.1")
+    target = get("target_entropy")
+    if isinstance(target, str) and target != "auto":
+        raise ParamError(f"target_entropy={target!r}: expected a number or auto (minus the action dimension)")
+    if get("optimize_memory_usage", False) and (get("replay_buffer_kwargs") or {}).get(
+            "handle_timeout_termination", True):  # fmt: skip
+        raise ParamError("optimize_memory_usage=true: SB3's ReplayBuffer cannot also handle timeouts, its default; "
+                         "add --set 'replay_buffer_kwargs={\"handle_timeout_termination\": false}' (a truncated "
+                         "episode then ends as if terminated)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -487,6 +620,7 @@ class SB3Plugin(AlgoPlugin):
         """Checks SB3 would only make inside the run: policy_kwargs, a torch device that exists here."""
         _policy_kwargs(getattr(params, "policy_kwargs", None))
         check_constructor_kwargs(self.algo_name.lower(), self.algo_class(), params)
+        check_values(self.algo_name, params)
         device = getattr(params, "device", "auto")
         if device != "auto":
             import torch
@@ -499,7 +633,9 @@ class SB3Plugin(AlgoPlugin):
 
     def check_spaces(self, params: Params, observation_space: Any) -> None:
         """Checks that need the env's (one agent's) observation space, made by the runner before the run row: the
-        nested optimizer and features extractor kwargs, against the classes this space's policy would use."""
+        policy class, and the nested optimizer and features extractor kwargs, against the classes this space's policy
+        would use."""
+        check_policy_space(params, observation_space)
         check_nested_kwargs(self.algo_class(), params, observation_space)
 
     def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
@@ -521,11 +657,15 @@ class SB3Plugin(AlgoPlugin):
 
     @staticmethod
     def resolve_policy(policy: str, observation_space: Any) -> str:
-        """``auto`` → CnnPolicy for image observations, MlpPolicy otherwise; other names pass through."""
+        """``auto`` → MultiInputPolicy for Dict observations, CnnPolicy for images, MlpPolicy otherwise; other names
+        pass through."""
         if policy != "auto":
             return policy
+        from gymnasium import spaces
         from stable_baselines3.common.preprocessing import is_image_space
 
+        if isinstance(observation_space, spaces.Dict):
+            return "MultiInputPolicy"
         return "CnnPolicy" if is_image_space(observation_space) else "MlpPolicy"
 
     @classmethod
