@@ -62,12 +62,18 @@ def curves_figure(
     for note in (mixed, short):
         if note and notes is not None:
             notes.append(note)
-    # The lower panel follows one agent (the first), as a learning switch reads one agent's TD.
-    first_agent = sorted(train["agent"].unique())[0]
-    lead = train[train["agent"] == first_agent]
+    # The lower panel, its detections and the learning shading follow one agent (``agent``, else the first), as a
+    # learning switch reads one agent's TD; the legend names it when there is a choice.
+    agents = sorted(map(str, train["agent"].unique()))
+    lead_agent = agent if agent is not None and agent in agents else agents[0]
+    lead = train[train["agent"].astype(str) == lead_agent]
+    whose = lead_agent if agent is not None or len(agents) > 1 else None
+    if len(agents) > 1 and agent is None and notes is not None:
+        notes.append(f"the {column} panel, its detected changes and the learning-on shading are agent {lead_agent}'s "
+                     f"(the first of {', '.join(agents)}); --agent NAME for another's")  # fmt: skip
     has_series = bool(lead[column].notna().any())
     ser = align_curves(lead, x=x, y=column, smooth=1) if has_series else None
-    lower_label = column if train["agent"].nunique() == 1 else f"{column} ({first_agent})"
+    lower_label = f"{column} ({whose})" if whose else column
     groups = curve_groups(ret, labels)
     for group in groups if ser is not None else []:
         srows = [i for i, r in enumerate(ser.run_ids) if labels[r] == group.label]
@@ -85,11 +91,19 @@ def curves_figure(
     truth: list[float] = []
     if not events.empty:
         ev = events[(events["kind"] == "change") & (events["mode"] == "train")]
-        truth = sorted({float(e) for e in ev["episode"]}) if x == "episode" else []
+        if x == "episode":
+            truth = sorted({float(e) for e in ev["episode"]})
+        else:  # the step where each change episode starts, in the run the events are of
+            truth = change_steps(lead, ev, ret.run_ids, notes)
     learning = None
-    if len(ret.run_ids) == 1 and train["learning"].notna().any():
-        one = lead
-        learning = (one[x].to_numpy(float), one["learning"].fillna(False).to_numpy(bool))
+    if len(ret.run_ids) == 1 and lead["learning"].notna().any():
+        one = lead.sort_values("episode")
+        on = one["learning"].fillna(False).to_numpy(bool)
+        if x == "episode":
+            learning = (one[x].to_numpy(float), on)
+        else:  # an episode spans the steps from the end of the one before to its own end
+            ends = one["step"].to_numpy(float)
+            learning = (ends, on, np.r_[0.0, ends[:-1]])
     title = (
         ", ".join(sorted({str(e) for e in runs["env"]}))
         + f": training curves of {len(ret.run_ids)} run{'s' if len(ret.run_ids) != 1 else ''}"
@@ -102,9 +116,34 @@ def curves_figure(
         series_label=lower_label,
         true_changes=truth,
         learning=learning,
+        agent=whose,
         title=title,
         note=ret.how + "".join(f"\n{n}" for n in (mixed, short) if n),
     )
+
+
+def change_steps(lead: pd.DataFrame, changes: pd.DataFrame, run_ids: Sequence[int],
+                 notes: list[str] | None = None) -> list[float]:
+    """The first step of each change episode (one past the step the episode before ended at) in the run the change
+    events are of; ``notes`` says so when the other runs drawn reach those episodes at other steps."""
+    if changes.empty:
+        return []
+    rid = int(changes["run_id"].iloc[0])
+    episodes = sorted({int(e) for e in changes.loc[changes["run_id"] == rid, "episode"]})
+
+    def starts(run: int) -> dict[int, float]:
+        rows = lead[lead["run_id"] == run].sort_values("episode")
+        ends = dict(zip(rows["episode"].astype(int), rows["step"].astype(float), strict=True))
+        return {e: (ends.get(e - 1, 0.0) if e > 1 else 0.0) + 1 for e in episodes if e in ends}
+
+    found = starts(rid)
+    others = [r for r in run_ids if r != rid and starts(r) != found]
+    if others and notes is not None:
+        shown = ", ".join(f"episode {e} at step {v:g}" for e, v in found.items())
+        which = f"runs {', '.join(map(str, others))} reach" if len(others) > 1 else f"run {others[0]} reaches"
+        notes.append(f"true changes drawn at the steps where run {rid} starts its change episodes ({shown}); "
+                     f"{which} them at other steps")  # fmt: skip
+    return sorted(found.values())
 
 
 def envs_note(runs: pd.DataFrame, how: str) -> str | None:

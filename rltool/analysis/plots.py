@@ -54,12 +54,16 @@ def _save(fig: Any, path: str | Path) -> Path:
     return target
 
 
-def _spans(x: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
-    """Contiguous stretches of ``x`` where ``on`` holds, as (start, end) pairs."""
+def _spans(x: np.ndarray, on: np.ndarray, start: np.ndarray | None = None) -> list[tuple[float, float]]:
+    """Contiguous stretches of ``x`` where ``on`` holds, as (start, end) pairs: from half a unit before the first
+    point to half a unit after the last (episodes), or from ``start`` of the first to the last point (steps: an
+    episode's points are its last step, ``start`` where it began)."""
     on = np.asarray(on, dtype=bool)
     if not on.any():
         return []
     edges = np.flatnonzero(np.diff(np.r_[0, on.astype(int), 0]))
+    if start is not None:
+        return [(float(start[a]), float(x[b - 1])) for a, b in zip(edges[::2], edges[1::2], strict=True)]
     return [(float(x[a]) - 0.5, float(x[b - 1]) + 0.5) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
@@ -71,15 +75,18 @@ def learning_curves(
     ylabel: str = "return",
     series_label: str = "td_std",
     true_changes: Sequence[float] = (),
-    learning: tuple[np.ndarray, np.ndarray] | None = None,
+    learning: tuple[np.ndarray, ...] | None = None,
+    agent: str | None = None,
     title: str = "",
     note: str = "",
 ) -> Path:
     """Mean over runs with a ±1 SD band per group; true changes as dashed lines, detections as markers.
 
-    ``learning`` is (x, on) of one run's learning switch, drawn as shaded stretches; ``note``
-    (e.g. how the curves were aligned) is printed small under the axes.
+    ``learning`` is (x, on) of one run's learning switch, or (x, on, start) with each point's start on a step axis,
+    drawn as shaded stretches; ``agent`` names, in the legend, the agent whose series the detections and the
+    learning shading are of; ``note`` (e.g. how the curves were aligned) is printed small under the axes.
     """
+    of = f" ({agent})" if agent else ""
     plt = _pyplot()
     two = any(g.series is not None for g in groups)
     fig, axes = plt.subplots(
@@ -106,7 +113,7 @@ def learning_curves(
                 color=color,
                 edgecolor="black",
                 zorder=5,
-                label=f"{g.label}: detected change",
+                label=f"{g.label}: detected change{of}",
             )
         if two and g.series is not None:
             axes[1].plot(g.grid, g.series, color=color, lw=0.9, label=g.label)
@@ -125,7 +132,7 @@ def learning_curves(
             ax.axvline(c, color="black", ls="--", lw=1.0, alpha=0.8, label="true change" if k == 0 else None)
         if learning is not None:
             for k, (a, b) in enumerate(_spans(*learning)):
-                ax.axvspan(a, b, color="tab:green", alpha=0.18, lw=0, label="learning on" if k == 0 else None)
+                ax.axvspan(a, b, color="tab:green", alpha=0.18, lw=0, label=f"learning on{of}" if k == 0 else None)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(f"{ylabel} (mean ± SD over runs)")
     if two:

@@ -135,3 +135,12 @@ def test_a_metric_is_drawn_per_group_on_the_common_step_range(tmp_path: Path) ->
         metrics_figure(runs, logged, tmp_path / "x.png", key="eval/stochastic_retrn")
     with pytest.raises(UsageError, match=r"name the metric with --key \(logged: train/loss\)"):
         metrics_figure(runs, logged[logged["run_id"] == 3], tmp_path / "x.png")
+
+
+def test_learning_on_a_step_axis_shades_whole_episodes() -> None:
+    from rltool.analysis.plots import _spans
+
+    ends = np.array([10.0, 25.0, 30.0, 42.0])  # each episode's last step
+    on = np.array([False, True, True, False])
+    assert _spans(np.arange(1.0, 5.0), on) == [(1.5, 3.5)]  # episodes 2-3, half an episode either side
+    assert _spans(ends, on, np.r_[0.0, ends[:-1]]) == [(10.0, 30.0)]  # from where episode 2 began to episode 3's end

@@ -42,3 +42,33 @@ def test_figures_align_on_the_points_compare_uses_and_colour_groups_alike(store)
     assert first == plots.group_colors(["facl", "ppo", "facl-adaptive", "facl"])  # order and repeats do not matter
     assert list(first) == ["facl", "facl-adaptive", "ppo"]
 
+
+
+SCHEDULED = ("hallway", "facl-adaptive", "--episodes", "12", "--set", 'schedule={"6": {"m": 2.5}}', "-q")
+
+
+def test_curves_of_a_two_agent_run_say_whose_series_they_draw_and_mark_changes_on_steps(cli, store, tmp_path) -> None:
+    from rltool.analysis.figures import change_steps
+    from rltool.store import read
+
+    for seed in ("1", "2"):
+        assert cli("run", *SCHEDULED, "--seed", seed).exit_code == 0
+    res = cli("plot", "curves", "1", "--series", "td_mean", "-o", str(tmp_path / "c.png"))
+    assert res.exit_code == 0, res.output
+    assert ("note: the td_mean panel, its detected changes and the learning-on shading are agent agent_0's (the "
+            "first of agent_0, agent_1); --agent NAME for another's") in res.output  # fmt: skip
+    res = cli("plot", "curves", "1", "--series", "td_mean", "--agent", "agent_1", "-o", str(tmp_path / "a.png"))
+    assert res.exit_code == 0 and "panel" not in res.output, res.output
+    # on a step axis the change at episode 6 is drawn where that episode starts: one past episode 5's last step
+    lead = read.episodes(store, [1, 2], mode="train", agent="agent_0")
+    ends = {(int(r), int(e)): float(s) for r, e, s in zip(lead["run_id"], lead["episode"], lead["step"], strict=True)}
+    events = read.events(store, 1)
+    notes: list[str] = []
+    assert change_steps(lead, events[events["kind"] == "change"], [1], notes) == [ends[(1, 5)] + 1]
+    assert notes == []
+    assert ends[(1, 5)] != ends[(2, 5)]  # run 2 reaches episode 6 at another step: said so
+    assert change_steps(lead, events[events["kind"] == "change"], [1, 2], notes) == [ends[(1, 5)] + 1]
+    assert notes == [f"true changes drawn at the steps where run 1 starts its change episodes (episode 6 at step "
+                     f"{ends[(1, 5)] + 1:g}); run 2 reaches them at other steps"]  # fmt: skip
+    res = cli("plot", "curves", "1", "2", "--x", "step", "-o", str(tmp_path / "s.png"))
+    assert res.exit_code == 0 and "note: true changes drawn at the steps where run 1 starts" in res.output
