@@ -390,6 +390,13 @@ def table_from_store(
         check_event_kinds(kinds, events["kind"].unique().tolist())
         return events_table(events, kinds or None)
     if name in ("compare", "compare-seeds"):
+        if not refs:  # all runs: leave out eval replays and --from stages, as compare does
+            from rltool.analysis.comparison import drop_replays
+
+            runs, left = drop_replays(runs)
+            run_ids = runs["id"].astype(int).tolist()
+            if notes is not None:
+                notes.extend(left)
         episodes = select_agent(read.episodes(store, run_ids), agent)
         result = compare(runs, episodes, by=by, window=window, modes=modes or ("train",),
                          include_incomplete=include_incomplete, episode_range=episode_range)  # fmt: skip

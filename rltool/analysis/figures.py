@@ -22,7 +22,7 @@ from rltool.analysis.comparison import (
 )
 from rltool.analysis.curves import N_POINTS, align_curves, team_episodes
 from rltool.analysis.export import rule_kind
-from rltool.analysis.report import parse_series
+from rltool.analysis.report import parse_series, true_changes
 from rltool.errors import UsageError
 
 KINDS = ("curves", "rules", "profile", "metrics")
@@ -89,10 +89,11 @@ def curves_figure(
             # only where the curves are drawn: detections past the common range would float under nothing
             target.detected += [float(v) for v in at if ret.grid[0] <= v <= ret.grid[-1]]
     truth: list[float] = []
-    if not events.empty:
-        ev = events[(events["kind"] == "change") & (events["mode"] == "train")]
+    if not events.empty:  # the changes analyze scores (none at the first episode, none past the last)
+        kept = true_changes(events, mode="train", episodes=lead["episode"].to_numpy())
+        ev = events[(events["kind"] == "change") & (events["mode"] == "train") & events["episode"].isin(kept)]
         if x == "episode":
-            truth = sorted({float(e) for e in ev["episode"]})
+            truth = [float(e) for e in kept]
         else:  # the step where each change episode starts, in the run the events are of
             truth = change_steps(lead, ev, ret.run_ids, notes)
     learning = None
@@ -200,9 +201,7 @@ def rules_figure(
     for name in sorted(names, key=lambda r: (len(str(r)), str(r))):
         r = rules[rules["rule"] == name]
         rates[str(name)] = np.histogram(r["episode"], bins=edges, weights=r["n_fired"])[0] / per_bin
-    truth = []
-    if not events.empty:
-        truth = sorted({float(e) for e in events.loc[events["kind"] == "change", "episode"]})
+    truth = [float(e) for e in true_changes(events, mode="train", agent=agent, episodes=ep)]
     return plots.rule_heatmap(
         rates,
         edges,

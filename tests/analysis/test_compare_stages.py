@@ -63,3 +63,14 @@ def test_a_fresh_stage_starts_from_new_weights_and_stays_a_seed(cli) -> None:
     data = _compare(cli, "--tag", "r")
     assert [s["run_id"] for s in data["seeds"]] == [1, 2]
     assert not any("--from" in n for n in data["notes"])
+
+
+def test_export_compare_of_all_runs_leaves_out_the_stage_as_compare_does(cli, staged) -> None:
+    res = cli("export", "compare-seeds", "-f", "csv")
+    assert res.exit_code == 0, res.output
+    import io
+
+    import pandas as pd
+
+    assert pd.read_csv(io.StringIO(res.stdout))["run_id"].tolist() == [1, 2, 4]
+    assert f"note: {LEFT_OUT}" in res.stderr
