@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,10 @@ from rltool.store.writer import StoreWriter
 def is_parallel_env(env: Any) -> bool:
     """True for a PettingZoo ParallelEnv (duck-typed: ``possible_agents`` and dict actions)."""
     return hasattr(env, "possible_agents") and hasattr(env, "action_space") and callable(env.action_space)
+
+
+class RunNote(UserWarning):
+    """What the person who started a run should know about how it went (``rltool run`` prints ``note: ...``)."""
 
 
 class Context:
@@ -53,6 +58,8 @@ class Context:
         #: For a ``--from`` run: parent, stage, kind (surgical/rebuild), changed params, parent checkpoint.
         self.lineage: dict[str, Any] | None = None
         self.stop_requested = False
+        #: Notes given with :meth:`note`, in order.
+        self.notes: list[str] = []
         self.artifacts_dir = str(store.artifacts_root / f"run-{run_id}")
         self._envs: list[Any] = []
 
@@ -150,6 +157,14 @@ class Context:
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the episode being played (or about to start)."""
         self.recorder.event(kind, data, agent=agent)
+
+    def note(self, text: str) -> None:
+        """Tell the person who started the run something it did that they would not expect (a budget spent before
+        the first update): a :class:`RunNote` warning, every time, which ``rltool run`` prints as ``note: ...``."""
+        self.notes.append(text)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", RunNote)
+            warnings.warn(RunNote(text), stacklevel=2)
 
     def artifact_path(self, name: str) -> str:
         """Path for an artifact file of this run (its directory is created)."""

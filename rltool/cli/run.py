@@ -201,11 +201,12 @@ def run(
             progress.start(run_id, res, algo=spec.algo)
 
     try:
-        result = runner.execute(
-            store, spec,
-            on_start=on_start,
-            on_episode=progress.episode if progress else None,
-        )  # fmt: skip
+        with _notes_printed():
+            result = runner.execute(
+                store, spec,
+                on_start=on_start,
+                on_episode=progress.episode if progress else None,
+            )  # fmt: skip
         if progress:
             progress.finish(store, result.run_id)
     except RltoolError as exc:  # interrupted (also during the final evaluation) or failed: the bar ends at its count
@@ -252,6 +253,29 @@ def run(
                 value = (", ".join(f"{escape(a)} {v:.3f}" for a, v in agents.items()) if agents
                          else f"{ev['mean_return']:.3f}{spread}")  # fmt: skip
                 out.print(f"eval {mode}: {_count(ev['episodes'], 'game')}, mean return {value}", soft_wrap=True)
+
+
+@contextlib.contextmanager
+def _notes_printed() -> Any:
+    """Print what a plugin tells the user about the run (``ctx.note``: a RunNote warning) as ``note: ...`` on stderr,
+    as the stage notes are; other warnings go on to the handler that was set."""
+    import warnings
+
+    from rltool.context import RunNote
+
+    shown = warnings.showwarning
+
+    def show(message: Any, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+        if issubclass(category, RunNote):
+            typer.echo(f"note: {message}", err=True)
+        else:
+            shown(message, category, *args, **kwargs)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
 
 
 def _note_fresh_weights(store: Any, spec: Any) -> None:

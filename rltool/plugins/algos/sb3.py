@@ -721,6 +721,7 @@ class SB3Plugin(AlgoPlugin):
         callback = CallbackList([_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)),
                                  evaluator.callback(), sb3_multi.periodic_save(ctx, params)])  # fmt: skip
         model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+        sb3_multi.note_no_update(ctx, params, model)
         if getattr(params, "save_checkpoint", True):
             path = ctx.artifact_path("final.zip")
             model.save(path)

@@ -360,6 +360,34 @@ def periodic_save(ctx: RunContext, params: Params) -> Any:
     return PeriodicSave()
 
 
+def note_no_update(ctx: RunContext, params: Params, model: Any, *, unit: str = "steps") -> None:
+    """Say so when training ended without one gradient update (an episode budget spent inside SB3's first rollout,
+    a budget within the off-policy warm-up): the final policy is the one the run started from."""
+    note = getattr(ctx, "note", None)
+    if note is None or getattr(model, "_n_updates", 1) or getattr(ctx, "stop_requested", False):
+        return
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    b = ctx.budget
+    which = "episode" if b.episodes is not None and ctx.episodes_done >= b.episodes else "step"
+    lineage = getattr(ctx, "lineage", None) or {}
+    start = f"run {lineage['parent_id']}'s final policy" if lineage.get("checkpoint") else "the initial policy"
+    what = "checkpoint" if getattr(params, "save_checkpoint", True) else "policy"
+    if what == "policy":
+        start = start.replace(" policy", " one")
+    if isinstance(model, OnPolicyAlgorithm):
+        shape = "n_steps × n_envs" + (" × agents" if unit != "steps" else "")
+        why = f"before the first rollout of {int(model.n_steps) * int(model.n_envs)} {unit} ({shape}) was complete"
+        hint = "give a --steps budget, or a smaller n_steps"
+    else:
+        starts = int(getattr(model, "learning_starts", 0))
+        why = (f"within the warm-up of learning_starts={starts} random steps" if ctx.steps_done <= starts
+               else "before the first update")  # fmt: skip
+        hint = "lower learning_starts, or give a larger budget"
+    note(f"the {which} budget ({b.episodes if which == 'episode' else b.steps}) ended after {ctx.steps_done} {unit}, "
+         f"{why}: no update was made; the final {what} is {start} ({hint})")
+
+
 # ---------------------------------------------------------------------------------------------
 # Fine-tuning lineage
 # ---------------------------------------------------------------------------------------------
@@ -428,6 +456,7 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
                              periodic_save(ctx, params)])  # fmt: skip
     total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
     model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+    note_no_update(ctx, params, model, unit="agent-steps")
     if getattr(params, "save_checkpoint", True):
         path = ctx.artifact_path("final.zip")
         model.save(path)

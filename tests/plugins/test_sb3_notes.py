@@ -1,0 +1,37 @@
+"""What ``rltool run`` says about an SB3 run it could not tell in advance: no update made, --from starts."""
+
+from __future__ import annotations
+
+from rltool.store import read
+from rltool.store.db import open_store
+
+
+def _notes(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.startswith("note:")]
+
+
+def test_an_episode_budget_spent_inside_the_first_rollout_says_no_update_was_made(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "ppo", "--episodes", "3", "--seed", "2", "-q")
+    assert res.exit_code == 0, res.output
+    steps = int(read.run(open_store(str(db_path)), 1)["n_steps"])
+    assert 3 <= steps < 2048
+    assert _notes(res.output) == [
+        f"note: the episode budget (3) ended after {steps} steps, before the first rollout of 2048 steps "
+        "(n_steps × n_envs) was complete: no update was made; the final checkpoint is the initial policy (give a "
+        "--steps budget, or a smaller n_steps)"]  # fmt: skip
+    assert read.metrics(open_store(str(db_path)), 1).empty  # indeed: SB3 logged no update
+
+
+def test_an_off_policy_budget_inside_the_warm_up_says_no_update_was_made(cli) -> None:
+    res = cli("run", "CartPole-v1", "dqn", "--steps", "64", "--seed", "2", "-q", "--set", "save_checkpoint=false")
+    assert res.exit_code == 0, res.output
+    assert _notes(res.output) == [
+        "note: the step budget (64) ended after 64 steps, within the warm-up of learning_starts=100 random steps: no "
+        "update was made; the final policy is the initial one (lower learning_starts, or give a larger budget)"]
+
+
+def test_a_run_that_updated_says_nothing(cli) -> None:
+    for args in (["a2c", "--episodes", "3"], ["ppo", "--steps", "64", "--set", "n_steps=64"],
+                 ["dqn", "--steps", "64", "--set", "learning_starts=32"]):  # fmt: skip
+        res = cli("run", "CartPole-v1", *args, "--seed", "2", "-q")
+        assert res.exit_code == 0 and res.output == "", (args, res.output)
