@@ -35,3 +35,17 @@ def test_a_run_that_updated_says_nothing(cli) -> None:
                  ["dqn", "--steps", "64", "--set", "learning_starts=32"]):  # fmt: skip
         res = cli("run", "CartPole-v1", *args, "--seed", "2", "-q")
         assert res.exit_code == 0 and res.output == "", (args, res.output)
+
+
+def test_episodes_of_copies_finishing_in_the_step_that_reaches_the_budget_are_kept_and_named(cli, db_path) -> None:
+    res = cli("run", "CartPole-v1", "a2c", "--episodes", "10", "--set", "n_envs=4", "--seed", "3", "-q")
+    assert res.exit_code == 0, res.output
+    eps = read.episodes(open_store(str(db_path)), 1)
+    assert len(eps) == 11 and eps["step"].iloc[-1] - eps["step"].iloc[-2] < 4  # the last two in one vector step
+    assert _notes(res.output) == [
+        "note: 11 episodes are recorded, 1 more than the episode budget (10): the 4 env copies (n_envs) step "
+        "together, and several finished an episode in the step that reached the budget; every finished episode is "
+        "kept"]
+    res = cli("run", "CartPole-v1", "a2c", "--episodes", "10", "--set", "n_envs=4", "--seed", "4", "-q")
+    assert res.exit_code == 0 and res.output == "", res.output
+    assert int(read.run(open_store(str(db_path)), 2)["n_episodes"]) == 10

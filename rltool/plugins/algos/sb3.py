@@ -722,6 +722,7 @@ class SB3Plugin(AlgoPlugin):
                                  evaluator.callback(), sb3_multi.periodic_save(ctx, params)])  # fmt: skip
         model.learn(total_timesteps=total, callback=callback, progress_bar=False)
         sb3_multi.note_no_update(ctx, params, model)
+        sb3_multi.note_budget_overrun(ctx, params)
         if getattr(params, "save_checkpoint", True):
             path = ctx.artifact_path("final.zip")
             model.save(path)

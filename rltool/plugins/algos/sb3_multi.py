@@ -388,6 +388,21 @@ def note_no_update(ctx: RunContext, params: Params, model: Any, *, unit: str = "
          f"{why}: no update was made; the final {what} is {start} ({hint})")
 
 
+def note_budget_overrun(ctx: RunContext, params: Params, *, unit: str = "episode") -> None:
+    """Say so when an episode budget was passed: the env copies step together, so several can finish an episode
+    in the step that reaches the budget, and every finished one is kept (it was played, its steps are counted)."""
+    note = getattr(ctx, "note", None)
+    budget = ctx.budget.episodes
+    done = ctx.episodes_done
+    if note is None or budget is None or done <= budget:
+        return
+    more = done - budget
+    article = "an" if unit[0] in "aeiou" else "a"
+    note(f"{done} {unit}s are recorded, {more} more than the episode budget ({budget}): the "
+         f"{int(getattr(params, 'n_envs', 1))} env copies (n_envs) step together, and several finished {article} "
+         f"{unit} in the step that reached the budget; every finished {unit} is kept")
+
+
 # ---------------------------------------------------------------------------------------------
 # Fine-tuning lineage
 # ---------------------------------------------------------------------------------------------
@@ -457,6 +472,7 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
     total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
     model.learn(total_timesteps=total, callback=callback, progress_bar=False)
     note_no_update(ctx, params, model, unit="agent-steps")
+    note_budget_overrun(ctx, params, unit="game")
     if getattr(params, "save_checkpoint", True):
         path = ctx.artifact_path("final.zip")
         model.save(path)
