@@ -49,3 +49,36 @@ def test_episodes_of_copies_finishing_in_the_step_that_reaches_the_budget_are_ke
     res = cli("run", "CartPole-v1", "a2c", "--episodes", "10", "--set", "n_envs=4", "--seed", "4", "-q")
     assert res.exit_code == 0 and res.output == "", res.output
     assert int(read.run(open_store(str(db_path)), 2)["n_episodes"]) == 10
+
+
+def test_a_from_stage_says_what_it_continues_from_and_whether_its_warm_up_comes_again(cli) -> None:
+    dqn = ["CartPole-v1", "dqn", "--steps", "120", "--seed", "1", "-q", "--set", "learning_starts=50"]
+    assert cli("run", *dqn).exit_code == 0
+    assert cli("run", *dqn, "--set", "save_replay_buffer=true").exit_code == 0
+    cases = {
+        ("1", "learning_rate=1e-3"):
+            "note: this run continues from run 1's final weights, a surgical stage (learning_rate changed): its "
+            "optimiser state is kept too; its replay buffer starts empty (run 1 saved none), so its first "
+            "learning_starts=50 steps act at random to refill it (--set learning_starts=0 to update from the start, "
+            "or train run 1 with --set save_replay_buffer=true)",
+        ("1", "n_envs=2"):
+            "note: this run continues from run 1's final weights, a rebuild stage (n_envs changed): the weights only, "
+            "with a new optimiser state; its replay buffer starts empty (a rebuild stage does not load the parent's), "
+            "so its first learning_starts=50 steps act at random to refill it (--set learning_starts=0 to update from "
+            "the start)",
+        ("1", "learning_starts=0"):
+            "note: this run continues from run 1's final weights, a surgical stage (learning_starts changed): its "
+            "optimiser state is kept too",
+        ("2", "learning_rate=1e-3"):
+            "note: this run continues from run 2's final weights, a surgical stage (learning_rate changed): its "
+            "optimiser state is kept too; it trains on run 2's replay buffer (120 transitions)",
+    }
+    for (parent, change), note in cases.items():
+        res = cli("run", "--from", parent, "--set", change, "-q")
+        assert res.exit_code == 0 and _notes(res.output) == [note], (change, res.output)
+    ppo = ["CartPole-v1", "ppo", "--steps", "64", "--seed", "0", "-q", "--set", "n_steps=64", "--set", "batch_size=32"]
+    assert cli("run", *ppo).exit_code == 0
+    res = cli("run", "--from", "7", "--set", "n_epochs=2", "-q")
+    assert res.exit_code == 0 and _notes(res.output) == [
+        "note: this run continues from run 7's final weights, a rebuild stage (n_epochs changed): the weights only, "
+        "with a new optimiser state"], res.output

@@ -714,8 +714,8 @@ class SB3Plugin(AlgoPlugin):
         model = self.build(ctx, params)
         model.set_logger(_metric_logger(ctx))
         kind = sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
-        if kind == "surgical" and not self.on_policy:
-            _continue_replay(ctx, model)
+        replay = _continue_replay(ctx, model) if kind == "surgical" and not self.on_policy else None
+        sb3_multi.note_stage(ctx, model, kind, replay=replay)
         total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
         evaluator = sb3_multi.Evaluator(ctx, params, play=play_episode)
         callback = CallbackList([_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)),
@@ -798,14 +798,17 @@ def _check_device_here(name: str, dev: Any) -> None:
         raise ParamError(f"device {name!r}: SB3 trains on cpu or cuda; valid: {', '.join(valid)}")
 
 
-def _continue_replay(ctx: RunContext, model: Any) -> None:
+def _continue_replay(ctx: RunContext, model: Any) -> int | None:
     """A surgical off-policy stage goes on from its parent's replay buffer (when the parent saved one), so it
-    trains from its first step: SB3's warm-up of ``learning_starts`` random steps counts the loaded transitions."""
+    trains from its first step: SB3's warm-up of ``learning_starts`` random steps counts the loaded transitions.
+    The number of transitions loaded, or None."""
     path = ctx.parent_artifact(REPLAY_KIND)
     if path is None:
-        return
+        return None
     model.load_replay_buffer(path)
-    model.learning_starts = max(0, int(model.learning_starts) - int(model.replay_buffer.size()))
+    loaded = int(model.replay_buffer.size())
+    model.learning_starts = max(0, int(model.learning_starts) - loaded)
+    return loaded
 
 
 def _seed_sampling(model: Any, seed: int) -> None:

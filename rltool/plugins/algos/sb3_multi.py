@@ -406,6 +406,34 @@ def note_budget_overrun(ctx: RunContext, params: Params, *, unit: str = "episode
 # ---------------------------------------------------------------------------------------------
 # Fine-tuning lineage
 # ---------------------------------------------------------------------------------------------
+def note_stage(ctx: RunContext, model: Any, kind: str | None, *, replay: int | None = None) -> None:
+    """Say what a ``--from`` stage starts from: whose weights, whether its optimiser state is kept, and for an
+    off-policy algorithm whether its replay buffer was loaded (``replay``: its transitions) or its warm-up of
+    ``learning_starts`` random steps comes again. A fresh stage is said by ``rltool run`` before the run starts."""
+    note = getattr(ctx, "note", None)
+    lineage = getattr(ctx, "lineage", None) or {}
+    if note is None or kind not in ("surgical", "rebuild"):
+        return
+    parent = lineage.get("parent_id")
+    changed = ", ".join(sorted({k for group in (lineage.get("changed") or {}).values() for k in group})) or "nothing"
+    how = ("its optimiser state is kept too" if kind == "surgical"
+           else "the weights only, with a new optimiser state")  # fmt: skip
+    text = f"this run continues from run {parent}'s final weights, a {kind} stage ({changed} changed): {how}"
+    starts = getattr(model, "learning_starts", None)
+    if starts is not None:  # off-policy
+        starts = int(starts)
+        if replay:
+            text += f"; it trains on run {parent}'s replay buffer ({replay} transitions)"
+            if starts > 0:
+                text += f", and acts at random for {starts} more steps to reach learning_starts"
+        elif starts > 0:
+            why, hint = (("a rebuild stage does not load the parent's", "") if kind == "rebuild" else
+                         (f"run {parent} saved none", f", or train run {parent} with --set save_replay_buffer=true"))
+            text += (f"; its replay buffer starts empty ({why}), so its first learning_starts={starts} steps act at "
+                     f"random to refill it (--set learning_starts=0 to update from the start{hint})")
+    note(text)
+
+
 def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) -> str | None:
     """Copy the parent run's weights into ``model`` (and its optimiser state for a surgical stage)."""
     lineage = getattr(ctx, "lineage", None) or {}
@@ -463,7 +491,7 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
     ctx.count_agent_steps()  # --steps is SB3's total_timesteps: agent-steps
     model = build(plugin, ctx, params)
     model.set_logger(_metric_logger(ctx))
-    init_from_parent(ctx, model, lambda path: plugin.load(ctx, params, path))
+    note_stage(ctx, model, init_from_parent(ctx, model, lambda path: plugin.load(ctx, params, path)))
     vec = model.get_env()
     inner = vec.venv if hasattr(vec, "venv") else vec
     evaluator = Evaluator(ctx, params)
