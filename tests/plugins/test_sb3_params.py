@@ -158,3 +158,35 @@ def test_auto_picks_multi_input_policy_for_dict_observations() -> None:
     box = spaces.Box(0, 1, (3,))
     assert sb3.SB3Plugin.resolve_policy("auto", spaces.Dict({"a": box})) == "MultiInputPolicy"
     assert sb3.SB3Plugin.resolve_policy("auto", box) == "MlpPolicy"
+
+
+def test_train_freq_takes_sb3s_frequency_and_unit(cli, db_path) -> None:
+    from stable_baselines3 import DQN
+
+    tiny = ["--steps", "120", "--seed", "0", "-q", "--set", "learning_starts=50"]
+    assert cli("run", "CartPole-v1", "dqn", *tiny, "--set", 'train_freq=[2, "episode"]').exit_code == 0
+    assert cli("run", "CartPole-v1", "dqn", *tiny, "--set", 'train_freq=[3, "step"]').exit_code == 0
+    store = open_store(str(db_path))
+    assert [read.run(store, i)["algo_params"]["train_freq"] for i in (1, 2)] == [[2, "episode"], 3]
+    path = read.artifacts(store, 1, kind="checkpoint")["path"].iloc[-1]
+    freq = DQN.load(str(db_path.parent / path)).train_freq
+    assert (freq.frequency, freq.unit.value) == (2, "episode")
+    doc = next(f["doc"] for f in sb3.DQNPlugin.Params.describe() if f["name"] == "train_freq")
+    assert doc.endswith("On the command line: --set train_freq=4, or --set 'train_freq=[2, \"episode\"]' for the tuple")
+
+
+@pytest.mark.parametrize(
+    ("value", "extra", "expected"),
+    [
+        ('[0, "episode"]', [], "train_freq=[0, 'episode']: the frequency must be an integer >= 1"),
+        ('[2, "episodes"]', [], "the unit must be step or episode; did you mean 'episode'?"),
+        ("[2]", [], 'train_freq=[2]: expected an integer N >= 1 (steps) or [N, "step"|"episode"]'),
+        ("0", [], "train_freq=0 is out of range; it must be ≥ 1"),
+        ('[1, "episode"]', ["--set", "n_envs=2"], "SB3 trains per episode on one env copy only"),
+    ],
+)
+def test_a_train_freq_sb3_would_refuse_is_refused_before_the_run_row(cli, db_path, value, extra, expected) -> None:
+    res = cli("run", "CartPole-v1", "dqn", "--steps", "64", "--set", f"train_freq={value}", *extra)
+    assert res.exit_code == 2, res.output
+    assert expected in res.output and len(res.output.strip().splitlines()) == 1, res.output
+    assert read.runs(open_store(str(db_path)), status=None).empty

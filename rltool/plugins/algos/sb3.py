@@ -114,8 +114,8 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
             continue
         annotation = p.annotation if p.annotation is not inspect.Parameter.empty else Any
         tp = str if pname == "policy" else _simplify(annotation)
-        if pname == "train_freq":
-            tp = int
+        if pname == "train_freq":  # N steps, or SB3's (N, unit) tuple, given as a list
+            tp = int | list
         if pname == "device":
             tp, default = str, str(default)
         default = _typed_default(default, tp)
@@ -125,6 +125,9 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
             meta["doc"] = ("policy class: MlpPolicy, CnnPolicy, MultiInputPolicy, or auto (CnnPolicy for images, "
                             "MultiInputPolicy for Dict observations)")
             meta["choices"] = POLICIES
+        if pname == "train_freq":
+            meta["doc"] = (f"{doc} On the command line: --set train_freq=4, or --set 'train_freq=[2, \"episode\"]' "
+                           "for the tuple").strip()
         if pname in SB3_RANGES and _numeric(tp):
             meta["range"] = SB3_RANGES[pname]
             if pname in _EXCLUSIVE_LO:
@@ -133,10 +136,44 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
     for fname, tp, default, doc in extra:
         limits = {"range": _EXTRA_RANGES[fname]} if fname in _EXTRA_RANGES else {}
         fields.append((fname, tp, param(default, doc, **limits)))
-    cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,))
+    namespace = {"check": _check_train_freq} if "train_freq" in sig.parameters else {}
+    cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,), namespace=namespace)
     cls.__doc__ = f"Hyperparameters of Stable-Baselines3 {algo_cls.__name__} (SB3 defaults)."
     cls.__module__ = __name__
     return cls
+
+
+_FREQ_SHAPE = 'an integer N >= 1 (steps) or [N, "step"|"episode"], e.g. [2, "episode"]'
+
+
+def train_freq_value(value: Any) -> int | list:
+    """``train_freq`` as SB3's TrainFreq takes it: N steps, or [N, "episode"]; [N, "step"] is the same as N, so it
+    is stored as N (a stage changing 4 to [4, "step"] changes nothing)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        if value < 1:
+            raise ParamError(f"train_freq={value!r} is out of range; it must be ≥ 1 (or [N, \"episode\"])")
+        return value
+    if not (isinstance(value, list | tuple) and len(value) == 2):
+        raise ParamError(f"train_freq={value!r}: expected {_FREQ_SHAPE}")
+    n, unit = value
+    if isinstance(n, str) and n.strip().isdigit():  # --set train_freq=2,episode
+        n = int(n)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ParamError(f"train_freq={value!r}: the frequency must be an integer >= 1; expected {_FREQ_SHAPE}")
+    unit = unit.strip().strip("'\"").lower() if isinstance(unit, str) else unit
+    if unit not in ("step", "episode"):
+        import difflib
+
+        close = difflib.get_close_matches(str(unit), ["step", "episode"], n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise ParamError(f"train_freq={value!r}: the unit must be step or episode{hint}")
+    return n if unit == "step" else [n, unit]
+
+
+def _check_train_freq(self: Params) -> None:
+    """Params.check, then ``train_freq`` validated and stored in its one form (N, or [N, "episode"])."""
+    Params.check(self)
+    self.train_freq = train_freq_value(self.train_freq)  # type: ignore[attr-defined]
 
 
 def _policy_kwargs(raw: dict | None) -> dict | None:
@@ -395,6 +432,10 @@ def check_values(algo: str, params: Params) -> None:
         if not m or init is None or not init > 0:
             raise ParamError(f"ent_coef={ent!r}: expected a number (fixed), auto (learned, from 1.0) or "
                              "auto_X with X > 0 (learned, from X), e.g. auto_0.1")
+    freq = get("train_freq")
+    if isinstance(freq, list) and int(get("n_envs", 1)) > 1:
+        raise ParamError(f"train_freq={freq!r} with n_envs={get('n_envs')}: SB3 trains per episode on one env copy "
+                         "only; give train_freq in steps, or n_envs=1")
     target = get("target_entropy")
     if isinstance(target, str) and target != "auto":
         raise ParamError(f"target_entropy={target!r}: expected a number or auto (minus the action dimension)")
