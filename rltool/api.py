@@ -396,6 +396,10 @@ class RunContext(Protocol):
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the current episode (``switch``, ``checkpoint``, ...)."""
 
+    def note(self, text: str) -> None:
+        """Tell the user something the run did that they would not expect (a budget spent before the first
+        update); ``rltool run`` prints it as ``note: ...`` on stderr, also with ``--quiet``."""
+
     def save_artifact(self, kind: str, path: str, *, step: int | None = None) -> None:
         """Register a file written under :attr:`artifacts_dir` (checkpoint, snapshot)."""
 
@@ -476,10 +480,13 @@ class AlgoPlugin:
         both sides, or stored runs that params refer to, looked up in ``store``); called before the run row
         exists, so bad input is a usage error, not a failed run."""
 
-    def check_spaces(self, params: Params, observation_space: Any) -> None:
-        """Raise :class:`rltool.errors.ParamError` when ``params`` cannot build a policy for this observation space
-        (SB3: nested policy kwargs against the features extractor it picks); called before the run row, with the
-        env built by the pairing check. Nothing to check by default."""
+    def check_spaces(
+        self, params: Params, observation_space: Any, *, action_space: Any = None, n_agents: int = 1
+    ) -> None:
+        """Raise :class:`rltool.errors.ParamError` when ``params`` cannot build a policy for these spaces (one agent's;
+        ``n_agents`` acting in a multi-agent env) (SB3: nested policy kwargs against the features extractor it picks,
+        gSDE with discrete actions); called before the run row, with the env built by the pairing check. Nothing to
+        check by default."""
 
     def sources(
         self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None

@@ -176,8 +176,11 @@ def check_pairing(
                 f"{algo_name} supports {', '.join(sup.action_spaces)} action spaces; {env_name} has {kind}"
             )
         if algo_params is not None:  # e.g. SB3's nested policy kwargs against the observation space
-            obs_space = env.observation_space(env.possible_agents[0]) if is_parallel_env(env) else env.observation_space
-            algo_plugin.check_spaces(algo_params, obs_space)
+            parallel = is_parallel_env(env)
+            obs_space = env.observation_space(env.possible_agents[0]) if parallel else env.observation_space
+            act_space = env.action_space(env.possible_agents[0]) if parallel else env.action_space
+            algo_plugin.check_spaces(algo_params, obs_space, action_space=act_space,
+                                     n_agents=len(env.possible_agents) if parallel else 1)  # fmt: skip
     finally:
         try:
             env.close()

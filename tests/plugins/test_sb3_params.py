@@ -127,6 +127,10 @@ def test_valid_optimizer_kwargs_still_train(cli) -> None:
         ("Pendulum-v1", "sac", ["target_entropy=x"], "target_entropy='x': expected a number or auto"),
         ("CartPole-v1", "dqn", ["optimize_memory_usage=true"],
          "optimize_memory_usage=true: SB3's ReplayBuffer cannot also handle timeouts"),
+        ("pistonball", "ppo", ["resize=16", "n_pistons=4"],
+         "CnnPolicy's NatureCNN needs images of at least 36×36 pixels; this env's are 16×16"),
+        ("CartPole-v1", "ppo", ["use_sde=true"],
+         "use_sde=true needs continuous (Box) actions; this env's are Discrete (set use_sde=false)"),
     ],
 )
 def test_values_sb3_asserts_on_are_refused_before_the_run_row(cli, db_path, env, algo, sets, expected) -> None:
@@ -141,6 +145,9 @@ def test_values_sb3_asserts_on_are_refused_before_the_run_row(cli, db_path, env,
     [
         ("CartPole-v1", "ppo", ["n_steps=64", "batch_size=1", "normalize_advantage=false"]),
         ("CartPole-v1", "a2c", ["n_steps=1"]),
+        ("pistonball", "ppo", ["n_steps=1", "n_envs=1", "batch_size=4", "n_pistons=4", "max_cycles=4"]),
+        # ^ a rollout of one step per piston: 4 steps
+        ("Pendulum-v1", "ppo", ["use_sde=true", "n_steps=32", "batch_size=32"]),
         ("CartPole-v1", "a2c", ["use_rms_prop=false", 'policy_kwargs={"optimizer_kwargs":{"eps":1e-6}}']),
         ("Pendulum-v1", "sac", ["ent_coef=auto_0.1", "learning_starts=32"]),
         ("CartPole-v1", "dqn", ["optimize_memory_usage=true", "learning_starts=32",

@@ -385,6 +385,26 @@ def _space_text(space: Any) -> str:
     return f"a {type(space).__name__} space"
 
 
+NATURE_CNN_MIN = 36  # NatureCNN's three convolutions (8/4, 4/2, 3/1) leave nothing of a smaller image
+
+
+def _check_nature_cnn_size(params: Params, policy: str, observation_space: Any) -> None:
+    """CnnPolicy's default extractor, NatureCNN, fails inside the run on images under 36 × 36 pixels."""
+    from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+
+    kwargs = getattr(params, "policy_kwargs", None) or {}
+    if kwargs.get("features_extractor_class") or not is_image_space(observation_space, check_channels=False):
+        return
+    if (policy if policy != "auto" else SB3Plugin.resolve_policy(policy, observation_space)) != "CnnPolicy":
+        return
+    shape = observation_space.shape
+    h, w = shape[1:] if is_image_space_channels_first(observation_space) else shape[:2]
+    if min(h, w) < NATURE_CNN_MIN:
+        raise ParamError(f"CnnPolicy's NatureCNN needs images of at least {NATURE_CNN_MIN}×{NATURE_CNN_MIN} pixels; "
+                         f"this env's are {h}×{w} (a larger image, e.g. the env's resize, or a "
+                         "features_extractor_class in policy_kwargs)")
+
+
 def check_policy_space(params: Params, observation_space: Any) -> None:
     """The policy class against the observation space, which SB3 checks only inside the run: CnnPolicy needs
     images, MultiInputPolicy a Dict space, and a Dict space MultiInputPolicy."""
@@ -392,6 +412,7 @@ def check_policy_space(params: Params, observation_space: Any) -> None:
     from stable_baselines3.common.preprocessing import is_image_space
 
     policy = str(getattr(params, "policy", "auto"))
+    _check_nature_cnn_size(params, policy, observation_space)
     if policy == "auto":
         return
     seen = _space_text(observation_space)
@@ -417,11 +438,6 @@ def check_values(algo: str, params: Params) -> None:
         if int(get("batch_size")) < 2:
             raise ParamError(f"batch_size={get('batch_size')}: PPO normalises the advantages of each minibatch, so "
                              "batch_size must be >= 2 (or set normalize_advantage=false)")
-        n_steps, n_envs = int(get("n_steps")), int(get("n_envs", 1))
-        if n_steps * n_envs < 2:
-            raise ParamError(f"n_steps={n_steps} with n_envs={n_envs}: PPO normalises the advantages over each "
-                             "rollout of n_steps × n_envs steps, which must be >= 2 (raise n_steps or n_envs, or set "
-                             "normalize_advantage=false)")
     ent = get("ent_coef")
     if isinstance(ent, str):
         m = re.fullmatch(r"auto(?:_(.+))?", ent)
@@ -672,12 +688,23 @@ class SB3Plugin(AlgoPlugin):
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
             _check_device_here(device, dev)
 
-    def check_spaces(self, params: Params, observation_space: Any) -> None:
-        """Checks that need the env's (one agent's) observation space, made by the runner before the run row: the
-        policy class, and the nested optimizer and features extractor kwargs, against the classes this space's policy
-        would use."""
+    def check_spaces(
+        self, params: Params, observation_space: Any, *, action_space: Any = None, n_agents: int = 1
+    ) -> None:
+        """Checks that need the env's (one agent's) spaces, made by the runner before the run row: the policy class,
+        the nested optimizer and features extractor kwargs against the classes this space's policy would use, a
+        rollout of at least 2 steps (× agents for a shared policy), gSDE only for continuous actions."""
         check_policy_space(params, observation_space)
         check_nested_kwargs(self.algo_class(), params, observation_space)
+        n_steps, n_envs = getattr(params, "n_steps", None), int(getattr(params, "n_envs", 1))
+        if self.algo_name == "PPO" and getattr(params, "normalize_advantage", False) and n_steps is not None \
+                and int(n_steps) * n_envs * n_agents < 2:  # fmt: skip
+            raise ParamError(f"n_steps={n_steps} with n_envs={n_envs}: PPO normalises the advantages over each "
+                             "rollout of n_steps × n_envs steps, which must be >= 2 (raise n_steps or n_envs, or set "
+                             "normalize_advantage=false)")
+        if getattr(params, "use_sde", False) and action_space is not None and type(action_space).__name__ != "Box":
+            raise ParamError(f"use_sde=true needs continuous (Box) actions; this env's are "
+                             f"{type(action_space).__name__} (set use_sde=false)")
 
     def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
         """What the user should know before the run starts: a deterministic actor's stochastic evaluation."""

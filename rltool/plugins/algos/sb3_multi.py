@@ -363,8 +363,8 @@ def periodic_save(ctx: RunContext, params: Params) -> Any:
 def note_no_update(ctx: RunContext, params: Params, model: Any, *, unit: str = "steps") -> None:
     """Say so when training ended without one gradient update (an episode budget spent inside SB3's first rollout,
     a budget within the off-policy warm-up): the final policy is the one the run started from."""
-    note = getattr(ctx, "note", None)
-    if note is None or getattr(model, "_n_updates", 1) or getattr(ctx, "stop_requested", False):
+    note = ctx.note
+    if getattr(model, "_n_updates", 1) or getattr(ctx, "stop_requested", False):
         return
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
@@ -391,10 +391,10 @@ def note_no_update(ctx: RunContext, params: Params, model: Any, *, unit: str = "
 def note_budget_overrun(ctx: RunContext, params: Params, *, unit: str = "episode") -> None:
     """Say so when an episode budget was passed: the env copies step together, so several can finish an episode
     in the step that reaches the budget, and every finished one is kept (it was played, its steps are counted)."""
-    note = getattr(ctx, "note", None)
+    note = ctx.note
     budget = ctx.budget.episodes
     done = ctx.episodes_done
-    if note is None or budget is None or done <= budget:
+    if budget is None or done <= budget:
         return
     more = done - budget
     article = "an" if unit[0] in "aeiou" else "a"
@@ -410,9 +410,9 @@ def note_stage(ctx: RunContext, model: Any, kind: str | None, *, replay: int | N
     """Say what a ``--from`` stage starts from: whose weights, whether its optimiser state is kept, and for an
     off-policy algorithm whether its replay buffer was loaded (``replay``: its transitions) or its warm-up of
     ``learning_starts`` random steps comes again. A fresh stage is said by ``rltool run`` before the run starts."""
-    note = getattr(ctx, "note", None)
+    note = ctx.note
     lineage = getattr(ctx, "lineage", None) or {}
-    if note is None or kind not in ("surgical", "rebuild"):
+    if kind not in ("surgical", "rebuild"):
         return
     parent = lineage.get("parent_id")
     changed = ", ".join(sorted({k for group in (lineage.get("changed") or {}).values() for k in group})) or "nothing"
