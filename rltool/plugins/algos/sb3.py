@@ -789,6 +789,7 @@ class SB3Plugin(AlgoPlugin):
         callback = CallbackList([_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)),
                                  evaluator.callback(), sb3_multi.periodic_save(ctx, params)])  # fmt: skip
         model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+        sb3_multi.flush_metrics(model)
         sb3_multi.note_no_update(ctx, params, model)
         sb3_multi.note_budget_overrun(ctx, params)
         if getattr(params, "save_checkpoint", True):

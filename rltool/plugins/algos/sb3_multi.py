@@ -482,6 +482,11 @@ def build(plugin: Any, ctx: RunContext, params: Params) -> Any:
     return plugin.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
 
 
+def flush_metrics(model: Any) -> None:
+    """SB3 writes a rollout's losses when the next rollout starts, so the last update's would never be stored."""
+    model.logger.dump(step=model.num_timesteps)
+
+
 def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
     """Learn with TD reporting per game and periodic evaluation; save ``final`` (and ``best``)."""
     from stable_baselines3.common.callbacks import CallbackList
@@ -499,6 +504,7 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
                              periodic_save(ctx, params)])  # fmt: skip
     total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
     model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+    flush_metrics(model)
     note_no_update(ctx, params, model, unit="agent-steps")
     note_budget_overrun(ctx, params, unit="game")
     if getattr(params, "save_checkpoint", True):
