@@ -1,4 +1,5 @@
-"""A group's AUC comes from its env's runs only: curves are aligned and cut per env."""
+"""Runs of several envs: a group's AUC comes from its env's runs only (curves are aligned and cut per env), and
+figures that put them on one axis say that their returns are not comparable."""
 
 from __future__ import annotations
 
@@ -57,3 +58,26 @@ def test_a_short_run_cuts_the_curves_of_its_own_env_with_a_note_naming_the_env(c
     assert groups["sac"]["auc"] == pytest.approx(-1.0)
     assert "CartPole-v1: curves cut to the common range 1–3 of 'episode', 5% of the longest run (run 1: 1–40): " \
            "run 2 ends at episode 3; leave it out for longer curves" in groups["_notes"]  # fmt: skip
+
+
+def test_curves_and_profile_of_two_envs_say_their_returns_are_not_comparable(cli, store, tmp_path) -> None:
+    _run(store, algo="ppo", env="CartPole-v1", seed=0, returns=[10.0, 20.0, 30.0])
+    _run(store, algo="ppo", env="CartPole-v1", seed=1, returns=[12.0, 22.0, 32.0])
+    _run(store, algo="sac", env="Pendulum-v1", seed=1, returns=[-900.0, -800.0, -700.0])
+    res = cli("plot", "curves", "1", "3", "-o", str(tmp_path / "c.png"))
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines() == [
+        "note: runs of 2 envs (CartPole-v1, Pendulum-v1) drawn on one return axis and cut to one common range, "
+        "though returns of different envs are not comparable; plot each env's runs apart",
+        f"wrote {tmp_path / 'c.png'}",
+    ]
+    res = cli("plot", "profile", "1", "2", "3", "-o", str(tmp_path / "p.png"))
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines() == [
+        "note: runs of 2 envs (CartPole-v1, Pendulum-v1) pooled on one score axis, though returns of different "
+        "envs are not comparable; plot each env's runs apart",
+        f"wrote {tmp_path / 'p.png'}",
+    ]
+    for kind in ("curves", "profile"):  # one env: no note
+        res = cli("plot", kind, "1", "2", "-o", str(tmp_path / f"{kind}1.png"))
+        assert res.output.splitlines() == [f"wrote {tmp_path / f'{kind}1.png'}"]
