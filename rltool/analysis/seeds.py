@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Sequence
+from itertools import combinations
 from typing import Any
 
 import numpy as np
@@ -158,14 +159,28 @@ def welch(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 EXACT_MWU_MAX = 50_000  # rank splits enumerated for an exact p (9 seeds against 9: 48,620)
 
 
+def _exact_mwu_p(x: np.ndarray, y: np.ndarray, u: float) -> float:
+    """Two-sided p of ``u`` over every split of the pooled midranks into ``len(x)`` and ``len(y)`` (ties kept):
+    twice the smaller tail, capped at 1, as ``scipy.stats.permutation_test`` takes it, for any sizes >= 1."""
+    ranks = stats.rankdata(np.concatenate([x, y]))
+    picks = np.array(list(combinations(range(len(ranks)), len(x))), dtype=int)
+    null = ranks[picks].sum(axis=1) - len(x) * (len(x) + 1) / 2
+    gamma = abs(u) * np.finfo(float).eps * 100  # scipy's tolerance: sums of midranks in another order
+    low, high = np.mean(null <= u + gamma), np.mean(null >= u - gamma)
+    return float(min(1.0, 2 * min(low, high)))
+
+
 def mann_whitney(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Mann-Whitney U test (two-sided): (U of x, p). Exact over all rank splits for the few seeds of RL groups
-    (scipy's normal approximation, used with ties, gives 3 seeds against 3 a p below the exact minimum 0.1)."""
+    """Mann-Whitney U test (two-sided): (U of x, p). Exact over all rank splits for the few seeds of RL groups,
+    one seed a side included (scipy's normal approximation, used with ties or one seed, gives 3 seeds against 3 a
+    p below the exact minimum 0.1, and 1 against 5 a p no split gives)."""
     if len(x) < 1 or len(y) < 1:
         return math.nan, math.nan
-    exact = min(len(x), len(y)) >= 2 and math.comb(len(x) + len(y), len(x)) <= EXACT_MWU_MAX
-    method: Any = stats.PermutationMethod(n_resamples=np.inf) if exact else "auto"
-    res = stats.mannwhitneyu(x, y, alternative="two-sided", method=method)
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if math.comb(len(x) + len(y), len(x)) <= EXACT_MWU_MAX:
+        u = float(stats.rankdata(np.concatenate([x, y]))[: len(x)].sum() - len(x) * (len(x) + 1) / 2)
+        return u, _exact_mwu_p(x, y, u)
+    res = stats.mannwhitneyu(x, y, alternative="two-sided", method="auto")
     return float(res.statistic), float(res.pvalue)
 
 

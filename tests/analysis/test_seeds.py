@@ -126,3 +126,26 @@ def test_export_summary_pools_td_over_all_transitions(cli, store) -> None:
     assert row["td_std"] == pytest.approx(math.sqrt(785 / 6 / 5)) and row["td_std"] == pytest.approx(
         everything.std(ddof=1))
     assert row["td_std_episode_mean"] == pytest.approx((1.0 + math.sqrt(8.0)) / 2)  # episodes with an SD only
+
+
+def _enumerated_p(x: list[float], y: list[float]) -> tuple[float, float]:
+    """U of one seed against several and its two-sided p by listing which pooled value the lone seed could be."""
+    pooled = sorted(x + y)
+    midrank = {v: 1 + sum(w < v for w in pooled) + (sum(w == v for w in pooled) - 1) / 2 for v in pooled}
+    null = [midrank[v] - 1 for v in pooled]  # U of a lone seed = its rank - 1
+    u = midrank[x[0]] - 1
+    low, high = sum(n <= u for n in null) / len(null), sum(n >= u for n in null) / len(null)
+    return u, min(1.0, 2 * min(low, high))
+
+
+@pytest.mark.parametrize(("x", "y"), [([1.0], [0.0, 2, 3, 4, 5]), ([1.0], [1.0, 1, 2, 3, 4]), ([3.0], [3.0, 3])])
+def test_mann_whitney_is_exact_with_one_seed_a_side(x: list[float], y: list[float]) -> None:
+    """1 seed against 5: U = 1 has p = 2 x 2/6 over the 6 places the lone seed could rank (asymptotic: 0.558)."""
+    u, p = seeds.mann_whitney(np.array(x), np.array(y))
+    assert (u, p) == pytest.approx(_enumerated_p(x, y))
+    assert seeds.mann_whitney(np.array(y), np.array(x))[1] == pytest.approx(p)  # the lone seed on either side
+
+
+def test_mann_whitney_one_seed_against_five_gives_four_sixths() -> None:
+    u, p = seeds.mann_whitney(np.array([1.0]), np.array([0.0, 2, 3, 4, 5]))
+    assert (u, p) == (1.0, pytest.approx(4 / 6))
