@@ -488,6 +488,11 @@ class AlgoPlugin:
         gSDE with discrete actions); called before the run row, with the env built by the pairing check. Nothing to
         check by default."""
 
+    def check_stage(self, lineage: Mapping[str, Any] | None, env_params: Params, params: Params) -> None:
+        """Raise :class:`rltool.errors.ParamError` when a ``--from`` stage (``lineage``: parent, kind, changed
+        params, the parent's final checkpoint or None) changes what its parent's learned state cannot go on with
+        (FACL: the MF layout); called before the run row. Nothing to check by default."""
+
     def sources(
         self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
     ) -> dict[str, Any]:

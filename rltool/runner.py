@@ -301,13 +301,16 @@ def _check_artifacts_root(store: Store) -> None:
         ) from None
 
 
-def prepare(store: Store, spec: RunSpec) -> Resolved:
-    """Every check a run makes before its row exists (plugins, params, pairing, a writable store and artifacts
-    directory): bad input is refused here, before anything is recorded or trained."""
+def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
+    """Every check a run makes before its row exists (plugins, params, pairing, what a ``--from`` stage changes, a
+    writable store and artifacts directory): bad input is refused here, before anything is recorded or trained.
+    ``stage`` false: the parent is a run being evaluated, not one to go on from."""
     store.require_writable("a run cannot be recorded into it (reading works; use another --db or make the file "
                            "and its directory writable)")
     res = resolve(spec)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
+    if stage and spec.parent_id is not None:
+        res.algo_plugin.check_stage(lineage_of(store, spec, res), res.env_params, res.algo_params)
     _check_artifacts_root(store)
     return res
 
@@ -325,7 +328,7 @@ def execute(
 
     With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated.
     """
-    res = prepare(store, spec)
+    res = prepare(store, spec, stage=load_from is None)
     config = config_of(spec, res)
     config["lineage"] = None if load_from else lineage_of(store, spec, res)
     found = None if load_from else res.algo_plugin.sources(res.env_params, res.algo_params, store=store,

@@ -302,3 +302,22 @@ def test_export_consequents_of_a_run_that_never_learned_says_nothing_changed(cli
     for top in ("0", "-1"):
         refused = cli("export", "consequents", "1", "--opt", f"top={top}")
         assert refused.exit_code == 2 and f"consequents: top={top}: must be ≥ 1" in refused.output
+
+
+@pytest.mark.parametrize(
+    ("sets", "message"),
+    [
+        (["first_input=position"], "error: --from run 1: a stage cannot change first_input"),
+        (["mfs=5"], "error: --from run 1: its consequents have shape (2, 2401), this configuration's FIS needs "
+                    "(2, 625)"),
+        (["switch_mfs=5"], "error: --from run 1: its switch has shape (1, 100), this configuration needs (1, 25)"),
+    ],
+)
+def test_a_from_stage_that_changes_the_layout_is_refused_before_its_run_row(cli, store, sets, message) -> None:  # noqa: ANN001
+    assert cli("run", "hallway", "facl-adaptive", "--episodes", "3", "-q").exit_code == 0
+    res = cli("run", "--from", "1", "--episodes", "2", *[a for s in sets for a in ("--set", s)])
+    assert res.exit_code == 2 and res.output.startswith(message), res.output
+    grid = cli("run", "--from", "1", "--episodes", "2", "-q", "--grid", f"{sets[0].split('=')[0]}="
+               f"{sets[0].split('=')[1]},{sets[0].split('=')[1]}")  # a sweep checks every stage before any starts
+    assert grid.exit_code == 2 and message.removeprefix("error: ") in grid.output
+    assert len(read.runs(store, status=None)) == 1

@@ -351,6 +351,33 @@ class FACL(AlgoPlugin):
                 if uses_switch:
                     _check_switch_ranges(ref, run_id, source, game, params)
 
+    def check_stage(self, lineage: Mapping[str, Any] | None, env_params: Params, params: Params) -> None:
+        """A ``--from`` stage goes on from its parent's consequents and switch, so it keeps their layout: the hallway
+        first_input, the MF counts, the switch's count and size (refused here, before the run row)."""
+        path = _parent_final(None, "init_from", lineage)
+        if path is None or lineage is None:
+            return
+        parent = lineage["parent_id"]
+        if "first_input" in (lineage.get("changed") or {}).get("env", {}):
+            raise ParamError(f"--from run {parent}: a stage cannot change first_input (the parent's FIS reads the "
+                             "other input); set init_from to start another policy")  # fmt: skip
+        game = fuzzy_game(env_params)
+        loaded = load_consequents(path)
+        need = (len(game.dynamics.agents), game_fis(game.defaults, getattr(params, "mfs", None)).n_rules)
+        if loaded.actor.shape != need:
+            raise ParamError(f"--from run {parent}: its consequents have shape {loaded.actor.shape}, this "
+                             f"configuration's FIS needs {need}: a stage keeps its parent's MF counts (mfs); set "
+                             "init_from to start another policy")  # fmt: skip
+        if getattr(params, "learning", None) == "switch" and loaded.switch_actor is not None \
+                and _parent_final(None, "switch_from", lineage):  # fmt: skip
+            d = game.defaults
+            mfs = _or(getattr(params, "switch_mfs", None), d.switch_mfs)
+            shared = _or(getattr(params, "switch_source", None), d.switch_source) == "first"
+            if loaded.switch_actor.shape != (1 if shared else 2, mfs * mfs):
+                raise ParamError(f"--from run {parent}: its switch has shape {loaded.switch_actor.shape}, this "
+                                 f"configuration needs {(1 if shared else 2, mfs * mfs)}: a stage keeps its parent's "
+                                 "switch_source and switch_mfs; set switch_from to load another switch")  # fmt: skip
+
     def sources(
         self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
     ) -> dict[str, Any]:
