@@ -202,6 +202,9 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     task = bar.add_task("runs", total=len(work)) if bar else None
     # SIGTERM as Ctrl-C: either one, wherever it lands from here on, stops the seeds (below).
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if in_main else None
+    # ... and SIGINT even where the shell started the sweep with it ignored (a background job of a script), as a
+    # single run honours it.
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler) if in_main else None
     pool: ThreadPoolExecutor | None = None
     futures: dict[Future, Job] = {}
     shown: set[Future] = set()
@@ -237,6 +240,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             bar.stop()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
     ordered = [results.get(job) or {"seed": job.seed, **dict(job.values), "status": "not started"} for job in work]
     if as_json:
         from rltool.analysis.tables import jsonable

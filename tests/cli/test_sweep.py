@@ -68,6 +68,17 @@ def test_ctrl_c_stops_the_running_seeds_and_starts_no_more(tmp_path: Path) -> No
     assert "not started" in out and "stopping: the running seeds store what they have" in out
 
 
+def test_a_sweep_started_with_sigint_ignored_still_stops_on_it(tmp_path: Path) -> None:
+    """A background job of a script starts with SIGINT ignored; 'kill -INT' stopped a single run but not a sweep."""
+    db = tmp_path / "s.db"
+    proc = _sweep(db, "--episodes", "100000000", "--seeds", "0-1", "--jobs", "2", sigint_ignored=True)
+    _wait_for_episodes(proc, db, n_runs=2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert set(read.runs(open_store(str(db)))["status"]) == {"interrupted"}
+
+
 def test_grid_items_and_the_runs_they_make() -> None:
     from rltool.cli.sweep import Job, jobs_of, parse_grid
 
@@ -146,11 +157,13 @@ def test_grid_values_equal_once_typed_are_refused(cli, db_path) -> None:
     assert read.runs(open_store(str(db_path))).empty
 
 
-def _sweep(db: Path, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
-    """``rltool run CartPole-v1 random --seeds ...`` as its own process (so that it can be signalled or killed)."""
+def _sweep(db: Path, *args: str, env: dict[str, str] | None = None, sigint_ignored: bool = False) -> subprocess.Popen:
+    """``rltool run CartPole-v1 random --seeds ...`` as its own process (so that it can be signalled or killed);
+    ``sigint_ignored`` starts it as a shell without job control starts a background job: SIGINT ignored."""
     cmd = [sys.executable, "-m", "rltool", "run", "CartPole-v1", "random", "--db", str(db), *args]
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, **(env or {})})  # fmt: skip
+                            env={**os.environ, **(env or {})}, preexec_fn=ignore)  # fmt: skip
 
 
 def _wait_for_episodes(proc: subprocess.Popen, db: Path, n_runs: int, at_least: int = 20) -> None:
