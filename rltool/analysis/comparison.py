@@ -729,39 +729,68 @@ def select_agent(episodes: pd.DataFrame, agent: str | None) -> pd.DataFrame:
     return episodes[episodes["agent"] == agent]
 
 
-def continued_from(runs: pd.DataFrame) -> dict[int, int]:
-    """Run id -> parent id of each ``--from`` stage among ``runs`` whose parent is among them too and that
-    continued from the parent's trained weights (a ``fresh`` stage, whose parent kept no checkpoint, starts
-    from new weights: it is not a continuation)."""
+class Stages(dict[int, int]):
+    """Run id -> parent id of the ``--from`` stages :func:`continued_from` finds; ``fresh`` holds those that started
+    from new weights with their parent's seed (they replay its random stream)."""
+
+    def __init__(self, items: dict[int, int] | None = None, fresh: set[int] | None = None) -> None:
+        super().__init__(items or {})
+        self.fresh = frozenset(fresh or ())
+
+
+def continued_from(runs: pd.DataFrame) -> Stages:
+    """Run id -> parent id of each ``--from`` stage among ``runs`` whose parent is among them too and that is no
+    seed of its own: it continued from the parent's trained weights, or it is a ``fresh`` stage (its parent kept no
+    checkpoint: new weights) with the parent's seed, whose episodes replay the parent's first ones. A fresh stage
+    with another seed is an independent seed."""
     if runs.empty or "parent_id" not in runs:
-        return {}
-    ids = set(runs["id"].astype(int))
+        return Stages()
+    seed_of = dict(zip(runs["id"].astype(int), runs["seed"], strict=True)) if "seed" in runs else {}
     out: dict[int, int] = {}
-    for rid, parent, config in zip(runs["id"], runs["parent_id"], runs["config"], strict=True):
+    fresh: set[int] = set()
+    for rid, parent, config in zip(runs["id"].astype(int), runs["parent_id"], runs["config"], strict=True):
         lineage = (config or {}).get("lineage") if isinstance(config, dict) else None
-        if pd.isna(parent) or int(parent) not in ids or not isinstance(lineage, dict):
+        if pd.isna(parent) or int(parent) not in seed_of or not isinstance(lineage, dict):
             continue
         if lineage.get("kind") != "fresh":
-            out[int(rid)] = int(parent)
-    return out
+            out[rid] = int(parent)
+        elif _same_seed(seed_of.get(rid), seed_of.get(int(parent))):
+            out[rid] = int(parent)
+            fresh.add(rid)
+    return Stages(out, fresh)
+
+
+def _same_seed(a: Any, b: Any) -> bool:
+    if a is None or b is None or pd.isna(a) or pd.isna(b):
+        return False
+    return str(a) == str(b)
+
+
+def _stage_what(child: int, parent: int, stages: Stages) -> str:
+    """What a stage is, in a note's words: it continues its parent, or it repeats its seed from new weights."""
+    if child in stages.fresh:
+        return f"run {child} repeats run {parent}'s seed from new weights (a fresh --from stage: it replays run " \
+               f"{parent}'s random stream)"  # fmt: skip
+    return f"run {child} continues run {parent} (a --from stage, from its trained weights)"
 
 
 def stage_note(stages: dict[int, int]) -> str | None:
-    """Say which selected runs continue another selected run (:func:`continued_from`): counted as seeds, they are
-    not independent ones."""
+    """Say which selected runs continue another selected run or repeat its seed (:func:`continued_from`): counted
+    as seeds, they are not independent ones."""
     if not stages:
         return None
-    listed = "; ".join(f"run {child} continues run {parent}" for child, parent in sorted(stages.items()))
+    if not isinstance(stages, Stages):
+        stages = Stages(stages)
+    listed = "; ".join(_stage_what(child, parent, stages) for child, parent in sorted(stages.items()))
     if len(stages) == 1:
-        return f"{listed} (a --from stage, from its trained weights): not an independent seed, though counted as one"
-    return (f"{listed} (--from stages, from their parents' trained weights): not independent seeds, though counted "
-            "as such")  # fmt: skip
+        return f"{listed}: not an independent seed, though counted as one"
+    return f"{listed}: not independent seeds, though counted as such"
 
 
 def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     """Leave out what a filter picks that is no seed of its own: ``rltool eval`` runs (they carry their parent's
     tags), a replay of a stored run's checkpoint, and ``--from`` stages whose parent is selected too (they carry
-    its tags and continue from its trained weights). Named by id, they count."""
+    its tags and continue from its trained weights or, fresh, repeat its seed). Named by id, they count."""
     notes: list[str] = []
     is_replay = [bool((c or {}).get("evaluation")) for c in runs["config"]] if len(runs) else []
     if any(is_replay):
@@ -774,11 +803,21 @@ def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     if stages:
         if len(stages) == 1:
             ((child, parent),) = stages.items()
-            notes.append(f"left out run {child}, a --from stage of run {parent} (continued from its trained weights, "
-                         "not a seed); name it to include it")  # fmt: skip
+            if child in stages.fresh:
+                notes.append(f"left out run {child}, a fresh --from stage of run {parent} (it repeats run {parent}'s "
+                             "seed from new weights, so it replays its random stream: not a seed); name it to include "
+                             "it")  # fmt: skip
+            else:
+                notes.append(f"left out run {child}, a --from stage of run {parent} (continued from its trained "
+                             "weights, not a seed); name it to include it")  # fmt: skip
         else:
-            listed = ", ".join(f"{child} (a --from stage of run {parent})" for child, parent in sorted(stages.items()))
-            notes.append(f"left out runs {listed}: continued from their parents' trained weights, not seeds; name "
-                         "them to include them")  # fmt: skip
+            listed = ", ".join(
+                f"{child} (a fresh --from stage repeating run {parent}'s seed)" if child in stages.fresh
+                else f"{child} (a --from stage of run {parent})" for child, parent in sorted(stages.items())
+            )  # fmt: skip
+            why = ("repeating their parents' seeds from new weights" if len(stages.fresh) == len(stages)
+                   else "continued from their parents' trained weights"
+                   + (" or repeating their seeds from new weights" if stages.fresh else ""))  # fmt: skip
+            notes.append(f"left out runs {listed}: {why}, not seeds; name them to include them")
         runs = runs[~runs["id"].astype(int).isin(list(stages))].reset_index(drop=True)
     return runs, notes

@@ -57,11 +57,38 @@ def test_plots_selected_by_tag_leave_the_stage_out_and_named_ones_say_it_continu
         assert res.exit_code == 0 and f"note: {STAGE_NOTE}" in res.output, res.output
 
 
-def test_a_fresh_stage_starts_from_new_weights_and_stays_a_seed(cli) -> None:
-    assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "--tag", "r", "-q").exit_code == 0
-    assert cli("run", "--from", "1", "--episodes", "2", "-q").exit_code == 0  # random keeps no weights: fresh
+FRESH_LEFT_OUT = "left out run 2, a fresh --from stage of run 1 (it repeats run 1's seed from new weights, so it " \
+                 "replays its random stream: not a seed); name it to include it"  # fmt: skip
+FRESH_NOTE = "run 2 repeats run 1's seed from new weights (a fresh --from stage: it replays run 1's random stream): " \
+             "not an independent seed, though counted as one"  # fmt: skip
+
+
+@pytest.fixture
+def fresh(cli) -> None:
+    """Random seed 3 tagged r (run 1), then fresh stages of it (random keeps no weights): run 2 with its seed, run
+    3 with seed 9."""
+    assert cli("run", "CartPole-v1", "random", "--episodes", "4", "--seed", "3", "--tag", "r", "-q").exit_code == 0
+    assert cli("run", "--from", "1", "--episodes", "2", "-q").exit_code == 0
+    assert cli("run", "--from", "1", "--episodes", "2", "--seed", "9", "-q").exit_code == 0
+
+
+def test_a_fresh_stage_with_its_parents_seed_replays_it_and_is_no_seed(cli, fresh, store) -> None:
+    from rltool.store import read
+
+    returns = read.episodes(store, [1, 2], columns=("run_id", "episode", "return")).sort_values("episode")
+    by_run = {r: g["return"].tolist() for r, g in returns.groupby("run_id")}
+    assert by_run[2] == by_run[1][:2]  # its episodes are run 1's first ones, return for return
     data = _compare(cli, "--tag", "r")
-    assert [s["run_id"] for s in data["seeds"]] == [1, 2]
+    assert [s["run_id"] for s in data["seeds"]] == [1, 3]  # run 3, another seed from new weights, stays a seed
+    assert data["notes"][0] == FRESH_LEFT_OUT
+    named = _compare(cli, "1", "2", "3")
+    assert [s["run_id"] for s in named["seeds"]] == [1, 2, 3]
+    assert FRESH_NOTE in named["notes"] and not any("run 3" in n and "seed" in n for n in named["notes"])
+
+
+def test_a_fresh_stage_with_another_seed_stays_a_seed(cli, fresh) -> None:
+    data = _compare(cli, "1", "3")
+    assert [s["run_id"] for s in data["seeds"]] == [1, 3]
     assert not any("--from" in n for n in data["notes"])
 
 
