@@ -334,6 +334,9 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list
     if staged:
         notes.append(staged)
     for group, g in runs.groupby("_group", sort=True):
+        algos = sorted({str(a) for a in g["algo"]}) if "algo" in g else []
+        if len(algos) > 1:
+            notes.append(f"group {group} pools algorithms {', '.join(algos)}; --by {by},algo to split")
         envs = sorted({str(e) for e in g["env"]})
         if len(envs) > 1:
             notes.append(
@@ -342,8 +345,10 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list
             )
         params = [_params(r) for _, r in g.iterrows()]
         keys = sorted(set().union(*params)) if params else []
+        # The parameters of different algorithms (or envs) are not comparable: their differences follow from those.
+        unlike = (("algo_params.",) if len(algos) > 1 else ()) + (("env_params.",) if len(envs) > 1 else ())
         differ = {}
-        for k in keys:
+        for k in (k for k in keys if not k.startswith(unlike)):
             values = {p.get(k) for p in params}
             if len(values) > 1:
                 differ[k] = values
@@ -358,10 +363,10 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list
             notes.append(f"group {group} mixes configs: {', '.join(parts)}{more}; --by {by},{first} to split")
         same: dict[tuple, list[int]] = {}
         for (_, r), p in zip(g.iterrows(), params, strict=True):
-            key = (str(r["env"]), str(r["seed"]), json.dumps(p, sort_keys=True))
+            key = (str(r.get("algo")), str(r["env"]), str(r["seed"]), json.dumps(p, sort_keys=True))
             same.setdefault(key, []).append(int(r["id"]))
         same = {k: [i for i in ids if stages.get(i) not in ids] for k, ids in same.items()}  # noted above
-        dups = [(k[1], ids) for k, ids in same.items() if len(ids) > 1]
+        dups = [(k[2], ids) for k, ids in same.items() if len(ids) > 1]
         if dups:
             listed = "; ".join(f"runs {_ids(sorted(ids))} (seed {s})" for s, ids in dups)
             notes.append(
@@ -708,11 +713,18 @@ def compare_from_store(
 
 
 def pooled_agents_note(episodes: pd.DataFrame) -> str | None:
-    """A note when the episodes hold several agents, whose returns are then averaged per game."""
-    agents = sorted(map(str, episodes["agent"].unique())) if len(episodes) else []
-    if len(agents) < 2:
+    """A note when some run's episodes hold several agents, whose returns are then averaged per game: the agents of
+    those runs only, and which runs they are when some of the others are single-agent."""
+    if not len(episodes):
         return None
-    return (f"returns are averaged over the agents {', '.join(agents)} of each game; --agent NAME "
+    per_run = episodes.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a))))
+    multi = per_run[per_run.map(len) > 1]
+    if multi.empty:
+        return None
+    agents = sorted(set().union(*multi))
+    which = "" if len(multi) == len(per_run) else \
+        f" of the multi-agent run{'s' if len(multi) > 1 else ''} {_ids(sorted(multi.index.astype(int)))}"  # fmt: skip
+    return (f"returns are averaged over the agents {', '.join(agents)} of each game{which}; --agent NAME "
             "takes one (for a competitive game, the only meaningful choice)")  # fmt: skip
 
 

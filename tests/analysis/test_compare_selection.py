@@ -279,3 +279,34 @@ def test_grouping_by_grid_runs_of_no_grid_sweep_is_a_usage_error(cli, store, tmp
                                      f"'run --grid' sweep); use {valid}")  # fmt: skip
     res = cli("compare", "--by", "alog")
     assert res.exit_code == 2 and _flat(res.output).startswith("error: --by 'alog': did you mean 'algo'? use algo,")
+
+
+def test_a_group_pooling_algorithms_says_so_and_not_their_params(cli, store) -> None:
+    """The params of different algorithms are not comparable: only a budget they differ in is a config to name."""
+    for seed in range(2):
+        _run(store, algo="ppo", env="CartPole-v1", seed=seed, returns=[10.0 + seed] * 4,
+             algo_params={"lr": 0.001, "batch_size": 64, "n_steps": 32})  # fmt: skip
+        _run(store, algo="random", env="CartPole-v1", seed=seed, returns=[20.0 + seed] * 4, algo_params={})
+    notes = _compare(cli, "--by", "env")["notes"]
+    assert notes[0] == "group CartPole-v1 pools algorithms ppo, random; --by env,algo to split"
+    assert not any("mixes configs" in n or "identical config" in n for n in notes), notes
+    mixed = _compare(cli, "--by", "env", "--window", "2")
+    assert [g["n_seeds"] for g in mixed["groups"]] == [4]
+    split = _compare(cli, "--by", "env,algo")["notes"]
+    assert not any("pools algorithms" in n for n in split)
+
+
+def test_the_agents_note_names_only_the_multi_agent_runs_agents(cli, store) -> None:
+    single = _run(store, algo="random", env="CartPole-v1", seed=0, returns=[1.0] * 4)
+    multi = _run(store, algo="random", env="CartPole-v1", seed=1, returns=[2.0] * 4)
+    w = StoreWriter(store, run_id=multi, background=False)  # a second player in run 2's games
+    w.add_many("episodes", [
+        (multi, "train", "agent_1", i, 10 * i, 4.0, 10, 10, 0.0, 0.5, -1.0, 1.0, 0.3, None, None, True, 0.01, None)
+        for i in range(1, 5)
+    ])  # fmt: skip
+    w.close()
+    assert single == 1
+    notes = _compare(cli)["notes"]
+    assert ("returns are averaged over the agents agent, agent_1 of each game of the multi-agent run 2; --agent "
+            "NAME takes one (for a competitive game, the only meaningful choice)") in notes  # fmt: skip
+    assert [s["mean"] for s in _compare(cli)["seeds"]] == [1.0, 3.0]
