@@ -322,8 +322,9 @@ def _value_order(text: str) -> tuple[int, float, str]:
         return (1, 0.0, text)
 
 
-def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list[str]:
-    """Notes on what a group pools silently: several envs, several configs, runs repeating a seed."""
+def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command: str = "compare") -> list[str]:
+    """Notes on what a group pools silently: several envs, several configs, runs repeating a seed (``command``:
+    see :func:`compare`)."""
     notes: list[str] = []
     labels = group_key(runs, by)
     used = set(per_seed["run_id"].astype(int))
@@ -339,9 +340,10 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str) -> list
             notes.append(f"group {group} pools algorithms {', '.join(algos)}; --by {by},algo to split")
         envs = sorted({str(e) for e in g["env"]})
         if len(envs) > 1:
+            pick = "select one env with --env" if command == "compare" else "name one env's runs"
             notes.append(
                 f"group {group} spans {len(envs)} envs ({', '.join(envs)}); raw returns of different envs "
-                f"are pooled in its statistics and AUC — select one env with --env or group by {by},env"
+                f"are pooled in its statistics and AUC — {pick} or group by {by},env"
             )
         params = [_params(r) for _, r in g.iterrows()]
         keys = sorted(set().union(*params)) if params else []
@@ -517,11 +519,13 @@ def compare(
     seed: int = seeds.DEFAULT_SEED,
     include_incomplete: bool = False,
     episode_range: tuple[int, int] | None = None,
+    command: str = "compare",
 ) -> dict[str, Any]:
     """Every table of ``rltool compare``: seeds, groups, pairs, how the curves were aligned, and notes.
 
     Only completed runs count unless ``include_incomplete``; ``notes`` says what was left out or pooled.
-    ``episode_range`` scores the training episodes so numbered instead of the last ``window``.
+    ``episode_range`` scores the training episodes so numbered instead of the last ``window``. ``command`` is the
+    one printing the notes: ``"export"`` has no ``--env`` or ``--power``, so its notes do not suggest them.
     """
     if runs.empty:
         raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
@@ -532,7 +536,7 @@ def compare(
     if per_seed.empty:
         within = f" within training episodes {episode_range[0]}-{episode_range[1]}" if episode_range else ""
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}")
-    notes += (mixing_notes(runs, per_seed, by=by) + pair_notes(per_seed)
+    notes += (mixing_notes(runs, per_seed, by=by, command=command) + pair_notes(per_seed)
               + window_notes(per_seed, window, episode_range))  # fmt: skip
     if episode_range is not None and "train" in modes:
         scored = set(per_seed.loc[per_seed["mode"] == "train", "run_id"].astype(int))
@@ -565,8 +569,9 @@ def compare(
     few = groups[groups["n_seeds"] < MIN_SEEDS] if len(groups) else groups
     if len(few):
         listed = ", ".join(f"{r['group']} ({r['mode']}): {r['n_seeds']}" for r in few.to_dict(orient="records"))
+        power = "--power DIFF" if command == "compare" else "rltool compare --power DIFF"
         notes.append(f"fewer than {MIN_SEEDS} seeds in {listed}; their CIs collapse and the tests have little "
-                        "or no power: run more seeds ('--power DIFF' says how many)")  # fmt: skip
+                     f"or no power: run more seeds ('{power}' says how many)")  # fmt: skip
     return {
         "by": by,
         "window": None if episode_range else window,

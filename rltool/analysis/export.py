@@ -399,7 +399,8 @@ def table_from_store(
                 notes.extend(left)
         episodes = select_agent(read.episodes(store, run_ids), agent)
         result = compare(runs, episodes, by=by, window=window, modes=modes or ("train",),
-                         include_incomplete=include_incomplete, episode_range=episode_range)  # fmt: skip
+                         include_incomplete=include_incomplete, episode_range=episode_range,
+                         command="export")  # fmt: skip
         if notes is not None:
             notes.extend(result.get("notes", []))
         return result["groups"] if name == "compare" else result["seeds"]

@@ -20,6 +20,22 @@ def test_export_compare_prints_its_notes_beside_the_table(cli) -> None:
     assert table[["group", "n_seeds"]].values.tolist() == [["random", 2]]
 
 
+
+def test_export_compare_notes_suggest_only_options_it_has(cli) -> None:
+    """export has no --env or --power: its notes say what to do with the options it has, or name rltool compare."""
+    assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "-q").exit_code == 0
+    assert cli("run", "Pendulum-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
+    for table in ("compare", "compare-seeds"):
+        res = cli("export", table, "--by", "seed", "-f", "csv")
+        assert res.exit_code == 0, res.output
+        assert "are pooled in its statistics and AUC — name one env's runs or group by seed,env\n" in res.stderr
+        assert "run more seeds ('rltool compare --power DIFF' says how many)" in res.stderr
+        assert "--env" not in res.stderr and "('--power" not in res.stderr
+    assert cli("export", "compare", "--env", "CartPole-v1").exit_code == 2  # what the notes no longer suggest
+    res = cli("compare", "--by", "seed", "--window", "2")
+    flat = " ".join(res.output.split())
+    assert "select one env with --env or group by seed,env" in flat and "('--power DIFF' says how many)" in flat
+
 def test_format_names_are_case_blind_and_markdown_is_md(cli) -> None:
     assert cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
     assert cli("export", "runs", "-f", "Markdown").stdout.startswith("| id |")
