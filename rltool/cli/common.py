@@ -114,6 +114,24 @@ def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag:
     return [str(i) for i in keep]
 
 
+def name_holder(store: Any, name: str) -> int | None:
+    """The run a name finds now (its newest), or None: what a new run of that name takes it over from."""
+    from rltool.errors import RunNotFound
+    from rltool.store import read
+
+    if name.strip().isdigit() or name.strip() == "latest":
+        return None  # refused where the name is checked
+    try:
+        return read.resolve_run(store, name)
+    except RunNotFound:
+        return None
+
+
+def name_taken_note(holder: int, name: str) -> str:
+    """What a new run named like run ``holder`` does to the name."""
+    return f"run {holder} is also named '{name}'; '{name}' will mean this new run (the newest)"
+
+
 def note_name_taken(store: Any, name: str, *, run_id: int | None = None) -> None:
     """A name finds the newest run that has it: say which run another run of that name leaves it to, for a new
     run (``run_id`` None: it takes the name over) or for run ``run_id`` being renamed."""
@@ -127,7 +145,7 @@ def note_name_taken(store: Any, name: str, *, run_id: int | None = None) -> None
     except RunNotFound:
         return
     if run_id is None:
-        typer.echo(f"note: run {holder} is also named '{name}'; '{name}' will mean this new run (the newest)", err=True)
+        typer.echo(f"note: {name_taken_note(holder, name)}", err=True)
     elif holder > run_id:
         typer.echo(f"note: run {holder} is also named '{name}' and is newer: '{name}' keeps meaning run {holder}; "
                    f"use the id {run_id} for this one", err=True)  # fmt: skip

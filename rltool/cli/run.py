@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import MODES, DbOption, note_name_taken, open_db, parse_sets
+from rltool.cli.common import MODES, DbOption, name_holder, name_taken_note, open_db, parse_sets
 from rltool.errors import Interrupted, RltoolError, UsageError
 
 
@@ -187,8 +187,7 @@ def run(
     if jobs != 1:
         raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
 
-    if spec.name and not quiet:
-        note_name_taken(store, spec.name)
+    holder = name_holder(store, spec.name) if spec.name else None  # said once the run passed its checks
     final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
                                                          eval_modes=final_modes if spec.eval_episodes else set())
@@ -197,8 +196,13 @@ def run(
 
     def on_start(run_id: int, res: Any) -> None:
         started.append(run_id)
+        if holder is not None:
+            typer.echo(f"note: {name_taken_note(holder, str(spec.name))}", err=True)
         if progress:
             progress.start(run_id, res, algo=spec.algo)
+        else:  # --quiet or --json: the notes still go to stderr
+            for note in start_notes(res, algo=spec.algo, eval_modes=final_modes if spec.eval_episodes else set()):
+                typer.echo(f"note: {note}", err=True)
 
     try:
         with _notes_printed():
@@ -276,6 +280,19 @@ def _notes_printed() -> Any:
         yield
     finally:
         warnings.showwarning = shown
+
+
+def start_notes(res: Any, *, algo: str, eval_modes: set[str]) -> list[str]:
+    """What a run says when it starts (with or without the bar): SB3's whole rollouts overrunning a step budget,
+    and the plugins' notes on settings that will not do what they seem to."""
+    b = res.budget
+    notes = []
+    rollout = res.algo_plugin.rollout_steps(res.algo_params)
+    if b.episodes is None and b.steps and rollout and -(-b.steps // rollout) * rollout > 1.1 * b.steps:
+        notes.append(f"{algo} learns in whole rollouts of n_steps × n_envs = {rollout} steps (× agents for a shared "
+                     f"policy), so --steps {b.steps} runs to the end of a rollout")  # fmt: skip
+    return [*notes, *res.algo_plugin.run_notes(res.algo_params, eval_modes),
+            *res.env_plugin.run_notes(res.env_params, b)]
 
 
 def _note_fresh_weights(store: Any, spec: Any) -> None:
@@ -385,16 +402,7 @@ class _Progress:
         rollout = res.algo_plugin.rollout_steps(res.algo_params)
         if self.by_steps and b.steps and rollout:
             total = -(-b.steps // rollout) * rollout  # whole rollouts
-            if total > 1.1 * b.steps:
-                self.progress.console.print(
-                    f"note: {algo} learns in whole rollouts of n_steps × n_envs = "
-                    f"{rollout} steps (× agents for a shared policy), so --steps {b.steps} runs to the end of a "
-                    "rollout",
-                    soft_wrap=True,
-                )
-        notes = [*res.algo_plugin.run_notes(res.algo_params, self.eval_modes),
-                 *res.env_plugin.run_notes(res.env_params, b)]  # fmt: skip
-        for note in notes:  # plugin text ('[0, 1]'): no markup
+        for note in start_notes(res, algo=algo, eval_modes=self.eval_modes):  # plugin text ('[0, 1]'): no markup
             self.progress.console.print(f"note: {note}", soft_wrap=True, markup=False)
         self.progress.start()
         self.task = self.progress.add_task(

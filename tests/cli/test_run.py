@@ -224,3 +224,15 @@ def test_the_bar_of_a_multi_agent_run_names_the_agent_whose_return_it_shows(cli)
     assert "(agent_0)" in bar and "agent_1" not in bar
     res = cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0")
     assert "(agent)" not in next(line for line in res.output.splitlines() if "3/3 episodes" in line)
+
+
+def test_start_notes_are_printed_with_quiet_and_the_name_note_only_for_a_run_that_starts(cli) -> None:
+    sched = '{"501": {"m": 0.5}}'
+    first = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--name", "x", "--set", f"schedule={sched}")
+    assert first.exit_code == 0
+    assert first.stderr.strip() == ("note: schedule change at episode 501 lies beyond the budget of 2 episodes: it "
+                                    "will not happen")  # fmt: skip
+    refused = cli("run", "hallway", "facl", "--episodes", "2", "--name", "x", "--set", "foo=1")
+    assert refused.exit_code == 2 and "is also named" not in refused.output  # no run took the name
+    second = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--name", "x")
+    assert second.stderr.strip() == "note: run 1 is also named 'x'; 'x' will mean this new run (the newest)"
