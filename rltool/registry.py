@@ -59,10 +59,12 @@ class PluginInfo:
         return obj() if callable(obj) else obj
 
     def description(self) -> str:
-        """First line of the plugin's description or docstring (imports the plugin)."""
+        """The plugin's description, or its docstring's first paragraph on one line (a first line alone could stop
+        mid-sentence); imports the plugin."""
         obj = self.load()
         text = getattr(obj, "description", "") or (obj.__doc__ or "")
-        return text.strip().splitlines()[0] if text.strip() else ""
+        first = text.strip().split("\n\n")[0]
+        return " ".join(line.strip() for line in first.splitlines())
 
 
 def disabled() -> set[str]:

@@ -25,7 +25,7 @@ def runs(
     ] = None,
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
-    lineage: Annotated[str | None, typer.Option(help="Show the chain of parents of this run.")] = None,
+    lineage: Annotated[str | None, typer.Option(help="This run's ancestors and descendants, with stages.")] = None,
     limit: Annotated[int, typer.Option(help="At most this many (≥ 1) of the newest matching runs.")] = 50,
     as_json: JsonOption = False,
     db: DbOption = None,

@@ -81,3 +81,12 @@ def test_detector_parameters_name_the_option_that_sets_them() -> None:
     assert "set with --detector-opt drift=VALUE" in out and "set with --penalty" in out
     res = CliRunner().invoke(app, ["plugins", "show", "bocpd"], env={"COLUMNS": "400"})
     assert "set with --detector-opt expected_run=VALUE" in res.output and "Python API" not in res.output
+
+
+def test_a_plugin_described_by_its_docstring_gets_its_whole_first_paragraph(cli) -> None:
+    """The first line alone cut pelt's description mid-sentence ('... per segment): the exact')."""
+    from rltool import registry
+
+    assert registry.get("detector", "pelt").description() == (
+        "PELT (Killick et al. 2012) with a Gaussian cost (mean and variance per segment): the exact optimal "
+        "segmentation for a penalty.")
