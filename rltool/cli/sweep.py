@@ -162,7 +162,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         summary = {**summary, **base, "code": proc.returncode}
         if proc.returncode != 0 and proc.returncode not in STOPPED and stderr.strip():
             summary["error"] = error
-        return summary
+        notes = [ln[len("note: "):] for ln in stderr.splitlines() if ln.startswith("note: ")]
+        return {**summary, "notes": notes} if notes else summary
 
     def stop() -> None:
         with lock:
@@ -223,6 +224,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                 for fut in as_completed([f for f in futures if f not in shown]):
                     shown.add(fut)
                     res = fut.result()
+                    for note in res.get("notes", []):  # the seed's own notes (what a --from stage goes on from, ...)
+                        print(f"note: seed {res['seed']}: {note}", file=sys.stderr)
                     if bar and res["status"] != "not started":
                         bar.console.print(_line(res, [k for k, _ in grid]), soft_wrap=True, markup=False)
                         bar.advance(task)
@@ -403,7 +406,8 @@ def _child() -> int:
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C: store what is buffered, end interrupted
     told = _signal_on_parent_death()
     try:
-        from rltool.cli.run import _summary
+        from rltool.cli.common import MODES
+        from rltool.cli.run import _notes_printed, _summary, start_notes
         from rltool.errors import RltoolError
         from rltool.runner import RunSpec, execute
         from rltool.store.db import open_store
@@ -421,8 +425,16 @@ def _child() -> int:
     try:
         store = open_store(job["db"])
         grid = {"grid": job["grid"]} if job.get("grid") else None  # the values as given: `compare --by grid`
-        execute(store, RunSpec(**job["spec"]), on_start=lambda run_id, _res: _announce(started, run_id),
-                extra_config=grid)  # fmt: skip
+        spec = RunSpec(**job["spec"])
+        modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,))) if spec.eval_episodes else set()
+
+        def on_start(run_id: int, res: Any) -> None:  # the notes a single run prints, as "note: ..." lines
+            for note in start_notes(res, algo=spec.algo, eval_modes=modes):
+                _say(f"note: {note}", sys.stderr)
+            _announce(started, run_id)
+
+        with _notes_printed():  # ctx.note: what a --from stage goes on from, ...
+            execute(store, spec, on_start=on_start, extra_config=grid)
         code = 0
     except RltoolError as exc:
         _say(f"error: {exc}", sys.stderr)

@@ -305,3 +305,15 @@ def test_a_sweep_shows_names_that_look_like_markup_as_typed(cli) -> None:
     lines = [ln.strip() for ln in res.stdout.splitlines()]
     assert "sweep [s]w: 2 seeds of CartPole-v1 × random, 2 at a time" in lines, res.output
     assert "sweep [s]w" in lines and "compare them: rltool compare --sweep [s]w" in lines, res.output
+
+
+def test_each_seed_passes_on_its_notes(cli) -> None:  # noqa: ANN001
+    """A seed's stderr was read only for its error: what a --from stage goes on from, and start notes, were lost."""
+    assert cli("run", "hallway", "facl", "--episodes", "3", "-q").exit_code == 0
+    res = cli("run", "--from", "1", "--episodes", "2", "--seeds", "0-1", "--jobs", "2", "-q",
+              "--set", 'schedule={"9": {"m": 0.5}}')  # fmt: skip
+    assert res.exit_code == 0, res.output
+    for seed in (0, 1):
+        assert (f"note: seed {seed}: this run continues from run 1's final consequents (set init_from to start "
+                "from another policy)") in res.stderr  # fmt: skip
+        assert f"note: seed {seed}: schedule change at episode 9 lies beyond the budget of 2 episodes" in res.stderr

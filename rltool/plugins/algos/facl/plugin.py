@@ -426,6 +426,10 @@ class FACL(AlgoPlugin):
             policy = load_consequents(parent)
             check_shape(policy, 2, n_rules, f"--from run {ctx.lineage['parent_id']}")  # type: ignore[index]
             _record_loaded(ctx, "--from", str(ctx.lineage["parent_id"]), parent)  # type: ignore[index]
+            switch = policy.switch_actor is not None and _parent_final(ctx, "switch_from") is not None \
+                and getattr(params, "learning", None) == "switch"  # fmt: skip
+            ctx.note(f"this run continues from run {ctx.lineage['parent_id']}'s final consequents"  # type: ignore[index]
+                     f"{' and learning switch' if switch else ''} (set init_from to start from another policy)")
             return policy
         if not params.init_from:
             return FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
