@@ -535,7 +535,9 @@ def compare(
     per_seed = seed_table(runs, episodes, by=by, window=window, modes=modes, episode_range=episode_range)
     if per_seed.empty:
         within = f" within training episodes {episode_range[0]}-{episode_range[1]}" if episode_range else ""
-        raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}")
+        have = sorted(set(episodes["mode"].astype(str))) if len(episodes) else []
+        hint = f" (they have {', '.join(have)}: --mode {'|'.join(have)})" if have else ""
+        raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}{hint}")
     notes += (mixing_notes(runs, per_seed, by=by, command=command) + pair_notes(per_seed)
               + window_notes(per_seed, window, episode_range))  # fmt: skip
     if episode_range is not None and "train" in modes:
@@ -814,7 +816,8 @@ def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
         mask = np.asarray(is_replay, dtype=bool)
         left = ", ".join(str(int(i)) for i in runs.loc[mask, "id"])
         notes.append(f"left out {int(mask.sum())} evaluation run{'s' if mask.sum() > 1 else ''} ({left}): replays "
-                     "of stored runs' checkpoints, not seeds; name them to include them")  # fmt: skip
+                     "of stored runs' checkpoints, not seeds; name them (with --mode deterministic, stochastic or "
+                     "both: they play evaluation games only) to include them")  # fmt: skip
         runs = runs[~mask].reset_index(drop=True)
     stages = continued_from(runs)
     if stages:

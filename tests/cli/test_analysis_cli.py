@@ -286,9 +286,13 @@ def test_compare_by_filter_leaves_out_evaluation_replays(cli, filled, db_path) -
     store_runs.finish_run(store, rid, status="completed", n_episodes=0, n_steps=0)
     out = json.loads(cli("compare", "--tag", "plain", "--mode", "deterministic", "--json").stdout)
     assert {g["group"]: g["n_seeds"] for g in out["groups"]} == {"a2c": 2, "ppo": 2}
-    assert any(n.startswith(f"left out 1 evaluation run ({rid}): replays") for n in out["notes"])
+    assert any(n.startswith(f"left out 1 evaluation run ({rid}): replays")
+               and "with --mode deterministic, stochastic or both" in n for n in out["notes"])
     named = json.loads(cli("compare", "ppo-1", "ppo-2", "replay", "--mode", "deterministic", "--json").stdout)
     assert {g["group"]: g["n_seeds"] for g in named["groups"]} == {"ppo": 3}  # named: it counts
+    alone = cli("compare", "replay")  # an evaluation run has no training episodes: say which modes it has
+    assert alone.exit_code == 2 and alone.output.strip().endswith(
+        "no episodes in mode train (they have deterministic: --mode deterministic)")
 
 
 def test_profile_leaves_out_runs_that_did_not_complete_and_curves_name_them(cli, filled, db_path, tmp_path) -> None:
