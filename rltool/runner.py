@@ -60,6 +60,8 @@ class Resolved:
     algo_package: tuple[str, str]
     budget: Budget
     seed: int
+    #: A ``--from`` stage's lineage (:func:`lineage_of`), found once by :func:`prepare`; None otherwise.
+    lineage: dict[str, Any] | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -310,7 +312,8 @@ def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
     res = resolve(spec)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
     if stage and spec.parent_id is not None:
-        res.algo_plugin.check_stage(lineage_of(store, spec, res), res.env_params, res.algo_params)
+        res.lineage = lineage_of(store, spec, res)
+        res.algo_plugin.check_stage(res.lineage, res.env_params, res.algo_params)
     _check_artifacts_root(store)
     return res
 
@@ -330,7 +333,7 @@ def execute(
     """
     res = prepare(store, spec, stage=load_from is None)
     config = config_of(spec, res)
-    config["lineage"] = None if load_from else lineage_of(store, spec, res)
+    config["lineage"] = res.lineage
     found = None if load_from else res.algo_plugin.sources(res.env_params, res.algo_params, store=store,
                                                            lineage=config["lineage"])  # fmt: skip
     if found:  # what a run name in the params resolved to, now

@@ -127,26 +127,13 @@ def name_holder(store: Any, name: str) -> int | None:
         return None
 
 
-def name_taken_note(holder: int, name: str) -> str:
-    """What a new run named like run ``holder`` does to the name."""
-    return f"run {holder} is also named '{name}'; '{name}' will mean this new run (the newest)"
-
-
-def note_name_taken(store: Any, name: str, *, run_id: int | None = None) -> None:
-    """A name finds the newest run that has it: say which run another run of that name leaves it to, for a new
-    run (``run_id`` None: it takes the name over) or for run ``run_id`` being renamed."""
-    from rltool.errors import RunNotFound
-    from rltool.store import read
-
-    if name.strip().isdigit() or name.strip() == "latest":
-        return  # refused where the name is checked
-    try:
-        holder = read.resolve_run(store, name)
-    except RunNotFound:
+def note_name_taken(store: Any, name: str, *, run_id: int) -> None:
+    """A name finds the newest run that has it: say which run another run of that name leaves it to when run
+    ``run_id`` is renamed (a new run says so itself once it passed its checks, from :func:`name_holder`)."""
+    holder = name_holder(store, name)
+    if holder is None:
         return
-    if run_id is None:
-        typer.echo(f"note: {name_taken_note(holder, name)}", err=True)
-    elif holder > run_id:
+    if holder > run_id:
         typer.echo(f"note: run {holder} is also named '{name}' and is newer: '{name}' keeps meaning run {holder}; "
                    f"use the id {run_id} for this one", err=True)  # fmt: skip
     elif holder != run_id:

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import MODES, DbOption, name_holder, name_taken_note, open_db, parse_sets
+from rltool.cli.common import MODES, DbOption, name_holder, open_db, parse_sets
 from rltool.errors import Interrupted, RltoolError, UsageError
 
 
@@ -197,7 +197,8 @@ def run(
     def on_start(run_id: int, res: Any) -> None:
         started.append(run_id)
         if holder is not None:
-            typer.echo(f"note: {name_taken_note(holder, str(spec.name))}", err=True)
+            typer.echo(f"note: run {holder} is also named '{spec.name}'; '{spec.name}' will mean this new run (the "
+                       "newest)", err=True)  # fmt: skip
         if progress:
             progress.start(run_id, res, algo=spec.algo)
         else:  # --quiet or --json: the notes still go to stderr

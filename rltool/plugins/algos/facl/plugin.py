@@ -53,10 +53,10 @@ def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
     ctx.event("loaded", {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
 
 
-def _parent_final(ctx: RunContext | None, key: str, lineage: Mapping[str, Any] | None = None) -> str | None:
+def _parent_final(lineage: Mapping[str, Any] | None, key: str) -> str | None:
     """A ``--from`` stage's parent final consequents, unless the stage itself changed ``key`` (init_from or
     switch_from: an explicit source wins; the one it inherits from the parent was the parent's start)."""
-    lineage = lineage or getattr(ctx, "lineage", None) or {}
+    lineage = lineage or {}
     if not lineage.get("checkpoint") or key in (lineage.get("changed") or {}).get("algo", {}):
         return None
     return str(lineage["checkpoint"])
@@ -354,7 +354,7 @@ class FACL(AlgoPlugin):
     def check_stage(self, lineage: Mapping[str, Any] | None, env_params: Params, params: Params) -> None:
         """A ``--from`` stage goes on from its parent's consequents and switch, so it keeps their layout: the hallway
         first_input, the MF counts, the switch's count and size (refused here, before the run row)."""
-        path = _parent_final(None, "init_from", lineage)
+        path = _parent_final(lineage, "init_from")
         if path is None or lineage is None:
             return
         parent = lineage["parent_id"]
@@ -369,7 +369,7 @@ class FACL(AlgoPlugin):
                              f"configuration's FIS needs {need}: a stage keeps its parent's MF counts (mfs); set "
                              "init_from to start another policy")  # fmt: skip
         if getattr(params, "learning", None) == "switch" and loaded.switch_actor is not None \
-                and _parent_final(None, "switch_from", lineage):  # fmt: skip
+                and _parent_final(lineage, "switch_from"):  # fmt: skip
             d = game.defaults
             mfs = _or(getattr(params, "switch_mfs", None), d.switch_mfs)
             shared = _or(getattr(params, "switch_source", None), d.switch_source) == "first"
@@ -390,7 +390,7 @@ class FACL(AlgoPlugin):
         out: dict[str, Any] = {}
         for key in keys:
             ref = str(getattr(params, key, "") or "")
-            if not ref or (store is None and not ref.endswith(".npz")) or _parent_final(None, key, lineage):
+            if not ref or (store is None and not ref.endswith(".npz")) or _parent_final(lineage, key):
                 continue
             path, run_id = _resolve(store, key, ref)
             out[key] = {"run": run_id} if run_id is not None else {"file": path}
@@ -418,17 +418,14 @@ class FACL(AlgoPlugin):
         """Zero consequents, another run's final ones (``init_from``) without its switch, or, for a ``--from``
         stage, the parent's final consequents and switch (unless the stage sets init_from itself)."""
         n_rules = setup.fis.n_rules
-        parent = _parent_final(ctx, "init_from")
-        if parent is not None:
-            if "first_input" in (ctx.lineage.get("changed") or {}).get("env", {}):  # type: ignore[union-attr]
-                raise ParamError(f"--from run {ctx.lineage['parent_id']}: a stage cannot change first_input "  # type: ignore[index]
-                                 "(the parent's FIS reads the other input); set init_from to start another policy")
+        lineage = getattr(ctx, "lineage", None)
+        parent = _parent_final(lineage, "init_from")
+        if parent is not None:  # its layout was checked before the run (check_stage)
             policy = load_consequents(parent)
-            check_shape(policy, 2, n_rules, f"--from run {ctx.lineage['parent_id']}")  # type: ignore[index]
-            _record_loaded(ctx, "--from", str(ctx.lineage["parent_id"]), parent)  # type: ignore[index]
-            switch = policy.switch_actor is not None and _parent_final(ctx, "switch_from") is not None \
+            _record_loaded(ctx, "--from", str(lineage["parent_id"]), parent)  # type: ignore[index]
+            switch = policy.switch_actor is not None and _parent_final(lineage, "switch_from") is not None \
                 and getattr(params, "learning", None) == "switch"  # fmt: skip
-            ctx.note(f"this run continues from run {ctx.lineage['parent_id']}'s final consequents"  # type: ignore[index]
+            ctx.note(f"this run continues from run {lineage['parent_id']}'s final consequents"  # type: ignore[index]
                      f"{' and learning switch' if switch else ''} (set init_from to start from another policy)")
             return policy
         if not params.init_from:
@@ -506,13 +503,9 @@ class FACLAdaptive(FACL):
         costs = as_costs(_or(params.switch_cost, d.switch_cost))
         costs = costs * n if len(costs) == 1 else costs[:n]
         switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
-        parent = _parent_final(ctx, "switch_from")
+        parent = _parent_final(getattr(ctx, "lineage", None), "switch_from")
         if parent is not None and policy.switch_actor is not None and policy.switch_critic is not None:
-            if policy.switch_actor.shape != (n, switches[0].fis.n_rules):  # switch_source or switch_mfs changed
-                raise ParamError(f"--from run {ctx.lineage['parent_id']}: its switch has shape "  # type: ignore[index]
-                                 f"{policy.switch_actor.shape}, this configuration needs ({n}, "
-                                 f"{switches[0].fis.n_rules}); keep switch_source and switch_mfs")  # fmt: skip
-            for k, sw in enumerate(switches):  # the stage goes on with the parent's switch
+            for k, sw in enumerate(switches):  # the stage goes on with the parent's switch (shape: check_stage)
                 sw.actor[:] = policy.switch_actor[k]
                 sw.critic[:] = policy.switch_critic[k]
         elif params.switch_from:
