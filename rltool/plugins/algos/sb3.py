@@ -812,27 +812,14 @@ class SB3Plugin(AlgoPlugin):
         """Play ``episodes`` episodes; TD errors from the same critics as in training."""
         if self.on_policy and sb3_multi.is_multi_agent(ctx):
             return sb3_multi.evaluate(ctx, policy, episodes=episodes, deterministic=deterministic)
-        from gymnasium import spaces
-
         env = ctx.make_env(slot=0)
-        discrete = isinstance(env.action_space, spaces.Discrete)
         first = ctx.seed + sb3_multi.EVAL_SEED_OFFSET
         for k in range(episodes):
             if ctx.should_stop():  # in an evaluation mode: Ctrl-C only
                 break
-            # Game k as the periodic evaluation plays it (play_episode): reset seed and action sampling from first + k,
-            # so `rltool eval` of a checkpoint replays the games that scored it, and game k is the same for any count.
-            _seed_sampling(policy, first + k)
-            obs, _ = env.reset(seed=first + k)
-            traj: list[tuple] = []
-            done = False
-            while not done:
-                action = act(policy, obs, deterministic=deterministic)
-                if discrete:  # predict gives a 0-d array; a Discrete env wants an int (FrozenLake indexes with it)
-                    action = int(action)
-                nxt, reward, terminated, truncated, _ = env.step(action)
-                traj.append((obs, action, reward, nxt, terminated))
-                obs, done = nxt, bool(terminated or truncated)
+            # game k as the periodic evaluation plays it, so `rltool eval` of a checkpoint replays the games that
+            # scored it, and game k is the same for any count
+            traj, _ = play_game(policy, env, seed=first + k, deterministic=deterministic)
             o, a, r, o2, t = (np.asarray(x) for x in zip(*traj, strict=True))
             if self.on_policy:
                 deltas = r + policy.gamma * value_of(policy, o2) * (1 - t.astype(float)) - value_of(policy, o)
@@ -905,21 +892,33 @@ def act(model: Any, obs: Any, *, deterministic: bool) -> Any:
     return model.policy.unscale_action(scaled)
 
 
-def play_episode(model: Any, env: Any, *, seed: int, deterministic: bool) -> dict[str, Any]:
-    """One unrecorded episode of a single-agent env from reset seed ``seed`` (periodic evaluation)."""
+def play_game(model: Any, env: Any, *, seed: int, deterministic: bool) -> tuple[list[tuple], dict[str, Any]]:
+    """One evaluation game of a single-agent env: action sampling and reset both seeded from ``seed``, so the
+    periodic evaluation and ``rltool eval`` play game k alike. Its (obs, action, reward, next obs, terminated)
+    steps and the last info."""
     from gymnasium import spaces
 
     _seed_sampling(model, seed)
     discrete = isinstance(env.action_space, spaces.Discrete)
     obs, _ = env.reset(seed=seed)
-    ret, length, info, done = 0.0, 0, {}, False
+    traj: list[tuple] = []
+    info: dict[str, Any] = {}
+    done = False
     while not done:
         action = act(model, obs, deterministic=deterministic)
-        obs, reward, terminated, truncated, info = env.step(int(action) if discrete else action)
-        ret += float(reward)
-        length += 1
-        done = bool(terminated or truncated)
-    return {"return": ret, "length": length, "success": info.get("is_success")}
+        if discrete:  # predict gives a 0-d array; a Discrete env wants an int (FrozenLake indexes with it)
+            action = int(action)
+        nxt, reward, terminated, truncated, info = env.step(action)
+        traj.append((obs, action, reward, nxt, terminated))
+        obs, done = nxt, bool(terminated or truncated)
+    return traj, info
+
+
+def play_episode(model: Any, env: Any, *, seed: int, deterministic: bool) -> dict[str, Any]:
+    """One unrecorded episode of a single-agent env from reset seed ``seed`` (periodic evaluation)."""
+    traj, info = play_game(model, env, seed=seed, deterministic=deterministic)
+    return {"return": float(sum(float(step[2]) for step in traj)), "length": len(traj),
+            "success": info.get("is_success")}  # fmt: skip
 
 
 def _set_threads(params: Params) -> None:
