@@ -21,7 +21,7 @@ from rltool.analysis.comparison import (
     stage_note,
 )
 from rltool.analysis.curves import N_POINTS, align_curves, team_episodes
-from rltool.analysis.export import rule_kind
+from rltool.analysis.export import rule_kind, without_rule_log
 from rltool.analysis.report import parse_series, true_changes
 from rltool.errors import UsageError
 
@@ -356,7 +356,7 @@ def plot(
         if len(ids) != 1:
             raise UsageError("a rule heatmap shows one run; name exactly one")
         firings = read.rule_firings(store, ids[0])
-        if firings.empty and (runs["algo_params"].iloc[0] or {}).get("log_rules") is False:
+        if firings.empty and ids[0] in without_rule_log(runs):
             raise UsageError(f"no rule firings stored for run {ids[0]}: it was run with log_rules=false")
         return rules_figure(firings, episodes, first_events, path, agent=agent, notes=notes)
     if kind == "profile":
