@@ -4,7 +4,8 @@ against the same loop with logging off, the reference engine, and the fuzzy prot
     python bench/bench_facl.py [--episodes 2000] [--repeats 5] [--append docs/BENCHMARKS.md]
 
 Logging off and on are timed in alternation, ``--repeats`` times each, and compared by their fastest
-repeat (the machine's noise only ever adds time) and by the median of the pairwise ratios.
+repeat (the machine's noise only ever adds time), by the median of the pairwise ratios, and by their
+least CPU time (all threads, so the store's writer thread counts; other processes' load does not).
 """
 
 from __future__ import annotations
@@ -70,21 +71,23 @@ class SilentContext:
         return self.steps
 
 
-def logging_off(episodes: int) -> tuple[float, int]:
-    """Wall time and env steps of the compiled loop without TD/rule accounting or any store (plugin setup included)."""
+def logging_off(episodes: int) -> tuple[float, int, float]:
+    """Wall time, env steps and CPU time of the compiled loop without TD/rule accounting or any store (plugin
+    setup included)."""
     ctx = SilentContext(episodes)
     plugin = FACL()
     params = FACLParams(log_rules=False, snapshots=False)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     setup = plugin.setup(ctx, params)  # type: ignore[arg-type]
     setup.summarize = False
     policy = plugin.initial_policy(ctx, params, setup)  # type: ignore[arg-type]
     Loop(ctx, setup, policy, Fixed(True)).run()
-    return time.perf_counter() - t0, ctx.steps
+    return time.perf_counter() - t0, ctx.steps, time.process_time() - c0
 
 
-def logging_on(episodes: int, engine: str = "compiled") -> tuple[float, int]:
-    """Wall time and env steps of a real run (TD, rules, episodes into an SQLite store).
+def logging_on(episodes: int, engine: str = "compiled") -> tuple[float, int, float]:
+    """Wall time, env steps and CPU time (all threads: the store's writer thread included) of a real run (TD,
+    rules, episodes into an SQLite store).
 
     Timed from the moment the run row exists (plugin setup, training, final flush and status included),
     so that both sides time the same work: rltool's one-off plugin lookup and pairing check are left out.
@@ -94,12 +97,13 @@ def logging_on(episodes: int, engine: str = "compiled") -> tuple[float, int]:
         spec = runner.RunSpec(
             env="territory", algo="facl", episodes=episodes, seed=1, overrides={"engine": engine}
         )
-        start: list[float] = []
-        result = runner.execute(store, spec, on_start=lambda *_: start.append(time.perf_counter()))
-        t0 = start[0]
-        wall = time.perf_counter() - t0
+        start: list[tuple[float, float]] = []
+        result = runner.execute(
+            store, spec, on_start=lambda *_: start.append((time.perf_counter(), time.process_time()))
+        )
+        wall, cpu = time.perf_counter() - start[0][0], time.process_time() - start[0][1]
         store.dispose()
-    return wall, result.steps
+    return wall, result.steps, cpu
 
 
 def main() -> None:
@@ -115,9 +119,10 @@ def main() -> None:
     for _ in range(args.repeats):
         offs.append(logging_off(args.episodes))
         ons.append(logging_on(args.episodes))
-    (off_wall, off_steps), (on_wall, on_steps) = min(offs), min(ons)
+    (off_wall, off_steps, _), (on_wall, on_steps, _) = min(offs), min(ons)
     pair_ratios = sorted(on[0] / off[0] for on, off in zip(ons, offs, strict=True))
-    ref_wall, ref_steps = logging_on(3, engine="python")
+    cpu_ratio = min(on[2] for on in ons) / min(off[2] for off in offs)
+    ref_wall, ref_steps, _ = logging_on(3, engine="python")
     off_rate, on_rate, ref_rate = 2 * off_steps / off_wall, 2 * on_steps / on_wall, 2 * ref_steps / ref_wall
     lines = [
         "## FACL on territory (fuzzy actor-critic, 3,125 rules, 5 inputs, 2 agents)",
@@ -137,7 +142,8 @@ def main() -> None:
         f"Logging overhead: {off_rate / on_rate:.2f}× fastest against fastest, median of the {args.repeats} "
         f"alternating pairs {pair_ratios[len(pair_ratios) // 2]:.2f}× (pairs: "
         + ", ".join(f"{r:.2f}" for r in pair_ratios)
-        + "); target ≤ 1.2×, and ≥ 300,000 agent-steps/s with logging.",
+        + f"); CPU time (every thread, least against least) {cpu_ratio:.2f}×; target ≤ 1.2×, and ≥ 300,000 "
+        "agent-steps/s with logging.",
         "",
     ]
     walls_file = ROOT / "out" / "fuzzy" / "protocol.walls.json"

@@ -71,6 +71,8 @@ def main() -> None:
     n_fired = np.zeros((2, fis.n_rules), dtype=np.int64)
     strength = np.zeros((2, fis.n_rules))
     td = np.zeros((setup.max_steps, 2))
+    no_summary = (np.zeros((2, 6)), np.zeros((2, 1), dtype=np.int64), np.zeros((2, 1), dtype=np.int64),
+                  np.zeros((2, 1)), np.zeros(2, dtype=np.int64))  # fmt: skip
 
     mean_actor, n_mean = np.zeros_like(actor), 0
     average_after = None if a.average_from is None else int(a.average_from * a.episodes)
@@ -81,7 +83,7 @@ def main() -> None:
         flags = np.array([learn, learn])
         _n, _status, ok0, ok1 = kernels.run_episode(
             game.game_id, state, phys, noise, flags, flags, actor, critic, fis_arrays, fis.strides, hyper, False,
-            td, n_fired, strength, np.zeros((2, 2)), np.zeros(2))  # fmt: skip
+            td, n_fired, strength, np.zeros((2, 2)), np.zeros(2), False, *no_summary)  # fmt: skip
         return bool(ok0 and ok1)
 
     s0, b0 = h.sigma, h.beta

@@ -69,7 +69,7 @@ class RuleBlock:
             counts, sums = counts[fired], sums[fired]
         if not ids:
             return None
-        return (*self.head, json.dumps(ids, default=_json_default), counts.tobytes(), sums.tobytes())
+        return (*self.head, _ENCODER.encode(ids), counts.tobytes(), sums.tobytes())
 
 
 def as_list(values: Sequence[Any]) -> list:
@@ -93,7 +93,7 @@ def insert_sql(store: Store, table: str, columns: Sequence[str]) -> str:
 
 def dumps(value: Any) -> str | None:
     """JSON text for a JSON column (None stays NULL)."""
-    return None if value is None else json.dumps(value, default=_json_default)
+    return None if value is None else _ENCODER.encode(value)
 
 
 def _json_default(obj: Any) -> Any:
@@ -102,6 +102,9 @@ def _json_default(obj: Any) -> Any:
     if hasattr(obj, "tolist"):
         return obj.tolist()
     return str(obj)
+
+
+_ENCODER = json.JSONEncoder(default=_json_default)  # json.dumps(default=...) builds a new encoder per call
 
 
 class StoreWriter:

@@ -13,6 +13,7 @@ from rltool.plugins.algos.facl.games import fuzzy_game
 from rltool.plugins.envs.ball_balance import BallBalance
 from rltool.plugins.envs.hallway import Hallway
 from rltool.plugins.envs.territory import Territory
+from rltool.stats import TDStats
 from rltool.store import read
 
 EPISODE_COLUMNS = ["agent", "episode", "return", "length", "td_n", "td_min", "td_max", "success", "terminated",
@@ -46,17 +47,26 @@ def test_kernel_equals_reference_step_for_step(plugin_cls: type) -> None:
         td = np.zeros((max_steps, 2))
         n_fired = np.zeros((2, fis.n_rules), dtype=np.int64)
         returns = np.zeros(2)
+        stats, n_ids = np.zeros((2, 6)), np.zeros(2, dtype=np.int64)
+        ids, counts = np.zeros((2, fis.n_rules), dtype=np.int64), np.zeros((2, fis.n_rules), dtype=np.int64)
         length, _, ok0, ok1 = kernels.run_episode(
             game.game_id, state, phys, noise, np.array(learning), np.array(learning), actor, critic,
             fis_arrays,
             fis.strides, hyper, True, td, n_fired, np.zeros((2, fis.n_rules)), np.zeros((2, 2)), returns,
+            True, stats, ids, counts, np.zeros((2, fis.n_rules)), n_ids,
         )  # fmt: skip
         assert length == ref.length
         assert [ok0, ok1] == ref.success
         assert list(returns) == ref.returns
         for a in range(2):
             np.testing.assert_array_equal(td[:length, a], ref.td[a])
-            assert n_fired[a].sum() <= length * 2**fis.n_inputs
+            # the episode's summary, made inside the same call: TD statistics, fired rules, counters reset
+            want = TDStats.of(ref.td[a])
+            np.testing.assert_allclose(stats[a], [want.n, want.mean, want.std, want.min, want.max, want.abs_mean])
+            k = n_ids[a]
+            assert 0 < k and np.all(np.diff(ids[a, :k]) > 0)
+            assert length <= counts[a, :k].sum() <= length * 2**fis.n_inputs
+            assert not n_fired[a].any()
         np.testing.assert_array_equal(actor, ref_actor)
         np.testing.assert_array_equal(critic, ref_critic)
     assert not np.array_equal(actor, initial)  # it did learn

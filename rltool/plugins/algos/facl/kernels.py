@@ -121,6 +121,12 @@ def run_episode(
     strength_sum,
     env_rules,
     returns,
+    summary,
+    stats,
+    rule_ids,
+    rule_counts,
+    rule_sums,
+    n_ids,
 ):  # noqa: ANN001, ANN201
     """Play one episode in place; return (length, status, success of agent 0, success of agent 1).
 
@@ -128,7 +134,9 @@ def run_episode(
     learning, explore: (2,) booleans (update; play the noise); actor, critic, n_fired, strength_sum: (2, R);
     td_out: (max_steps, 2) filled up to the length; env_rules: (2, 2) steps fired and strength sum of the
     game's scripted rule; returns (2,).
-    With ``account`` false the rule counters are left alone (the logging-off benchmark).
+    With ``account`` false the rule counters are left alone (the logging-off benchmark); with ``summary`` true
+    the episode ends with :func:`summarize` into stats/rule_ids/rule_counts/rule_sums/n_ids (one call into
+    compiled code per episode instead of two).
     """
     first_centres = fis_arrays[0]
     widths = fis_arrays[1]
@@ -181,15 +189,20 @@ def run_episode(
                 played = actions[a] - greedy[a]
                 for j in range(n_corners):
                     rule = idx[a, j]
-                    critic[a, rule] += alpha * delta * phi[a, j]
-                    actor[a, rule] += beta * delta * phi[a, j] * played
+                    p = phi[a, j]
+                    critic[a, rule] += alpha * delta * p
+                    actor[a, rule] += beta * delta * p * played
                     if clip_actor:
                         actor[a, rule] = min(max(actor[a, rule], low), high)
-            if account:
+                    if account:  # in the same pass: the rule's cache lines are already loaded
+                        n_fired[a, rule] += 1 if p > 0.0 else 0
+                        strength_sum[a, rule] += p
+            elif account:
                 for j in range(n_corners):
-                    if phi[a, j] > 0.0:
-                        n_fired[a, idx[a, j]] += 1
-                        strength_sum[a, idx[a, j]] += phi[a, j]
+                    p = phi[a, j]
+                    n_fired[a, idx[a, j]] += 1 if p > 0.0 else 0
+                    strength_sum[a, idx[a, j]] += p
+            if account:
                 rule_strength = flags[FLAG_RULE + a]
                 if rule_strength > 0.0:
                     env_rules[a, 0] += 1.0
@@ -201,6 +214,8 @@ def run_episode(
             for j in range(n_corners):
                 idx[a, j] = idx_next[a, j]
                 phi[a, j] = phi_next[a, j]
+    if summary:
+        summarize(td_out, t, n_fired, strength_sum, stats, rule_ids, rule_counts, rule_sums, n_ids)
     return t, status, flags[FLAG_SUCCESS] > 0.0, flags[FLAG_SUCCESS + 1] > 0.0
 
 

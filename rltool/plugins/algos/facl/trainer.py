@@ -210,12 +210,10 @@ class Loop:
         length, status, ok0, ok1 = kernels.run_episode(
             game.game_id, state, phys, noise, np.array(learning), np.array(explore), self.policy.actor,
             self.policy.critic, self._fis_arrays, self.setup.fis.strides, self._hyper, self.account, self._td,
-            self._n_fired, self._strength, env_rules, returns,
+            self._n_fired, self._strength, env_rules, returns, self.setup.summarize, self._stats, self._ids,
+            self._counts, self._sums, self._n_ids,
         )  # fmt: skip
         self._env_rules = env_rules
-        if self.setup.summarize:
-            kernels.summarize(self._td, length, self._n_fired, self._strength, self._stats, self._ids, self._counts,
-                              self._sums, self._n_ids)  # fmt: skip
         td = [self._td[:length, a] for a in range(2)]  # views: read by the controller before the next episode
         return EpisodeOutcome(td, returns.tolist(), int(length), [bool(ok0), bool(ok1)],
                               status == TERMINATED, change)  # fmt: skip
@@ -258,15 +256,16 @@ class Loop:
                 continue
             rules = None
             if self.account:
+                # fresh arrays (the kernel reuses its buffers next episode); the writer thread encodes them
                 k = int(self._n_ids[a])
-                ids: list[int | str] = (self._ids[a, :k] + 1).tolist()
-                n = self._counts[a, :k].tolist()
-                s = self._sums[a, :k].tolist()
+                ids: Any = self._ids[a, :k] + 1
+                n: Any = self._counts[a, :k].copy()
+                s: Any = self._sums[a, :k].copy()
                 rule_name = self.setup.game.dynamics.rule_name
                 if rule_name is not None and self._env_rules[a, 0] > 0:
-                    ids.append(rule_name)
-                    n.append(int(self._env_rules[a, 0]))
-                    s.append(float(self._env_rules[a, 1]))
+                    ids = [*ids.tolist(), rule_name]
+                    n = np.append(n, int(self._env_rules[a, 0]))
+                    s = np.append(s, self._env_rules[a, 1])
                 rules = (ids, n, s)
             td = self._td_stats(a) if self.setup.summarize else None
             self.ctx.record_episode(
