@@ -168,12 +168,17 @@ def to_latex(df: pd.DataFrame) -> str:
 
 
 def write_parquet(df: pd.DataFrame, path: str | Path) -> None:
-    """Write ``df`` as Parquet (needs pyarrow); nested cells as JSON text."""
+    """Write ``df`` as Parquet (needs pyarrow); nested cells as JSON text; the store's naive times as UTC (as the
+    text formats say with ``+00:00``), so exports in different formats join on the same instants."""
     try:
         import pyarrow  # noqa: F401
     except ImportError:
         raise UsageError("Parquet export needs pyarrow: pip install 'rltool[parquet]'") from None
-    flatten(df).to_parquet(path, index=False)
+    flat = flatten(df)
+    for col in flat.columns:
+        if pd.api.types.is_datetime64_dtype(flat[col]) and getattr(flat[col].dt, "tz", None) is None:
+            flat[col] = flat[col].dt.tz_localize("UTC")
+    flat.to_parquet(path, index=False)
 
 
 def render(df: pd.DataFrame, fmt: str) -> str:

@@ -124,3 +124,15 @@ def test_summary_reports_all_episodes_and_the_last_window_of_training() -> None:
     assert out.loc["deterministic", "last_n"] == 3 and out.loc["deterministic", "return_last"] == 8.0
     whole = summary_table(runs, train, window=None).iloc[0]
     assert whole["last_n"] == 10 and whole["return_last"] == pytest.approx(5.5)
+
+
+def test_parquet_keeps_the_stores_naive_times_as_utc(tmp_path: Path) -> None:
+    # the store keeps naive UTC; CSV and JSON say +00:00, so Parquet must carry the same instant and zone
+    df = pd.DataFrame({"id": [1, 2], "created_at": pd.to_datetime(["2026-12-15 08:01:13.5", None])})
+    path = tmp_path / "t.parquet"
+    tables.write(df, "parquet", path)
+    back = pd.read_parquet(path)
+    assert str(back["created_at"].dt.tz) == "UTC"
+    assert back["created_at"][0] == pd.Timestamp("2026-12-15T08:01:13.500000+00:00")
+    assert pd.isna(back["created_at"][1])
+    assert df["created_at"].dt.tz is None  # the caller's frame is left as it was
