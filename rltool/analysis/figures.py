@@ -73,8 +73,10 @@ def curves_figure(
                      f"(the first of {', '.join(agents)}); --agent NAME for another's")  # fmt: skip
     has_series = bool(lead[column].notna().any())
     ser = align_curves(lead, x=x, y=column, smooth=1) if has_series else None
-    lower_label = f"{column} ({whose})" if whose else column
     groups = curve_groups(ret, labels)
+    # the lower panel is each group's mean over its runs, no band: the label says so when a group has several
+    what = [w for w in (whose, "mean over runs" if any(len(g.values) > 1 for g in groups) else None) if w]
+    lower_label = f"{column} ({', '.join(what)})" if what else column
     for group in groups if ser is not None else []:
         srows = [i for i, r in enumerate(ser.run_ids) if labels[r] == group.label]
         group.series = np.interp(ret.grid, ser.grid, ser.values[srows].mean(axis=0)) if srows else None
@@ -89,8 +91,9 @@ def curves_figure(
             # only where the curves are drawn: detections past the common range would float under nothing
             target.detected += [float(v) for v in at if ret.grid[0] <= v <= ret.grid[-1]]
     truth: list[float] = []
-    if not events.empty:  # the changes analyze scores (none at the first episode, none past the last)
-        kept = true_changes(events, mode="train", episodes=lead["episode"].to_numpy())
+    if not events.empty:  # the changes analyze scores (none at the first episode, none too close to the end)
+        kept = true_changes(events, mode="train", episodes=lead["episode"].to_numpy(),
+                            detector=make_detector(detector) if detector else None, notes=notes)  # fmt: skip
         ev = events[(events["kind"] == "change") & (events["mode"] == "train") & events["episode"].isin(kept)]
         if x == "episode":
             truth = [float(e) for e in kept]
@@ -114,6 +117,7 @@ def curves_figure(
         groups,
         path,
         xlabel=x,
+        smooth=ret.smooth,
         series_label=lower_label,
         true_changes=truth,
         learning=learning,
@@ -201,7 +205,7 @@ def rules_figure(
     for name in sorted(names, key=lambda r: (len(str(r)), str(r))):
         r = rules[rules["rule"] == name]
         rates[str(name)] = np.histogram(r["episode"], bins=edges, weights=r["n_fired"])[0] / per_bin
-    truth = [float(e) for e in true_changes(events, mode="train", agent=agent, episodes=ep)]
+    truth = [float(e) for e in true_changes(events, mode="train", agent=agent, episodes=ep, notes=notes)]
     return plots.rule_heatmap(
         rates,
         edges,
@@ -242,8 +246,19 @@ def profile_figure(
         group_of[label] = str(group)
         if len(modes) > 1 and mode != modes[0]:
             dashed.append(label)
-    return plots.performance_profile(profiles, tau, path, title="performance profile, 95% bootstrap bands",
+    return plots.performance_profile(profiles, tau, path, title=profile_title(per_seed),
                                      groups=group_of, dashed=dashed)  # fmt: skip
+
+
+def profile_title(per_seed: pd.DataFrame) -> str:
+    """The profile's title, naming the bands drawn: a group of one seed has no spread to resample (its band is its
+    own step), so none is claimed for it."""
+    sizes = per_seed.groupby(["mode", "group"]).size()
+    if sizes.min() > 1:
+        return "performance profile, 95% bootstrap bands"
+    if sizes.max() > 1:
+        return "performance profile, 95% bootstrap bands where n > 1"
+    return "performance profile, one seed per group, so no bootstrap band"
 
 
 def metric_groups(runs: pd.DataFrame, data: pd.DataFrame, *, by: str = "algo", n_points: int = N_POINTS) -> list[Any]:

@@ -67,12 +67,24 @@ def _spans(x: np.ndarray, on: np.ndarray, start: np.ndarray | None = None) -> li
     return [(float(x[a]) - 0.5, float(x[b - 1]) + 0.5) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
+def value_label(groups: Sequence[CurveGroup], ylabel: str = "return", smooth: int = 1) -> str:
+    """The y label of :func:`learning_curves`, saying what is drawn: the mean ± SD band over a group's runs, or, for
+    one run per group, the curve itself (its trailing mean over ``smooth`` episodes when smoothed)."""
+    sizes = {len(g.values) for g in groups}
+    if sizes and min(sizes) > 1:
+        return f"{ylabel} (mean ± SD over runs)"
+    if sizes and max(sizes) > 1:
+        return f"{ylabel} (mean over runs, ± SD band where n > 1)"
+    return f"{ylabel} (trailing mean over {smooth} episodes)" if smooth > 1 else ylabel
+
+
 def learning_curves(
     groups: Sequence[CurveGroup],
     path: str | Path,
     *,
     xlabel: str = "episode",
     ylabel: str = "return",
+    smooth: int = 1,
     series_label: str = "td_std",
     true_changes: Sequence[float] = (),
     learning: tuple[np.ndarray, ...] | None = None,
@@ -80,7 +92,8 @@ def learning_curves(
     title: str = "",
     note: str = "",
 ) -> Path:
-    """Mean over runs with a ±1 SD band per group; true changes as dashed lines, detections as markers.
+    """Mean over runs with a ±1 SD band per group (a group of one run: its curve, smoothed over ``smooth``
+    episodes, as the y label says); true changes as dashed lines, detections as markers.
 
     ``learning`` is (x, on) of one run's learning switch, or (x, on, start) with each point's start on a step axis,
     drawn as shaded stretches; ``agent`` names, in the legend, the agent whose series the detections and the
@@ -134,7 +147,7 @@ def learning_curves(
             for k, (a, b) in enumerate(_spans(*learning)):
                 ax.axvspan(a, b, color="tab:green", alpha=0.18, lw=0, label=f"learning on{of}" if k == 0 else None)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(f"{ylabel} (mean ± SD over runs)")
+    axes[0].set_ylabel(value_label(groups, ylabel, smooth))
     if two:
         axes[1].set_ylabel(series_label)
     axes[-1].set_xlabel(xlabel)

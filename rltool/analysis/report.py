@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import difflib
+import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from rltool.analysis.changepoints import DetectorParamError, make_detector, option_error
+from rltool.analysis.changepoints import DetectorParamError, bin_signal, make_detector, option_error
 from rltool.analysis.rules import rule_shifts, shift_windows, top_rules
 from rltool.analysis.scoring import adaptation, rolling_rate, score_changes
 from rltool.analysis.sparkline import sparkline
@@ -57,11 +58,31 @@ def _trend(values: np.ndarray, *, lo: float | None = None, hi: float | None = No
     }
 
 
-def true_changes(
+#: Fewest episodes played from a true change on (its own included) for it to count as a change the run saw, when
+#: the detector has no minimum segment (the online ones): the offline detectors' default ``min_size``. A change
+#: closer to the run's end cannot be located (an offline segment needs ``min_size`` episodes after it) or hardly
+#: signalled, so it is neither scored nor drawn, with a note.
+MIN_EPISODES_AFTER = 5
+
+
+def min_episodes_after(detector: Any = None, n: int = 0) -> tuple[int, str]:
+    """Episodes a change needs from it to the end of a series of ``n`` to be detectable, and what sets that: the
+    ``detector``'s minimum segment in episodes (``min_size``, times its bin width once ``n`` is binned) where it
+    has one, else :data:`MIN_EPISODES_AFTER`."""
+    min_size = getattr(detector, "min_size", None)
+    if getattr(detector, "online", False) or not isinstance(min_size, int):
+        return MIN_EPISODES_AFTER, "episodes a change needs to be detectable"
+    starts = bin_signal(np.zeros((max(n, 1), 1)), getattr(detector, "max_points", None))[1]
+    res = int(starts[1] - starts[0]) if len(starts) > 1 else 1
+    name = getattr(detector, "label", type(detector).__name__)
+    return max(2, math.ceil(min_size / res)) * res, f"episodes of {name}'s minimum segment"  # as _Offline.fit bins
+
+
+def change_episodes(
     events: pd.DataFrame, *, mode: str, agent: str | None = None, episodes: np.ndarray | None = None
 ) -> list[int]:
     """Episodes where the env's dynamics changed, for this mode and agent (None: any; agent-less events apply
-    to all): the truth that analyze's scores, switch figures and rule shifts and export's changes table use.
+    to all), before :func:`true_changes` leaves out those too close to the end.
 
     The dynamics in force from the first episode (1, or the first of ``episodes``, the episode numbers played)
     are no change; with ``episodes``, a change after the last one played is left out too (nothing saw it).
@@ -75,6 +96,48 @@ def true_changes(
     first = 1 if played is None or not len(played) else int(played.min())
     last = None if played is None or not len(played) else int(played.max())
     return sorted({int(e) for e in ev["episode"] if int(e) > first and (last is None or int(e) <= last)})
+
+
+def too_late(changes: list[int], episodes: np.ndarray | None, detector: Any = None) -> list[int]:
+    """The ``changes`` with fewer than :func:`min_episodes_after` of the played ``episodes`` from them on: too
+    close to the end for any detection, so not scored (the one rule for analyze, export changes and plot)."""
+    if episodes is None or not len(changes):
+        return []
+    played = np.unique(np.asarray(episodes, dtype=int))  # several runs' episodes (a figure) count once
+    need = min_episodes_after(detector, len(played))[0]
+    return [c for c in changes if len(played) - int(np.searchsorted(played, c)) < need]
+
+
+def true_changes(
+    events: pd.DataFrame,
+    *,
+    mode: str,
+    agent: str | None = None,
+    episodes: np.ndarray | None = None,
+    detector: Any = None,
+    notes: list[str] | None = None,
+) -> list[int]:
+    """The env's changes (:func:`change_episodes`) that analyze scores and tables, export's changes table and
+    plot's truth lines use: with ``episodes``, those :func:`too_late` for the ``detector`` are left out, and
+    ``notes`` (appended to) says which and why."""
+    changes = change_episodes(events, mode=mode, agent=agent, episodes=episodes)
+    late = too_late(changes, episodes, detector)
+    if late and notes is not None:
+        notes.append(late_note(late, episodes, detector))
+    return [c for c in changes if c not in late]
+
+
+def late_note(late: list[int], episodes: Any, detector: Any = None) -> str:
+    """Which true changes :func:`too_late` left out, with the episodes played from each and the threshold."""
+    played = np.unique(np.asarray(episodes, dtype=int))
+    need, what = min_episodes_after(detector, len(played))
+    counts = [int((played >= c).sum()) for c in late]
+    s, them = ("", "it") if len(late) == 1 else ("s", "them")
+    return (
+        f"true change{s} at episode{s} {', '.join(map(str, late))} left out: {' and '.join(map(str, counts))} "
+        f"episode{'' if counts == [1] else 's'} played from {them} to the last ({played.max()}), fewer than the "
+        f"{need} {what}, so no detection could place {them}"
+    )
 
 
 def section(
@@ -104,7 +167,8 @@ def section(
     }
     if has_success:
         rate = rolling_rate(success.fillna(False).to_numpy(dtype=bool), window)
-        trends["success"] = _trend(rate, lo=0.0, hi=1.0)
+        # A section shorter than the window never fills it: its rate is over all its episodes so far.
+        trends["success"] = {**_trend(rate, lo=0.0, hi=1.0), "window": min(window, int(len(ep)))}
     out: dict[str, Any] = {
         "agent": agent,
         "mode": mode,
@@ -116,9 +180,10 @@ def section(
     signal = episodes[series].astype(float).to_numpy(na_value=np.nan)
     valid = np.isfinite(signal).all(axis=1)
     det = make_detector(detector, penalty=penalty, n_changes=n_changes, options=detector_opts)
-    truth = true_changes(events, mode=mode, agent=agent, episodes=ep)
-    found: list[int] = []
     notes: list[str] = []
+    every = change_episodes(events, mode=mode, agent=agent, episodes=ep)  # the late ones still bound the others
+    truth = true_changes(events, mode=mode, agent=agent, episodes=ep, detector=det, notes=notes)
+    found: list[int] = []
     n_used = int(valid.sum())
     segmented = n_used >= 10
     if segmented:
@@ -158,6 +223,7 @@ def section(
             success.fillna(False).to_numpy(dtype=bool) if has_success else None,
             truth,
             window=window,
+            until=next((c for c in every if c not in truth), None),
         )
         switch["learning_spark"] = sparkline(learning.fillna(False).to_numpy(dtype=float), 40, lo=0, hi=1)
         out["switch"] = switch
@@ -169,8 +235,8 @@ def section(
                 {
                     "change": c,
                     "window": window,
-                    **shift_windows(ep, c, truth, window=window),
-                    "shifts": rule_shifts(rules, ep, c, window=window, n=5, changes=truth),
+                    **shift_windows(ep, c, every, window=window),
+                    "shifts": rule_shifts(rules, ep, c, window=window, n=5, changes=every),
                 }
                 for c in truth
             ],

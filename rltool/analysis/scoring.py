@@ -99,6 +99,7 @@ def adaptation(
     *,
     window: int = 100,
     settle: int = 100,
+    until: int | None = None,
 ) -> dict[str, Any]:
     """Per-change adaptation of a learning switch, in the form the fuzzy-RL paper reports them.
 
@@ -109,6 +110,8 @@ def adaptation(
         changes: episode numbers at which new dynamics start.
         window: episodes of the rolling success rate.
         settle: episodes after a change taken as adaptation when no success rate says otherwise.
+        until: where the last change's stretch ends, when later dynamics start there (a change too close to the
+            end to be scored): the episodes from it on are neither stationary nor any change's.
 
     Per change: ``first_learning_delay`` (episodes from the change to the first learning
     episode), ``learning_episodes`` until the next change, ``pre_success`` (rolling rate just
@@ -120,18 +123,24 @@ def adaptation(
     episodes before that) and ``late_learning`` (learning episodes from then on).  A rate that
     never drops says nothing about how long adapting took, so learning right after a change is
     reaction, not a false alarm.  ``false_alarms`` counts learning episodes in stationary
-    stretches: before the first change plus every change's ``late_learning``.
+    stretches: before the first change plus every change's ``late_learning``.  A learner on in every episode
+    raises no alarms, so its ``reaction_learning``, ``late_learning``, ``false_alarms`` and
+    ``learning_before_first_change`` (the false alarms' first term) are None.
     """
     ep = np.asarray(episode, dtype=int)
     learn = None if learning is None else np.asarray(learning, dtype=bool)
     rate = None if success is None else rolling_rate(np.asarray(success, dtype=bool), window)
-    inside = sorted(int(c) for c in changes if len(ep) and ep[0] < c <= ep[-1])
+    end = int(ep[-1]) + 1 if len(ep) else 0
+    if until is not None:
+        end = min(end, int(until))
+    inside = sorted(int(c) for c in changes if len(ep) and ep[0] < c < end)
     stationary = np.zeros(len(ep), dtype=bool)
-    first = inside[0] if inside else (ep[-1] + 1 if len(ep) else 0)
+    first = inside[0] if inside else end
     stationary[ep < first] = True
+    always = learn is not None and len(learn) > 0 and bool(learn.all())  # no switch: nothing is an alarm
     rows = []
     for i, c in enumerate(inside):
-        nxt = inside[i + 1] if i + 1 < len(inside) else int(ep[-1]) + 1
+        nxt = inside[i + 1] if i + 1 < len(inside) else end
         seg = (ep >= c) & (ep < nxt)
         row: dict[str, Any] = {"change": c, "until": nxt, "episodes": int(seg.sum())}
         if learn is not None:
@@ -157,8 +166,8 @@ def adaptation(
             stationary |= seg & (ep >= settled_from)
         if learn is not None:
             late = seg & stationary & learn
-            row["reaction_learning"] = int((seg & ~stationary & learn).sum())
-            row["late_learning"] = int(late.sum())
+            row["reaction_learning"] = None if always else int((seg & ~stationary & learn).sum())
+            row["late_learning"] = None if always else int(late.sum())
         rows.append(row)
     out: dict[str, Any] = {
         "window": window,
@@ -169,6 +178,6 @@ def adaptation(
     }
     if learn is not None:
         out["learning_episodes"] = int(learn.sum())
-        out["false_alarms"] = int((stationary & learn).sum())
-        out["learning_before_first_change"] = int((learn & (ep < first)).sum())
+        out["false_alarms"] = None if always else int((stationary & learn).sum())
+        out["learning_before_first_change"] = None if always else int((learn & (ep < first)).sum())
     return out

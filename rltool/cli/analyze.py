@@ -95,7 +95,7 @@ def render(report: dict[str, Any]) -> None:
             trends.add_column(c, justify="right" if "%" in c else "left", overflow="fold")
         for name, t in sec["trends"].items():
             if t["spark"]:
-                label = f"{name} (rolling 100)" if name == "success" else name
+                label = f"{name} ({rolling(t['window'], n)})" if "window" in t else name
                 trends.add_row(label, t["spark"], fmt_number(t["first"]), fmt_number(t["last"]))
         print_table(out, trends)
         _render_changes(out, sec["changes"])
@@ -103,6 +103,11 @@ def render(report: dict[str, Any]) -> None:
             _render_switch(out, sec["switch"])
         if "rules" in sec:
             _render_rules(out, sec["rules"])
+
+
+def rolling(window: int, n: int) -> str:
+    """What a rolling rate's window is: ``rolling 100``, or ``rolling over all 40`` for a section no longer."""
+    return f"rolling over all {n}" if window >= n else f"rolling {window}"
 
 
 def _render_changes(out: Any, ch: dict[str, Any]) -> None:
@@ -152,7 +157,8 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
         # Learning the same in every episode (never switched, or no switch): false-alarm counts would mislead,
         # but how success fared after each change is still a result.
         state = "off" if sw["learning_episodes"] == 0 else "on"
-        out.print(f"\n[bold]learning[/] {state} in all {sw['episodes']} episodes")
+        why = "" if state == "off" else " (never switched off: no alarms to count)"
+        out.print(f"\n[bold]learning[/] {state} in all {sw['episodes']} episodes{why}")
     else:
         out.print(
             f"\n[bold]learning switch[/] {sw['learning_spark']}  {sw['learning_episodes']} learning episodes; "
@@ -162,6 +168,8 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
     if not sw["changes"]:
         return
     table = Table(box=None, pad_edge=False)
+    # Learning on throughout has no late learning to count (None): the false-alarm column is left out.
+    late = sw.get("false_alarms") is not None
     cols = (
         "change",
         "until",
@@ -170,7 +178,7 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
         "success before",
         "min success",
         "recovered after",
-        "late learning",
+        *(("late learning",) if late else ()),
     )
     for c in cols:
         table.add_column(c, justify="right", overflow="fold")
@@ -183,7 +191,7 @@ def _render_switch(out: Any, sw: dict[str, Any]) -> None:
             fmt_number(c.get("pre_success"), 2),
             fmt_number(c.get("min_success"), 2),
             fmt_number(c.get("recovery_episodes")),
-            fmt_number(c.get("late_learning")),
+            *((fmt_number(c.get("late_learning")),) if late else ()),
         )
     print_table(out, table)
 

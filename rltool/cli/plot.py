@@ -43,10 +43,11 @@ def plot(
 ) -> None:
     """Draw a PNG: curves, rules, profile or metrics.
 
-    curves: mean over seeds with a ±1 SD band, true changes dashed, detections as markers, learning-on
-    shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds above each score with
-    a 95% bootstrap band; metrics: one logged metric (--key) against steps, mean ± SD per group.  Curves
-    are cut to the runs' common range; a note names a run that cuts it short."""
+    curves: mean over seeds with a ±1 SD band (one run: its smoothed curve), true changes dashed, detections
+    as markers, learning-on shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds
+    above each score with a 95% bootstrap band (none for one seed); metrics: one logged metric (--key) against
+    steps, mean ± SD per group.  Curves are cut to the runs' common range; a note names a run that cuts it
+    short, and one names a true change too close to the end to draw."""
     from rltool.analysis.figures import plot as draw
     from rltool.errors import UsageError
 

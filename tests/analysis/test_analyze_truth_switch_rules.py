@@ -142,5 +142,7 @@ def test_a_switch_that_stayed_off_keeps_its_per_change_table(cli, store) -> None
 def test_learning_on_throughout_is_said_so_with_the_table(cli, store) -> None:
     _store_run(store, "on", learning=True)
     text = " ".join(cli("analyze", "on").output.split())
-    assert "learning on in all 90 episodes change until" in text and "false alarms" not in text
-    assert "31 61 0 30 1.00 0.97 - 0" in text
+    assert "learning on in all 90 episodes (never switched off: no alarms to count) change until" in text
+    assert "false alarms" not in text and "late learning" not in text
+    # change, until, first learning after, learning episodes, success before, min, recovered after (no late column)
+    assert "recovered after 31 61 0 30 1.00 0.97 - 61 91 0 30 0.98 0.97 - rules" in text

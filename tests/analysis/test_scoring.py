@@ -85,7 +85,8 @@ def test_adaptation_without_success_uses_the_settle_window() -> None:
 def test_adaptation_never_recovering_has_no_stationary_tail() -> None:
     episode = np.arange(1, 11)
     success = episode < 6
-    out = adaptation(episode, np.ones(10, bool), success, [6], window=3)
+    learning = episode < 10  # off in the last episode: a learner on throughout counts no alarms at all
+    out = adaptation(episode, learning, success, [6], window=3)
     assert out["changes"][0]["recovery_episodes"] is None
     assert out["false_alarms"] == 5  # only episodes 1-5, before the change
 

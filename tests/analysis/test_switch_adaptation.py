@@ -86,6 +86,9 @@ def test_false_alarms_are_learning_before_the_first_change_plus_late_learning(n,
     for succ in (success, None):
         out = adaptation(episode, learning, succ, changes, window=window)
         rows = out["changes"]
+        if learning.all():  # no switch: no alarms counted
+            assert out["false_alarms"] is None and all(r["late_learning"] is None for r in rows)
+            continue
         assert out["false_alarms"] == out["learning_before_first_change"] + sum(r["late_learning"] for r in rows)
         for r in rows:
             assert r["reaction_learning"] + r["late_learning"] == r["learning_episodes"]
