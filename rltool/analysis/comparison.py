@@ -168,7 +168,8 @@ def group_table(
     """One row per (mode, group) aggregating the seed means (bootstrap stratified by env).
 
     With ``power_diff``, ``seeds_needed`` is the Welch sample size per group to detect that
-    difference against a group of the same spread.
+    difference against a group of the same spread: the SD of its seeds within each env, pooled over its envs
+    (the spread between env means is no seed noise; one env: the group's SD).
     """
     rows = []
     for (mode, group), g in per_seed.groupby(["mode", "group"], sort=True):
@@ -182,7 +183,8 @@ def group_table(
         if auc is not None:
             row["auc"], row["auc_sd"] = auc.get(group, (math.nan, math.nan))
         if power_diff is not None:
-            row["seeds_needed"] = seeds.seeds_needed(row["sd"], row["sd"], power_diff)
+            sd = seeds.pooled_sd([g.loc[g["env"] == e, "mean"].to_numpy() for e in dict.fromkeys(g["env"])])
+            row["seeds_needed"] = seeds.seeds_needed(sd, sd, power_diff)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -322,9 +324,10 @@ def _value_order(text: str) -> tuple[int, float, str]:
         return (1, 0.0, text)
 
 
-def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command: str = "compare") -> list[str]:
+def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command: str = "compare",
+                 power_diff: float | None = None) -> list[str]:
     """Notes on what a group pools silently: several envs, several configs, runs repeating a seed (``command``:
-    see :func:`compare`)."""
+    see :func:`compare`; with ``power_diff``, the SD a several-env group's seeds needed come from)."""
     notes: list[str] = []
     labels = group_key(runs, by)
     used = set(per_seed["run_id"].astype(int))
@@ -341,9 +344,10 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command
         envs = sorted({str(e) for e in g["env"]})
         if len(envs) > 1:
             pick = "select one env with --env" if command == "compare" else "name one env's runs"
+            power = _within_env_sd_text(per_seed[per_seed["group"] == group]) if power_diff is not None else ""
             notes.append(
                 f"group {group} spans {len(envs)} envs ({', '.join(envs)}); raw returns of different envs "
-                f"are pooled in its statistics and AUC — {pick} or group by {by},env"
+                f"are pooled in its statistics and AUC — {pick} or group by {by},env{power}"
             )
         params = [_params(r) for _, r in g.iterrows()]
         keys = sorted(set().union(*params)) if params else []
@@ -376,6 +380,17 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command
                 "they count as separate seeds but are not independent"
             )
     return notes
+
+
+def _within_env_sd_text(rows: pd.DataFrame) -> str:
+    """What ``seeds (same SD)`` uses for a group spanning envs: the SD within its envs, pooled (per mode)."""
+    sds = []
+    for mode, m in rows.groupby("mode", sort=True):
+        sd = seeds.pooled_sd([m.loc[m["env"] == e, "mean"].to_numpy() for e in dict.fromkeys(m["env"])])
+        sds.append((str(mode), "none (one seed per env)" if math.isnan(sd) else f"{sd:.3f}"))
+    shown = sds[0][1] if len(sds) == 1 else ", ".join(f"{mode} {sd}" for mode, sd in sds)
+    return (f"; its 'seeds (same SD)' uses the SD of its seeds within each env, pooled over the envs ({shown}), "
+            "not its SD across envs")
 
 
 def pair_notes(per_seed: pd.DataFrame) -> list[str]:
@@ -455,6 +470,104 @@ def env_aucs(team: pd.DataFrame, runs: pd.DataFrame, *, x: str = "episode") -> t
     return per_run, how, notes
 
 
+#: Keys of the ``attrs`` in which :func:`select_agent` and :func:`drop_replays` record what they left out, for
+#: :func:`compare`'s notes (``export`` hands their frames to it as they are).
+AGENT_ATTR = "rltool.no_agent"
+REPLAYS_ATTR = "rltool.replays"
+
+
+def _runs(ids: Sequence[int]) -> str:
+    return f"run{'s' if len(ids) > 1 else ''} {_ids(sorted(ids))}"
+
+
+def evaluations_hint(run_ids: Sequence[int], evaluations: dict[int, list[int]] | None,
+                     skip: Sequence[int] = ()) -> str:
+    """``; their evaluation games are in evaluation runs 33 (of run 6), ...: name those to include them`` for those
+    of ``run_ids`` with ``rltool eval`` runs (other than ``skip``); '' when none has."""
+    kids = {int(r): [k for k in sorted(evaluations[int(r)]) if k not in skip]
+            for r in run_ids if (evaluations or {}).get(int(r))}  # fmt: skip
+    kids = {p: k for p, k in kids.items() if k}
+    if not kids:
+        return ""
+    n = sum(len(k) for k in kids.values())
+    if len(kids) == 1:
+        ((parent, k),) = kids.items()
+        return (f"; run {parent}'s evaluation games are in its evaluation run{'s' if n > 1 else ''} "
+                f"{', '.join(map(str, k))}: name {'it' if n == 1 else 'them'} to include them")  # fmt: skip
+    listed = ", ".join(f"{', '.join(map(str, k))} (of run {p})" for p, k in sorted(kids.items()))
+    return f"; their evaluation games are in evaluation runs {listed}: name those to include them"
+
+
+def replays_hint(replays: Sequence[int]) -> str:
+    """``; the filter left out evaluation runs ...`` (:func:`drop_replays`): where a filter's runs have no
+    evaluation games, those runs may be the ones asked for; '' when it left out none."""
+    if not replays:
+        return ""
+    n = len(replays)
+    return (f"; the filter left out {n} evaluation run{'s' if n > 1 else ''} ({_ids(sorted(replays))}), replays "
+            f"of stored runs' checkpoints: name {'it' if n == 1 else 'them'} to compare "
+            f"{'its' if n == 1 else 'their'} evaluation games")  # fmt: skip
+
+
+def left_out_notes(
+    runs: pd.DataFrame,
+    episodes: pd.DataFrame,
+    per_seed: pd.DataFrame,
+    modes: Sequence[str],
+    *,
+    no_agent: dict[str, Any] | None = None,
+    evaluations: dict[int, list[int]] | None = None,
+) -> tuple[list[str], set[int]]:
+    """Notes naming the runs of ``runs`` in no row of ``per_seed``, and why: they lack the ``--agent``
+    (``no_agent``: :func:`select_agent`'s record), have no episodes, or none in ``modes`` (then the modes they
+    have and their evaluation runs); and the ids so named. Runs with training episodes only outside an
+    ``--episodes`` range are not among them."""
+    scored = set(per_seed["run_id"].astype(int))
+    missing = [int(r) for r in runs["id"] if int(r) not in scored]
+    notes: list[str] = []
+    lacking = {int(r): a for r, a in (no_agent or {}).get("runs", {}).items()}
+    agentless = [r for r in missing if r in lacking]
+    if agentless:
+        theirs = sorted(set().union(*(lacking[r] for r in agentless)))
+        asked = (no_agent or {}).get("agent")
+        notes.append(f"left out {_runs(agentless)}: no agent '{asked}' ({'its' if len(agentless) == 1 else 'their'} "
+                     f"agents: {', '.join(theirs) or 'none'})")  # fmt: skip
+    have = {int(r): tuple(sorted(set(map(str, m)))) for r, m in episodes.groupby("run_id")["mode"]}
+    rest = [r for r in missing if r not in lacking]
+    empty = [r for r in rest if r not in have]
+    if empty:
+        notes.append(f"left out {_runs(empty)}: no episodes")
+    other = [r for r in rest if r in have and not set(have[r]) & set(modes)]
+    if other:
+        by_have: dict[tuple, list[int]] = {}
+        for r in other:
+            by_have.setdefault(have[r], []).append(r)
+        if len(by_have) == 1:
+            ((modes_had, _),) = by_have.items()
+            detail = f"{'it has' if len(other) == 1 else 'they have'} {', '.join(modes_had)}"
+        else:
+            detail = "; ".join(f"{_runs(ids)} {'has' if len(ids) == 1 else 'have'} {', '.join(m)}"
+                               for m, ids in sorted(by_have.items(), key=lambda kv: min(kv[1])))  # fmt: skip
+        named = runs["id"].astype(int).tolist()
+        hint = evaluations_hint(other, evaluations, named) if set(modes) & set(EVAL_MODES) else ""
+        notes.append(f"left out {_runs(other)}: no {' or '.join(modes)} episodes ({detail}){hint}")
+    return notes, set(agentless) | set(empty) | set(other)
+
+
+def evaluation_runs(store: Any, run_ids: Sequence[int]) -> dict[int, list[int]]:
+    """Run id -> its completed ``rltool eval`` runs, for those of ``run_ids`` that have any (the evaluation games
+    of a run's checkpoints are stored in those, not in the run); for :func:`compare`'s notes."""
+    from rltool.store import read
+
+    wanted = {int(r) for r in run_ids}
+    every = read.runs(store, status=COMPLETED)
+    out: dict[int, list[int]] = {}
+    for rid, parent, config in zip(every["id"].astype(int), every["parent_id"], every["config"], strict=True):
+        if not pd.isna(parent) and int(parent) in wanted and (config or {}).get("evaluation"):
+            out.setdefault(int(parent), []).append(rid)
+    return {p: sorted(k) for p, k in out.items()}
+
+
 MIN_SEEDS = 3  # below this a group's bootstrap CI collapses and the tests have (almost) no power
 
 
@@ -520,15 +633,20 @@ def compare(
     include_incomplete: bool = False,
     episode_range: tuple[int, int] | None = None,
     command: str = "compare",
+    evaluations: dict[int, list[int]] | None = None,
 ) -> dict[str, Any]:
     """Every table of ``rltool compare``: seeds, groups, pairs, how the curves were aligned, and notes.
 
     Only completed runs count unless ``include_incomplete``; ``notes`` says what was left out or pooled.
     ``episode_range`` scores the training episodes so numbered instead of the last ``window``. ``command`` is the
     one printing the notes: ``"export"`` has no ``--env`` or ``--power``, so its notes do not suggest them.
+    ``evaluations`` (:func:`evaluation_runs`) names the eval runs of runs left out for lacking an evaluation mode;
+    what :func:`select_agent` and :func:`drop_replays` left out, they record in the frames' ``attrs``.
     """
     if runs.empty:
         raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
+    no_agent = episodes.attrs.get(AGENT_ATTR)
+    replays = list(runs.attrs.get(REPLAYS_ATTR, ()))
     runs, status_note = completed_runs(runs, include_incomplete=include_incomplete)
     notes = [status_note] if status_note else []
     episodes = episodes[episodes["run_id"].isin(runs["id"].astype(int))]
@@ -537,12 +655,16 @@ def compare(
         within = f" within training episodes {episode_range[0]}-{episode_range[1]}" if episode_range else ""
         have = sorted(set(episodes["mode"].astype(str))) if len(episodes) else []
         hint = f" (they have {', '.join(have)}: --mode {'|'.join(have)})" if have else ""
+        if set(modes) & set(EVAL_MODES):
+            named = runs["id"].astype(int).tolist()
+            hint += replays_hint(replays) + evaluations_hint(named, evaluations, [*named, *replays])
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}{hint}")
-    notes += (mixing_notes(runs, per_seed, by=by, command=command) + pair_notes(per_seed)
-              + window_notes(per_seed, window, episode_range))  # fmt: skip
+    left, noted = left_out_notes(runs, episodes, per_seed, modes, no_agent=no_agent, evaluations=evaluations)
+    notes += (left + mixing_notes(runs, per_seed, by=by, command=command, power_diff=power_diff)
+              + pair_notes(per_seed) + window_notes(per_seed, window, episode_range))  # fmt: skip
     if episode_range is not None and "train" in modes:
         scored = set(per_seed.loc[per_seed["mode"] == "train", "run_id"].astype(int))
-        missing = sorted(set(runs["id"].astype(int)) - scored)
+        missing = sorted(set(runs["id"].astype(int)) - scored - noted)
         if missing:
             notes.append(f"left out run{'s' if len(missing) > 1 else ''} {_ids(missing)}: no training episodes in "
                          f"{episode_range[0]}-{episode_range[1]}")  # fmt: skip
@@ -698,9 +820,11 @@ def compare_from_store(
         columns=("run_id", "mode", "agent", "episode", "step", "return", "length", "success"),
     )  # fmt: skip
     episodes = select_agent(episodes, agent)
+    evaluations = evaluation_runs(store, runs["id"].astype(int).tolist()) if set(modes) & set(EVAL_MODES) else None
     result = compare(
         runs,
         episodes,
+        evaluations=evaluations,
         by=by,
         window=window,
         modes=modes,
@@ -737,7 +861,8 @@ def pooled_agents_note(episodes: pd.DataFrame) -> str | None:
 
 def select_agent(episodes: pd.DataFrame, agent: str | None) -> pd.DataFrame:
     """Only ``agent``'s episodes (``--agent``; all when None); an agent the runs do not have is a usage error
-    naming the ones they have, with the closest."""
+    naming the ones they have, with the closest. The runs without it, and their agents, are recorded in the
+    result's ``attrs[AGENT_ATTR]`` (``{"agent": ..., "runs": {run_id: [agents]}}``) for :func:`compare`'s note."""
     if agent is None:
         return episodes
     stored = sorted(map(str, episodes["agent"].unique()))
@@ -745,7 +870,10 @@ def select_agent(episodes: pd.DataFrame, agent: str | None) -> pd.DataFrame:
         close = difflib.get_close_matches(agent, stored, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise UsageError(f"--agent {agent!r}: the selected runs have agents {', '.join(stored) or 'none'}{hint}")
-    return episodes[episodes["agent"] == agent]
+    agents = episodes.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a))))
+    out = episodes[episodes["agent"] == agent]
+    out.attrs[AGENT_ATTR] = {"agent": agent, "runs": {int(r): a for r, a in agents.items() if agent not in a}}
+    return out
 
 
 class Stages(dict[int, int]):
@@ -812,6 +940,7 @@ def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     its tags and continue from its trained weights or, fresh, repeat its seed). Named by id, they count."""
     notes: list[str] = []
     is_replay = [bool((c or {}).get("evaluation")) for c in runs["config"]] if len(runs) else []
+    ids = runs["id"].astype(int).tolist() if len(runs) else []
     if any(is_replay):
         mask = np.asarray(is_replay, dtype=bool)
         left = ", ".join(str(int(i)) for i in runs.loc[mask, "id"])
@@ -840,4 +969,6 @@ def drop_replays(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
                    + (" or repeating their seeds from new weights" if stages.fresh else ""))  # fmt: skip
             notes.append(f"left out runs {listed}: {why}, not seeds; name them to include them")
         runs = runs[~runs["id"].astype(int).isin(list(stages))].reset_index(drop=True)
+    if any(is_replay):  # for compare's error when the runs kept have no evaluation games
+        runs.attrs[REPLAYS_ATTR] = sorted(int(i) for i, r in zip(ids, is_replay, strict=True) if r)
     return runs, notes

@@ -109,6 +109,17 @@ def _by_task(x: np.ndarray, tasks: Sequence[Any] | None) -> list[np.ndarray]:
     return [x[keys == k] for k in dict.fromkeys(keys.tolist())]
 
 
+def pooled_sd(scores: np.ndarray | Sequence[np.ndarray]) -> float:
+    """SD within tasks, pooled: ``sqrt(sum of squared deviations from each task's mean / sum(n_task - 1))``.
+
+    The spread of seeds with the differences between task means taken out; NaN when no task has 2 scores."""
+    strata = [s for s in _strata(scores) if len(s) > 1]
+    df = sum(len(s) - 1 for s in strata)
+    if not df:
+        return math.nan
+    return float(math.sqrt(sum(float(((s - s.mean()) ** 2).sum()) for s in strata) / df))
+
+
 # ---------------------------------------------------------------------------------------
 # Two groups
 # ---------------------------------------------------------------------------------------
