@@ -6,11 +6,37 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from rltool.analysis import seeds
 
 STOCHASTIC = np.array([43.61, 9.14, 4.01, 45.66])
 DETERMINISTIC = np.array([-0.98, -3.89, -6.42, 0.14])
+#: 20 scores, N(0, 1) with numpy seed 5: bootstrap intervals strictly inside their range.
+NORMAL = np.random.default_rng(5).normal(0.0, 1.0, 20)
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    """The q-th percentile by linear interpolation between order statistics, written out (numpy's default)."""
+    v = np.sort(values)
+    pos = (len(v) - 1) * q / 100
+    lo = int(math.floor(pos))
+    hi = min(lo + 1, len(v) - 1)
+    return float(v[lo] + (pos - lo) * (v[hi] - v[lo]))
+
+
+def _hand_iqm_ci(tasks: list[np.ndarray], n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """IQM and 95% CI by a stratified bootstrap written out: per task, in order, ``n_boot`` draws of its runs
+    (numpy's generator with ``seed``); the IQM of each replicate is the mean of its middle half after cutting
+    ``floor(n / 4)`` scores at each end."""
+    rng = np.random.default_rng(seed)
+    draws = [t[rng.integers(0, len(t), size=(n_boot, len(t)))] for t in tasks]
+    reps = np.sort(np.concatenate(draws, axis=1), axis=1)
+    n = reps.shape[1]
+    cut = n // 4
+    iqms = reps[:, cut:n - cut].mean(axis=1)
+    pooled = np.sort(np.concatenate(tasks))
+    return float(pooled[cut:n - cut].mean()), _percentile(iqms, 2.5), _percentile(iqms, 97.5)
 
 
 def test_golden_table_4_2_stochastic_means() -> None:
@@ -19,7 +45,9 @@ def test_golden_table_4_2_stochastic_means() -> None:
     assert agg["sd"] == pytest.approx(22.089, abs=5e-4)
     assert agg["median"] == pytest.approx(26.375)
     assert agg["iqm"] == pytest.approx(26.375)  # middle two of four seeds
-    assert agg["iqm_low"] <= agg["iqm"] <= agg["iqm_high"]
+    # 3 of 4 draws of the lowest seed (p = 0.051 > 0.025) put both middle values there: the CI reaches the extremes
+    assert (agg["iqm_low"], agg["iqm_high"]) == pytest.approx((4.01, 45.66), abs=1e-9)
+    assert (agg["iqm"], agg["iqm_low"], agg["iqm_high"]) == pytest.approx(_hand_iqm_ci([STOCHASTIC]), abs=1e-9)
 
 
 def test_golden_table_4_2_deterministic_means() -> None:
@@ -36,6 +64,29 @@ def test_bootstrap_is_reproducible_and_seed_dependent() -> None:
     assert a[1] < a[0] < a[2]
 
 
+def test_iqm_ci_numbers_match_a_bootstrap_written_out() -> None:
+    """The fixed-seed CI of 20 scores, pinned and recomputed by hand; two tasks are resampled each within itself."""
+    point, lo, hi = seeds.iqm_ci(NORMAL, seed=0)
+    assert (point, lo, hi) == pytest.approx((-0.30033532177, -0.73585794903, 0.21297111139), abs=1e-9)
+    assert (point, lo, hi) == pytest.approx(_hand_iqm_ci([NORMAL]), abs=1e-12)
+    tasks = [NORMAL[:8], NORMAL[8:] + 10.0]
+    strat = seeds.iqm_ci(tasks, seed=0)
+    assert strat == pytest.approx((6.53782533744, 6.12956816200, 7.02027592089), abs=1e-9)
+    assert strat == pytest.approx(_hand_iqm_ci(tasks), abs=1e-12)
+    agg = seeds.aggregate(np.concatenate(tasks), tasks=["a"] * 8 + ["b"] * 12)  # strata from the task labels
+    assert (agg["iqm"], agg["iqm_low"], agg["iqm_high"]) == pytest.approx(strat, abs=1e-12)
+
+
+def test_iqm_ci_narrows_as_seeds_are_added() -> None:
+    """The same 20 scores four times over: the IQM is unchanged and the CI about half as wide (1 / sqrt(4))."""
+    point, lo, hi = seeds.iqm_ci(NORMAL)
+    point4, lo4, hi4 = seeds.iqm_ci(np.tile(NORMAL, 4))
+    assert point4 == pytest.approx(point)
+    assert hi - lo == pytest.approx(0.94882906042, abs=1e-9)
+    assert hi4 - lo4 == pytest.approx(0.45351177595, abs=1e-9)
+    assert 0.4 < (hi4 - lo4) / (hi - lo) < 0.6
+
+
 def test_stratified_bootstrap_resamples_within_tasks() -> None:
     reps = seeds.stratified_bootstrap([np.zeros(3), np.full(3, 100.0)], np.mean, n_boot=200)
     assert np.all(reps == 50.0)  # each replicate keeps three runs of each task
@@ -44,17 +95,44 @@ def test_stratified_bootstrap_resamples_within_tasks() -> None:
 def test_probability_of_improvement_counts_ties_as_half() -> None:
     p, lo, hi = seeds.probability_of_improvement(np.array([1.0, 2, 3]), np.array([0.0, 2, 5]))
     assert p == pytest.approx(4.5 / 9)
-    assert 0.0 <= lo <= p <= hi <= 1.0
+    assert (lo, hi) == (0.0, 1.0)  # 3 seeds a side: a replicate can draw any seed three times
     p, lo, hi = seeds.probability_of_improvement(np.array([10.0, 11]), np.array([0.0, 1]))
     assert (p, lo, hi) == (1.0, 1.0, 1.0)
 
 
+def test_probability_of_improvement_ci_matches_a_bootstrap_written_out() -> None:
+    """P(X > Y) of 10 scores against 10, its CI pinned and recomputed: per task, X's draws then Y's."""
+    x, y = NORMAL[:10] + 0.5, NORMAL[10:]
+    p, lo, hi = seeds.probability_of_improvement(x, y)
+    assert (p, lo, hi) == pytest.approx((0.78, 0.54, 0.96), abs=1e-12)
+    rng = np.random.default_rng(0)
+    xb, yb = x[rng.integers(0, 10, size=(2000, 10))], y[rng.integers(0, 10, size=(2000, 10))]
+    reps = np.array([np.mean([[a > b for b in ys] for a in xs]) for xs, ys in zip(xb, yb, strict=True)])
+    assert p == pytest.approx(np.mean([[a > b for b in y] for a in x]))  # no ties here
+    assert (lo, hi) == pytest.approx((_percentile(reps, 2.5), _percentile(reps, 97.5)), abs=1e-12)
+
+
 def test_welch_and_mann_whitney() -> None:
-    t, p = seeds.welch(np.array([1.0, 2, 3, 4]), np.array([2.0, 4, 6, 8]))
-    assert t == pytest.approx(-math.sqrt(3))
-    assert 0.1 < p < 0.2
+    """Unequal sizes and spreads, where Welch (p 0.3013) and Student's pooled t (p 0.0974) part clearly."""
+    x, y = np.array([1.0, 2, 3, 4, 5, 6]), np.array([2.0, 9, 15])
+    t, p = seeds.welch(x, y)
+    vx, vy = 3.5 / 6, 127 / 9  # sample variances (ddof=1: 3.5 and 127/3) over n
+    df = (vx + vy) ** 2 / (vx**2 / 5 + vy**2 / 2)  # Welch-Satterthwaite
+    assert df == pytest.approx(2.167290633, abs=1e-9)
+    assert t == pytest.approx((3.5 - 26 / 3) / math.sqrt(vx + vy), abs=1e-12)
+    assert t == pytest.approx(-1.347826087, abs=1e-9)
+    assert p == pytest.approx(2 * stats.t.sf(abs(t), df), abs=1e-12)
+    assert p == pytest.approx(0.301290044, abs=1e-6)
+    assert stats.ttest_ind(x, y).pvalue == pytest.approx(0.097387081, abs=1e-6)  # Student's: what Welch is not
+    t1, p1 = seeds.welch(np.array([1.0, 2, 3, 4]), np.array([2.0, 4, 6, 8]))
+    assert t1 == pytest.approx(-math.sqrt(3)) and p1 == pytest.approx(0.1515805, abs=1e-6)  # Student's: 0.1340
     u, p_u = seeds.mann_whitney(np.array([1.0, 2, 3]), np.array([4.0, 5, 6]))
     assert u == 0.0 and p_u == pytest.approx(0.1)
+    a, b = np.array([1.5, 3, 4, 8, 9]), np.array([2.0, 5, 6, 7, 10, 11, 12])  # no ties: scipy's exact p
+    u, p_u = seeds.mann_whitney(a, b)
+    assert u == 10.0 and p_u == pytest.approx(106 / 396, abs=1e-12)  # twice the 106 of the 792 splits with U <= 10
+    assert p_u == pytest.approx(stats.mannwhitneyu(a, b, method="exact").pvalue, abs=1e-12)
+    assert abs(p_u - stats.mannwhitneyu(a, b, method="asymptotic").pvalue) > 0.01  # 0.2556: not the approximation
     assert all(math.isnan(v) for v in seeds.welch(np.array([1.0]), np.array([2.0, 3.0])))
 
 
@@ -77,7 +155,15 @@ def test_optimality_gap_and_performance_profile() -> None:
     assert seeds.optimality_gap(np.array([0.5, 1.2, 0.9]), 1.0) == pytest.approx((0.5 + 0.1) / 3)
     frac, lo, hi = seeds.performance_profile(np.array([1.0, 2, 3, 4]), np.array([0.0, 2.5, 5.0]))
     assert frac.tolist() == [1.0, 0.5, 0.0]
-    assert np.all(lo <= frac) and np.all(frac <= hi)
+    assert lo.tolist() == [1.0, 0.0, 0.0] and hi.tolist() == [1.0, 1.0, 0.0]  # 4 runs: any share can be drawn
+    tau = np.array([-1.0, 0.0, 0.5])
+    frac, lo, hi = seeds.performance_profile(NORMAL, tau)
+    assert frac.tolist() == pytest.approx([0.8, 0.4, 0.2])
+    assert lo.tolist() == pytest.approx([0.6, 0.2, 0.05]) and hi.tolist() == pytest.approx([0.95, 0.6, 0.4])
+    boot = NORMAL[np.random.default_rng(0).integers(0, 20, size=(2000, 20))]  # written out: one draw of runs
+    for j, t in enumerate(tau):  # ... shared by every threshold
+        shares = (boot > t).mean(axis=1)
+        assert (lo[j], hi[j]) == pytest.approx((_percentile(shares, 2.5), _percentile(shares, 97.5)), abs=1e-12)
 
 
 def test_mann_whitney_is_exact_for_small_groups_with_ties() -> None:
@@ -149,3 +235,13 @@ def test_mann_whitney_is_exact_with_one_seed_a_side(x: list[float], y: list[floa
 def test_mann_whitney_one_seed_against_five_gives_four_sixths() -> None:
     u, p = seeds.mann_whitney(np.array([1.0]), np.array([0.0, 2, 3, 4, 5]))
     assert (u, p) == (1.0, pytest.approx(4 / 6))
+
+
+def test_pooled_sd_takes_the_spread_within_tasks() -> None:
+    """1, 2, 3 and 10, 14: squared deviations 2 and 8 over 2 + 1 degrees of freedom; the gap between the tasks'
+    means (2 and 12) adds nothing, while the plain SD of the five is 5.70."""
+    assert seeds.pooled_sd([np.array([1.0, 2, 3]), np.array([10.0, 14])]) == pytest.approx(math.sqrt(10 / 3))
+    assert np.std([1.0, 2, 3, 10, 14], ddof=1) == pytest.approx(5.700877, abs=1e-6)
+    assert seeds.pooled_sd(np.array([1.0, 2, 3, 10])) == pytest.approx(np.std([1.0, 2, 3, 10], ddof=1))  # one task
+    assert seeds.pooled_sd([np.array([1.0]), np.array([2.0, 4.0])]) == pytest.approx(math.sqrt(2))  # one-seed task
+    assert math.isnan(seeds.pooled_sd([np.array([1.0]), np.array([5.0])]))
