@@ -406,11 +406,17 @@ def table_from_store(
         return result["groups"] if name == "compare" else result["seeds"]
     if name == "rules":
         return rules_table(pd.concat([read.rule_firings(store, r) for r in run_ids], ignore_index=True))
-    frames = [
-        changes_table(run_report(store, str(r), series=series, detector=detector, penalty=penalty,
-                                 n_changes=n_changes, tolerance=tolerance, detector_opts=detector_opts))
-        for r in run_ids
-    ]  # fmt: skip
+    frames = []
+    for r in run_ids:
+        report = run_report(store, str(r), series=series, detector=detector, penalty=penalty, n_changes=n_changes,
+                            tolerance=tolerance, detector_opts=detector_opts)  # fmt: skip
+        frames.append(changes_table(report))
+        if notes is not None:  # a true change left out of the scores (too close to the end) is said, as analyze does
+            for sec in report["sections"]:
+                for note in sec["changes"].get("notes", []):
+                    text = note if len(run_ids) == 1 else f"run {r}: {note}"
+                    if note.startswith("true change") and text not in notes:
+                        notes.append(text)
     return pd.concat(frames, ignore_index=True)
 
 

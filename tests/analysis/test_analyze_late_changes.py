@@ -36,8 +36,10 @@ def test_a_change_in_the_last_minimum_segment_is_not_scored_anywhere(cli, tmp_pa
         assert (around["change"], around["after"], around["n_after"]) == (21, [21, 37], 17)
     text = " ".join(cli("analyze", "late").output.split())
     assert "true: 21 note: " + LATE in text
-    table = cli("export", "changes", "late").output.splitlines()
+    res = cli("export", "changes", "late")
+    table = res.stdout.splitlines()
     assert sorted({line.split(",")[9] for line in table[1:]} - {""}) == ["21"]
+    assert res.stderr.splitlines() == [f"note: {LATE}"]  # said once for the run's two agents
     res = cli("plot", "curves", "late", "-o", str(tmp_path / "c.png"))
     assert res.exit_code == 0 and f"note: {LATE}\n" in res.output
     res = cli("plot", "rules", "late", "-o", str(tmp_path / "r.png"))
