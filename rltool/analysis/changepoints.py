@@ -721,4 +721,53 @@ def make_detector(
         raise option_error(exc, penalty=penalty, options=options or {}) from None
     if not (callable(getattr(detector, "fit", None)) and callable(getattr(detector, "predict", None))):
         raise PluginBroken(f"detector plugin '{name}' has no fit(signal) / predict() methods")
-    return detector
+    return CheckedDetector(name, detector)
+
+
+class CheckedDetector:
+    """A detector behind checks: an exception inside its fit/predict, or a change index outside the signal, is
+    one line naming the plugin (:class:`PluginBroken`) instead of a traceback from deep inside the analysis.
+
+    Everything else (``online``, ``penalty_``, ``resolution_``, ``min_size``, ...) reads through to the detector.
+    """
+
+    def __init__(self, name: str, detector: Any) -> None:
+        self._name, self._detector, self._n = name, detector, 0
+
+    def __getattr__(self, key: str) -> Any:
+        return getattr(self._detector, key)
+
+    @property
+    def label(self) -> str:
+        """The detector's own label, else its class name."""
+        return getattr(self._detector, "label", type(self._detector).__name__)
+
+    def fit(self, signal: np.ndarray) -> CheckedDetector:
+        """The detector's fit; its own parameter errors pass through as they are."""
+        self._n = len(signal)
+        try:
+            self._detector.fit(signal)
+        except UsageError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a plugin's bug, told as one line
+            raise PluginBroken(f"detector '{self._name}' failed in fit: {type(exc).__name__}: {exc}") from None
+        return self
+
+    def predict(self) -> list[int]:
+        """The detector's change indices, checked: whole numbers within the fitted signal, sorted."""
+        try:
+            found = list(self._detector.predict())
+        except UsageError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise PluginBroken(f"detector '{self._name}' failed in predict: {type(exc).__name__}: {exc}") from None
+        try:
+            idx = [int(i) for i in found]
+        except (TypeError, ValueError):
+            raise PluginBroken(f"detector '{self._name}': predict() must return change indices (whole numbers), "
+                               f"got {found[:5]!r}") from None  # fmt: skip
+        bad = [raw for i, raw in zip(idx, found, strict=True) if i != raw or not 0 <= i < self._n]
+        if bad:
+            raise PluginBroken(f"detector '{self._name}': predict() returned {bad[0]!r}, not an index of the "
+                               f"{self._n}-point signal (0-{self._n - 1}; {len(bad)} such)")  # fmt: skip
+        return sorted(set(idx))
