@@ -528,10 +528,7 @@ def left_out_notes(
     lacking = {int(r): a for r, a in (no_agent or {}).get("runs", {}).items()}
     agentless = [r for r in missing if r in lacking]
     if agentless:
-        theirs = sorted(set().union(*(lacking[r] for r in agentless)))
-        asked = (no_agent or {}).get("agent")
-        notes.append(f"left out {_runs(agentless)}: no agent '{asked}' ({'its' if len(agentless) == 1 else 'their'} "
-                     f"agents: {', '.join(theirs) or 'none'})")  # fmt: skip
+        notes.append(no_agent_note({r: lacking[r] for r in agentless}, (no_agent or {}).get("agent")))
     have = {int(r): tuple(sorted(set(map(str, m)))) for r, m in episodes.groupby("run_id")["mode"]}
     rest = [r for r in missing if r not in lacking]
     empty = [r for r in rest if r not in have]
@@ -552,6 +549,15 @@ def left_out_notes(
         hint = evaluations_hint(other, evaluations, named) if set(modes) & set(EVAL_MODES) else ""
         notes.append(f"left out {_runs(other)}: no {' or '.join(modes)} episodes ({detail}){hint}")
     return notes, set(agentless) | set(empty) | set(other)
+
+
+def no_agent_note(lacking: dict[int, Any], asked: str | None) -> str:
+    """``left out runs 16, 17: no agent 'agent_0' (their agents: agent)`` for the runs ``lacking`` maps to their
+    agents (:func:`select_agent`'s record)."""
+    ids = sorted(lacking)
+    theirs = sorted(set().union(*(set(a) for a in lacking.values())))
+    return (f"left out {_runs(ids)}: no agent '{asked}' ({'its' if len(ids) == 1 else 'their'} agents: "
+            f"{', '.join(theirs) or 'none'})")  # fmt: skip
 
 
 def evaluation_runs(store: Any, run_ids: Sequence[int]) -> dict[int, list[int]]:

@@ -360,7 +360,7 @@ def table_from_store(
     agent's episodes for compare, ``episode_range`` the training episodes it scores; ``penalty``, ``n_changes``,
     ``tolerance`` and ``detector_opts`` are ``rltool analyze``'s settings for the changes table.
     """
-    from rltool.analysis.comparison import compare, select_agent
+    from rltool.analysis.comparison import EVAL_MODES, compare, evaluation_runs, select_agent
     from rltool.analysis.report import run_report
     from rltool.store import read
 
@@ -398,9 +398,10 @@ def table_from_store(
             if notes is not None:
                 notes.extend(left)
         episodes = select_agent(read.episodes(store, run_ids), agent)
-        result = compare(runs, episodes, by=by, window=window, modes=modes or ("train",),
-                         include_incomplete=include_incomplete, episode_range=episode_range,
-                         command="export")  # fmt: skip
+        asked = tuple(modes or ("train",))
+        evaluations = evaluation_runs(store, run_ids) if set(asked) & set(EVAL_MODES) else None  # for its notes
+        result = compare(runs, episodes, by=by, window=window, modes=asked, include_incomplete=include_incomplete,
+                         episode_range=episode_range, command="export", evaluations=evaluations)  # fmt: skip
         if notes is not None:
             notes.extend(result.get("notes", []))
         return result["groups"] if name == "compare" else result["seeds"]

@@ -12,8 +12,10 @@ import pandas as pd
 from rltool.analysis import plots, seeds
 from rltool.analysis.changepoints import make_detector
 from rltool.analysis.comparison import (
+    AGENT_ATTR,
     continued_from,
     group_key,
+    no_agent_note,
     pooled_agents_note,
     range_note,
     seed_table,
@@ -362,6 +364,9 @@ def plot(
     first_events = read.events(store, ids[0])
     if kind in ("curves", "profile"):  # one agent's returns (--agent), or the mean over agents, said in a note
         episodes = select_agent(episodes, agent)
+        lacking = (episodes.attrs.get(AGENT_ATTR) or {}).get("runs", {})
+        if lacking and notes is not None:  # as compare says it: a run without the agent is not silently gone
+            notes.append(no_agent_note(lacking, agent))
         pooled = pooled_agents_note(episodes)
         staged = stage_note(continued_from(runs))  # named with their parent (a filter leaves them out)
         for note in (pooled, staged):

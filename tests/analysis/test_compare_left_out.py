@@ -102,7 +102,8 @@ def test_runs_without_episodes_in_the_mode_are_named_with_their_evaluation_runs(
     assert train["notes"][0] == "left out run 4: no train episodes (it has deterministic)"
     res = cli("export", "compare-seeds", "1", "2", "3", "6", "--mode", "deterministic", "-f", "json")
     assert res.exit_code == 0, res.output
-    assert "note: left out runs 1, 2, 3: no deterministic episodes (they have train)" in res.output
+    assert ("note: left out runs 1, 2, 3: no deterministic episodes (they have train); their evaluation games are "
+            "in evaluation runs 4 (of run 1), 5 (of run 2): name those to include them") in _flat(res.stderr)
     assert [r["run_id"] for r in json.loads(res.stdout)] == [6]
 
 

@@ -72,3 +72,12 @@ def test_curves_of_a_two_agent_run_say_whose_series_they_draw_and_mark_changes_o
                      f"{ends[(1, 5)] + 1:g}); run 2 reaches them at other steps"]  # fmt: skip
     res = cli("plot", "curves", "1", "2", "--x", "step", "-o", str(tmp_path / "s.png"))
     assert res.exit_code == 0 and "note: true changes drawn at the steps where run 1 starts" in res.output
+
+
+def test_curves_with_an_agent_name_the_runs_that_lack_it(cli, tmp_path) -> None:
+    assert cli("run", "territory", "facl", "--episodes", "3", "-q").exit_code == 0
+    assert cli("run", "ball-balance", "facl", "--episodes", "3", "-q").exit_code == 0
+    for kind in ("curves", "profile"):
+        res = cli("plot", kind, "1", "2", "-o", str(tmp_path / f"{kind}.png"), "--agent", "defender")
+        assert res.exit_code == 0, res.output
+        assert "note: left out run 2: no agent 'defender' (its agents: agent_0, agent_1)" in res.output
