@@ -22,6 +22,7 @@ import dataclasses
 import difflib
 import json
 import math
+import numbers
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -285,8 +286,20 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+#: The keywords :func:`param` takes besides the default and the doc (what :meth:`Params.check` enforces).
+PARAM_KEYWORDS = ("range", "choices", "exclusive_lo")
+
+
 def param(default: Any, doc: str, **metadata: Any) -> Any:
-    """Shorthand for a documented dataclass field: ``lr: float = param(3e-4, "learning rate")``."""
+    """Shorthand for a documented dataclass field: ``lr: float = param(3e-4, "learning rate", range=(0.0, 1.0))``.
+
+    Raises TypeError for a keyword other than ``range``, ``choices`` and ``exclusive_lo`` (a misspelt ``rnage``
+    would otherwise drop the check it meant)."""
+    for key in metadata:
+        if key not in PARAM_KEYWORDS:
+            close = difflib.get_close_matches(key, PARAM_KEYWORDS, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise TypeError(f"param() got an unknown keyword '{key}'{hint} (valid: {', '.join(PARAM_KEYWORDS)})")
     meta = {"doc": doc, **metadata}
     if isinstance(default, list | dict | set):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
@@ -331,7 +344,16 @@ class RunContext(Protocol):
     budget: Budget
     mode: Mode
     env_params: Params
+    #: The folder of this run's artifact files (:meth:`artifact_path` names a file in it).
     artifacts_dir: str
+    #: In a ``--from`` stage, where it starts: ``parent_id``, ``stage`` (1 for the first child), ``kind``
+    #: ("surgical": only ``surgical_params`` changed, keep the optimiser state; "rebuild": keep the weights; "fresh":
+    #: the parent kept no final checkpoint), ``changed`` (``{"env"|"algo": {param: [old, new]}}``) and
+    #: ``checkpoint`` (the parent's verified ``final`` file, or None); None in a run that is no ``--from`` stage
+    #: (and in an ``rltool eval``, which loads its checkpoint itself).
+    lineage: dict[str, Any] | None
+    #: The run a ``--from`` stage continues from, or the run an ``rltool eval`` plays; None otherwise.
+    parent_id: int | None
 
     def make_env(self, *, slot: int = 0) -> Any:
         """A new recorded env instance (gymnasium.Env or pettingzoo.ParallelEnv); ``slot`` tells copies apart."""
@@ -381,13 +403,16 @@ class RunContext(Protocol):
         learning: bool | None = None,
         td: Any = None,
         rules: tuple[Sequence[int | str], Sequence[int], Sequence[float]] | None = None,
+        wall_s: float | None = None,
+        count_steps: bool = True,
         **extra: Any,
     ) -> None:
         """Record an episode played outside a recorded env (e.g. a compiled simulation kernel).
 
         ``td`` is the episode's array of TD errors (or a precomputed :class:`rltool.stats.TDStats`);
-        ``rules`` is ``(ids, n_fired, strength_sum)`` (lists or numpy arrays).
-        Episode numbers are 1-based and counted per (mode, agent).
+        ``rules`` is ``(ids, n_fired, strength_sum)`` (lists or numpy arrays); ``wall_s`` the episode's seconds.
+        ``count_steps`` adds ``length`` to the run's steps: pass False for all but one agent of a game, so that a game
+        step counts once. Episode numbers are 1-based and counted per (mode, agent).
         """
 
     def metric(self, key: str, value: float, step: int) -> None:
@@ -401,7 +426,8 @@ class RunContext(Protocol):
         update); ``rltool run`` prints it as ``note: ...`` on stderr, also with ``--quiet``."""
 
     def save_artifact(self, kind: str, path: str, *, step: int | None = None) -> None:
-        """Register a file written under :attr:`artifacts_dir` (checkpoint, snapshot)."""
+        """Register a file written under :attr:`artifacts_dir` (checkpoint, snapshot) with its sha256, at ``step``
+        (default: :attr:`steps_done`) and the current episode."""
 
     def artifact_path(self, name: str) -> str:
         """Where to write an artifact file called ``name`` for this run."""
@@ -420,7 +446,7 @@ class RunContext(Protocol):
 
     @property
     def steps_done(self) -> int:
-        """Environment steps taken so far."""
+        """Training environment steps taken so far (agent-steps after :meth:`count_agent_steps`)."""
 
     def count_agent_steps(self) -> None:
         """Count a multi-agent env's step once per acting agent from now on, for algorithms whose step
@@ -435,7 +461,8 @@ class EnvPlugin:
 
     Params: ClassVar[type[Params]] = NoParams
     description: ClassVar[str] = ""
-    #: Names of the agents, for multi-agent envs (informational).
+    #: True when :meth:`make` builds a ``pettingzoo.ParallelEnv`` (informational: rltool tells a multi-agent env
+    #: from the env itself).
     multi_agent: ClassVar[bool] = False
     #: True when every agent gets the team's reward (Pistonball): a game's return is then one agent's, not a sum.
     team_reward: ClassVar[bool] = False
@@ -540,16 +567,99 @@ def space_kind(space: Any) -> str:
 # Executable contract checks for plugin authors
 # ---------------------------------------------------------------------------------------
 def check_params(cls: type[Params]) -> None:
-    """Raise :class:`ParamError` unless ``cls`` is a Params dataclass with every field typed and defaulted."""
+    """Raise :class:`ParamError` unless ``cls`` is a Params dataclass whose every annotated attribute is a field, typed
+    and defaulted, and every default is of its field's type, in its range and among its choices (a default the
+    user could not give would be stored with each run, and ``--from`` would refuse it). The error's ``where`` is the
+    ``file:line: source`` of the field, when found."""
     if not (isinstance(cls, type) and issubclass(cls, Params) and dataclasses.is_dataclass(cls)):
         raise ParamError(f"{cls!r} must be a dataclass subclassing rltool.api.Params")
     hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        if f.name not in hints:
-            raise ParamError(f"{cls.__name__}.{f.name} has no type annotation")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name, hint in hints.items():  # an undecorated subclass inherits the dataclass but none of its annotations
+        owner = _declaring_class(cls, name)
+        undecorated = issubclass(owner, Params) and "__dataclass_fields__" not in owner.__dict__
+        if undecorated and name not in fields and typing.get_origin(hint) is not ClassVar and hint is not ClassVar:
+            raise _field_error(owner, name, f"{cls.__name__}.{name} is annotated but not a field: decorate "
+                                            f"{owner.__name__} with @dataclass")  # fmt: skip
+    for name, f in fields.items():
+        owner = _declaring_class(cls, name)
+        if name not in hints:
+            raise _field_error(owner, name, f"{cls.__name__}.{name} has no type annotation")
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:  # type: ignore[misc]
-            raise ParamError(f"{cls.__name__}.{f.name} has no default")
-    cls().check()
+            raise _field_error(owner, name, f"{cls.__name__}.{name} has no default")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        head = f"{cls.__name__}.{name}: the default {default!r}"
+        if not _is_of_type(default, hints[name]):
+            finite = not isinstance(default, float) or math.isfinite(default)
+            what = f"of its annotated type {_type_name(hints[name])}" if finite else "a finite number"
+            raise _field_error(owner, name, f"{head} is not {what}")
+        choices = f.metadata.get("choices")
+        if choices is not None and default not in choices:
+            raise _field_error(owner, name, f"{head} is not one of its choices ({', '.join(map(str, choices))})")
+        rng = f.metadata.get("range")
+        open_lo = bool(f.metadata.get("exclusive_lo", False))
+        if rng is not None and default is not None and out_of_range(default, rng, exclusive_lo=open_lo):
+            valid = range_text(rng, exclusive_lo=open_lo)
+            raise _field_error(owner, name, f"{head} is out of range; it must be {valid}")
+    try:
+        cls().check()
+    except ParamError as exc:
+        raise ParamError(f"{cls.__name__}: its defaults fail its own check: {exc}") from None
+
+
+def _is_of_type(value: Any, tp: Any) -> bool:
+    """Whether a default is a value of annotation ``tp`` as :func:`coerce` would give it (an int is a float; a float
+    must be finite, as ``--set`` requires)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is Any:
+        return True
+    if origin in (typing.Union, types.UnionType):
+        return any(_is_of_type(value, a) for a in args)
+    if origin is Literal:
+        return value in args
+    if tp is type(None):
+        return value is None
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if tp is float:
+        return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+    if tp is str:
+        return isinstance(value, str)
+    if origin in (dict, Mapping) or tp is dict:
+        return isinstance(value, Mapping)
+    if origin in (list, tuple, Sequence) or tp in (list, tuple):
+        inner = args[0] if args else Any
+        return isinstance(value, list | tuple) and all(_is_of_type(v, inner) for v in value)
+    return isinstance(value, origin or tp) if isinstance(origin or tp, type) else True
+
+
+def _declaring_class(cls: type, name: str) -> type:
+    """The class in ``cls``'s MRO whose own annotations declare ``name`` (``cls`` when none does)."""
+    for klass in cls.__mro__:
+        if name in klass.__dict__.get("__annotations__", {}):
+            return klass
+    return cls
+
+
+def _field_error(owner: type, name: str, message: str) -> ParamError:
+    """A ParamError whose ``where`` is the ``file:line: source`` of the line declaring ``name`` in ``owner``."""
+    import inspect
+    import re
+
+    err = ParamError(message)
+    err.where = None  # type: ignore[attr-defined]
+    try:
+        lines, start = inspect.getsourcelines(owner)
+        path = inspect.getsourcefile(owner)
+    except (OSError, TypeError):  # made at run time (make_dataclass) or source not shipped
+        return err
+    for i, line in enumerate(lines):
+        if re.match(rf"\s*{re.escape(name)}\s*:", line):
+            err.where = f"{path}:{start + i}: {line.strip()}"  # type: ignore[attr-defined]
+            break
+    return err
 
 
 def check_env(plugin: EnvPlugin, *, seed: int = 0, steps: int = 50) -> None:
