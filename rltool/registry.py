@@ -1,9 +1,10 @@
 """Plugin discovery through entry points: metadata first, import only when a plugin is used.
 
 Groups: ``rltool.envs``, ``rltool.algos``, ``rltool.detectors``.  The entry-point name is the
-plugin id.  A plugin that fails to import is kept with its error and breaks nothing else;
-``RLTOOL_DISABLE_PLUGINS=a,b`` skips named plugins.  Any registered gymnasium id works as an
-env without a plugin.
+plugin id.  A plugin that fails to import, or whose ``Params`` break the contract (:func:`rltool.api.check_params`),
+is kept with its error and breaks nothing else; a name that two entry points register with different targets is
+used by neither (which one won would depend on the order of ``sys.path``).  ``RLTOOL_DISABLE_PLUGINS=a,b`` skips
+named plugins.  Any registered gymnasium id works as an env without a plugin.
 """
 
 from __future__ import annotations
@@ -32,26 +33,68 @@ class PluginInfo:
     entry_point: EntryPoint | None = None
     _obj: Any = field(default=None, repr=False)
     error: str | None = None
+    #: The whole traceback of an import error (None for a contract error).
     error_detail: str | None = None
+    #: Where the error happened, for the plugin's author: ``file:line in function: source line`` of the innermost
+    #: frame inside the plugin's own package (a syntax error's line; a Params field's), or None.
+    error_where: str | None = None
+    #: The other entry points registering this name with another target (then neither is used).
+    clashes: list[PluginInfo] = field(default_factory=list, repr=False)
 
     def load(self) -> Any:
-        """The plugin class or factory; raises :class:`PluginBroken` with the import error."""
+        """The plugin class or factory; raises :class:`PluginBroken` with the import or contract error, or when
+        another entry point registers the same name."""
+        if self.clashes:
+            raise PluginBroken(self.clash_message())
         if self._obj is not None:
             return self._obj
         if self.error is not None:
             raise PluginBroken(self.broken_message())
         try:
             assert self.entry_point is not None
-            self._obj = self.entry_point.load()
+            obj = self.entry_point.load()
         except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the CLI
             self.error = f"{type(exc).__name__}: {exc}"
             self.error_detail = traceback.format_exc()
+            self.error_where = _where(exc, self.value.split(":")[0].split(".")[0])
             raise PluginBroken(self.broken_message()) from None
-        return self._obj
+        self._check_params(obj)
+        self._obj = obj
+        return obj
+
+    def _check_params(self, obj: Any) -> None:
+        """Mark the plugin broken when its ``Params`` class breaks the contract (a default of the wrong type or out
+        of its range, an annotated attribute that is no field): every run would store or refuse it."""
+        from rltool.api import Params, check_params
+        from rltool.errors import ParamError
+
+        params_cls = getattr(obj, "Params", None)
+        if not (isinstance(params_cls, type) and issubclass(params_cls, Params)):
+            return  # detectors, factories; the runner names a plugin without Params itself
+        try:
+            check_params(params_cls)
+        except ParamError as exc:
+            self.error, self.error_where = str(exc), getattr(exc, "where", None)
+            raise PluginBroken(self.broken_message()) from None
+        except Exception as exc:  # noqa: BLE001 - an annotation that does not resolve, a default that raises
+            self.error = f"{type(exc).__name__} in {params_cls.__name__}: {exc}"
+            self.error_detail = traceback.format_exc()
+            self.error_where = _where(exc, self.value.split(":")[0].split(".")[0])
+            raise PluginBroken(self.broken_message()) from None
 
     def broken_message(self) -> str:
         """One line naming the plugin, its package and the error."""
         return f"{self.kind} plugin '{self.name}' ({self.package} {self.version}) is broken: {self.error}"
+
+    def registrations(self) -> list[PluginInfo]:
+        """This entry point and those registering the same name with other targets, by package and target."""
+        return sorted([self, *self.clashes], key=lambda i: (i.package.lower(), i.value))
+
+    def clash_message(self) -> str:
+        """One line naming every package that registers this name, and what to do."""
+        regs = ", ".join(f"{i.package} {i.version} ({i.value})" for i in self.registrations())
+        return (f"{self.kind} name '{self.name}' is registered by {len(self.clashes) + 1} entry points: {regs}; "
+                "rltool uses none of them: uninstall one of the packages or rename its entry point")
 
     def instance(self) -> Any:
         """A fresh instance of the plugin class (or the factory's product)."""
@@ -82,7 +125,7 @@ def discover(kind: str) -> dict[str, PluginInfo]:
         if ep.name in skip:
             continue
         dist = ep.dist
-        found[ep.name] = PluginInfo(
+        info = PluginInfo(
             name=ep.name,
             kind=kind,
             value=ep.value,
@@ -90,12 +133,37 @@ def discover(kind: str) -> dict[str, PluginInfo]:
             version=dist.version if dist is not None else "?",
             entry_point=ep,
         )
+        first = found.setdefault(ep.name, info)
+        if first is not info and info.value not in {i.value for i in first.registrations()}:
+            first.clashes.append(info)  # the same target twice (a package on the path twice) is no clash
+    for first in found.values():
+        for other in first.clashes:  # each registration knows the others, so that any row can say so
+            other.clashes = [i for i in first.registrations() if i is not other]
     return dict(sorted(found.items()))
 
 
 def discover_all() -> list[PluginInfo]:
-    """Every plugin of every kind, sorted by kind then name."""
-    return [info for kind in GROUPS for info in discover(kind).values()]
+    """Every registration of every kind, sorted by kind then name: a name two entry points register is listed
+    once per entry point (each with its ``clashes``)."""
+    return [reg for kind in GROUPS for info in discover(kind).values() for reg in info.registrations()]
+
+
+def _where(exc: BaseException, package: str) -> str | None:
+    """``file:line in function: source`` of the innermost traceback frame in ``package`` (the plugin's top-level
+    module), or the offending line of a syntax error; None when the error arose outside it (a wrong entry point)."""
+    if isinstance(exc, SyntaxError) and exc.filename:
+        return f"{exc.filename}:{exc.lineno}: {(exc.text or '').strip()}"
+    where = None
+    tb = exc.__traceback__.tb_next if exc.__traceback__ is not None else None  # the first frame is the caller's
+    while tb is not None:
+        module = str(tb.tb_frame.f_globals.get("__name__", ""))
+        if module == package or module.startswith(package + "."):
+            where = tb
+        tb = tb.tb_next
+    if where is None:
+        return None
+    frame = traceback.extract_tb(where, limit=1)[0]
+    return f"{frame.filename}:{frame.lineno} in {frame.name}: {(frame.line or '').strip()}"
 
 
 def _gym_ids() -> list[str]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import difflib
 import json
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 import typer
 
@@ -22,7 +22,8 @@ def plugins(
     kind: Annotated[str | None, typer.Option(help="env | algo | detector")] = None,
     as_json: JsonOption = False,
 ) -> None:
-    """List plugins: name, kind, package and version (reads entry-point metadata only)."""
+    """List plugins: name, kind, package and version (reads entry-point metadata only); a name that two entry points
+    register is listed once per package and marked 'clash' (rltool uses neither)."""
     if ctx.invoked_subcommand is not None:
         return
     from rltool import registry
@@ -34,37 +35,47 @@ def plugins(
     rows = []
     for info in infos:
         row = {"name": info.name, "kind": info.kind, "package": info.package, "version": info.version}
-        if check:
+        if info.clashes:
+            others = ", ".join(f"{i.package} {i.version} ({i.value})" for i in info.clashes)
+            row["status"], row["description"] = "clash", f"{info.value}; also registered by {others}"
+        elif check:
             try:
                 row["status"], row["description"] = "ok", info.description()
             except PluginBroken:
                 row["status"], row["description"] = "broken", info.error or ""
         rows.append(row)
     broken = [f"{r['kind']} {r['name']}" for r in rows if r.get("status") == "broken"]
+    clashes = list({(i.kind, i.name): i.clash_message() for i in infos if i.clashes}.values())
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
-        _exit_if_broken(broken)
+        _report(broken, clashes, check)
         return
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=f"{len(rows)} plugins" + ("" if check else " (any gymnasium id also works as an env)"))
-    cols = ["name", "kind", "package", "version"] + (["status", "description"] if check else [])
+    cols = ["name", "kind", "package", "version"] + (["status", "description"] if check else ["status"] if clashes
+                                                      else [])  # fmt: skip
     for c in cols:
         table.add_column(c)
     for row in rows:
-        cells = [str(row[c]) for c in cols]
-        if check and row["status"] == "broken":
-            cells[4] = "[red]broken[/]"
+        cells = [escape(str(row.get(c, ""))) for c in cols]
+        if row.get("status") in ("broken", "clash"):
+            cells[4] = f"[red]{row['status']}[/]"
         table.add_row(*cells)
     print_table(console(), table)
-    _exit_if_broken(broken)
+    _report(broken, clashes, check)
 
 
-def _exit_if_broken(broken: list[str]) -> None:
-    """``--check`` fails (exit 1) when a plugin does not load, so that it can gate a CI job."""
-    if broken:
+def _report(broken: list[str], clashes: list[str], check: bool) -> None:
+    """Say which names two entry points register (a note; with ``--check`` an error) and, for ``--check``, which
+    plugins do not load; ``--check`` then fails (exit 1), so that it can gate a CI job."""
+    for message in clashes:
+        typer.echo(f"{'error' if check else 'note'}: {message}", err=True)
+    if check and broken:
         typer.echo(f"error: {len(broken)} plugin{'s' if len(broken) > 1 else ''} broken: {', '.join(broken)} "
                    "(rltool plugins show NAME for the error)", err=True)  # fmt: skip
+    if check and (broken or clashes):
         raise typer.Exit(1)
 
 
@@ -72,11 +83,15 @@ def _exit_if_broken(broken: list[str]) -> None:
 def show(
     name: Annotated[str, typer.Argument(help="Plugin name (or a gymnasium id).")],
     kind: Annotated[str | None, typer.Option(help="env | algo | detector, when a name is used by several.")] = None,
+    show_traceback: Annotated[
+        bool, typer.Option("--traceback", help="For a broken plugin: the whole traceback of its import error.")
+    ] = False,
     as_json: JsonOption = False,
 ) -> None:
-    """A plugin's description and parameters: types, defaults and docs."""
+    """A plugin's description and parameters: types, defaults and docs; for a broken plugin its error and where in
+    the plugin's own code it happened."""
     from rltool import registry
-    from rltool.errors import PluginNotFound
+    from rltool.errors import PluginBroken, PluginNotFound
 
     info = None
     kinds = [kind] if kind else ["algo", "env", "detector"]
@@ -101,7 +116,10 @@ def show(
                 ) from None
         else:
             raise PluginNotFound(registry.not_found_message(kind, name, list(registry.discover(kind))))
-    plugin = info.instance()
+    try:
+        plugin = info.instance()
+    except PluginBroken as exc:
+        _broken(info, exc, show_traceback)
     params_cls = getattr(plugin, "Params", None)
     fields = params_cls.describe() if params_cls is not None and hasattr(params_cls, "describe") else []
     if info.kind == "detector" and not fields:
@@ -140,6 +158,22 @@ def show(
         con.print(table)
     else:
         con.print("parameters: none")
+
+
+def _broken(info: Any, exc: Exception, show_traceback: bool) -> NoReturn:
+    """The error line of a broken plugin, then where it happened (the innermost line in the plugin's own package, or
+    its entry point when the error is in naming it) or the whole traceback; exit 2, as for any error."""
+    typer.echo(f"error: {exc}", err=True)
+    if show_traceback and info.error_detail:
+        typer.echo(info.error_detail.rstrip(), err=True)
+    elif info.error_where:
+        typer.echo(f"  at {info.error_where}", err=True)
+    elif info.error is not None and info.entry_point is not None:
+        typer.echo(f"  entry point: {info.name} = {info.value} (in {info.package}'s entry points, group "
+                   f"{info.entry_point.group})", err=True)  # fmt: skip
+    if info.error_detail and not show_traceback:
+        typer.echo(f"  (rltool plugins show {info.name} --traceback for the whole traceback)", err=True)
+    raise typer.Exit(2)
 
 
 #: Which command-line option sets a detector's keyword parameter (the others: --detector-opt KEY=VALUE).
