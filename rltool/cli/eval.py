@@ -71,7 +71,8 @@ def eval_run(
 
 
 def regime_note(store: Any, run_id: int, final_regime: bool) -> str | None:
-    """Which env params the evaluation plays, when the run's env changed during training (a ``schedule``)."""
+    """Which env params the evaluation plays, when the run's env changed during training; ``--final-regime`` is
+    offered only where it can rebuild the last regime (a dict param ``schedule`` and changes naming params)."""
     from rltool import runner
     from rltool.store import read
 
@@ -84,13 +85,22 @@ def regime_note(store: Any, run_id: int, final_regime: bool) -> str | None:
     values = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in final.items())
     if final_regime:
         return f"eval plays the env params run {run_id}'s training ended with ({values}), without its schedule"
-    start = read.run(store, run_id)["env_params"]
-    first = ", ".join(f"{k}={start.get(k)}" for k in final)
+    row = read.run(store, run_id)
+    start = row["env_params"] or {}
     n = len(changes)
-    return (f"run {run_id}'s env changed during training ({n} change{'s' * (n != 1)}, the last at episode "
-            f"{changes[-1][0]}); eval plays its env params as at episode 1 ({first}) and the schedule restarts "
-            f"with the first game, so training's changes are not replayed; --final-regime plays the last regime "
-            f"({values})")
+    changed = (f"run {run_id}'s env changed during training ({n} change{'s' * (n != 1)}, the last at episode "
+               f"{changes[-1][0]}")  # fmt: skip
+    unknown = [k for k in final if k not in start]
+    if not unknown and isinstance(start.get("schedule"), dict):  # what runner.final_env_params rebuilds
+        first = ", ".join(f"{k}={start.get(k)}" for k in final)
+        return (f"{changed}); eval plays its env params as at episode 1 ({first}) and the schedule restarts "
+                f"with the first game, so training's changes are not replayed; --final-regime plays the last regime "
+                f"({values})")  # fmt: skip
+    first = ", ".join(f"{k}={start[k]}" for k in final if k in start)
+    return (f"{changed}: {values}); eval plays its env params as at episode 1{f' ({first})' if first else ''}, in "
+            f"a new env whose own changes start over with the first game (the last regime cannot be set: "
+            + (f"its changes name {', '.join(unknown)}, not params of {row['env']})" if unknown
+               else f"{row['env']} has no schedule param to turn off)"))  # fmt: skip
 
 
 def summarise(episodes: Any) -> list[dict[str, Any]]:
