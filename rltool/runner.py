@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import platform
 import random
@@ -218,23 +219,24 @@ class RunResult:
 
 
 class _Signals:
-    """Handle Ctrl-C and SIGTERM with ``handler`` inside the block; the previous handlers come back after."""
+    """Handle Ctrl-C and SIGTERM (or the ``signums`` given) with ``handler`` inside the block; the previous handlers
+    come back after."""
 
-    def __init__(self, handler: Any) -> None:
+    def __init__(self, handler: Any, signums: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> None:
         self.handler = handler
-        self.saved: tuple[Any, Any] | None = None
+        self.signums = signums
+        self.saved: list[tuple[int, Any]] | None = None
 
     def __enter__(self) -> _Signals:
         try:
-            self.saved = (signal.signal(signal.SIGINT, self.handler), signal.signal(signal.SIGTERM, self.handler))
+            self.saved = [(signum, signal.signal(signum, self.handler)) for signum in self.signums]
         except ValueError:  # not the main thread: signals stay as they are
             self.saved = None
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        if self.saved is not None:
-            signal.signal(signal.SIGINT, self.saved[0])
-            signal.signal(signal.SIGTERM, self.saved[1])
+        for signum, previous in reversed(self.saved or []):
+            signal.signal(signum, previous)
 
 
 def _stop_on_signal(ctx: Context) -> _Signals:
@@ -246,6 +248,18 @@ def _stop_on_signal(ctx: Context) -> _Signals:
         ctx.stop_requested = True
 
     return _Signals(handle)
+
+
+def _stop_on_notice(ctx: Context, notice: int | None) -> Any:
+    """The signal ``notice`` only ever asks the algorithm to stop at its next check, however often it arrives (never
+    at once, as a second Ctrl-C does); None: nothing changes."""
+    if notice is None:
+        return contextlib.nullcontext()
+
+    def handle(signum: int, frame: Any) -> None:
+        ctx.stop_requested = True
+
+    return _Signals(handle, (notice,))
 
 
 def _shielded() -> _Signals:
@@ -326,10 +340,13 @@ def execute(
     on_episode: Callable[[EpisodeSummary], None] | None = None,
     load_from: str | None = None,
     extra_config: Mapping[str, Any] | None = None,
+    stop_notice: int | None = None,
 ) -> RunResult:
     """Run a spec to completion; the run row always ends completed, interrupted or failed.
 
-    With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated.
+    With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated. ``stop_notice``:
+    a signal that, from ``on_start`` to the run's end, stops it as one Ctrl-C does however many times it comes (a
+    sweep's seed is told so that its sweep died, which Linux may say several times).
     """
     res = prepare(store, spec, stage=load_from is None)
     config = config_of(spec, res)
@@ -372,45 +389,47 @@ def execute(
             return {}
 
     writer.counts = counts  # type: ignore[method-assign]
-    if on_start is not None:
-        on_start(run_id, res)
-    status, error = "completed", None
-    try:
-        with _stop_on_signal(ctx):
-            if load_from:
-                policy = res.algo_plugin.load(ctx, res.algo_params, load_from)
-            else:
-                policy = res.algo_plugin.train(ctx, res.algo_params)
-            if not ctx.stop_requested and spec.eval_episodes > 0:
-                modes = ["deterministic", "stochastic"] if spec.eval_mode == "both" else [spec.eval_mode]
-                for mode in modes:
-                    if ctx.stop_requested:
-                        break
-                    ctx.set_mode(mode)  # type: ignore[arg-type]
-                    res.algo_plugin.evaluate(
-                        ctx, res.algo_params, policy, episodes=spec.eval_episodes,
-                        deterministic=mode == "deterministic",
-                    )  # fmt: skip
-                ctx.set_mode("train")
-            if ctx.stop_requested:
-                status = "interrupted"
-    except KeyboardInterrupt:
-        status = "interrupted"
-    except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
-        status, error = "failed", traceback.format_exc()
-        first = (str(exc).strip().splitlines() or [""])[0]  # SQLAlchemy appends the SQL and its parameters
-        failure = f"{type(exc).__name__}: {first[:300]}"
-    finally:
-        with _shielded():  # a further Ctrl-C must not cut the final write short
-            ctx.close_envs()
-            recorder.drain()
-            try:
-                writer.close()
-            finally:
-                n_episodes, n_steps = done()
-                store_runs.finish_run(
-                    store, run_id, status=status, n_episodes=n_episodes, n_steps=n_steps, error=error
-                )
+    # From here to the run's end: a sweep's notice that it died stops the run as one Ctrl-C, however often it comes.
+    with _stop_on_notice(ctx, stop_notice):
+        if on_start is not None:
+            on_start(run_id, res)
+        status, error = "completed", None
+        try:
+            with _stop_on_signal(ctx):
+                if load_from:
+                    policy = res.algo_plugin.load(ctx, res.algo_params, load_from)
+                else:
+                    policy = res.algo_plugin.train(ctx, res.algo_params)
+                if not ctx.stop_requested and spec.eval_episodes > 0:
+                    modes = ["deterministic", "stochastic"] if spec.eval_mode == "both" else [spec.eval_mode]
+                    for mode in modes:
+                        if ctx.stop_requested:
+                            break
+                        ctx.set_mode(mode)  # type: ignore[arg-type]
+                        res.algo_plugin.evaluate(
+                            ctx, res.algo_params, policy, episodes=spec.eval_episodes,
+                            deterministic=mode == "deterministic",
+                        )  # fmt: skip
+                    ctx.set_mode("train")
+                if ctx.stop_requested:
+                    status = "interrupted"
+        except KeyboardInterrupt:
+            status = "interrupted"
+        except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
+            status, error = "failed", traceback.format_exc()
+            first = (str(exc).strip().splitlines() or [""])[0]  # SQLAlchemy appends the SQL and its parameters
+            failure = f"{type(exc).__name__}: {first[:300]}"
+        finally:
+            with _shielded():  # a further Ctrl-C must not cut the final write short
+                ctx.close_envs()
+                recorder.drain()
+                try:
+                    writer.close()
+                finally:
+                    n_episodes, n_steps = done()
+                    store_runs.finish_run(
+                        store, run_id, status=status, n_episodes=n_episodes, n_steps=n_steps, error=error
+                    )
     result = RunResult(run_id, status, n_episodes, n_steps, error)
     db_file = store.engine.url.database if store.is_sqlite else None
     if db_file and db_file != ":memory:" and not Path(db_file).exists():  # removed while the run wrote to it
@@ -533,9 +552,19 @@ def _no_checkpoint(store: Store, run_id: int, row: Mapping[str, Any], checkpoint
     if plugin is not None and type(plugin).load is AlgoPlugin.load:
         raise UsageError(f"{row['algo']} saves no checkpoints (it has no load()), so its runs cannot be evaluated; "
                          "see 'checkpoints' in docs/PLUGINS.md")
+    raise UsageError(f"run {run_id} has no checkpoint: {why_no_checkpoint(row)}")
+
+
+def why_no_checkpoint(row: Mapping[str, Any]) -> str:
+    """Why a run of an algorithm that saves checkpoints holds none, as far as its row tells: trained with
+    ``save_checkpoint=false``, or how it ended (stopped, failed, crashed before saving one)."""
+    if row["status"] != "completed" and (row.get("algo_params") or {}).get("save_checkpoint") is False:
+        return "it was trained with save_checkpoint=false"
     why = {"completed": "it completed without saving one (e.g. save_checkpoint=false)",
-           "failed": "it failed before saving one", "crashed": "it crashed before saving one"}  # fmt: skip
-    raise UsageError(f"run {run_id} has no checkpoint: {why.get(row['status'], 'it saved none')}")
+           "interrupted": "it was stopped before saving one", "failed": "it failed before saving one",
+           "crashed": "it crashed before saving one",
+           "running": "it is still running (it saves one at its end)"}  # fmt: skip
+    return why.get(row["status"], "it saved none")
 
 
 def training_changes(store: Store, run_id: int) -> list[tuple[int, dict[str, Any]]]:

@@ -298,9 +298,10 @@ def start_notes(res: Any, *, algo: str, eval_modes: set[str]) -> list[str]:
 
 def _note_fresh_weights(store: Any, spec: Any) -> None:
     """A ``--from`` stage whose parent kept no final checkpoint starts from fresh weights (lineage kind "fresh"):
-    say so, for every algorithm, and why (the algorithm saves none, or this run kept none)."""
+    say so, for every algorithm, and why (the algorithm saves none, or what kept the parent from saving one)."""
     from rltool import registry
     from rltool.api import AlgoPlugin
+    from rltool.runner import why_no_checkpoint
     from rltool.store import read
 
     names = {read.checkpoint_name(p) for p in read.artifacts(store, spec.parent_id, kind="checkpoint")["path"]}
@@ -314,8 +315,9 @@ def _note_fresh_weights(store: Any, spec: Any) -> None:
         typer.echo(f"note: {spec.algo} saves no checkpoints, so this run repeats run {spec.parent_id}'s config from "
                    "scratch (a fresh stage), not from its learned state", err=True)  # fmt: skip
         return
-    typer.echo(f"note: run {spec.parent_id} kept no final checkpoint (save_checkpoint=false, or it failed): this "
-               "run repeats its config from fresh weights", err=True)  # fmt: skip
+    why = why_no_checkpoint(read.run(store, spec.parent_id))
+    typer.echo(f"note: run {spec.parent_id} kept no final checkpoint: {why}; this run repeats its config from fresh "
+               "weights", err=True)  # fmt: skip
 
 
 def _count(n: int, word: str) -> str:

@@ -5,7 +5,7 @@ Each seed runs in a child process (``python -m rltool.cli.sweep``, the spec on s
 stdout), so ``--jobs`` runs side by side on as many cores and one seed's crash leaves the others alone.
 Ctrl-C (or SIGTERM) is passed on to the running seeds, which store what they have and end ``interrupted``;
 seeds not started yet are not started. The seeds die with the sweep: should it be killed outright, each gets a
-SIGTERM (``PR_SET_PDEATHSIG`` on Linux, elsewhere a watch on the parent's pid) and stops as on Ctrl-C.
+notice (``PR_SET_PDEATHSIG`` on Linux, elsewhere a watch on the parent's pid) and stops as on one Ctrl-C.
 """
 
 from __future__ import annotations
@@ -27,6 +27,13 @@ from rltool.errors import UsageError
 EXIT_INTERRUPTED = 130
 #: How a stopped seed ends: its run's Ctrl-C exit code, or killed by SIGINT while it was still starting.
 STOPPED = (EXIT_INTERRUPTED, -signal.SIGINT)
+#: The signal a seed gets when its sweep dies. Not SIGTERM: Linux sends ``PR_SET_PDEATHSIG``'s signal when the
+#: *thread* that started the seed exits, and again each time the seed passes on to another of the dying sweep's
+#: threads, so one ``kill -9`` of the sweep can deliver it two or three times, spread out enough for the seed to
+#: handle each. SIGTERM's second arrival would count as a second Ctrl-C and stop the run at once, in the middle of
+#: its final checkpoint. A signal of its own only ever asks the run to stop (``runner.execute``'s ``stop_notice``),
+#: however often it comes, while SIGINT and SIGTERM keep their meaning (a second one still stops at once).
+PARENT_GONE = signal.SIGUSR1
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -373,15 +380,15 @@ def _output_to_devnull() -> None:
 
 
 def _signal_on_parent_death() -> bool:
-    """Ask Linux to send this process SIGTERM when the sweep that started it dies (``PR_SET_PDEATHSIG``);
-    False where that is not available."""
+    """Ask Linux to send this process :data:`PARENT_GONE` when the sweep that started it dies
+    (``PR_SET_PDEATHSIG``); False where that is not available."""
     if not sys.platform.startswith("linux"):
         return False
     try:
         import ctypes
 
         libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(1, signal.SIGTERM, 0, 0, 0) == 0  # 1: PR_SET_PDEATHSIG
+        return libc.prctl(1, PARENT_GONE, 0, 0, 0) == 0  # 1: PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return False
 
@@ -395,15 +402,23 @@ def _watch_parent(parent: int, *, stop_self: bool) -> None:
             time.sleep(0.25)
         _output_to_devnull()
         if stop_self:
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), PARENT_GONE)
 
     threading.Thread(target=watch, name="rltool-sweep-parent", daemon=True).start()
+
+
+def _gone_while_starting(signum: int, frame: Any) -> None:
+    """The sweep died while this seed's run had not started (or had ended): stop as a Ctrl-C would (nothing to
+    save); the notice's repeats are ignored, so that they cannot cut short what the first one unwinds."""
+    signal.signal(PARENT_GONE, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def _child() -> int:
     """One seed of a sweep: the spec on stdin; the run's summary as JSON on stdout (once its row exists, however
     it ended), an error as one line on stderr; the exit code of ``rltool run``. It ends with the sweep."""
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C: store what is buffered, end interrupted
+    signal.signal(PARENT_GONE, _gone_while_starting)  # while the run goes on, execute's stop_notice
     told = _signal_on_parent_death()
     try:
         from rltool.cli.common import MODES
@@ -434,7 +449,7 @@ def _child() -> int:
             _announce(started, run_id)
 
         with _notes_printed():  # ctx.note: what a --from stage goes on from, ...
-            execute(store, spec, on_start=on_start, extra_config=grid)
+            execute(store, spec, on_start=on_start, extra_config=grid, stop_notice=PARENT_GONE)
         code = 0
     except RltoolError as exc:
         _say(f"error: {exc}", sys.stderr)
