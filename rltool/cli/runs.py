@@ -40,7 +40,7 @@ def runs(
         raise UsageError(f"unknown status '{status}'; valid: {', '.join(RUN_STATUSES)}")
     if limit < 1:
         raise UsageError(f"--limit must be ≥ 1, got {limit}")
-    store = open_db(db)
+    store = open_db(db, create=False)
     if lineage is not None:
         lineage_id = read.resolve_run(store, lineage)
         chain = read.lineage(store, lineage_id)
@@ -52,6 +52,7 @@ def runs(
         total = len(df)
         df = df.head(limit)
     notes = _no_match_notes(store, env=env, algo=algo) if lineage is None and df.empty else []
+    notes += _presumed_note(df)
     cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id",
             "sweep_id"]  # fmt: skip
     if as_json:
@@ -161,6 +162,18 @@ def _no_match_notes(store: Any, **filters: str | None) -> list[str]:
     return notes
 
 
+def _presumed_note(df: Any) -> list[str]:
+    """A note on the runs shown crashed that a read-only file still has as running (it cannot be changed)."""
+    from rltool.store.runs import PRESUMED_ERROR
+
+    ids = [str(i) for i, e in zip(df["id"], df["error"], strict=True) if e == PRESUMED_ERROR]
+    if not ids:
+        return []
+    which = f"run {ids[0]} shows" if len(ids) == 1 else f"runs {', '.join(ids)} show"
+    return [f"note: {which} as crashed (process gone, no recent heartbeat; counts from the stored episodes), though "
+            "this read-only file still says running"]
+
+
 #: How many stored values a no-match note lists before it abbreviates.
 _MAX_LISTED = 10
 
@@ -178,7 +191,7 @@ def show(
 
     if last < 1:
         raise UsageError(f"--last must be ≥ 1, got {last}")
-    store = open_db(db)
+    store = open_db(db, create=False)
     run_id = read.resolve_run(store, run)
     row = read.run(store, run_id)
     counts = read.counts(store, run_id)
@@ -297,7 +310,7 @@ def rm(
     from rltool.store import read
     from rltool.store import runs as store_runs
 
-    store = open_db(db)
+    store = open_db(db, create=False)
     store.require_writable("nothing can be deleted from it")
     if refs and sweep:
         raise UsageError("name the runs or give --sweep, not both")
@@ -351,7 +364,7 @@ def tag(
     refs: Annotated[list[str], typer.Argument(help="Run ids or names ('latest' for the newest).")],
     add: Annotated[list[str] | None, typer.Option("--add", "-a", help="Tag to add (repeatable).")] = None,
     remove: Annotated[list[str] | None, typer.Option("--remove", "-r", help="Tag to remove (repeatable).")] = None,
-    name: Annotated[str | None, typer.Option(help="New name of the run ('' for none); one run only.")] = None,
+    name: Annotated[str | None, typer.Option(help="New name of the run (a word); one run only.")] = None,
     db: DbOption = None,
 ) -> None:
     """Add or remove tags of stored runs, or rename one; prints each run's tags after."""
@@ -361,15 +374,14 @@ def tag(
 
     if not add and not remove and name is None:
         raise UsageError("say what to change: --add TAG, --remove TAG or --name NAME")
-    store = open_db(db)
+    new_name = None if name is None else name.strip()
+    if new_name is not None and (new_name == "latest" or new_name.isdigit() or not new_name):  # as run --name
+        raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a word")
+    store = open_db(db, create=False)
     store.require_writable("its runs cannot be changed")
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
-    new_name = None if name is None else name.strip()
-    if new_name is not None:
-        if len(ids) != 1:
-            raise UsageError(f"--name renames one run; {len(ids)} were named")
-        if new_name == "latest" or new_name.isdigit():
-            raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a word")
+    if new_name is not None and len(ids) != 1:
+        raise UsageError(f"--name renames one run; {len(ids)} were named")
     for bad in [t for t in (add or []) + (remove or []) if not t.strip()]:
         raise UsageError(f"tag {bad!r} is empty")
     for bad in [t for t in add or [] if t != t.strip()]:  # as run --tag: tags are matched exactly
@@ -384,10 +396,9 @@ def tag(
         tags += [t for t in dict.fromkeys(add or []) if t not in tags]
         missing = [t for t in (remove or []) if t not in (rows.loc[rid, "tags"] or [])]
         store_runs.set_tags(store, rid, tags)
-        if new_name:
-            note_name_taken(store, new_name, run_id=rid)
         if new_name is not None:
-            store_runs.set_name(store, rid, new_name or None)
+            note_name_taken(store, new_name, run_id=rid)
+            store_runs.set_name(store, rid, new_name)
         label = f" '{new_name}'" if new_name else ""
         typer.echo(f"run {rid}{label}: tags {', '.join(tags) if tags else '(none)'}")
         if missing:

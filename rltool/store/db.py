@@ -24,12 +24,66 @@ def default_url() -> str:
 
 
 def normalise_url(url_or_path: str) -> str:
-    """Accept any SQLAlchemy URL, or a plain file path meaning an SQLite file."""
+    """Accept any SQLAlchemy URL, an SQLite ``file:`` URI, or a plain file path meaning an SQLite file."""
+    if url_or_path.startswith("file:"):
+        return _from_file_uri(url_or_path)
     if "://" in url_or_path:
-        return url_or_path
+        return _sqlalchemy_file_uri(url_or_path)
     if url_or_path == ":memory:":  # SQLite's own name for an in-memory database, not a file called so
         return "sqlite:///:memory:"
     return f"sqlite:///{os.path.abspath(url_or_path)}"
+
+
+#: What ``mode`` of an SQLite file URL means here (``sqlite:///FILE?mode=...``, ``file:FILE?mode=...``).
+FILE_MODES = {"ro": "read-only", "rw": "an existing file only", "rwc": "created when missing, the default"}
+
+
+def _from_file_uri(uri: str) -> str:
+    """An SQLite ``file:`` URI as the URL rltool opens: ``file:PATH?mode=ro|rw|rwc`` is ``sqlite:///PATH`` with that
+    mode (never a file named ``file:PATH``); ``file::memory:`` (or ``mode=memory``) stays an in-memory URI."""
+    from urllib.parse import parse_qsl, unquote
+
+    rest = uri.removeprefix("file:").partition("#")[0]
+    path, _, query = rest.partition("?")
+    params = dict(parse_qsl(query, keep_blank_values=True))
+    if path.startswith("//"):  # file://HOST/PATH: only this host
+        host, slash, tail = path[2:].partition("/")
+        if host not in ("", "localhost"):
+            raise StoreError(f"'{uri}' names host '{host}': a file: URI opens a file of this machine "
+                             "(file:PATH or file:///ABSOLUTE/PATH)")  # fmt: skip
+        path = slash + tail
+    path = unquote(path)
+    if path == ":memory:" or params.get("mode") == "memory":
+        return f"sqlite:///{uri}{'&' if '?' in uri else '?'}uri=true"
+    if not path:
+        raise StoreError(f"'{uri}' names no file; give file:PATH (e.g. file:rltool.db?mode=ro)")
+    valid = ", ".join(f"mode={m} ({what})" for m, what in FILE_MODES.items())
+    unknown = sorted(set(params) - {"mode"})
+    if unknown:
+        raise StoreError(f"'{uri}': parameter {unknown[0]!r} is not understood here; valid: {valid}")
+    mode = params.get("mode", "rwc")
+    if mode not in FILE_MODES:
+        raise StoreError(f"'{uri}': mode={mode!r} is not valid; valid: {valid}, or file::memory: for an in-memory "
+                         "database")  # fmt: skip
+    return f"sqlite:///{os.path.abspath(path)}" + ("" if mode == "rwc" else f"?mode={mode}")
+
+
+def _sqlalchemy_file_uri(url: str) -> str:
+    """SQLAlchemy's spelling of an SQLite file URI (``sqlite:///file:PATH?mode=ro&uri=true``) as rltool's
+    ``sqlite:///PATH?mode=ro``, so that the store sees the file itself; every other URL is kept as given."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:  # make_engine says what is wrong with it
+        return url
+    uri = str(parsed.query.get("uri", "")).lower() in ("true", "1")
+    if parsed.get_backend_name() != "sqlite" or not uri or not (parsed.database or "").startswith("file:"):
+        return url
+    from urllib.parse import urlencode
+
+    query = {k: v for k, v in parsed.query.items() if k != "uri"}
+    file_uri = parsed.database + (f"?{urlencode(query, doseq=True)}" if query else "")
+    converted = _from_file_uri(file_uri)
+    return url if converted.endswith("uri=true") else converted  # an in-memory URI: as it was
 
 
 def _is_memory_url(parsed: URL) -> bool:
@@ -169,10 +223,15 @@ def _inside(path: Path, root: Path) -> bool:
         return False
 
 
+#: How long one SQLite statement waits for a lock another connection holds before it fails as "locked" (writes of
+#: run rows retry for longer: :data:`rltool.store.runs.LOCK_WAIT_S`).
+BUSY_TIMEOUT_MS = 10_000
+
+
 def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy event signature
     cur = dbapi_conn.cursor()
+    cur.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")  # first: switching to WAL may wait for a lock too
     cur.execute("PRAGMA journal_mode=WAL")
-    cur.execute("PRAGMA busy_timeout=10000")
     cur.execute("PRAGMA foreign_keys=ON")
     cur.execute("PRAGMA synchronous=NORMAL")
     cur.close()
@@ -180,7 +239,7 @@ def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy e
 
 def _read_only_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy event signature
     cur = dbapi_conn.cursor()
-    cur.execute("PRAGMA busy_timeout=10000")
+    cur.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
     cur.execute("PRAGMA query_only=ON")
     cur.close()
 
@@ -192,7 +251,7 @@ def _connect_read_only(path: str):  # noqa: ANN202 - a DB-API connection
 
     uri = Path(path).resolve().as_uri()
     try:
-        conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=10, check_same_thread=False)
+        conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=BUSY_TIMEOUT_MS / 1000, check_same_thread=False)
         conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
         return conn
     except sqlite3.OperationalError:
@@ -228,6 +287,8 @@ def make_engine(url: str, *, read_only: bool = False) -> Engine:
             event.listen(engine, "connect", _read_only_pragmas)
             return engine
         if db and not _is_memory_url(parsed):
+            if parsed.query.get("mode") in FILE_MODES and "uri" not in parsed.query:  # ours, not the driver's
+                url = parsed.difference_update_query(["mode"]).render_as_string(hide_password=False)
             parent = Path(db).parent
             if not parent.exists():
                 raise StoreError(f"cannot open database '{db}': directory '{parent}' does not exist")
@@ -235,7 +296,7 @@ def make_engine(url: str, *, read_only: bool = False) -> Engine:
                 raise StoreError(f"cannot open database '{db}': '{parent}' is not a directory")
             if not os.access(parent, os.W_OK) or (Path(db).exists() and not os.access(db, os.W_OK)):
                 raise StoreError(f"cannot write database '{db}': permission denied")
-        engine = create_engine(url, connect_args={"timeout": 10})
+        engine = create_engine(url, connect_args={"timeout": BUSY_TIMEOUT_MS / 1000})
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
     try:
@@ -445,9 +506,11 @@ def _migrate_racing(engine: Engine, attempts: int = 6) -> None:
 _OPEN: dict[str, Store] = {}
 
 
-def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -> Store:
-    """Open (and migrate) the store at ``url_or_path`` (default :func:`default_url`)."""
+def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True, create: bool = True) -> Store:
+    """Open (and migrate) the store at ``url_or_path`` (default :func:`default_url`). A missing SQLite file is
+    created only with ``create`` (commands that record runs) and never for ``mode=ro``/``mode=rw``."""
     url = normalise_url(url_or_path or default_url())
+    _check_file_exists(url, create=create)
     if url in _OPEN:
         return _OPEN[url]
     read_only = sqlite_read_only(url)
@@ -470,6 +533,25 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True) -
     store = Store(engine=engine, url=url, read_only=read_only)
     _OPEN[url] = store
     return store
+
+
+def _check_file_exists(url: str, *, create: bool) -> None:
+    """Refuse to open a missing SQLite file that is not to be created: a read of a mistyped path would otherwise
+    leave an empty database there and report no runs."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:  # make_engine says what is wrong with it
+        return
+    db = parsed.database if parsed.get_backend_name() == "sqlite" else None
+    if not db or _is_memory_url(parsed) or "uri" in parsed.query or os.path.exists(db):
+        return
+    shown = os.path.relpath(db) if Path(db).is_relative_to(Path.cwd()) else db
+    mode = parsed.query.get("mode")
+    if mode in ("ro", "rw"):
+        raise StoreError(f"no database at '{shown}'; mode={mode} opens an existing file only")
+    if not create:
+        raise StoreError(f"no database at '{shown}' (nothing recorded there yet: 'rltool run' creates it; --db / "
+                         "RLTOOL_DB choose another)")  # fmt: skip
 
 
 def close_all() -> None:

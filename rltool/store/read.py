@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Select, func, select
+from sqlalchemy import Select, func, or_, select
 
 from rltool.errors import RunNotFound, StoreError
 from rltool.store.db import Store
@@ -25,7 +25,7 @@ from rltool.store.models import (
     Metric,
     Run,
 )
-from rltool.store.runs import reap_crashed, sha256_of
+from rltool.store.runs import presumed_crashed, reap_crashed, sha256_of
 
 RUN_COLUMNS = (
     "id", "name", "env", "algo", "seed", "status", "config", "env_params", "algo_params", "versions",
@@ -83,11 +83,13 @@ def runs(
 ) -> pd.DataFrame:
     """Runs matching the filters, newest first, at most ``limit`` (``None`` = all) of them.
 
-    Stale ``running`` rows are first marked ``crashed``; a negative ``limit`` is a ``ValueError``.
+    Stale ``running`` rows are first marked ``crashed`` (in a read-only file only in what is returned, with the
+    counts of their stored episodes); a negative ``limit`` is a ``ValueError``.
     """
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be >= 0 or None, got {limit}")
     reap_crashed(store)
+    presumed = presumed_crashed(store)
     q: Select = select(*[getattr(Run, c) for c in RUN_COLUMNS]).order_by(Run.id.desc())
     if ids:
         q = q.where(Run.id.in_(list(ids)))
@@ -95,7 +97,11 @@ def runs(
         q = q.where(Run.env == env)
     if algo:
         q = q.where(Run.algo == algo)
-    if status:
+    if status == "crashed" and presumed:
+        q = q.where(or_(Run.status == status, Run.id.in_(list(presumed))))
+    elif status == "running" and presumed:
+        q = q.where(Run.status == status, Run.id.not_in(list(presumed)))
+    elif status:
         q = q.where(Run.status == status)
     elif not ids:  # deleted runs are tombstones: listed only when asked for, or by id
         q = q.where(Run.status != DELETED)
@@ -106,6 +112,7 @@ def runs(
     for r in rows:
         for key in ("config", "env_params", "algo_params", "versions", "tags"):
             r[key] = _json(r[key])
+        r.update(presumed.get(r["id"], {}))
     if tag:
         rows = [r for r in rows if tag in (r["tags"] or [])]
     if limit is not None:

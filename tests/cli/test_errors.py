@@ -54,7 +54,8 @@ from rltool.cli.main import app
         (["export", "runs", "-o", "/proc/x.csv"], "error: cannot use '/proc/x.csv': No such file or directory"),
     ],
 )
-def test_bad_input_exits_2_with_one_line(args: list[str], expected: str) -> None:
+def test_bad_input_exits_2_with_one_line(args: list[str], expected: str, store) -> None:
+    """``store``: the database exists (empty), so that the read commands reach the input they refuse."""
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2, res.output
     lines = [ln for ln in res.output.strip().splitlines() if ln]

@@ -155,10 +155,11 @@ def test_tag_adds_and_removes_tags_and_renames_one_run(cli, db_path) -> None:
     assert read.resolve_run(store, "first") == 1 and read.runs(store, tag="base")["id"].tolist() == [2, 1]
     for args, message in ((["1", "2", "--name", "x"], "--name renames one run; 2 were named"),
                           (["1", "--name", "7"], "reads as an id or 'latest'"),
+                          (["1", "--name", ""], "--name '' could never be looked up"),  # as run --name ''
                           (["1"], "say what to change")):  # fmt: skip
         res = cli("tag", *args)
         assert res.exit_code == 2 and message in res.output
-    assert cli("tag", "first", "--name", "").exit_code == 0 and read.run(store, 1)["name"] is None
+    assert read.run(store, 1)["name"] == "first"
 
 
 def test_show_names_tags_sweep_and_checkpoints(cli) -> None:

@@ -259,10 +259,11 @@ def test_a_replaced_checkpoint_is_refused_at_load(tmp_path) -> None:
 
 def test_a_read_only_database_is_read_as_it_is_and_refuses_new_runs(tmp_path) -> None:
     """``?mode=ro`` (or a file this process may not write): read commands work, the file's bytes stay the same,
-    a dead run is not marked crashed, and recording a run is one clear error."""
+    a dead run is not marked crashed in it (only shown so, saying the file reads running), and recording a run is
+    one clear error."""
     from rltool.runner import RunSpec, execute
     from rltool.store import read
-    from rltool.store.runs import create_run, sha256_of
+    from rltool.store.runs import PRESUMED_ERROR, create_run, sha256_of
 
     path = tmp_path / "ro.db"
     store = store_db.open_store(str(path))
@@ -277,7 +278,10 @@ def test_a_read_only_database_is_read_as_it_is_and_refuses_new_runs(tmp_path) ->
     ro = store_db.open_store(f"sqlite:///{path}?mode=ro")
     assert ro.read_only and not store_db.open_store(str(path)).read_only
     runs = read.runs(ro).set_index("id")
-    assert runs.loc[done, "status"] == "completed" and runs.loc[dead, "status"] == "running"
+    assert runs.loc[done, "status"] == "completed" and runs.loc[dead, "status"] == "crashed"
+    assert runs.loc[dead, "error"] == PRESUMED_ERROR and runs.loc[dead, "n_episodes"] == 0
+    with sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True) as conn:
+        assert conn.execute("SELECT status FROM runs WHERE id = ?", (dead,)).fetchone() == ("running",)
     assert len(read.episodes(ro, done)) == 3
     with pytest.raises(StoreError, match="is read-only here: a run cannot be recorded into it"):
         execute(ro, RunSpec(env="CartPole-v1", algo="random", episodes=1, seed=0))
