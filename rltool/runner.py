@@ -19,7 +19,15 @@ from typing import Any
 from rltool import registry
 from rltool.api import AlgoPlugin, Budget, EnvPlugin, Params, space_kind
 from rltool.context import Context, is_parallel_env
-from rltool.errors import IncompatiblePair, Interrupted, ParamError, PluginBroken, RunFailed, UsageError
+from rltool.errors import (
+    IncompatiblePair,
+    Interrupted,
+    ParamError,
+    PluginBroken,
+    PluginNotFound,
+    RunFailed,
+    UsageError,
+)
 from rltool.recorder import EpisodeRecorder, EpisodeSummary
 from rltool.store import read
 from rltool.store import runs as store_runs
@@ -164,6 +172,11 @@ def check_pairing(
         raise ParamError(f"{env_name} cannot be made with these parameters: {type(exc).__name__}: {exc}") from None
     except gym_error.DependencyNotInstalled as exc:  # e.g. Box2D for LunarLander
         raise ParamError(f"{env_name} needs a package that is not installed: {exc}") from None
+    import gymnasium as gym
+
+    if not (isinstance(env, gym.Env) or is_parallel_env(env)):  # a plugin's make() that forgot its return
+        raise PluginBroken(f"env plugin '{env_name}': make() returned {type(env).__name__}, not a gymnasium Env "
+                           "or a PettingZoo ParallelEnv")  # fmt: skip
     try:
         if is_parallel_env(env):
             if not sup.multi_agent:
@@ -323,13 +336,30 @@ def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
     ``stage`` false: the parent is a run being evaluated, not one to go on from."""
     store.require_writable("a run cannot be recorded into it (reading works; use another --db or make the file "
                            "and its directory writable)")
-    res = resolve(spec)
+    try:
+        res = resolve(spec)
+    except PluginNotFound as exc:
+        if spec.parent_id is None:
+            raise
+        raise PluginNotFound(_stored_plugin_missing(store, spec, exc)) from None
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
     if stage and spec.parent_id is not None:
         res.lineage = lineage_of(store, spec, res)
         res.algo_plugin.check_stage(res.lineage, res.env_params, res.algo_params)
     _check_artifacts_root(store)
     return res
+
+
+def _stored_plugin_missing(store: Store, spec: RunSpec, exc: PluginNotFound) -> str:
+    """A stage or evaluation of a stored run whose plugin this installation lacks: say it is the run's own plugin,
+    and which plugin packages the run was made with (its stored versions), rather than 'unknown env'."""
+    kind, name = ("env", spec.env) if str(exc).startswith("unknown env") else ("algo", spec.algo)
+    row = read.run(store, spec.parent_id)
+    packages = [f"{k.removeprefix('plugin:')} {v}" for k, v in (row.get("versions") or {}).items()
+                if k.startswith("plugin:") and k != "plugin:rltool"]  # fmt: skip
+    made = f"; it was made with {', '.join(packages)}" if packages else ""
+    return (f"run {spec.parent_id}'s {kind} plugin '{name}' is not installed here{made}: install its package to go "
+            f"on from the run or evaluate it (reading it needs no plugin)")
 
 
 def execute(

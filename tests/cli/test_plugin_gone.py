@@ -1,0 +1,125 @@
+"""An env plugin whose make() returns no env is one line; a stage or evaluation of a run whose plugin is no longer
+installed names the run's plugin and the packages it was made with, not 'unknown env'."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from rltool.cli.main import app
+
+ENTRY_POINTS = """\
+[rltool.envs]
+gonewalk = gonepkg.plug:WalkEnv
+gonenone = gonepkg.plug:NoEnv
+
+[rltool.algos]
+gonefixed = gonepkg.plug:Fixed
+"""
+
+PLUGINS = '''\
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from rltool.api import AlgoPlugin, Budget, EnvPlugin, Params, Supports
+
+
+class Walk(gym.Env):
+    observation_space, action_space = gym.spaces.Discrete(2), gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return 0, {}
+
+    def step(self, action):
+        self.t += 1
+        return 0, 1.0, self.t >= 3, False, {}
+
+
+@dataclass
+class NoParams(Params):
+    pass
+
+
+class WalkEnv(EnvPlugin):
+    Params = NoParams
+
+    def make(self, params, *, seed=None, render_mode=None):
+        return Walk()
+
+
+class NoEnv(WalkEnv):
+    def make(self, params, *, seed=None, render_mode=None):
+        Walk()  # the return forgotten
+
+
+class Policy:
+    def predict(self, obs, deterministic=True):
+        return 0, None
+
+
+class Fixed(AlgoPlugin):
+    supports = Supports(action_spaces=("Discrete",))
+    default_budget = Budget(episodes=3)
+    Params = NoParams
+
+    def train(self, ctx, params):
+        env = ctx.make_env()
+        while not ctx.should_stop():
+            env.reset(seed=ctx.seed)
+            while not env.step(0)[2]:
+                pass
+        path = ctx.artifact_path("final.npy")
+        np.save(path, np.zeros(1))
+        ctx.save_artifact("checkpoint", path)
+        return Policy()
+
+    def load(self, ctx, params, path):
+        return Policy()
+'''
+
+
+@pytest.fixture(autouse=True)
+def _plugins_on_path(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    root = tmp_path_factory.getbasetemp() / "gone-site"
+    if not root.exists():
+        info = root / "gonepkg-0.3.dist-info"
+        info.mkdir(parents=True)
+        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: gonepkg\nVersion: 0.3\n")
+        (info / "entry_points.txt").write_text(ENTRY_POINTS)
+        (root / "gonepkg").mkdir()
+        (root / "gonepkg" / "__init__.py").write_text("")
+        (root / "gonepkg" / "plug.py").write_text(PLUGINS)
+    monkeypatch.syspath_prepend(str(root))
+
+
+def _invoke(db: Path, *args: str, env: dict[str, str] | None = None):  # noqa: ANN202
+    return CliRunner().invoke(app, [*args, "--db", str(db)], env={"COLUMNS": "400", **(env or {})})
+
+
+def test_make_returning_nothing_is_one_line(tmp_path: Path) -> None:
+    res = _invoke(tmp_path / "n.db", "run", "gonenone", "gonefixed")
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == [
+        "error: env plugin 'gonenone': make() returned NoneType, not a gymnasium Env or a PettingZoo ParallelEnv"
+    ]
+
+
+def test_a_run_whose_plugin_is_gone_says_so_for_eval_and_from(tmp_path: Path) -> None:
+    db = tmp_path / "g.db"
+    assert _invoke(db, "run", "gonewalk", "gonefixed", "-q").exit_code == 0
+    gone = {"RLTOOL_DISABLE_PLUGINS": "gonewalk"}  # as if its package were uninstalled
+    want = ("error: run 1's env plugin 'gonewalk' is not installed here; it was made with gonepkg 0.3: install its "
+            "package to go on from the run or evaluate it (reading it needs no plugin)")  # fmt: skip
+    for args in (["eval", "1"], ["run", "--from", "1"]):
+        res = _invoke(db, *args, env=gone)
+        assert res.exit_code == 2, res.output
+        assert " ".join(res.output.split()) == want
+    assert _invoke(db, "show", "1", env=gone).exit_code == 0
+    res = _invoke(db, "run", "gonewalk", "gonefixed", env=gone)  # a new run keeps the plain message
+    assert res.exit_code == 2 and "unknown env 'gonewalk'" in res.output
