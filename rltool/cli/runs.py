@@ -365,23 +365,28 @@ def tag(
     add: Annotated[list[str] | None, typer.Option("--add", "-a", help="Tag to add (repeatable).")] = None,
     remove: Annotated[list[str] | None, typer.Option("--remove", "-r", help="Tag to remove (repeatable).")] = None,
     name: Annotated[str | None, typer.Option(help="New name of the run (a word); one run only.")] = None,
+    unname: Annotated[bool, typer.Option("--unname", help="Remove the run's name; one run only.")] = False,
     db: DbOption = None,
 ) -> None:
-    """Add or remove tags of stored runs, or rename one; prints each run's tags after."""
+    """Add or remove tags of stored runs, or rename one (or remove its name); prints each run's tags after."""
     from rltool.errors import UsageError
     from rltool.store import read
     from rltool.store import runs as store_runs
 
-    if not add and not remove and name is None:
-        raise UsageError("say what to change: --add TAG, --remove TAG or --name NAME")
+    if not add and not remove and name is None and not unname:
+        raise UsageError("say what to change: --add TAG, --remove TAG, --name NAME or --unname")
+    if unname and name is not None:
+        raise UsageError("--name NAME renames the run, --unname removes its name: give one of them")
     new_name = None if name is None else name.strip()
     if new_name is not None and (new_name == "latest" or new_name.isdigit() or not new_name):  # as run --name
-        raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a word")
+        hint = " (--unname removes a run's name)" if not new_name else ""
+        raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a "
+                         f"word{hint}")  # fmt: skip
     store = open_db(db, create=False)
     store.require_writable("its runs cannot be changed")
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
-    if new_name is not None and len(ids) != 1:
-        raise UsageError(f"--name renames one run; {len(ids)} were named")
+    if (new_name is not None or unname) and len(ids) != 1:
+        raise UsageError(f"{'--unname' if unname else '--name'} changes one run; {len(ids)} were named")
     for bad in [t for t in (add or []) + (remove or []) if not t.strip()]:
         raise UsageError(f"tag {bad!r} is empty")
     for bad in [t for t in add or [] if t != t.strip()]:  # as run --tag: tags are matched exactly
@@ -399,6 +404,10 @@ def tag(
         if new_name is not None:
             note_name_taken(store, new_name, run_id=rid)
             store_runs.set_name(store, rid, new_name)
+        if unname:
+            store_runs.set_name(store, rid, None)
+            old = rows.loc[rid, "name"]
+            typer.echo(f"run {rid}: name {old!r} removed" if old else f"note: run {rid} had no name", err=not old)
         label = f" '{new_name}'" if new_name else ""
         typer.echo(f"run {rid}{label}: tags {', '.join(tags) if tags else '(none)'}")
         if missing:

@@ -94,12 +94,19 @@ def test_tag_name_follows_the_rule_of_run_name(cli) -> None:
     """An empty name could never be looked up: refused as run --name '' is, the run's name kept."""
     assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", "--name", "first").exit_code == 0
     line = "error: --name '' could never be looked up (it reads as an id or 'latest'); use a word"
-    for args in (["tag", "1", "--name", ""], ["tag", "1", "--name", "  "],
-                 ["run", "CartPole-v1", "random", "--name", ""]):
+    hint = " (--unname removes a run's name)"
+    for args, want in ((["tag", "1", "--name", ""], line + hint),
+                       (["tag", "1", "--name", "  "], line.replace("''", "'  '") + hint),
+                       (["run", "CartPole-v1", "random", "--name", ""], line)):  # fmt: skip
         res = cli(*args)
-        assert res.exit_code == 2 and res.output.splitlines()[-1] in (line, line.replace("''", "'  '")), args
+        assert res.exit_code == 2 and res.output.splitlines()[-1] == want, args
     res = cli("runs", "--json")
     assert [(r["id"], r["name"]) for r in json.loads(res.stdout)] == [(1, "first")]
+    res = cli("tag", "1", "--unname")  # the one way to remove a name, said
+    assert res.exit_code == 0 and res.output.splitlines() == ["run 1: name 'first' removed", "run 1: tags (none)"]
+    assert json.loads(cli("runs", "--json").stdout)[0]["name"] is None
+    res = cli("tag", "1", "--unname", "--name", "x")
+    assert res.exit_code == 2 and "give one of them" in res.output
 
 
 def test_runs_of_a_read_only_file_names_a_run_shown_crashed(cli, tmp_path, db_path) -> None:

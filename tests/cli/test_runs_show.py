@@ -153,7 +153,7 @@ def test_tag_adds_and_removes_tags_and_renames_one_run(cli, db_path) -> None:
     assert cli("tag", "1", "--name", "first").stdout.strip() == "run 1 'first': tags base"
     store = open_store(str(db_path))
     assert read.resolve_run(store, "first") == 1 and read.runs(store, tag="base")["id"].tolist() == [2, 1]
-    for args, message in ((["1", "2", "--name", "x"], "--name renames one run; 2 were named"),
+    for args, message in ((["1", "2", "--name", "x"], "--name changes one run; 2 were named"),
                           (["1", "--name", "7"], "reads as an id or 'latest'"),
                           (["1", "--name", ""], "--name '' could never be looked up"),  # as run --name ''
                           (["1"], "say what to change")):  # fmt: skip
