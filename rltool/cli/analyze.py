@@ -58,7 +58,7 @@ def analyze(
     options = detector_options(detector, parse_detector_opts(detector_opt))
     make_detector(detector, penalty=penalty, n_changes=n_changes, options=options)
     report = run_report(
-        open_db(db),
+        open_db(db, create=False),
         run,
         series=series,
         detector=detector,

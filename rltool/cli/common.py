@@ -13,14 +13,10 @@ DbOption = Annotated[
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
-#: The commands that record runs, and so create a database file that is not there yet; every other command only
-#: reads or changes what is stored, and refuses a missing file instead of leaving an empty one behind.
-CREATING_COMMANDS = ("run", "eval")
-
-
-def open_db(db: str | None, *, create: bool | None = None) -> Any:
+def open_db(db: str | None, *, create: bool) -> Any:
     """Open the store named by ``--db`` (or the default); a directory is named as one, not as a file SQLite could
-    not open. ``create``: make a missing SQLite file (None: as the running command, see :data:`CREATING_COMMANDS`)."""
+    not open. ``create``: make a missing SQLite file (``run`` and ``eval``, which record); a command that only reads
+    or changes stored runs says there is no database instead."""
     from pathlib import Path
 
     from rltool.errors import StoreError
@@ -38,19 +34,7 @@ def open_db(db: str | None, *, create: bool | None = None) -> Any:
         if path and path != ":memory:" and Path(path).is_dir():
             raise StoreError(f"cannot open database '{path}': it is a directory; give an SQLite file in it (e.g. "
                              f"{Path(path) / 'rltool.db'}) or a database URL")
-    return open_store(db, create=_command_creates() if create is None else create)
-
-
-def _command_creates() -> bool:
-    """True when the command running now is one of :data:`CREATING_COMMANDS` (or none runs: a library call)."""
-    from typer._click.globals import get_current_context
-
-    ctx = get_current_context(silent=True)
-    if ctx is None:
-        return True
-    while ctx.parent is not None and ctx.parent.parent is not None:  # `rltool export summary` → export
-        ctx = ctx.parent
-    return ctx.parent is None or ctx.info_name in CREATING_COMMANDS
+    return open_store(db, create=create)
 
 
 #: ``--mode`` of compare, export and plot: the stored episode modes each value reads.

@@ -95,7 +95,7 @@ def compare(
         raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
     modes = episode_modes(mode)
     result = compare_from_store(
-        open_db(db),
+        open_db(db, create=False),
         runs or [],
         env=env,
         algo=algo,

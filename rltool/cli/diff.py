@@ -49,7 +49,7 @@ def diff(
 
     if len(refs) < 2:
         raise UsageError("diff compares runs: name at least two")
-    store = open_db(db)
+    store = open_db(db, create=False)
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
     if len(ids) < 2:
         raise UsageError(f"{', '.join(refs)} are all run {ids[0]}: name at least two different runs")

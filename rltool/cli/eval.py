@@ -41,7 +41,7 @@ def eval_run(
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     if mode not in runner.EVAL_MODES:
         raise UsageError(f"--mode '{mode}' is not valid; choose {', '.join(runner.EVAL_MODES)}")
-    store = open_db(db)
+    store = open_db(db, create=True)
     parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
     note = regime_note(store, parent, final_regime)
     result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed,

@@ -137,7 +137,7 @@ def export(
     if fmt == "parquet" and output is None:
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     notes: list[str] = []
-    store = open_db(db)
+    store = open_db(db, create=False)
     runs = selected_runs(store, runs or [], sweep=sweep, tag=tag)
     df = table_from_store(
         store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,

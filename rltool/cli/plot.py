@@ -55,7 +55,7 @@ def plot(
         raise UsageError("say where to write the figure: -o FILE.png")
     modes = episode_modes(mode)
     notes: list[str] = []
-    store = open_db(db)
+    store = open_db(db, create=False)
     path = draw(
         store,
         kind,

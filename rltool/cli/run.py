@@ -129,7 +129,7 @@ def run(
     """Train ALGO on ENV and record every episode (returns, TD-error statistics, rule firings)."""
     from rltool import runner
 
-    store = open_db(db)
+    store = open_db(db, create=True)
     overrides: dict[str, Any] = {}
     cfg: dict[str, Any] = load_config(config) if config else {}
     overrides.update(config_to_overrides(cfg))
