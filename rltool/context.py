@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from rltool.api import SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
+from rltool.errors import PluginBroken
 from rltool.recorder import AlgoSide, EnvSide, EpisodeRecorder, RecordedEnv, RecordedParallelEnv
 from rltool.stats import TDStats
 from rltool.store import runs as store_runs
@@ -62,6 +64,24 @@ class Context:
         self.notes: list[str] = []
         self.artifacts_dir = str(store.artifacts_root / f"run-{run_id}")
         self._envs: list[Any] = []
+        #: Metric values not stored (NaN or infinite): key → [first value, its step, how many].
+        self._dropped_metrics: dict[str, list[Any]] = {}
+        self._names: tuple[str, str] | None = None
+        recorder.plugin_names = self.plugin_names
+        recorder.note = self.note
+
+    def plugin_names(self) -> tuple[str, str]:
+        """The run's env and algorithm names as the user gave them (for messages; looked up once, when needed)."""
+        if self._names is None:
+            from sqlalchemy import text
+
+            try:
+                with self.store.engine.connect() as conn:
+                    row = conn.execute(text("SELECT env, algo FROM runs WHERE id = :id"), {"id": self.run_id}).first()
+            except Exception:  # noqa: BLE001 - only a message depends on it
+                row = None
+            self._names = (str(row[0]), str(row[1])) if row else (type(self.env_plugin).__name__, "the algorithm")
+        return self._names
 
     # -- mode ---------------------------------------------------------------------------------------
     @property
@@ -92,7 +112,17 @@ class Context:
     # -- reporting ------------------------------------------------------------------------------------
     def td(self, deltas: Iterable[float] | float, *, agent: str = SINGLE_AGENT, slot: int = 0) -> None:
         """TD errors of (slot, agent)'s current episode."""
+        if not self.recorder.wait_for_algo:
+            self._undeclared("ctx.td")
         self.recorder.algo_open(agent, slot).td.add(deltas)  # type: ignore[arg-type]
+
+    def _undeclared(self, call: str) -> None:
+        """An algorithm reporting TD without ``reports_td = True`` would have each episode's last TD error (known only
+        after the env's end) stored with the next episode: refused at the first such call."""
+        raise PluginBroken(
+            f"{self.plugin_names()[1]} calls {call} but does not declare reports_td = True: set it on the plugin "
+            "class, so that each episode's row waits for its last TD error, which comes after the env's end"
+        )
 
     def rules(
         self, ids: Sequence[int | str], strengths: Sequence[float], *, agent: str = SINGLE_AGENT, slot: int = 0
@@ -116,6 +146,8 @@ class Context:
         self, *, agent: str = SINGLE_AGENT, slot: int = 0, learning: bool | None = None, **extra: Any
     ) -> None:
         """Close the algorithm's side of the current episode."""
+        if not self.recorder.wait_for_algo:
+            self._undeclared("ctx.end_episode")
         self.recorder.algo_end(agent, slot, learning, extra)
 
     def record_episode(
@@ -134,11 +166,18 @@ class Context:
         **extra: Any,
     ) -> None:
         """An episode simulated outside a recorded env; ``count_steps`` adds its length to the step count."""
+        ret = float(ret)
+        if not math.isfinite(ret):
+            raise ValueError(
+                f"ctx.record_episode: ret is {ret} for episode {self.recorder.finished(agent=agent) + 1} of agent "
+                f"'{agent}' ({self.plugin_names()[1]} on {self.plugin_names()[0]}): a return must be a finite "
+                "number, so this episode cannot be stored (the episodes before it are)"
+            )
         if count_steps:
             self.recorder.add_steps(int(length))
-        env_side = EnvSide(ret=float(ret), length=int(length), success=success, terminated=terminated)
+        env_side = EnvSide(ret=ret, length=int(length), success=success, terminated=terminated)
         env_side.wall_s = wall_s
-        algo_side = AlgoSide(learning=learning, extra=dict(extra))
+        algo_side = AlgoSide(learning=learning, extra=dict(extra), origin="ctx.record_episode")
         if isinstance(td, TDStats):
             algo_side.td_stats = td
         elif td is not None:
@@ -151,8 +190,25 @@ class Context:
         self.recorder.direct(agent, env_side, algo_side)
 
     def metric(self, key: str, value: float, step: int) -> None:
-        """A scalar per update."""
-        self.writer.add("metrics", (self.run_id, int(step), key, float(value)))
+        """A scalar per update. NaN or infinite (SB3 logs a diverged loss so) is not stored: the run's end notes it,
+        once per key."""
+        v = float(value)
+        if not math.isfinite(v):
+            dropped = self._dropped_metrics.get(key)
+            if dropped is None:
+                self._dropped_metrics[key] = [v, int(step), 1]
+            else:
+                dropped[2] += 1
+            return
+        self.writer.add("metrics", (self.run_id, int(step), key, v))
+
+    def note_dropped_metrics(self) -> None:
+        """One note per metric key that had NaN or infinite values (not stored): the first, and how many more."""
+        for key, (value, step, n) in self._dropped_metrics.items():
+            what = "NaN" if math.isnan(value) else str(value)
+            more = f" (and {n - 1} more NaN or infinite value{'s' if n > 2 else ''})" if n > 1 else ""
+            self.note(f"metric '{key}' was {what} at step {step}: not stored{more}")
+        self._dropped_metrics.clear()
 
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the episode being played (or about to start)."""
@@ -216,7 +272,8 @@ class Context:
         return self.stop_requested or (self.mode == "train" and self.budget_spent())
 
     def close_envs(self) -> None:
-        """Close every env made for this run."""
+        """Close every env made for this run (the run's end: the metric values not stored are noted now)."""
+        self.note_dropped_metrics()
         for env in self._envs:
             try:
                 env.close()

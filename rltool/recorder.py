@@ -9,7 +9,9 @@ algorithm that learns the last TD error of an episode only after the env reporte
 
 from __future__ import annotations
 
+import math
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -19,8 +21,19 @@ import gymnasium as gym
 import numpy as np
 
 from rltool.api import EVENT_CHANGE, INFO_CHANGE, INFO_RULES, INFO_SUCCESS, SINGLE_AGENT
+from rltool.errors import PluginBroken
 from rltool.stats import RuleCounter, TDAccumulator, TDStats
 from rltool.store.writer import StoreWriter, as_list, dumps
+
+
+@dataclass
+class Change:
+    """A change of dynamics an env reported at a reset; stored as a ``change`` event once the episode that reset
+    started has its number (the algorithm may close earlier episodes only after that reset)."""
+
+    data: dict[str, Any]
+    mode: str
+    stored: bool = False
 
 
 @dataclass
@@ -35,6 +48,8 @@ class EnvSide:
     wall_s: float | None = None
     rules: RuleCounter = field(default_factory=RuleCounter)
     step: int = 0
+    #: The change reported at the reset that started this episode, if any (shared by a game's agents).
+    change: Change | None = None
 
 
 @dataclass
@@ -49,6 +64,8 @@ class AlgoSide:
     rule_totals: tuple[Sequence[Any], Sequence[int], Sequence[float]] | None = None
     #: TD statistics computed by the algorithm itself (e.g. inside a compiled kernel).
     td_stats: TDStats | None = None
+    #: The call that gave ``extra``, for messages.
+    origin: str = "ctx.end_episode"
 
 
 @dataclass(frozen=True)
@@ -63,6 +80,10 @@ class EpisodeSummary:
     td: TDStats
     success: bool | None
     step: int = 0
+
+
+#: Episodes the env may finish in one (mode, slot, agent) before the algorithm closes them (reports_td = True).
+MAX_BACKLOG = 1000
 
 
 class EpisodeRecorder:
@@ -90,6 +111,14 @@ class EpisodeRecorder:
         self._env_done: dict[tuple[str, int, str], deque[EnvSide]] = {}
         self._algo_done: dict[tuple[str, int, str], deque[AlgoSide]] = {}
         self._algo_open: dict[tuple[str, int, str], AlgoSide] = {}
+        #: Changes whose episode has no number yet (drain stores them at the next one).
+        self._changes: list[Change] = []
+        #: The run's env and algorithm names, for messages (the run context sets it).
+        self.plugin_names: Callable[[], tuple[str, str]] = lambda: ("the env", "the algorithm")
+        #: Tells the user something about the run (the run context sets its ``note``).
+        self.note: Callable[[str], None] = lambda text: warnings.warn(text, stacklevel=3)
+        self.max_backlog = MAX_BACKLOG
+        self._step_change_noted = False
 
     def stop_if_evaluating(self) -> None:
         """Ctrl-C during an evaluation: stop before the next episode, whatever loop the plugin runs.
@@ -105,6 +134,26 @@ class EpisodeRecorder:
         """Games finished in ``mode``: the largest per-agent episode count."""
         m = mode or self.mode
         return max((n for (mm, _a), n in self.counters.items() if mm == m), default=0)
+
+    def finished(self, mode: str | None = None, agent: str | None = None) -> int:
+        """Games the env finished in ``mode`` (of ``agent``; default the largest count), stored or still waiting
+        for the algorithm's side."""
+        m = mode or self.mode
+        counts = {a: n for (mm, a), n in self.counters.items() if mm == m}
+        for (mm, _slot, a), q in self._env_done.items():
+            if mm == m and q:
+                counts[a] = counts.get(a, 0) + len(q)
+        if agent is not None:
+            return counts.get(agent, 0)
+        return max(counts.values(), default=0)
+
+    def where(self, agent: str, slot: int, step: int) -> str:
+        """``step S of episode E`` (``the reset of episode E`` for step 0), with the agent and env copy where they
+        tell apart, for messages."""
+        text = f"{f'step {step}' if step else 'the reset'} of episode {self.finished(agent=agent) + 1}"
+        if agent != SINGLE_AGENT:
+            text += f" of agent '{agent}'"
+        return text + (f" in env copy {slot}" if slot else "")
 
     def steps_done(self, mode: str | None = None) -> int:
         """Env steps taken in ``mode``."""
@@ -133,6 +182,8 @@ class EpisodeRecorder:
         if envq:
             self._emit(agent, envq.popleft(), side)
         else:
+            if side.extra:  # refuse what cannot be stored now, at the call, not when the env ends the episode
+                dumps(side.extra, what=f"{side.origin} extra")
             self._algo_done.setdefault(key, deque()).append(side)
 
     # -- env side ---------------------------------------------------------------------------------
@@ -147,8 +198,16 @@ class EpisodeRecorder:
         algoq = self._algo_done.get(key)
         if algoq:
             self._emit(agent, env_side, algoq.popleft())
-        else:
-            self._env_done.setdefault(key, deque()).append(env_side)
+            return
+        envq = self._env_done.setdefault(key, deque())
+        envq.append(env_side)
+        if len(envq) > self.max_backlog:  # kept: drain stores them when the run ends on this error
+            algo = self.plugin_names()[1]
+            raise PluginBroken(
+                f"{algo} declares reports_td = True but has not closed any of the last {len(envq)} episodes the env "
+                f"finished{f' in env copy {slot}' if slot else ''}: it must call ctx.end_episode() once per episode "
+                f"(at most {self.max_backlog} may wait for it)"
+            )
 
     def direct(self, agent: str, env_side: EnvSide, algo_side: AlgoSide) -> None:
         """An episode recorded in one call (simulated outside a recorded env)."""
@@ -158,23 +217,56 @@ class EpisodeRecorder:
     def event(
         self, kind: str, data: Mapping[str, Any], *, agent: str | None = None, episode: int | None = None
     ) -> None:
-        """Queue an event at ``episode`` (default: the episode being played / about to start)."""
-        ep = episode if episode is not None else self.episodes_done() + 1
-        self.writer.add("events", (self.run_id, self.mode, ep, agent, kind, dumps(dict(data))))
+        """Queue an event at ``episode`` (default: the episode being played / about to start, counting the games the
+        env finished whose rows still wait for the algorithm's side)."""
+        text = dumps(dict(data), what=f"ctx.event({kind!r}) data")
+        ep = episode if episode is not None else self.finished() + 1
+        self.writer.add("events", (self.run_id, self.mode, ep, agent, kind, text))
+
+    def change_started(self, change: Any, where: str) -> Change:
+        """A reset reported a change: checked now, stored with the number of the episode it started."""
+        if not isinstance(change, Mapping):
+            raise ValueError(
+                f"{self.plugin_names()[0]}: info['{INFO_CHANGE}'] must be a dict of the params that changed to their "
+                f"new values (e.g. {{'slip': 0.6}}), got {type(change).__name__} {_short(change)} at {where}"
+            )
+        data = dict(change)
+        dumps(data, what=f"info['{INFO_CHANGE}']")
+        pending = Change(data, self.mode)
+        self._changes.append(pending)
+        return pending
+
+    def _store_change(self, change: Change, episode: int) -> None:
+        change.stored = True
+        self._changes = [c for c in self._changes if c is not change]
+        self.writer.add("events", (self.run_id, change.mode, episode, None, EVENT_CHANGE, dumps(change.data)))
+
+    def step_info_change(self, where: str) -> None:
+        """A change put in a step info: not stored (it belongs to a reset); the user is told once per run."""
+        if self._step_change_noted:
+            return
+        self._step_change_noted = True
+        self.note(
+            f"{self.plugin_names()[0]} put info['{INFO_CHANGE}'] in a step info ({where}): a change is read from "
+            "the reset info only, as the change of the episode that starts, so it and any later one in a step info "
+            "are not stored"
+        )
 
     # -- emission ---------------------------------------------------------------------------------
     def _emit(self, agent: str, env: EnvSide, algo: AlgoSide) -> None:
         key = (self.mode, agent)
+        extra = dumps(algo.extra or None, what=f"{algo.origin} extra")
         ep = self.counters.get(key, 0) + 1
         self.counters[key] = ep
         td = algo.td_stats if algo.td_stats is not None else algo.td.stats()
-        extra = algo.extra or None
+        if env.change is not None and not env.change.stored:
+            self._store_change(env.change, ep)
         self.writer.add(
             "episodes",
             (
                 self.run_id, self.mode, agent, ep, int(env.step), float(env.ret), int(env.length), td.n, td.mean,
                 td.std, td.min, td.max, td.abs_mean, _bool(algo.learning), _bool(env.success),
-                _bool(env.terminated), env.wall_s, dumps(extra),
+                _bool(env.terminated), env.wall_s, extra,
             ),
         )  # fmt: skip
         rules = env.rules
@@ -194,14 +286,18 @@ class EpisodeRecorder:
             )
 
     def drain(self) -> None:
-        """Emit every half-closed episode (end of run, crash, Ctrl-C): nothing the env finished is lost."""
-        for key, envq in list(self._env_done.items()):
-            mode, slot, agent = key
-            saved, self.mode = self.mode, mode
-            while envq:
-                side = self._algo_open.pop(key, None) or AlgoSide()
-                self._emit(agent, envq.popleft(), side)
-            self.mode = saved
+        """Emit every half-closed episode (end of run, crash, Ctrl-C): nothing the env finished is lost (a failure of
+        the writer, e.g. a row the database refused, is left for its close to raise)."""
+        with self.writer.held_failures():
+            for key, envq in list(self._env_done.items()):
+                mode, slot, agent = key
+                saved, self.mode = self.mode, mode
+                while envq:
+                    side = self._algo_open.pop(key, None) or AlgoSide()
+                    self._emit(agent, envq.popleft(), side)
+                self.mode = saved
+            for change in list(self._changes):  # its episode never ended: stored at the number it would have had
+                self._store_change(change, self.finished(change.mode) + 1)
         self._env_done.clear()
         self._algo_done.clear()
         self._algo_open.clear()
@@ -210,6 +306,42 @@ class EpisodeRecorder:
 # ---------------------------------------------------------------------------------------------
 # Env wrappers
 # ---------------------------------------------------------------------------------------------
+def _short(obj: Any) -> str:
+    text = repr(obj)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _finite(reward: Any, recorder: EpisodeRecorder, agent: str, slot: int, step: int) -> float:
+    """The reward as a float; NaN or infinite is a ValueError at the step that gave it (the row's return, NOT NULL
+    in the store, would be lost, and every mean over it)."""
+    r = float(reward)
+    if not math.isfinite(r):
+        raise ValueError(
+            f"{recorder.plugin_names()[0]} returned a reward of {r} at {recorder.where(agent, slot, step)}: rewards "
+            "must be finite numbers, so this episode cannot be stored (the episodes before it are)"
+        )
+    return r
+
+
+def _add_rules(side: EnvSide, info: Mapping[str, Any], recorder: EpisodeRecorder, agent: str, slot: int) -> None:
+    """Scripted rules of one step info into ``side``; a value that is not a dict of rule → strength is a ValueError
+    naming the key and the step."""
+    rules = info.get(INFO_RULES)
+    if rules:
+        try:
+            if not isinstance(rules, Mapping):
+                raise TypeError
+            side.rules.add_step(list(rules.keys()), list(rules.values()))
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{recorder.plugin_names()[0]}: info['{INFO_RULES}'] must be a dict of rule name → strength (a number, "
+                f"e.g. {{'wall_hit': 1.0}}), got {type(rules).__name__} {_short(rules)} at "
+                f"{recorder.where(agent, slot, side.length)}"
+            ) from None
+    if INFO_CHANGE in info:
+        recorder.step_info_change(recorder.where(agent, slot, side.length))
+
+
 def _bool(value: Any) -> bool | None:
     """Plain bool or None (numpy booleans would be stored as blobs by the SQLite driver)."""
     return None if value is None else bool(value)
@@ -245,20 +377,22 @@ class RecordedEnv(gym.Wrapper):
 
     def _on_reset(self, info: Mapping[str, Any]) -> None:
         change = info.get(INFO_CHANGE)
-        if change:
-            self._recorder.event(EVENT_CHANGE, change)
         self._current = EnvSide()
+        if change or (change is not None and not isinstance(change, Mapping)):
+            self._current.change = self._recorder.change_started(
+                change, self._recorder.where(self._agent, self._slot, 0)
+            )
 
     def _on_step(self, reward: float, terminated: bool, truncated: bool, info: Mapping[str, Any]) -> None:
         cur = self._current
         if cur is None:
             cur = self._current = EnvSide()
-        cur.ret += float(reward)
+        rec = self._recorder
+        cur.ret += _finite(reward, rec, self._agent, self._slot, cur.length + 1)
         cur.length += 1
-        self._recorder.add_steps(1)
-        rules = info.get(INFO_RULES)
-        if rules:
-            cur.rules.add_step(list(rules.keys()), list(rules.values()))
+        rec.add_steps(1)
+        if INFO_RULES in info or INFO_CHANGE in info:
+            _add_rules(cur, info, rec, self._agent, self._slot)
         if terminated or truncated:
             cur.success = _success(info)
             cur.terminated = bool(terminated)
@@ -295,32 +429,35 @@ class RecordedParallelEnv:
         """Reset the game; a change reported in any agent's info becomes one change event."""
         self.recorder.stop_if_evaluating()
         obs, infos = self.env.reset(seed=seed, options=options)
-        for info in infos.values():
+        pending = None
+        for agent, info in infos.items():
             change = info.get(INFO_CHANGE)
-            if change:
-                self.recorder.event(EVENT_CHANGE, change)
+            if change or (change is not None and not isinstance(change, Mapping)):
+                pending = self.recorder.change_started(change, self.recorder.where(str(agent), self.slot, 0))
                 break
         names = ["team"] if self.team else list(self.env.agents)
-        self.sides = {a: EnvSide() for a in names}
+        self.sides = {a: EnvSide(change=pending) for a in names}
         self.agent_returns = dict.fromkeys(self.env.agents, 0.0) if self.team else {}
         return obs, infos
 
     def step(self, actions: dict) -> tuple[dict, dict, dict, dict, dict]:
         """Step the game and account rewards, ends, success and scripted rules."""
         obs, rewards, terms, truncs, infos = self.env.step(actions)
-        self.recorder.add_steps(len(actions) if self.recorder.agent_steps else 1)
+        rec = self.recorder
+        rec.add_steps(len(actions) if rec.agent_steps else 1)
         if self.team:
             side = self.sides.get("team")
             if side is not None:
+                for agent, reward in rewards.items():
+                    r = _finite(reward, rec, "team", self.slot, side.length + 1)
+                    self.agent_returns[agent] = self.agent_returns.get(agent, 0.0) + r
                 side.ret += float(np.mean(list(rewards.values()))) if rewards else 0.0
                 side.length += 1
-                for agent, reward in rewards.items():
-                    self.agent_returns[agent] = self.agent_returns.get(agent, 0.0) + float(reward)
                 for info in infos.values():
-                    rules = info.get(INFO_RULES)
-                    if rules:
-                        side.rules.add_step(list(rules.keys()), list(rules.values()))
-                        break
+                    if INFO_RULES in info or INFO_CHANGE in info:
+                        _add_rules(side, info, rec, "team", self.slot)
+                        if info.get(INFO_RULES):
+                            break
                 if not self.env.agents or all(terms.get(a, False) or truncs.get(a, False) for a in rewards):
                     info = next(iter(infos.values()), {})
                     side.success = _success(info)
@@ -333,12 +470,11 @@ class RecordedParallelEnv:
             side = self.sides.get(agent)
             if side is None:
                 continue
-            side.ret += float(reward)
+            side.ret += _finite(reward, rec, agent, self.slot, side.length + 1)
             side.length += 1
             info = infos.get(agent, {})
-            rules = info.get(INFO_RULES)
-            if rules:
-                side.rules.add_step(list(rules.keys()), list(rules.values()))
+            if INFO_RULES in info or INFO_CHANGE in info:
+                _add_rules(side, info, rec, agent, self.slot)
             if terms.get(agent, False) or truncs.get(agent, False):
                 side.success = _success(info)
                 side.terminated = bool(terms.get(agent, False))

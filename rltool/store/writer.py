@@ -12,17 +12,19 @@ running one.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 from sqlalchemy import Table, text
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 
+from rltool.errors import RunFailed
 from rltool.store.db import Store
 from rltool.store.models import N_FIRED_DTYPE, STRENGTH_DTYPE, Episode, EpisodeRules, Event, Metric
 
@@ -91,17 +93,62 @@ def insert_sql(store: Store, table: str, columns: Sequence[str]) -> str:
     return f"INSERT INTO {prep.quote(table)} ({cols}) VALUES ({', '.join([mark] * len(columns))})"
 
 
-def dumps(value: Any) -> str | None:
-    """JSON text for a JSON column (None stays NULL)."""
-    return None if value is None else _ENCODER.encode(value)
+def dumps(value: Any, *, what: str = "the value") -> str | None:
+    """JSON text for a JSON column (None stays NULL). Numpy scalars become numbers and arrays (anything with
+    ``tolist``) lists; any other object JSON cannot hold is a ValueError naming where it is in ``what``."""
+    if value is None:
+        return None
+    try:
+        return _ENCODER.encode(value)
+    except (TypeError, ValueError) as exc:
+        place, bad = _unstorable(value, what)
+        if bad is _NOT_FOUND:  # e.g. a dict holding itself
+            raise ValueError(f"{what} cannot be stored as JSON: {exc}") from None
+        raise ValueError(
+            f"{place} is {type(bad).__name__} {_short_repr(bad)}, which JSON cannot store: give numbers, strings, "
+            "booleans, None, lists or dicts (numpy scalars and arrays are stored as numbers and lists)"
+        ) from None
 
 
 def _json_default(obj: Any) -> Any:
-    if hasattr(obj, "item"):
+    """Numpy scalars as numbers, arrays (and tensors: anything with ``tolist``) as lists; nothing else."""
+    if isinstance(obj, np.generic):
         return obj.item()
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    return str(obj)
+    tolist = getattr(obj, "tolist", None)
+    if callable(tolist):
+        return tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+_NOT_FOUND = object()
+
+
+def _unstorable(value: Any, place: str) -> tuple[str, Any]:
+    """Where in ``value`` the first object JSON cannot store is (``place['key'][2]``), and that object."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str | int | float | bool | type(None)):
+                return f"a key of {place}", key
+            found = _unstorable(item, f"{place}[{key!r}]")
+            if found[1] is not _NOT_FOUND:
+                return found
+        return place, _NOT_FOUND
+    if isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            found = _unstorable(item, f"{place}[{i}]")
+            if found[1] is not _NOT_FOUND:
+                return found
+        return place, _NOT_FOUND
+    try:
+        _ENCODER.encode(value)
+    except (TypeError, ValueError):
+        return place, value
+    return place, _NOT_FOUND
+
+
+def _short_repr(obj: Any) -> str:
+    text = repr(obj)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 _ENCODER = json.JSONEncoder(default=_json_default)  # json.dumps(default=...) builds a new encoder per call
@@ -140,6 +187,9 @@ class StoreWriter:
         self._last_flush = time.monotonic()
         self.rows_written = 0
         self._error: BaseException | None = None
+        #: Rows the database refused, not stored: (table, row, reason); raised once by :meth:`raise_failure`.
+        self._refused: list[tuple[str, tuple, str]] = []
+        self._hold = 0  # > 0: add leaves failures to close (see held_failures)
         self._thread: threading.Thread | None = None
         if background:
             self._thread = threading.Thread(target=self._loop, name="rltool-writer", daemon=True)
@@ -172,18 +222,40 @@ class StoreWriter:
 
     def _after_add(self, n: int) -> None:
         """``n`` rows wait in the buffer just added to: wake the thread at a full batch, write inline when
-        the backlog is too long, there is no thread, or no flush has succeeded for ``2 * interval_s``."""
+        the backlog is too long, there is no thread, or no flush has succeeded for ``2 * interval_s``; then
+        raise in the caller what went wrong in the writer since (the row just added stays queued)."""
         stale = time.monotonic() - self._last_flush >= 2 * self.interval_s
-        if n < self.batch_rows and not stale:
-            return
-        if self._thread is None or n >= self.max_pending or stale:
-            try:
-                self.flush()
-            except OperationalError:  # locked by another writer: the rows stay queued, the thread retries
-                if self._thread is None or time.monotonic() - self._last_flush > self.retry_for_s:
-                    raise
-        else:
-            self._wake.set()
+        if n >= self.batch_rows or stale:
+            if self._thread is None or n >= self.max_pending or stale:
+                try:
+                    self.flush()
+                except OperationalError:  # locked by another writer: the rows stay queued, the thread retries
+                    if self._thread is None or time.monotonic() - self._last_flush > self.retry_for_s:
+                        raise
+            else:
+                self._wake.set()
+        if (self._refused or self._error is not None) and not self._hold:
+            self.raise_failure()
+
+    @contextlib.contextmanager
+    def held_failures(self) -> Iterator[None]:
+        """Inside, ``add`` raises no failure of the writer: a caller emptying its queues before closing the run (the
+        recorder's drain) gets through them all, and :meth:`close` raises the failure."""
+        self._hold += 1
+        try:
+            yield
+        finally:
+            self._hold -= 1
+
+    def raise_failure(self) -> None:
+        """Raise, once, what the writer could not do: rows the database refused (:class:`RunFailed` naming them;
+        every other row was written), or the error that stopped the background thread."""
+        if self._refused:
+            refused, self._refused = self._refused, []
+            raise RunFailed(_refused_message(refused))
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
 
     # -- flushing -------------------------------------------------------------------------------
     def flush(self) -> int:
@@ -191,6 +263,8 @@ class StoreWriter:
 
         Any exception before the commit (a locked database, a Ctrl-C while rule rows are encoded) puts
         every taken row back in front of the queue, so a later flush writes them; none is lost or doubled.
+        A batch the database refuses for a value in it (a NOT NULL or unique constraint) is written again in
+        halves until the refused rows are alone: those are left out and named by :meth:`raise_failure`.
         """
         with self._io_lock:
             with self._lock:
@@ -199,22 +273,35 @@ class StoreWriter:
                     self._buffers[name] = []
                 blocks, self._blocks = self._blocks, []
             committed = False
+            refused: list[tuple[str, tuple, str]] = []
             try:
                 if blocks:
-                    rules = [row for row in (block.row() for block in blocks) if row is not None]
+                    rules = []
+                    for block in blocks:
+                        try:
+                            row = block.row()
+                        except (TypeError, ValueError) as exc:  # arrays that do not line up
+                            refused.append(("episode_rules", block.head, str(exc)))
+                            continue
+                        if row is not None:
+                            rules.append(row)
                     if rules:
                         pending["episode_rules"] = pending.get("episode_rules", []) + rules
-                        blocks = []  # encoded: from here on they travel as rows
+                    blocks = []  # encoded: from here on they travel as rows
                 if not pending:
                     self._last_flush = time.monotonic()
+                    self._refused.extend(refused)
                     return 0
                 n = 0
-                with self.store.engine.begin() as conn:
-                    for name in _ORDER:
-                        rows = pending.get(name)
-                        if rows:
-                            conn.exec_driver_sql(self._sql[name], rows)
-                            n += len(rows)
+                try:
+                    with self.store.engine.begin() as conn:
+                        for name in _ORDER:
+                            rows = pending.get(name)
+                            if rows:
+                                conn.exec_driver_sql(self._sql[name], rows)
+                                n += len(rows)
+                except (IntegrityError, DataError):
+                    n = self._write_apart(pending, refused)
                 committed = True
             except BaseException:
                 if not committed:
@@ -222,10 +309,43 @@ class StoreWriter:
                         for name, rows in pending.items():
                             self._buffers[name] = rows + self._buffers[name]
                         self._blocks = blocks + self._blocks
+                self._refused.extend(refused)  # refused rows are never put back
                 raise
             self.rows_written += n
+            self._refused.extend(refused)
             self._last_flush = time.monotonic()
             return n
+
+    def _write_apart(self, pending: dict[str, list[tuple]], refused: list[tuple[str, tuple, str]]) -> int:
+        """Write a batch the database refused, one table and then one half at a time, so that only the rows it
+        refuses themselves (appended to ``refused``) are left out; returns the rows written. On any other error
+        the rows not yet written go back to the queue and ``pending`` is emptied, so the caller puts back none."""
+        todo = [(name, pending[name]) for name in reversed(_ORDER) if pending.get(name)]
+        n = 0
+        try:
+            while todo:
+                name, rows = todo[-1]
+                try:
+                    with self.store.engine.begin() as conn:
+                        conn.exec_driver_sql(self._sql[name], rows)
+                except (IntegrityError, DataError) as exc:
+                    todo.pop()
+                    if len(rows) == 1:
+                        refused.append((name, rows[0], " ".join(str(getattr(exc, "orig", exc)).split())))
+                    else:
+                        half = len(rows) // 2
+                        todo += [(name, rows[half:]), (name, rows[:half])]
+                    continue
+                todo.pop()
+                n += len(rows)
+        except BaseException:
+            with self._lock:
+                for name, rows in todo:  # reversed: the first rows end up in front
+                    self._buffers[name] = rows + self._buffers[name]
+            pending.clear()
+            self.rows_written += n
+            raise
+        return n
 
     def flush_retrying(self) -> int:
         """:meth:`flush`, retried for ``retry_for_s`` while the database is busy or locked by another writer."""
@@ -283,5 +403,18 @@ class StoreWriter:
         if self._thread is not None:
             self._thread.join(timeout=10)
         self.flush_retrying()
-        if self._error is not None:
-            raise self._error
+        self.raise_failure()
+
+
+def _refused_message(refused: Sequence[tuple[str, tuple, str]]) -> str:
+    """One line on the rows the database refused (or that could not be encoded): the first, why, and how many more."""
+    table, row, reason = refused[0]
+    if table in ("episodes", "episode_rules"):
+        what = f"{'episode' if table == 'episodes' else 'the rule firings of episode'} {row[3]} of agent {row[2]!r}"
+        what += f" ({row[1]})"
+    elif table == "events":
+        what = f"event {row[4]!r} at episode {row[2]} ({row[1]})"
+    else:
+        what = f"metric {row[2]!r} at step {row[1]} (value {row[3]!r})"
+    more = f" and {len(refused) - 1} more row{'s' if len(refused) > 2 else ''}" if len(refused) > 1 else ""
+    return f"{what}{more} could not be stored: {reason}; every other row was stored"
