@@ -455,6 +455,11 @@ def execute(
                 recorder.drain()
                 try:
                     writer.close()
+                except Exception as exc:  # noqa: BLE001 - rows the database refused, or the last write failed
+                    if status != "failed":  # the run is not complete when some of it could not be stored
+                        status, error = "failed", traceback.format_exc()
+                        first = (str(exc).strip().splitlines() or [""])[0]
+                        failure = f"{type(exc).__name__}: {first[:300]}"
                 finally:
                     n_episodes, n_steps = done()
                     store_runs.finish_run(

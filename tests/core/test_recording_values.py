@@ -64,7 +64,7 @@ class LinePlugin(EnvPlugin):
 @dataclass
 class StepperParams(Params):
     what: str = param("none", "misbehaviour", choices=("none", "metric_nan", "event_np", "event_obj", "extra_np",
-                                                       "extra_obj", "ret_nan"))  # fmt: skip
+                                                       "extra_obj", "ret_nan", "refused_last"))  # fmt: skip
     at: int = param(2, "episode of the misbehaviour", range=(1, None))
 
 
@@ -104,6 +104,8 @@ class Stepper(AlgoPlugin):
             elif k == params.at and params.what == "extra_obj":
                 extra = {"obj": object()}
             ctx.end_episode(**extra)
+        if params.what == "refused_last":  # a row the database refuses, queued after the last episode
+            ctx.writer.add("metrics", (ctx.run_id, 1, "raw", None))
         return None
 
 
@@ -188,3 +190,9 @@ def test_an_object_json_cannot_hold_fails_the_run_naming_its_key(store, plugins,
     run_id = _failed(store, rf"ValueError: {where} is object <object object at .*>, which JSON cannot store: give "
                             r"numbers, strings", what=what, at="2")  # fmt: skip
     assert read.episodes(store, run_id)["episode"].tolist() == ([1] if what == "extra_obj" else [1, 2])
+
+
+def test_a_row_refused_at_the_final_write_fails_the_run_and_keeps_the_rest(store, plugins) -> None:
+    run_id = _failed(store, "NOT NULL constraint failed: metrics.value", what="refused_last")
+    assert read.episodes(store, run_id)["episode"].tolist() == [1, 2, 3, 4]  # every episode stored
+    assert "RunFailed" in read.run(store, run_id)["error"]

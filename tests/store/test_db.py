@@ -78,20 +78,22 @@ def test_writer_batches_and_the_background_thread_flushes_before_close(store) ->
     assert threading.active_count() >= 1
 
 
-def test_a_failed_flush_keeps_its_rows_for_the_retry(store) -> None:
-    from sqlalchemy.exc import IntegrityError
-
+def test_a_refused_row_costs_only_itself(store) -> None:
+    """A batch the database refuses for one row (a duplicate episode) is written in halves: the other rows are
+    stored, and the refused one is raised once, by name, when the caller next asks."""
+    from rltool.errors import RunFailed
+    from rltool.store import read
     from rltool.store.runs import create_run
 
     run_id = create_run(store, name=None, env="e", algo="a", seed=0, config={}, env_params={}, algo_params={},
                         versions={}, tags=[])  # fmt: skip
     writer = StoreWriter(store, run_id=run_id, background=False)
     writer.add_many("episodes", _episode_rows(run_id, 3) + _episode_rows(run_id, 1))  # episode 1 twice: unique key
-    with pytest.raises(IntegrityError):
-        writer.flush()
-    assert len(writer._buffers["episodes"]) == 4 and writer.rows_written == 0
-    writer._buffers["episodes"].pop()  # drop the duplicate; the retry writes the rest
-    assert writer.flush() == 3
+    assert writer.flush() == 3 and writer.rows_written == 3
+    assert read.episodes(store, run_id)["episode"].tolist() == [1, 2, 3]
+    with pytest.raises(RunFailed, match="UNIQUE constraint failed"):
+        writer.raise_failure()
+    writer.raise_failure()  # said once
 
 
 def test_a_starved_writer_thread_makes_the_caller_write_inline(store) -> None:
