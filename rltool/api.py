@@ -376,7 +376,8 @@ class RunContext(Protocol):
     ) -> None:
         """Close the algorithm's side of the current episode: TD, rules, ``learning`` and ``extra`` are attached.
 
-        Only needed when the algorithm declares ``reports_td = True``; the row is written when both
+        Only allowed when the algorithm declares ``reports_td = True`` (then once per episode: a backlog of 1,000
+        episodes the env ended and the algorithm did not close fails the run); the row is written when both
         the env has ended the episode and the algorithm has closed it, in either order. ``learning``
         is the episode's learning-switch state (None: the algorithm has no switch).
         """
@@ -483,7 +484,8 @@ class AlgoPlugin:
     Params: ClassVar[type[Params]] = NoParams
     description: ClassVar[str] = ""
     supports: ClassVar[Supports] = Supports()
-    #: True when the algorithm calls ``ctx.td``/``ctx.end_episode`` for every episode it plays.
+    #: True when the algorithm calls ``ctx.td``/``ctx.end_episode`` for every episode it plays; without it those
+    #: calls are refused (an episode's row would be written before its last TD error came).
     reports_td: ClassVar[bool] = False
     #: Tables this plugin builds from a stored run for ``rltool export NAME RUN``: name → one-line description.
     tables: ClassVar[dict[str, str]] = {}
