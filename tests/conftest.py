@@ -42,3 +42,23 @@ def cli():
         return runner.invoke(app, list(args), catch_exceptions=False)
 
     return invoke
+
+
+@pytest.fixture
+def plugin_site():
+    """``plugin_site(root, dist, version, entry_points, modules)`` writes an installed plugin distribution
+    (:func:`write_plugin_site`) and returns ``root``, for a test to put on ``sys.path`` or ``PYTHONPATH``."""
+    return write_plugin_site
+
+
+def write_plugin_site(root: Path, dist: str, version: str, entry_points: str, modules: dict[str, str]) -> Path:
+    """An installed distribution as importlib.metadata finds one on sys.path: ``<dist>-<version>.dist-info``
+    (METADATA, entry_points.txt) and the package's files (``modules``: relative path → source) under ``root``."""
+    info = root / f"{dist.replace('-', '_')}-{version}.dist-info"
+    info.mkdir(parents=True, exist_ok=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n")
+    (info / "entry_points.txt").write_text(entry_points)
+    for rel, source in modules.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(source)
+    return root

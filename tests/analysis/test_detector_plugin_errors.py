@@ -54,18 +54,10 @@ class Fine:
 '''
 
 
-def _site(tmp_path: Path) -> Path:
-    site = tmp_path / "site"
-    (site / "cpplug").mkdir(parents=True)
-    (site / "cpplug" / "__init__.py").write_text(DETECTORS)
-    info = site / "cpplug-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: cpplug\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[rltool.detectors]\ndet-raises = cpplug:Raises\ndet-oob = cpplug:OutOfRange\n"
-        "det-float = cpplug:NotIndices\ndet-fine = cpplug:Fine\n"
-    )
-    return site
+def _site(tmp_path: Path, plugin_site) -> Path:  # noqa: ANN001
+    entry_points = ("[rltool.detectors]\ndet-raises = cpplug:Raises\ndet-oob = cpplug:OutOfRange\n"
+                    "det-float = cpplug:NotIndices\ndet-fine = cpplug:Fine\n")  # fmt: skip
+    return plugin_site(tmp_path / "site", "cpplug", "0.1", entry_points, {"cpplug/__init__.py": DETECTORS})
 
 
 def _rltool(args: list[str], site: Path, db: Path) -> subprocess.CompletedProcess:
@@ -82,8 +74,8 @@ BROKEN = {
 }
 
 
-def test_a_broken_detector_plugin_is_one_line(tmp_path: Path) -> None:
-    site, db = _site(tmp_path), tmp_path / "cp.db"
+def test_a_broken_detector_plugin_is_one_line(tmp_path: Path, plugin_site) -> None:  # noqa: ANN001
+    site, db = _site(tmp_path, plugin_site), tmp_path / "cp.db"
     made = _rltool(["run", "ball-balance", "facl", "--episodes", "40", "-q"], site, db)
     assert made.returncode == 0, made.stderr
     for detector, message in BROKEN.items():

@@ -85,16 +85,10 @@ class Fixed(AlgoPlugin):
 
 
 @pytest.fixture(autouse=True)
-def _plugins_on_path(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+def _plugins_on_path(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch, plugin_site) -> None:  # noqa: ANN001
     root = tmp_path_factory.getbasetemp() / "gone-site"
     if not root.exists():
-        info = root / "gonepkg-0.3.dist-info"
-        info.mkdir(parents=True)
-        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: gonepkg\nVersion: 0.3\n")
-        (info / "entry_points.txt").write_text(ENTRY_POINTS)
-        (root / "gonepkg").mkdir()
-        (root / "gonepkg" / "__init__.py").write_text("")
-        (root / "gonepkg" / "plug.py").write_text(PLUGINS)
+        plugin_site(root, "gonepkg", "0.3", ENTRY_POINTS, {"gonepkg/__init__.py": "", "gonepkg/plug.py": PLUGINS})
     monkeypatch.syspath_prepend(str(root))
 
 

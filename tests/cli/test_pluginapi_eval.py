@@ -101,17 +101,14 @@ class Fixed(AlgoPlugin):
 
 
 @pytest.fixture(autouse=True)
-def _plugins_on_path(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+def _plugins_on_path(
+    tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch, plugin_site  # noqa: ANN001
+) -> None:
     """The env and algo plugins as an installed distribution (dist-info and package) on sys.path."""
     root = tmp_path_factory.getbasetemp() / "pluginapi-eval-site"
     if not root.exists():
-        info = root / "pluginapi_evalpkg-0.1.dist-info"
-        info.mkdir(parents=True)
-        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: pluginapi-evalpkg\nVersion: 0.1\n")
-        (info / "entry_points.txt").write_text(ENTRY_POINTS)
-        (root / "pluginapi_evalpkg").mkdir()
-        (root / "pluginapi_evalpkg" / "__init__.py").write_text("")
-        (root / "pluginapi_evalpkg" / "plug.py").write_text(PLUGINS)
+        plugin_site(root, "pluginapi-evalpkg", "0.1", ENTRY_POINTS,
+                          {"pluginapi_evalpkg/__init__.py": "", "pluginapi_evalpkg/plug.py": PLUGINS})  # fmt: skip
     monkeypatch.syspath_prepend(str(root))
 
 
