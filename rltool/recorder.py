@@ -255,7 +255,7 @@ class EpisodeRecorder:
     # -- emission ---------------------------------------------------------------------------------
     def _emit(self, agent: str, env: EnvSide, algo: AlgoSide) -> None:
         key = (self.mode, agent)
-        extra = dumps(algo.extra or None, what=f"{algo.origin} extra")
+        extra = dumps(algo.extra, what=f"{algo.origin} extra") if algo.extra else None
         ep = self.counters.get(key, 0) + 1
         self.counters[key] = ep
         td = algo.td_stats if algo.td_stats is not None else algo.td.stats()

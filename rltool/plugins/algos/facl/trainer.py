@@ -258,15 +258,14 @@ class Loop:
             if self.account:
                 # fresh arrays (the kernel reuses its buffers next episode); the writer thread encodes them
                 k = int(self._n_ids[a])
-                ids: Any = self._ids[a, :k] + 1
-                n: Any = self._counts[a, :k].copy()
-                s: Any = self._sums[a, :k].copy()
                 rule_name = self.setup.game.dynamics.rule_name
-                if rule_name is not None and self._env_rules[a, 0] > 0:
-                    ids = [*ids.tolist(), rule_name]
-                    n = np.append(n, int(self._env_rules[a, 0]))
-                    s = np.append(s, self._env_rules[a, 1])
-                rules = (ids, n, s)
+                if rule_name is not None and self._env_rules[a, 0] > 0:  # the game's scripted rule fired too
+                    ids = (self._ids[a, :k] + 1).tolist() + [rule_name]  # lists: cheaper to extend than arrays
+                    n = self._counts[a, :k].tolist() + [int(self._env_rules[a, 0])]
+                    s = self._sums[a, :k].tolist() + [float(self._env_rules[a, 1])]
+                    rules = (ids, n, s)
+                else:
+                    rules = (self._ids[a, :k] + 1, self._counts[a, :k].copy(), self._sums[a, :k].copy())
             td = self._td_stats(a) if self.setup.summarize else None
             self.ctx.record_episode(
                 agent=name, ret=out.returns[a], length=out.length, success=out.success[a],
