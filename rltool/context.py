@@ -210,6 +210,15 @@ class Context:
             self.note(f"metric '{key}' was {what} at step {step}: not stored{more}")
         self._dropped_metrics.clear()
 
+    def note_overrun(self) -> None:
+        """A note when training played more episodes than its budget by more than its env copies can finish in one
+        step (those, SB3's vector envs for one, say so themselves): the algorithm does not stop at should_stop."""
+        budget, played = self.budget.episodes, self.recorder.episodes_done("train")
+        if budget is None or self.stop_requested or played <= budget + max(0, len(self._envs) - 1):
+            return
+        self.note(f"{self.plugin_names()[1]} played {played} training episodes against a budget of {budget}: it does "
+                  "not stop when ctx.should_stop() says so (every episode is stored and counted)")  # fmt: skip
+
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the episode being played (or about to start)."""
         self.recorder.event(kind, data, agent=agent)
@@ -272,8 +281,10 @@ class Context:
         return self.stop_requested or (self.mode == "train" and self.budget_spent())
 
     def close_envs(self) -> None:
-        """Close every env made for this run (the run's end: the metric values not stored are noted now)."""
+        """Close every env made for this run (the run's end: the metric values not stored, and an episode budget the
+        algorithm played past, are noted now)."""
         self.note_dropped_metrics()
+        self.note_overrun()
         for env in self._envs:
             try:
                 env.close()

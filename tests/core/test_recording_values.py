@@ -3,6 +3,7 @@ naming what was wrong, and every row before it kept (or, for a metric, the bad v
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint
 
@@ -64,7 +65,7 @@ class LinePlugin(EnvPlugin):
 @dataclass
 class StepperParams(Params):
     what: str = param("none", "misbehaviour", choices=("none", "metric_nan", "event_np", "event_obj", "extra_np",
-                                                       "extra_obj", "ret_nan", "refused_last"))  # fmt: skip
+                                                       "extra_obj", "ret_nan", "refused_last", "overrun"))  # fmt: skip
     at: int = param(2, "episode of the misbehaviour", range=(1, None))
 
 
@@ -80,7 +81,7 @@ class Stepper(AlgoPlugin):
         env = ctx.make_env()
         k = 0
         losses = [float("nan"), float("inf"), float("nan"), float("nan")]
-        while not ctx.should_stop():
+        while not ctx.should_stop() or (params.what == "overrun" and k < ctx.budget.episodes + params.at):
             k += 1
             if params.what == "ret_nan" and k == params.at:
                 ctx.record_episode(ret=float("nan"), length=3)
@@ -196,3 +197,16 @@ def test_a_row_refused_at_the_final_write_fails_the_run_and_keeps_the_rest(store
     run_id = _failed(store, "NOT NULL constraint failed: metrics.value", what="refused_last")
     assert read.episodes(store, run_id)["episode"].tolist() == [1, 2, 3, 4]  # every episode stored
     assert "RunFailed" in read.run(store, run_id)["error"]
+
+
+def test_an_algorithm_playing_past_its_episode_budget_is_noted(store, plugins) -> None:
+    with pytest.warns(RunNote) as notes:
+        run_id = _run(store, what="overrun", at="2")
+    assert [str(n.message) for n in notes] == [
+        "stepper played 6 training episodes against a budget of 4: it does not stop when ctx.should_stop() says so "
+        "(every episode is stored and counted)"
+    ]
+    assert read.run(store, run_id)["n_episodes"] == 6
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RunNote)  # one that stops on time gets no note
+        _run(store)
