@@ -210,6 +210,18 @@ class Context:
             self.note(f"metric '{key}' was {what} at step {step}: not stored{more}")
         self._dropped_metrics.clear()
 
+    def note_nonfinite_td(self) -> None:
+        """One note when episodes' TD errors held NaN or infinite values: their TD statistics are stored empty."""
+        bad = self.recorder.nonfinite_td
+        if not bad:
+            return
+        mode, agent, episode = bad[0]
+        whose = "" if agent == SINGLE_AGENT else f" of {agent}"
+        self.note(f"{len(bad)} episode{'s' if len(bad) > 1 else ''} had NaN or infinite TD errors (the first: {mode} "
+                  f"episode {episode}{whose}): {'their' if len(bad) > 1 else 'its'} TD statistics are stored "
+                  "empty")  # fmt: skip
+        bad.clear()
+
     def note_overrun(self) -> None:
         """A note when training played more episodes than its budget by more than its env copies can finish in one
         step (those, SB3's vector envs for one, say so themselves): the algorithm does not stop at should_stop."""
@@ -285,6 +297,7 @@ class Context:
         algorithm played past, are noted now)."""
         self.note_dropped_metrics()
         self.note_overrun()
+        self.note_nonfinite_td()
         for env in self._envs:
             try:
                 env.close()

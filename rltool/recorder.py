@@ -118,6 +118,8 @@ class EpisodeRecorder:
         #: Tells the user something about the run (the run context sets its ``note``).
         self.note: Callable[[str], None] = lambda text: warnings.warn(text, stacklevel=3)
         self.max_backlog = MAX_BACKLOG
+        #: (mode, agent, episode) of the episodes whose TD errors held a NaN or infinity (their statistics are NULL).
+        self.nonfinite_td: list[tuple[str, str, int]] = []
         self._step_change_noted = False
 
     def stop_if_evaluating(self) -> None:
@@ -259,6 +261,8 @@ class EpisodeRecorder:
         ep = self.counters.get(key, 0) + 1
         self.counters[key] = ep
         td = algo.td_stats if algo.td_stats is not None else algo.td.stats()
+        if td.n and not all(math.isfinite(v) for v in (td.mean, td.min, td.max) if v is not None):
+            self.nonfinite_td.append((self.mode, agent, ep))  # stored empty (NULL): said at the run's end
         if env.change is not None and not env.change.stored:
             self._store_change(env.change, ep)
         self.writer.add(

@@ -65,7 +65,8 @@ class LinePlugin(EnvPlugin):
 @dataclass
 class StepperParams(Params):
     what: str = param("none", "misbehaviour", choices=("none", "metric_nan", "event_np", "event_obj", "extra_np",
-                                                       "extra_obj", "ret_nan", "refused_last", "overrun"))  # fmt: skip
+                                                       "extra_obj", "ret_nan", "refused_last", "overrun",
+                                                       "td_nan"))  # fmt: skip
     at: int = param(2, "episode of the misbehaviour", range=(1, None))
 
 
@@ -90,7 +91,7 @@ class Stepper(AlgoPlugin):
             done = False
             while not done:
                 _, _, term, trunc, _ = env.step(0)
-                ctx.td(0.5)
+                ctx.td(float("nan") if params.what == "td_nan" and k >= params.at else 0.5)
                 done = term or trunc
             extra = {}
             if params.what == "metric_nan":
@@ -210,3 +211,14 @@ def test_an_algorithm_playing_past_its_episode_budget_is_noted(store, plugins) -
     with warnings.catch_warnings():
         warnings.simplefilter("error", RunNote)  # one that stops on time gets no note
         _run(store)
+
+
+def test_nan_td_errors_are_said_once_and_their_episodes_stored_without_td_statistics(store, plugins) -> None:
+    with pytest.warns(RunNote) as notes:
+        run_id = _run(store, what="td_nan", at="3")
+    assert [str(n.message) for n in notes] == [
+        "2 episodes had NaN or infinite TD errors (the first: train episode 3): their TD statistics are stored empty"
+    ]
+    eps = read.episodes(store, run_id)
+    assert eps["td_mean"].isna().tolist() == [False, False, True, True]
+    assert eps["td_mean"].iloc[0] == 0.5 and eps["return"].tolist() == [3.0] * 4
