@@ -224,9 +224,11 @@ class Context:
 
     def note_overrun(self) -> None:
         """A note when training played more episodes than its budget by more than its env copies can finish in one
-        step (those, SB3's vector envs for one, say so themselves): the algorithm does not stop at should_stop."""
+        step (those, SB3's vector envs for one, say so themselves) and, for an algorithm that closes its episodes
+        itself, the one it may play before closing the last: the algorithm does not stop at should_stop."""
         budget, played = self.budget.episodes, self.recorder.episodes_done("train")
-        if budget is None or self.stop_requested or played <= budget + max(0, len(self._envs) - 1):
+        allowed = max(0, len(self._envs) - 1) + (1 if self.recorder.wait_for_algo else 0)
+        if budget is None or self.stop_requested or played <= budget + allowed:
             return
         self.note(f"{self.plugin_names()[1]} played {played} training episodes against a budget of {budget}: it does "
                   "not stop when ctx.should_stop() says so (every episode is stored and counted)")  # fmt: skip

@@ -208,6 +208,9 @@ def test_an_algorithm_playing_past_its_episode_budget_is_noted(store, plugins) -
         "(every episode is stored and counted)"
     ]
     assert read.run(store, run_id)["n_episodes"] == 6
+    with warnings.catch_warnings():  # one episode past: an algorithm closing its episodes may play it, unnoted
+        warnings.simplefilter("error", RunNote)
+        _run(store, what="overrun", at="1")
     with warnings.catch_warnings():
         warnings.simplefilter("error", RunNote)  # one that stops on time gets no note
         _run(store)
