@@ -45,6 +45,7 @@ class Context:
         env_params: Params,
         team: bool = False,
         parent_id: int | None = None,
+        names: tuple[str, str] = ("the env", "the algorithm"),
     ) -> None:
         self.store = store
         self.writer = writer
@@ -66,21 +67,12 @@ class Context:
         self._envs: list[Any] = []
         #: Metric values not stored (NaN or infinite): key → [first value, its step, how many].
         self._dropped_metrics: dict[str, list[Any]] = {}
-        self._names: tuple[str, str] | None = None
+        self._names = names
         recorder.plugin_names = self.plugin_names
         recorder.note = self.note
 
     def plugin_names(self) -> tuple[str, str]:
-        """The run's env and algorithm names as the user gave them (for messages; looked up once, when needed)."""
-        if self._names is None:
-            from sqlalchemy import text
-
-            try:
-                with self.store.engine.connect() as conn:
-                    row = conn.execute(text("SELECT env, algo FROM runs WHERE id = :id"), {"id": self.run_id}).first()
-            except Exception:  # noqa: BLE001 - only a message depends on it
-                row = None
-            self._names = (str(row[0]), str(row[1])) if row else (type(self.env_plugin).__name__, "the algorithm")
+        """The run's env and algorithm names as the user gave them (for messages)."""
         return self._names
 
     # -- mode ---------------------------------------------------------------------------------------

@@ -23,7 +23,7 @@ import numpy as np
 from rltool.api import EVENT_CHANGE, INFO_CHANGE, INFO_RULES, INFO_SUCCESS, SINGLE_AGENT
 from rltool.errors import PluginBroken
 from rltool.stats import RuleCounter, TDAccumulator, TDStats
-from rltool.store.writer import StoreWriter, as_list, dumps
+from rltool.store.writer import StoreWriter, as_list, dumps, short_repr
 
 
 @dataclass
@@ -230,7 +230,7 @@ class EpisodeRecorder:
         if not isinstance(change, Mapping):
             raise ValueError(
                 f"{self.plugin_names()[0]}: info['{INFO_CHANGE}'] must be a dict of the params that changed to their "
-                f"new values (e.g. {{'slip': 0.6}}), got {type(change).__name__} {_short(change)} at {where}"
+                f"new values (e.g. {{'slip': 0.6}}), got {type(change).__name__} {short_repr(change)} at {where}"
             )
         data = dict(change)
         dumps(data, what=f"info['{INFO_CHANGE}']")
@@ -310,11 +310,6 @@ class EpisodeRecorder:
 # ---------------------------------------------------------------------------------------------
 # Env wrappers
 # ---------------------------------------------------------------------------------------------
-def _short(obj: Any) -> str:
-    text = repr(obj)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 def _finite(reward: Any, recorder: EpisodeRecorder, agent: str, slot: int, step: int) -> float:
     """The reward as a float; NaN or infinite is a ValueError at the step that gave it (the row's return, NOT NULL
     in the store, would be lost, and every mean over it)."""
@@ -339,7 +334,7 @@ def _add_rules(side: EnvSide, info: Mapping[str, Any], recorder: EpisodeRecorder
         except (TypeError, ValueError):
             raise ValueError(
                 f"{recorder.plugin_names()[0]}: info['{INFO_RULES}'] must be a dict of rule name → strength (a number, "
-                f"e.g. {{'wall_hit': 1.0}}), got {type(rules).__name__} {_short(rules)} at "
+                f"e.g. {{'wall_hit': 1.0}}), got {type(rules).__name__} {short_repr(rules)} at "
                 f"{recorder.where(agent, slot, side.length)}"
             ) from None
     if INFO_CHANGE in info:

@@ -397,7 +397,7 @@ def execute(
     ctx = Context(
         store=store, writer=writer, recorder=recorder, run_id=run_id, seed=res.seed, budget=res.budget,
         env_plugin=res.env_plugin, env_params=res.env_params, team=res.env_plugin.team_reward,
-        parent_id=spec.parent_id,
+        parent_id=spec.parent_id, names=(spec.env, spec.algo),
     )  # fmt: skip
     ctx.lineage = config["lineage"]
     recorder.stop_requested = lambda: ctx.stop_requested

@@ -105,7 +105,7 @@ def dumps(value: Any, *, what: str = "the value") -> str | None:
         if bad is _NOT_FOUND:  # e.g. a dict holding itself
             raise ValueError(f"{what} cannot be stored as JSON: {exc}") from None
         raise ValueError(
-            f"{place} is {type(bad).__name__} {_short_repr(bad)}, which JSON cannot store: give numbers, strings, "
+            f"{place} is {type(bad).__name__} {short_repr(bad)}, which JSON cannot store: give numbers, strings, "
             "booleans, None, lists or dicts (numpy scalars and arrays are stored as numbers and lists)"
         ) from None
 
@@ -146,7 +146,8 @@ def _unstorable(value: Any, place: str) -> tuple[str, Any]:
     return place, _NOT_FOUND
 
 
-def _short_repr(obj: Any) -> str:
+def short_repr(obj: Any) -> str:
+    """``repr(obj)``, cut to 60 characters for a one-line message."""
     text = repr(obj)
     return text if len(text) <= 60 else text[:57] + "..."
 
@@ -290,7 +291,6 @@ class StoreWriter:
                     blocks = []  # encoded: from here on they travel as rows
                 if not pending:
                     self._last_flush = time.monotonic()
-                    self._refused.extend(refused)
                     return 0
                 n = 0
                 try:
@@ -309,10 +309,10 @@ class StoreWriter:
                         for name, rows in pending.items():
                             self._buffers[name] = rows + self._buffers[name]
                         self._blocks = blocks + self._blocks
-                self._refused.extend(refused)  # refused rows are never put back
                 raise
+            finally:
+                self._refused.extend(refused)  # however the flush ends: refused rows are never put back
             self.rows_written += n
-            self._refused.extend(refused)
             self._last_flush = time.monotonic()
             return n
 
