@@ -350,6 +350,12 @@ def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
     return res
 
 
+def _one_line(exc: BaseException) -> str:
+    """``Type: first line of the message`` (SQLAlchemy appends the SQL and its parameters), for a failed run's line."""
+    first = (str(exc).strip().splitlines() or [""])[0]
+    return f"{type(exc).__name__}: {first[:300]}"
+
+
 def _stored_plugin_missing(store: Store, spec: RunSpec, exc: PluginNotFound) -> str:
     """A stage or evaluation of a stored run whose plugin this installation lacks: say it is the run's own plugin,
     and which plugin packages the run was made with (its stored versions), rather than 'unknown env'."""
@@ -446,9 +452,7 @@ def execute(
         except KeyboardInterrupt:
             status = "interrupted"
         except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
-            status, error = "failed", traceback.format_exc()
-            first = (str(exc).strip().splitlines() or [""])[0]  # SQLAlchemy appends the SQL and its parameters
-            failure = f"{type(exc).__name__}: {first[:300]}"
+            status, error, failure = "failed", traceback.format_exc(), _one_line(exc)
         finally:
             with _shielded():  # a further Ctrl-C must not cut the final write short
                 ctx.close_envs()
@@ -457,9 +461,7 @@ def execute(
                     writer.close()
                 except Exception as exc:  # noqa: BLE001 - rows the database refused, or the last write failed
                     if status != "failed":  # the run is not complete when some of it could not be stored
-                        status, error = "failed", traceback.format_exc()
-                        first = (str(exc).strip().splitlines() or [""])[0]
-                        failure = f"{type(exc).__name__}: {first[:300]}"
+                        status, error, failure = "failed", traceback.format_exc(), _one_line(exc)
                 finally:
                     n_episodes, n_steps = done()
                     store_runs.finish_run(
