@@ -13,11 +13,11 @@ import numpy as np
 
 from rltool.api import SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
 from rltool.errors import PluginBroken
-from rltool.recorder import AlgoSide, EnvSide, EpisodeRecorder, RecordedEnv, RecordedParallelEnv
+from rltool.recorder import EpisodeRecorder, RecordedEnv, RecordedParallelEnv
 from rltool.stats import TDStats
 from rltool.store import runs as store_runs
 from rltool.store.db import Store
-from rltool.store.writer import StoreWriter
+from rltool.store.writer import StoreWriter, dumps
 
 
 def is_parallel_env(env: Any) -> bool:
@@ -165,21 +165,21 @@ class Context:
                 f"'{agent}' ({self.plugin_names()[1]} on {self.plugin_names()[0]}): a return must be a finite "
                 "number, so this episode cannot be stored (the episodes before it are)"
             )
-        if count_steps:
-            self.recorder.add_steps(int(length))
-        env_side = EnvSide(ret=ret, length=int(length), success=success, terminated=terminated)
-        env_side.wall_s = wall_s
-        algo_side = AlgoSide(learning=learning, extra=dict(extra), origin="ctx.record_episode")
         if isinstance(td, TDStats):
-            algo_side.td_stats = td
+            stats = td
         elif td is not None:
-            algo_side.td.add(np.asarray(td, dtype=np.float64))
+            stats = TDStats.of(np.asarray(td, dtype=np.float64))
+        else:
+            stats = TDStats()
         if rules is not None:
             ids, counts, sums = rules
             if not len(ids) == len(counts) == len(sums):
                 raise ValueError(f"rules: {len(ids)} ids, {len(counts)} counts and {len(sums)} sums")
-            algo_side.rule_totals = (ids, counts, sums)
-        self.recorder.direct(agent, env_side, algo_side)
+        text = dumps(extra, what="ctx.record_episode extra") if extra else None
+        rec = self.recorder
+        if count_steps:
+            rec.add_steps(int(length))
+        rec.write(agent, rec.steps_done(), ret, int(length), stats, learning, success, terminated, wall_s, text, rules)
 
     def metric(self, key: str, value: float, step: int) -> None:
         """A scalar per update. NaN or infinite (SB3 logs a diverged loss so) is not stored: the run's end notes it,

@@ -256,23 +256,8 @@ class EpisodeRecorder:
 
     # -- emission ---------------------------------------------------------------------------------
     def _emit(self, agent: str, env: EnvSide, algo: AlgoSide) -> None:
-        key = (self.mode, agent)
         extra = dumps(algo.extra, what=f"{algo.origin} extra") if algo.extra else None
-        ep = self.counters.get(key, 0) + 1
-        self.counters[key] = ep
         td = algo.td_stats if algo.td_stats is not None else algo.td.stats()
-        if td.n and not all(math.isfinite(v) for v in (td.mean, td.min, td.max) if v is not None):
-            self.nonfinite_td.append((self.mode, agent, ep))  # stored empty (NULL): said at the run's end
-        if env.change is not None and not env.change.stored:
-            self._store_change(env.change, ep)
-        self.writer.add(
-            "episodes",
-            (
-                self.run_id, self.mode, agent, ep, int(env.step), float(env.ret), int(env.length), td.n, td.mean,
-                td.std, td.min, td.max, td.abs_mean, _bool(algo.learning), _bool(env.success),
-                _bool(env.terminated), env.wall_s, extra,
-            ),
-        )  # fmt: skip
         rules = env.rules
         if algo.rules.fired:
             rules.merge(algo.rules)
@@ -282,12 +267,44 @@ class EpisodeRecorder:
             if totals is not None:  # per-step rules and whole-episode totals in one row
                 ids, counts, sums = ids + as_list(totals[0]), counts + as_list(totals[1]), sums + as_list(totals[2])
             totals = (ids, counts, sums)
-        if totals is not None:
-            self.writer.add_rules((self.run_id, self.mode, agent, ep), *totals)
+        self.write(agent, env.step, env.ret, env.length, td, algo.learning, env.success, env.terminated, env.wall_s,
+                   extra, totals, env.change)  # fmt: skip
+
+    def write(
+        self,
+        agent: str,
+        step: int,
+        ret: float,
+        length: int,
+        td: TDStats,
+        learning: bool | None,
+        success: bool | None,
+        terminated: bool | None,
+        wall_s: float | None,
+        extra: str | None,
+        rules: tuple[Sequence[Any], Sequence[int], Sequence[float]] | None,
+        change: Change | None = None,
+    ) -> None:
+        """Number one finished episode of ``agent`` and queue its row (and its rule totals, ``extra`` as JSON text).
+
+        The one place episode rows are made; ``ctx.record_episode`` calls it directly, without the two sides'
+        accumulators, since an algorithm that simulates its own episodes may report thousands a second.
+        """
+        key = (self.mode, agent)
+        ep = self.counters.get(key, 0) + 1
+        self.counters[key] = ep
+        if td.n and not (math.isfinite(td.mean) and math.isfinite(td.min) and math.isfinite(td.max)):  # type: ignore[arg-type]
+            self.nonfinite_td.append((self.mode, agent, ep))  # stored empty (NULL): said at the run's end
+        if change is not None and not change.stored:
+            self._store_change(change, ep)
+        head = (self.run_id, self.mode, agent, ep)
+        self.writer.add_episode(
+            (*head, int(step), float(ret), int(length), td.n, td.mean, td.std, td.min, td.max, td.abs_mean,
+             _bool(learning), _bool(success), _bool(terminated), wall_s, extra),
+            head, rules,
+        )  # fmt: skip
         if self.on_episode is not None:
-            self.on_episode(
-                EpisodeSummary(self.mode, agent, ep, float(env.ret), int(env.length), td, env.success, env.step)
-            )
+            self.on_episode(EpisodeSummary(self.mode, agent, ep, float(ret), int(length), td, success, step))
 
     def drain(self) -> None:
         """Emit every half-closed episode (end of run, crash, Ctrl-C): nothing the env finished is lost (a failure of

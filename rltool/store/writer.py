@@ -62,16 +62,21 @@ class RuleBlock:
         """(run_id, mode, agent, episode, rules, n_fired, strength_sum) over the rules with n_fired > 0."""
         counts = np.asarray(self.counts, dtype=N_FIRED_DTYPE)
         sums = np.asarray(self.sums, dtype=STRENGTH_DTYPE)
+        numbered = isinstance(self.ids, np.ndarray) and self.ids.dtype.kind in "iu"
         ids = as_list(self.ids)
         if not len(ids) == len(counts) == len(sums):
             raise ValueError(f"rule totals: {len(ids)} ids, {len(counts)} counts, {len(sums)} sums")
-        fired = counts > 0
-        if not fired.all():
-            ids = [r for r, keep in zip(ids, fired.tolist(), strict=True) if keep]
-            counts, sums = counts[fired], sums[fired]
         if not ids:
             return None
-        return (*self.head, _ENCODER.encode(ids), counts.tobytes(), sums.tobytes())
+        if counts.min() <= 0:
+            fired = counts > 0
+            ids = [r for r, keep in zip(ids, fired.tolist(), strict=True) if keep]
+            counts, sums = counts[fired], sums[fired]
+            if not ids:
+                return None
+        # a list of Python ints (an integer array's) prints as its JSON, in half the time of the encoder
+        text = repr(ids) if numbered else _ENCODER.encode(ids)
+        return (*self.head, text, counts.tobytes(), sums.tobytes())
 
 
 def as_list(values: Sequence[Any]) -> list:
@@ -219,6 +224,20 @@ class StoreWriter:
         with self._lock:
             self._blocks.append(block)
             n = len(self._blocks) + len(self._buffers["episode_rules"])
+        self._after_add(n)
+
+    def add_episode(
+        self, row: tuple, head: tuple, rules: tuple[Sequence[Any], Sequence[int], Sequence[float]] | None
+    ) -> None:
+        """Queue one ``episodes`` row and, unless ``rules`` is None, its rule totals (as :meth:`add_rules`), under
+        one lock: the recorder's path for every episode."""
+        with self._lock:
+            buf = self._buffers["episodes"]
+            buf.append(row)
+            n = len(buf)
+            if rules is not None:
+                self._blocks.append(RuleBlock(head, *rules))
+                n = max(n, len(self._blocks) + len(self._buffers["episode_rules"]))
         self._after_add(n)
 
     def _after_add(self, n: int) -> None:

@@ -13,13 +13,28 @@ from rltool.plugins.algos.facl.games import fuzzy_game
 from rltool.plugins.envs.ball_balance import BallBalance
 from rltool.plugins.envs.hallway import Hallway
 from rltool.plugins.envs.territory import Territory
-from rltool.stats import TDStats
+from rltool.stats import RuleCounter, TDStats
 from rltool.store import read
 
 EPISODE_COLUMNS = ["agent", "episode", "return", "length", "td_n", "td_min", "td_max", "success", "terminated",
                    "learning"]  # fmt: skip
 # The kernel sums the TD errors in step order, numpy pairwise: equal to rounding, not bit for bit.
 TD_SUMS = ["td_mean", "td_std", "td_abs_mean"]
+# It sums a rule's strengths over each stay in one grid cell before adding them to the episode's total.
+RULE_KEYS = ["agent", "episode", "rule", "n_fired"]
+
+
+class RuleCollector:
+    """The two calls play_episode makes on a run context, kept per agent as the recorder would count them."""
+
+    def __init__(self) -> None:
+        self.counters: dict[str, RuleCounter] = {}
+
+    def rules(self, ids: list[int], strengths: list[float], *, agent: str) -> None:
+        self.counters.setdefault(agent, RuleCounter()).add_step(ids, strengths)
+
+    def td(self, delta: float, *, agent: str) -> None:
+        pass
 
 
 @pytest.mark.parametrize("plugin_cls", [Hallway, BallBalance, Territory])
@@ -41,7 +56,8 @@ def test_kernel_equals_reference_step_for_step(plugin_cls: type) -> None:
     for episode, learning in enumerate([[True, True], [False, True], [True, False]]):
         noise = rng.standard_normal((max_steps, 2))
         agents = [FACLAgent(fis, h, ref_actor[a], ref_critic[a]) for a in range(2)]
-        ref = play_episode(env, agents, learning, noise, seed=episode)
+        collector = RuleCollector()
+        ref = play_episode(env, agents, learning, noise, seed=episode, ctx=collector)
         phys = dyn.physics(game.nominal)
         state = dyn.start(np.random.default_rng(episode), phys)
         td = np.zeros((max_steps, 2))
@@ -49,11 +65,12 @@ def test_kernel_equals_reference_step_for_step(plugin_cls: type) -> None:
         returns = np.zeros(2)
         stats, n_ids = np.zeros((2, 6)), np.zeros(2, dtype=np.int64)
         ids, counts = np.zeros((2, fis.n_rules), dtype=np.int64), np.zeros((2, fis.n_rules), dtype=np.int64)
+        sums = np.zeros((2, fis.n_rules))
         length, _, ok0, ok1 = kernels.run_episode(
             game.game_id, state, phys, noise, np.array(learning), np.array(learning), actor, critic,
             fis_arrays,
             fis.strides, hyper, True, td, n_fired, np.zeros((2, fis.n_rules)), np.zeros((2, 2)), returns,
-            True, stats, ids, counts, np.zeros((2, fis.n_rules)), n_ids,
+            True, stats, ids, counts, sums, n_ids,
         )  # fmt: skip
         assert length == ref.length
         assert [ok0, ok1] == ref.success
@@ -67,6 +84,12 @@ def test_kernel_equals_reference_step_for_step(plugin_cls: type) -> None:
             assert 0 < k and np.all(np.diff(ids[a, :k]) > 0)
             assert length <= counts[a, :k].sum() <= length * 2**fis.n_inputs
             assert not n_fired[a].any()
+            # every rule's steps fired and strength sum, as the reference reports them step by step
+            fired = collector.counters[env.possible_agents[a]].fired
+            want_ids = sorted(int(r) for r in fired)
+            assert ids[a, :k].tolist() == want_ids
+            assert counts[a, :k].tolist() == [fired[str(r)][0] for r in want_ids]
+            np.testing.assert_allclose(sums[a, :k], [fired[str(r)][1] for r in want_ids], rtol=1e-12)
         np.testing.assert_array_equal(actor, ref_actor)
         np.testing.assert_array_equal(critic, ref_critic)
     assert not np.array_equal(actor, initial)  # it did learn
@@ -81,12 +104,13 @@ def test_both_engines_store_the_same_run(store) -> None:  # noqa: ANN001
         rules = (
             read.rule_firings(store, run_id).sort_values(["agent", "episode", "rule"]).reset_index(drop=True)
         )
-        rows[engine] = (eps[EPISODE_COLUMNS], rules[["agent", "episode", "rule", "n_fired", "strength_sum"]],
-                        eps[TD_SUMS].to_numpy())  # fmt: skip
+        rows[engine] = (eps[EPISODE_COLUMNS], rules[RULE_KEYS], eps[TD_SUMS].to_numpy(),
+                        rules["strength_sum"].to_numpy())  # fmt: skip
     assert len(rows["compiled"][0]) == 16
     assert rows["compiled"][0].equals(rows["python"][0])
     np.testing.assert_allclose(rows["compiled"][2], rows["python"][2], rtol=1e-12, atol=1e-15)
     assert rows["compiled"][1].equals(rows["python"][1])
+    np.testing.assert_allclose(rows["compiled"][3], rows["python"][3], rtol=1e-12, atol=1e-15)
     assert len(rows["compiled"][1]) > 16 and rows["compiled"][1]["n_fired"].min() >= 1
 
 

@@ -155,6 +155,10 @@ def run_episode(
     values = np.empty(2)
     rewards = np.zeros(2)
     flags = np.zeros(N_FLAGS)
+    cell = np.full(2, -1, dtype=np.int64)  # the grid cell (its lowest corner rule) being summed per agent
+    cell_idx = np.empty((2, n_corners), dtype=np.int64)
+    cell_n = np.zeros((2, n_corners), dtype=np.int64)
+    cell_sum = np.zeros((2, n_corners))
     _observe(game, state, phys, obs)
     for a in range(2):
         _fire(obs[a], first_centres, widths, counts, strides, idx[a], phi[a])
@@ -194,15 +198,18 @@ def run_episode(
                     actor[a, rule] += beta * delta * p * played
                     if clip_actor:
                         actor[a, rule] = min(max(actor[a, rule], low), high)
-                    if account:  # in the same pass: the rule's cache lines are already loaded
-                        n_fired[a, rule] += 1 if p > 0.0 else 0
-                        strength_sum[a, rule] += p
-            elif account:
+            if account:
+                # The state stays in one cell of the grid for many steps: sum the corners' strengths
+                # locally (contiguous) and add them to the per-rule counters when the cell changes.
+                if idx[a, 0] != cell[a]:
+                    _flush_cell(a, cell, cell_idx, cell_n, cell_sum, n_fired, strength_sum)
+                    cell[a] = idx[a, 0]
+                    for j in range(n_corners):
+                        cell_idx[a, j] = idx[a, j]
                 for j in range(n_corners):
                     p = phi[a, j]
-                    n_fired[a, idx[a, j]] += 1 if p > 0.0 else 0
-                    strength_sum[a, idx[a, j]] += p
-            if account:
+                    cell_n[a, j] += 1 if p > 0.0 else 0
+                    cell_sum[a, j] += p
                 rule_strength = flags[FLAG_RULE + a]
                 if rule_strength > 0.0:
                     env_rules[a, 0] += 1.0
@@ -214,9 +221,25 @@ def run_episode(
             for j in range(n_corners):
                 idx[a, j] = idx_next[a, j]
                 phi[a, j] = phi_next[a, j]
+    if account:
+        for a in range(2):
+            _flush_cell(a, cell, cell_idx, cell_n, cell_sum, n_fired, strength_sum)
     if summary:
         summarize(td_out, t, n_fired, strength_sum, stats, rule_ids, rule_counts, rule_sums, n_ids)
     return t, status, flags[FLAG_SUCCESS] > 0.0, flags[FLAG_SUCCESS + 1] > 0.0
+
+
+@_jit
+def _flush_cell(a, cell, cell_idx, cell_n, cell_sum, n_fired, strength_sum):  # noqa: ANN001, ANN202
+    """Add agent a's sums over its current grid cell to the per-rule counters and clear them."""
+    if cell[a] < 0:
+        return
+    for j in range(cell_idx.shape[1]):
+        rule = cell_idx[a, j]
+        n_fired[a, rule] += cell_n[a, j]
+        strength_sum[a, rule] += cell_sum[a, j]
+        cell_n[a, j] = 0
+        cell_sum[a, j] = 0.0
 
 
 @_jit
@@ -224,7 +247,8 @@ def summarize(td, length, n_fired, strength_sum, stats, ids, counts, sums, n_ids
     """Per agent, after an episode: its TD statistics and the rules that fired; the counters are reset.
 
     stats[a] = (n, mean, std with ddof=1 (nan below two steps), min, max, mean |Δ|) of td[:length, a];
-    ids/counts/sums[a, :n_ids[a]] = the 0-based rules with n_fired > 0, their step counts and strength sums.
+    ids/counts/sums[a, :n_ids[a]] = the rules with n_fired > 0 (numbered from 1, as stored), their step counts
+    and strength sums.
     Done here rather than in numpy so that logging costs the run a few microseconds per episode.
     """
     n_rules = n_fired.shape[1]
@@ -254,7 +278,7 @@ def summarize(td, length, n_fired, strength_sum, stats, ids, counts, sums, n_ids
         for r in range(n_rules):
             c = n_fired[a, r]
             if c > 0:
-                ids[a, k] = r
+                ids[a, k] = r + 1
                 counts[a, k] = c
                 sums[a, k] = strength_sum[a, r]
                 k += 1

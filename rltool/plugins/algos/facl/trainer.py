@@ -245,6 +245,10 @@ class Loop:
 
     def _report(self, out: EpisodeOutcome, learning: list[bool], outputs: list[float | None],
                 rewards: list[float | None], engine: str) -> None:  # fmt: skip
+        # Few numpy calls per episode: right after the compiled loop each costs microseconds.
+        rule_name = self.setup.game.dynamics.rule_name
+        stats = self._stats.tolist() if self.setup.summarize else None
+        n_ids, env_rules = self._n_ids.tolist(), self._env_rules.tolist()
         for a, name in enumerate(self.names):
             extra: dict[str, Any] = {}
             if outputs[a] is not None:
@@ -256,28 +260,22 @@ class Loop:
                 continue
             rules = None
             if self.account:
-                # fresh arrays (the kernel reuses its buffers next episode); the writer thread encodes them
-                k = int(self._n_ids[a])
-                rule_name = self.setup.game.dynamics.rule_name
-                if rule_name is not None and self._env_rules[a, 0] > 0:  # the game's scripted rule fired too
-                    ids = (self._ids[a, :k] + 1).tolist() + [rule_name]  # lists: cheaper to extend than arrays
-                    n = self._counts[a, :k].tolist() + [int(self._env_rules[a, 0])]
-                    s = self._sums[a, :k].tolist() + [float(self._env_rules[a, 1])]
+                # fresh copies (the kernel reuses its buffers next episode); the writer thread encodes them
+                k = n_ids[a]
+                fired, strength = env_rules[a]
+                if rule_name is not None and fired > 0:  # the game's scripted rule fired too: lists, to extend
+                    ids, n, s = self._ids[a, :k].tolist(), self._counts[a, :k].tolist(), self._sums[a, :k].tolist()
+                    ids.append(rule_name)
+                    n.append(int(fired))
+                    s.append(strength)
                     rules = (ids, n, s)
                 else:
-                    rules = (self._ids[a, :k] + 1, self._counts[a, :k].copy(), self._sums[a, :k].copy())
-            td = self._td_stats(a) if self.setup.summarize else None
+                    rules = (self._ids[a, :k].copy(), self._counts[a, :k].copy(), self._sums[a, :k].copy())
             self.ctx.record_episode(
                 agent=name, ret=out.returns[a], length=out.length, success=out.success[a],
-                terminated=out.terminated, learning=bool(learning[a]), td=td, rules=rules, count_steps=a == 0,
-                **extra,
+                terminated=out.terminated, learning=bool(learning[a]), count_steps=a == 0, rules=rules,
+                td=None if stats is None else td_summary(stats[a]), **extra,
             )  # fmt: skip
-
-    def _td_stats(self, a: int) -> TDStats:
-        n, mean, std, lo, hi, abs_mean = self._stats[a].tolist()
-        if n == 0:
-            return TDStats()
-        return TDStats(n=int(n), mean=mean, std=std if n > 1 else None, min=lo, max=hi, abs_mean=abs_mean)
 
     # -- driving ---------------------------------------------------------------------------------------
     def run(self, *, episodes: int | None = None, stream: int = TRAIN_STREAM, evaluate: bool = False,
@@ -320,6 +318,14 @@ class Loop:
         if self._env is not None:
             self._env.close()
             self._env = None
+
+
+def td_summary(row: list[float]) -> TDStats:
+    """TDStats of one agent's row of the kernel's summary: (n, mean, std, min, max, mean |Δ|)."""
+    n, mean, std, lo, hi, abs_mean = row
+    if n == 0:
+        return TDStats()
+    return TDStats(n=int(n), mean=mean, std=std if n > 1 else None, min=lo, max=hi, abs_mean=abs_mean)
 
 
 def switch_events(ctx: Any, names: list[str], before: list[bool], after: list[bool]) -> None:
