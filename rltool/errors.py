@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
+
 
 class RltoolError(Exception):
     """Base of every error rltool raises on purpose."""
@@ -52,3 +54,19 @@ class Interrupted(RltoolError):
 
     exit_code = 130
     prefix = "interrupted"
+
+
+def did_you_mean(value: object, valid: Iterable[object]) -> str:
+    """`` (did you mean 'x'?)`` naming the valid value closest to ``value``, or '' when none is close."""
+    import difflib
+
+    close = difflib.get_close_matches(str(value), [str(v) for v in valid], n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def choose(
+    what: str, value: object, valid: Sequence[object], *, more: str = "", cls: type[UsageError] = UsageError
+) -> UsageError:
+    """The error for ``what`` given ``value`` outside ``valid``: every valid value (and ``more``), and the closest."""
+    listed = ", ".join(str(v) for v in valid) + (f" {more}" if more else "")
+    return cls(f"{what} '{value}' is not valid; choose {listed}{did_you_mean(value, valid)}")

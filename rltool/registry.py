@@ -116,6 +116,25 @@ def disabled() -> set[str]:
     return {p.strip() for p in raw.split(",") if p.strip()}
 
 
+def disabled_message(name: str, kind: str | None = None) -> str | None:
+    """What to say of ``name`` when ``RLTOOL_DISABLE_PLUGINS`` hides an installed plugin of that name (of ``kind``,
+    or of any kind), so that it is not reported as unknown; None when it hides none."""
+    if name not in disabled():
+        return None
+    for k in [kind] if kind else list(GROUPS):
+        if any(ep.name == name for ep in entry_points(group=GROUPS[k])):
+            return (f"{k} plugin '{name}' is installed but disabled by RLTOOL_DISABLE_PLUGINS="
+                    f"{os.environ.get('RLTOOL_DISABLE_PLUGINS', '')} (take it out of that list to use it)")
+    return None
+
+
+def disabled_unknown() -> list[tuple[str, str]]:
+    """The names in ``RLTOOL_DISABLE_PLUGINS`` that no installed plugin has, each with a did-you-mean hint."""
+    installed = {ep.name for group in GROUPS.values() for ep in entry_points(group=group)}
+    return [(name, f"; did you mean '{close[0]}'?" if (close := difflib.get_close_matches(name, installed, n=1))
+             else "") for name in sorted(disabled() - installed)]  # fmt: skip
+
+
 def discover(kind: str) -> dict[str, PluginInfo]:
     """All plugins of ``kind`` ('env', 'algo', 'detector') from entry-point metadata only."""
     group = GROUPS[kind]
@@ -177,6 +196,9 @@ def get(kind: str, name: str) -> PluginInfo:
     plugins = discover(kind)
     if name in plugins:
         return plugins[name]
+    hidden = disabled_message(name, kind)
+    if hidden:
+        raise PluginNotFound(hidden)
     if kind == "env":
         ids = _gym_ids()
         if name in ids:

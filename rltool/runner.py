@@ -27,6 +27,7 @@ from rltool.errors import (
     PluginNotFound,
     RunFailed,
     UsageError,
+    choose,
 )
 from rltool.recorder import EpisodeRecorder, EpisodeSummary
 from rltool.store import read
@@ -108,6 +109,16 @@ def split_overrides(
     return env_vals, algo_vals
 
 
+def name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name a run (empty, or it reads as an id or 'latest' and could never be looked up)."""
+    bare = name.strip()
+    if not bare:
+        return "is empty; give a word"
+    if bare == "latest" or bare.isdigit():
+        return "could never be looked up (it reads as an id or 'latest'); use a word"
+    return None
+
+
 def resolve(spec: RunSpec) -> Resolved:
     """Find both plugins, validate every parameter and the pairing; nothing is stored yet."""
     env_info = registry.get("env", spec.env)
@@ -122,13 +133,13 @@ def resolve(spec: RunSpec) -> Resolved:
     )
     env_params = env_plugin.Params.from_dict({**spec.env_base, **env_vals}, owner=spec.env)
     algo_params = algo_plugin.Params.from_dict({**spec.algo_base, **algo_vals}, owner=spec.algo)
-    if spec.episodes is not None and spec.episodes < 1:
-        raise ParamError(f"--episodes must be >= 1, got {spec.episodes}")
-    if spec.steps is not None and spec.steps < 1:
-        raise ParamError(f"--steps must be >= 1, got {spec.steps}")
-    bare = (spec.name or "").strip()
-    if spec.name is not None and (bare == "latest" or bare.isdigit() or not bare):
-        raise ParamError(f"--name {spec.name!r} could never be looked up (it reads as an id or 'latest'); use a word")
+    for budget_key, value in (("episodes", spec.episodes), ("steps", spec.steps)):
+        if value is not None and value < 1:
+            raise ParamError(f"the {budget_key} budget (--{budget_key}, or {budget_key} in a config file) must be "
+                             f">= 1, got {value}")  # fmt: skip
+    problem = name_problem(spec.name) if spec.name is not None else None
+    if problem:
+        raise ParamError(f"--name {spec.name!r} {problem}")
     for text, what in [(t, "--tag") for t in spec.tags] + ([(spec.sweep_id, "--sweep")] if spec.sweep_id is not None
                                                              else []):  # fmt: skip
         if not str(text).strip() or str(text) != str(text).strip():
@@ -139,7 +150,7 @@ def resolve(spec: RunSpec) -> Resolved:
     if spec.seed is not None and not 0 <= spec.seed <= MAX_SEED:
         raise ParamError(f"--seed must be in [0, {MAX_SEED}], got {spec.seed}")
     if spec.eval_mode not in EVAL_MODES:
-        raise ParamError(f"--eval-mode '{spec.eval_mode}' is not valid; choose {', '.join(EVAL_MODES)}")
+        raise choose("--eval-mode", spec.eval_mode, EVAL_MODES, cls=ParamError)
     if spec.episodes is None and spec.steps is None:
         budget = algo_plugin.default_budget
     else:

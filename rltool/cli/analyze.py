@@ -12,7 +12,7 @@ from rltool.cli.compare import fmt_number, wide_console
 
 
 def analyze(
-    run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")],
+    run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
     series: Annotated[
         str, typer.Option(help="Per-episode column(s) to segment, comma-separated for a joint series.")
     ] = "td_std",

@@ -13,10 +13,29 @@ DbOption = Annotated[
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
+def whole_number(value: Any) -> int:
+    """An integer from text that may be written 100000, 100_000 or 1e5 (as budgets are in papers and RL Zoo
+    configs); anything else is refused as a bad value of the option."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    text = str(value).strip().replace("_", "")
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        number = float(text)
+    except ValueError:
+        raise typer.BadParameter(f"'{value}' is not a whole number (e.g. 20000, 20_000 or 2e4)") from None
+    if not number.is_integer():
+        raise typer.BadParameter(f"'{value}' is not a whole number (e.g. 20000, 20_000 or 2e4)")
+    return int(number)
+
+
 def open_db(db: str | None, *, create: bool) -> Any:
     """Open the store named by ``--db`` (or the default); a directory is named as one, not as a file SQLite could
-    not open. ``create``: make a missing SQLite file (``run`` and ``eval``, which record); a command that only reads
-    or changes stored runs says there is no database instead."""
+    not open. ``create``: make a missing SQLite file (``run``, once its input passed its checks); a command that reads
+    or changes stored runs, or needs one (``eval``, ``run --from``), says there is no database instead."""
     from pathlib import Path
 
     from rltool.errors import StoreError
@@ -48,10 +67,10 @@ MODES = {
 
 def episode_modes(mode: str) -> tuple[str, ...]:
     """The episode modes a ``--mode`` value reads; an unknown value is a usage error listing the valid ones."""
-    from rltool.errors import UsageError
+    from rltool.errors import UsageError, did_you_mean
 
     if mode not in MODES:
-        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(MODES)}")
+        raise UsageError(f"unknown --mode '{mode}'; valid: {', '.join(MODES)}{did_you_mean(mode, MODES)}")
     return MODES[mode]
 
 

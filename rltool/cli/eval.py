@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from rltool.cli.common import DbOption, JsonOption, open_db
-from rltool.errors import UsageError
+from rltool.errors import UsageError, choose
 
 CHECKPOINTS = ("final", "best")
 
@@ -36,12 +36,12 @@ def eval_run(
     from rltool.store import read
 
     if checkpoint not in CHECKPOINTS and not re.fullmatch(r"step-\d+", checkpoint):
-        raise UsageError(f"--checkpoint '{checkpoint}' is not valid; choose {', '.join(CHECKPOINTS)} or step-N")
+        raise choose("--checkpoint", checkpoint, CHECKPOINTS, more="or step-N")
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     if mode not in runner.EVAL_MODES:
-        raise UsageError(f"--mode '{mode}' is not valid; choose {', '.join(runner.EVAL_MODES)}")
-    store = open_db(db, create=True)
+        raise choose("--mode", mode, runner.EVAL_MODES)
+    store = open_db(db, create=False)  # the run to evaluate is stored in it
     parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
     note = regime_note(store, parent, final_regime)
     result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed,

@@ -19,6 +19,7 @@ class RltoolGroup(TyperGroup):
 
     def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
         """Parse and run; a usage error (unknown command or option, bad value) is one line, not a framed box."""
+        _hide_flag_types(self)
         if not standalone_mode:
             return super().main(*args, standalone_mode=False, **kwargs)
         shown, warnings.showwarning = warnings.showwarning, _warning_line
@@ -78,6 +79,27 @@ def _warning_line(
     parts = Path(filename).parts
     where = parts[parts.index("site-packages") + 1] if "site-packages" in parts[:-1] else Path(filename).stem
     print(f"warning: {_one_line(str(message))} [{where}]", file=file or sys.stderr)
+
+
+def _hide_flag_types(command: Any) -> None:
+    """Show no ``<bool>`` beside a flag in the help (it takes no value: ``--json true`` is refused), in every
+    subcommand."""
+    for param in getattr(command, "params", []):
+        if getattr(param, "is_flag", False) and param.metavar is None:
+            param.metavar = ""
+    if not getattr(command, "_flag_types_hidden", False):  # --help is made anew for every context
+        made = command.get_help_option
+
+        def get_help_option(ctx: Any) -> Any:
+            option = made(ctx)
+            if option is not None:
+                option.metavar = ""
+            return option
+
+        command.get_help_option = get_help_option
+        command._flag_types_hidden = True
+    for sub in getattr(command, "commands", {}).values():
+        _hide_flag_types(sub)
 
 
 def _one_line(message: str) -> str:

@@ -69,7 +69,15 @@ def plugins(
 
 def _report(broken: list[str], clashes: list[str], check: bool) -> None:
     """Say which names two entry points register (a note; with ``--check`` an error) and, for ``--check``, which
-    plugins do not load; ``--check`` then fails (exit 1), so that it can gate a CI job."""
+    plugins do not load; ``--check`` then fails (exit 1), so that it can gate a CI job. Which plugins
+    ``RLTOOL_DISABLE_PLUGINS`` hides, and which of its names match no plugin (a typo there hides nothing)."""
+    from rltool import registry
+
+    hidden = sorted(registry.disabled() - {n for n, _ in registry.disabled_unknown()})
+    if hidden:
+        typer.echo(f"note: not listed, disabled by RLTOOL_DISABLE_PLUGINS: {', '.join(hidden)}", err=True)
+    for name, hint in registry.disabled_unknown():
+        typer.echo(f"note: RLTOOL_DISABLE_PLUGINS names '{name}', which no installed plugin has{hint}", err=True)
     for message in clashes:
         typer.echo(f"{'error' if check else 'note'}: {message}", err=True)
     if check and broken:
@@ -106,6 +114,9 @@ def show(
             try:
                 info = registry.get("env", name)  # a gymnasium id
             except PluginNotFound:
+                hidden = registry.disabled_message(name)
+                if hidden:
+                    raise PluginNotFound(hidden) from None
                 names = [n for k in ("algo", "env", "detector") for n in registry.discover(k)] + registry.gym_ids()
                 close = difflib.get_close_matches(name, names, n=1) or difflib.get_close_matches(
                     name.lower(), [n.lower() for n in names], n=1
@@ -115,7 +126,7 @@ def show(
                     f"unknown plugin '{name}'{hint} (plugins: see 'rltool plugins'; envs may also be gymnasium ids)"
                 ) from None
         else:
-            raise PluginNotFound(registry.not_found_message(kind, name, list(registry.discover(kind))))
+            registry.get(kind, name)  # raises: disabled, or a did-you-mean error
     try:
         plugin = info.instance()
     except PluginBroken as exc:

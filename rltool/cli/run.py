@@ -10,8 +10,8 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import MODES, DbOption, name_holder, open_db, parse_sets
-from rltool.errors import Interrupted, RltoolError, UsageError
+from rltool.cli.common import MODES, DbOption, name_holder, open_db, parse_sets, whole_number
+from rltool.errors import Interrupted, RltoolError, UsageError, did_you_mean
 
 
 def load_config(path: str) -> dict[str, Any]:
@@ -27,11 +27,15 @@ def load_config(path: str) -> dict[str, Any]:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"config file '{path}' is not valid TOML: {exc}") from None
-    unknown = set(data) - set(CONFIG_KEYS)
+    unknown = sorted(set(data) - set(CONFIG_KEYS))
     if unknown:
         raise UsageError(
-            f"config file '{path}': unknown keys {', '.join(sorted(unknown))}; valid: {', '.join(sorted(CONFIG_KEYS))}"
+            f"config file '{path}': unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; valid: "
+            f"{', '.join(sorted(CONFIG_KEYS))}{did_you_mean(unknown[0], CONFIG_KEYS)}"
         )
+    for key in ("episodes", "steps", "eval_episodes"):  # steps = 1e5 reads as a float in TOML
+        if isinstance(data.get(key), float) and data[key].is_integer():
+            data[key] = int(data[key])
     for key, (kind, what) in CONFIG_KEYS.items():
         value = data.get(key)
         ok = value is None or (
@@ -86,10 +90,15 @@ def config_to_overrides(cfg: dict[str, Any]) -> dict[str, Any]:
 def run(
     env: Annotated[str | None, typer.Argument(help="Env plugin or gymnasium id (e.g. CartPole-v1, hallway).")] = None,
     algo: Annotated[str | None, typer.Argument(help="Algo plugin (e.g. ppo, td3, facl-adaptive).")] = None,
-    episodes: Annotated[int | None, typer.Option("--episodes", "-e", help="Training budget in episodes.")] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option("--episodes", "-e", parser=whole_number, metavar="<int>",
+                     help="Training budget in episodes (1000, 1_000 or 1e3)."),
+    ] = None,
     steps: Annotated[
         int | None,
-        typer.Option("--steps", "-n", help="Training budget in env steps (agent-steps for shared-policy PPO/A2C)."),
+        typer.Option("--steps", "-n", parser=whole_number, metavar="<int>",
+                     help="Training budget in env steps (agent-steps for shared-policy PPO/A2C; 1e5 is 100000)."),
     ] = None,
     seed: Annotated[int | None, typer.Option(help="Seed (default: drawn at random and recorded).")] = None,
     set_: Annotated[
@@ -129,12 +138,13 @@ def run(
     """Train ALGO on ENV and record every episode (returns, TD-error statistics, rule firings)."""
     from rltool import runner
 
-    store = open_db(db, create=True)
+    store = None
     overrides: dict[str, Any] = {}
     cfg: dict[str, Any] = load_config(config) if config else {}
     overrides.update(config_to_overrides(cfg))
     overrides.update(parse_sets(set_))
     if from_run:
+        store = open_db(db, create=False)  # the run to repeat is stored in it
         spec = runner.spec_from_run(store, from_run, overrides)
         env, algo = env or cfg.get("env"), algo or cfg.get("algo")
         if env and env != spec.env or algo and algo != spec.algo:
@@ -172,6 +182,9 @@ def run(
         raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
     if sweep is not None:
         spec.sweep_id = sweep
+    if store is None:
+        runner.resolve(spec)  # plugins, params, budget, name: a typo is refused before a database file is made
+        store = open_db(db, create=True)
     if seeds is not None or grid:
         import random
 
@@ -244,6 +257,12 @@ def run(
         other = {"episodes": "steps", "steps": "episodes"}.get(first or "")
         why = (f" (the {first[:-1]} budget, {summary['budget'][first]}, ran out before the {other[:-1]} budget, "
                f"{summary['budget'][other]})" if first and other else "")  # fmt: skip
+        step_budget = (summary.get("budget") or {}).get("steps")
+        if step_budget and summary["steps"] > step_budget and result.status == "completed":
+            if why:
+                why = f"{why[:-1]}, at the end of the episode or rollout that reached it)"
+            else:
+                why = f" (a step budget of {step_budget} ends with the episode or rollout that reaches it)"
         mean = f"mean return (last {summary['window']}) {returns}; " if summary["window"] else ""  # none finished
         out.print(
             f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['episodes'], 'episode')}, "
@@ -341,8 +360,9 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
         "wall_s": round(wall, 3),
     }  # fmt: skip
     budget = (row["config"] or {}).get("budget") or {}
+    if budget.get("episodes") is not None or budget.get("steps") is not None:
+        out["budget"] = {"episodes": budget.get("episodes"), "steps": budget.get("steps")}
     if budget.get("episodes") is not None and budget.get("steps") is not None:  # both: whichever runs out first
-        out["budget"] = {"episodes": budget["episodes"], "steps": budget["steps"]}
         out["stopped_by"] = ("steps" if out["steps"] >= budget["steps"] else "episodes"
                              if out["episodes"] >= budget["episodes"] else None)  # fmt: skip
     # The last 100 episodes of each agent (a multi-agent run's rows come sorted by agent, not by time).

@@ -545,7 +545,8 @@ def _check_file_exists(url: str, *, create: bool) -> None:
     db = parsed.database if parsed.get_backend_name() == "sqlite" else None
     if not db or _is_memory_url(parsed) or "uri" in parsed.query or os.path.exists(db):
         return
-    shown = os.path.relpath(db) if Path(db).is_relative_to(Path.cwd()) else db
+    # a path under the working directory is shown relative to it, as typed (from / every path is under it)
+    shown = os.path.relpath(db) if Path(db).is_relative_to(Path.cwd()) and Path.cwd() != Path("/") else db
     mode = parsed.query.get("mode")
     if mode in ("ro", "rw"):
         raise StoreError(f"no database at '{shown}'; mode={mode} opens an existing file only")

@@ -65,7 +65,7 @@ def resolve_run(store: Store, ref: str | int) -> int:
         names = [n for (n,) in conn.execute(select(Run.name).where(Run.name.is_not(None), kept).distinct())]
     import difflib
 
-    close = difflib.get_close_matches(ref_s, names, n=1)
+    close = difflib.get_close_matches(ref_s, [*names, "latest"], n=1)
     hint = f"; did you mean '{close[0]}'?" if close else "; use an id, a name or 'latest' (see 'rltool runs')"
     raise RunNotFound(f"no run '{ref_s}'{hint}")
 

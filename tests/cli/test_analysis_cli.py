@@ -120,6 +120,9 @@ def test_analyze_reports_and_scores_the_true_changes(cli, filled) -> None:
     assert "precision 1.000  recall 1.000  F1 1.000" in res.output
     assert "learning switch" in res.output and "rules changing most around episode 301" in res.output
     data = json.loads(cli("analyze", "hall", "--json", "--detector", "cusum").output)
+    newest = json.loads(cli("analyze", "--json", "--detector", "cusum").output)  # RUN defaults to latest
+    assert newest["run"]["id"] == max(int(r["id"]) for r in json.loads(cli("runs", "--json").output))
+    assert data["run"]["id"] != newest["run"]["id"]
     ch = data["sections"][0]["changes"]
     assert ch["true"] == [301, 701] and ch["online"] is True
     assert all(0 <= m["delay"] <= 30 for m in ch["score"]["matches"])

@@ -19,6 +19,14 @@ from rltool.cli.main import app
         (["run", "CartPole-v1", "pp0"], "did you mean 'ppo'?"),
         (["run", "CartPole-v1", "ppo", "--eval-mode", "sometimes"], "--eval-mode 'sometimes' is not valid"),
         (["show", "nosuchrun"], "no run 'nosuchrun'"),
+        (["show", "lates"], "no run 'lates'; did you mean 'latest'?"),
+        (["run", "CartPole-v1", "ppo", "--eval-mode", "determinstic"],
+         "--eval-mode 'determinstic' is not valid; choose deterministic, stochastic, both (did you mean "
+         "'deterministic'?)"),
+        (["eval", "latest", "--checkpoint", "bset"],
+         "--checkpoint 'bset' is not valid; choose final, best or step-N (did you mean 'best'?)"),
+        (["compare", "1", "--mode", "trian"],
+         "unknown --mode 'trian'; valid: train, deterministic, stochastic, both (did you mean 'train'?)"),
         (["runs", "--status", "donee"], "unknown status 'donee'"),
         (["plugins", "show", "ppoo"], "unknown plugin 'ppoo'; did you mean 'ppo'?"),
         (["plugins", "show", "fcl"], "unknown plugin 'fcl'; did you mean 'facl'?"),
@@ -100,7 +108,9 @@ def test_a_directory_given_for_a_file_is_named_as_one(tmp_path, args: list[str],
         ('tags = "single"', "tags = 'single' should be a list of strings"),
         ("[params.agl]\nn_steps = 128", "[params] holds only the tables [params.env] and [params.algo]; found agl"),
         ("[params]\nn_epochs = 2", "found n_epochs"),
-        ("colour = 1", "unknown keys colour; valid: algo, env"),
+        ("colour = 1", "unknown key colour; valid: algo, env"),
+        ("episode = 10", "unknown key episode; valid: algo, env, episodes, eval_episodes, eval_mode, name, params, "
+                         "seed, set, steps, sweep, tags (did you mean 'episodes'?)"),
         ('eval_mode = "xx"', "eval_mode = 'xx' is not valid; choose deterministic, stochastic, both"),
         ('tags = ["ok", "p,q"]', "tags holds 'p,q', which contains a comma (listings use it between tags); give each "
                                  'tag as its own string: tags = ["p", "q"]'),
@@ -184,3 +194,54 @@ def test_a_library_warning_is_one_line_naming_its_package(tmp_path) -> None:
     assert len(lines) == 1 and lines[0].startswith("warning: You have specified a mini-batch size of 64")
     assert lines[0].endswith("n_envs=1) [stable_baselines3]") and "warnings.warn(" not in res.stderr
     assert warnings.showwarning is before  # restored when the command ends
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", "hallwy", "facl", "-e", "3"],
+        ["run", "hallway", "facl", "--set", "bta=1"],
+        ["run", "hallway", "facl", "-e", "0"],
+        ["run", "hallway", "facl", "--seeds", "0-1", "--set", "bta=1"],
+        ["eval", "1"],
+        ["run", "--from", "1"],
+    ],
+)
+def test_refused_input_leaves_no_database_file(tmp_path, args: list[str]) -> None:
+    """A typo must not leave an empty database behind, which later reads would show as 'no runs' instead of saying
+    there is no database there; eval and --from need a stored run, so they never create one."""
+    db = tmp_path / "new.db"
+    res = CliRunner().invoke(app, [*args, "--db", str(db)])
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    assert not db.exists(), args
+    if args[0] == "eval" or "--from" in args:
+        assert res.output.startswith(f"error: no database at '{db}'"), res.output
+
+
+def test_a_disabled_plugin_is_named_as_disabled_not_unknown(monkeypatch, cli) -> None:
+    monkeypatch.setenv("RLTOOL_DISABLE_PLUGINS", "facl,fcal")
+    line = ("error: algo plugin 'facl' is installed but disabled by RLTOOL_DISABLE_PLUGINS=facl,fcal (take it out of "
+            "that list to use it)")
+    for args in (["run", "hallway", "facl", "-e", "1"], ["plugins", "show", "facl"],
+                 ["plugins", "show", "facl", "--kind", "algo"]):  # fmt: skip
+        res = cli(*args)
+        assert res.exit_code == 2 and res.output.strip() == line, args
+    res = cli("plugins", "--kind", "detector")
+    assert res.exit_code == 0
+    assert res.stderr.splitlines() == [
+        "note: not listed, disabled by RLTOOL_DISABLE_PLUGINS: facl",
+        "note: RLTOOL_DISABLE_PLUGINS names 'fcal', which no installed plugin has; did you mean 'facl'?",
+    ]
+
+
+def test_help_shows_no_value_type_beside_a_flag() -> None:
+    """A flag takes no value ('--json true' is refused), so the help shows none beside it; options that take one keep
+    their type."""
+    for args in (["show", "--help"], ["run", "--help"], ["--help"], ["plugins", "show", "--help"]):
+        res = CliRunner().invoke(app, args, terminal_width=100)
+        assert res.exit_code == 0
+        lines = {ln.split()[1]: ln for ln in res.output.splitlines() if ln.startswith("│ --")}
+        assert "<bool>" not in res.output and lines["--help"].split()[2] == "Show", args
+    res = CliRunner().invoke(app, ["show", "--help"], terminal_width=100)
+    lines = {ln.split()[1]: ln.split()[2] for ln in res.output.splitlines() if ln.startswith("│ --")}
+    assert (lines["--last"], lines["--json"], lines["--db"]) == ("<int>", "Print", "<str>")

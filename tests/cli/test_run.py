@@ -211,10 +211,26 @@ def test_both_budgets_stop_at_whichever_runs_out_first_and_say_which(cli) -> Non
     summary = json.loads(res.output)
     assert summary["episodes"] == 2 and summary["stopped_by"] == "episodes"
     assert summary["budget"] == {"episodes": 2, "steps": 100000}
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "--json")
+    assert json.loads(res.output)["budget"] == {"episodes": 2, "steps": None}  # one budget: no stopped_by
+    assert "stopped_by" not in json.loads(res.output)
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0")
     assert "ran out before" not in res.output
     res = cli("run", "CartPole-v1", "random", "--steps", "5", "--seed", "0")  # no episode finishes in 5 steps
     assert res.exit_code == 0 and "0 episodes, 5 steps" in res.output and "mean return" not in res.output
+
+
+def test_a_step_budget_passed_at_an_episode_end_is_said(cli) -> None:
+    """FACL plays whole episodes: a step budget ends with the episode that reaches it, and the last line says so."""
+    res = cli("run", "hallway", "facl", "--steps", "100", "--seed", "0")
+    assert res.exit_code == 0, res.output
+    assert ("1 episode, 217 steps in" in res.output
+            and "(a step budget of 100 ends with the episode or rollout that reaches it)" in res.output)  # fmt: skip
+    res = cli("run", "hallway", "facl", "--steps", "100", "--episodes", "3", "--seed", "0")
+    assert ("(the step budget, 100, ran out before the episode budget, 3, at the end of the episode or rollout that "
+            "reached it)") in res.output  # fmt: skip
+    res = cli("run", "hallway", "facl", "--steps", "217", "--seed", "0")  # reached exactly: nothing to say
+    assert "217 steps in" in res.output and "step budget" not in res.output
 
 
 def test_the_bar_of_a_multi_agent_run_names_the_agent_whose_return_it_shows(cli) -> None:
@@ -236,3 +252,21 @@ def test_start_notes_are_printed_with_quiet_and_the_name_note_only_for_a_run_tha
     assert refused.exit_code == 2 and "is also named" not in refused.output  # no run took the name
     second = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--name", "x")
     assert second.stderr.strip() == "note: run 1 is also named 'x'; 'x' will mean this new run (the newest)"
+
+
+def test_budgets_may_be_written_as_in_papers(cli, tmp_path) -> None:
+    """1e3 and 1_000 are 1000 (RL Zoo configs and papers write budgets so); 2.5 is refused naming the option."""
+    for text, want in (("1e3", 1000), ("1_000", 1000), ("2E1", 20)):
+        res = cli("run", "CartPole-v1", "random", "--steps", text, "--seed", "0", "--json")
+        assert res.exit_code == 0 and json.loads(res.output)["budget"]["steps"] == want, res.output
+    res = cli("run", "CartPole-v1", "random", "--episodes", "2.5")
+    assert res.exit_code == 2 and res.output.strip() == (
+        "error: Invalid value for '--episodes' / '-e': '2.5' is not a whole number (e.g. 20000, 20_000 or 2e4) (see "
+        "'rltool run --help')")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('env = "CartPole-v1"\nalgo = "random"\nsteps = 3e1\n')
+    res = cli("run", "--config", str(cfg), "--seed", "0", "--json")
+    assert res.exit_code == 0 and json.loads(res.output)["budget"]["steps"] == 30
+    cfg.write_text('env = "CartPole-v1"\nalgo = "random"\nsteps = 30.5\n')
+    res = cli("run", "--config", str(cfg))
+    assert res.exit_code == 2 and "steps = 30.5 should be an integer" in res.output
