@@ -74,14 +74,9 @@ def curves_figure(
         notes.append(f"the {column} panel, its detected changes and the learning-on shading are agent {lead_agent}'s "
                      f"(the first of {', '.join(agents)}); --agent NAME for another's")  # fmt: skip
     has_series = bool(lead[column].notna().any())
-    ser = align_curves(lead, x=x, y=column, smooth=1) if has_series else None
     groups = curve_groups(ret, labels)
-    # the lower panel is each group's mean over its runs, no band: the label says so when a group has several
-    what = [w for w in (whose, "mean over runs" if any(len(g.values) > 1 for g in groups) else None) if w]
-    lower_label = f"{column} ({', '.join(what)})" if what else column
-    for group in groups if ser is not None else []:
-        srows = [i for i, r in enumerate(ser.run_ids) if labels[r] == group.label]
-        group.series = np.interp(ret.grid, ser.grid, ser.values[srows].mean(axis=0)) if srows else None
+    lower_label, binned = (lower_panel(groups, lead, ret.grid, labels, x=x, column=column, whose=whose)
+                           if has_series else ("", None))  # fmt: skip
     if detector and has_series and len(ret.run_ids) <= 4:
         for rid in ret.run_ids:
             g = lead[lead["run_id"] == rid].dropna(subset=[column])
@@ -125,8 +120,56 @@ def curves_figure(
         learning=learning,
         agent=whose,
         title=title,
-        note=ret.how + "".join(f"\n{n}" for n in (mixed, short) if n),
+        note=ret.how + "".join(f"\n{n}" for n in (binned, mixed, short) if n),
     )
+
+
+def lower_panel(groups: Sequence[plots.CurveGroup], lead: pd.DataFrame, grid: np.ndarray, labels: dict[int, str],
+                *, x: str, column: str, whose: str | None = None) -> tuple[str, str | None]:
+    """Set each group's lower-panel ``series`` on ``grid`` (the mean over its runs of :func:`binned_series`, so
+    every episode counts: a 0/1 flag or a spike is not lost between points); return the panel's y label and, when
+    a bin averages several episodes, a line saying how many (None when each episode is drawn as it is)."""
+    counts: list[np.ndarray] = []
+    several = False
+    for group in groups:
+        rows = [binned_series(lead[lead["run_id"] == rid], grid, x=x, y=column)
+                for rid in dict.fromkeys(r for r, label in labels.items() if label == group.label)]
+        rows = [r for r in rows if r is not None]
+        group.series = np.mean([v for v, _ in rows], axis=0) if rows else None
+        counts += [n for _, n in rows]
+        several = several or len(rows) > 1
+    filled = np.concatenate(counts) if counts else np.zeros(0, int)
+    filled = filled[filled > 0]
+    binned = bool(filled.size) and int(filled.max()) > 1  # else a bin holds one episode at most: each drawn as is
+    how = None
+    if binned:
+        lo, hi = int(filled.min()), int(filled.max())
+        how = (f"{column} below: the mean of the {lo if lo == hi else f'{lo}-{hi}'} episodes in each of {len(grid)} "
+               f"bins" + (", then over each group's runs" if several else ""))  # fmt: skip
+    # short, as the axis has room for little more (the note under the axes says over how many episodes and runs)
+    mean = "mean per bin" if binned else "mean over runs" if several else None
+    what = [w for w in (whose, mean) if w]
+    return (f"{column} ({', '.join(what)})" if what else column), how
+
+
+def binned_series(rows: pd.DataFrame, grid: np.ndarray, *, x: str, y: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """One run's ``y`` averaged over the episodes in each bin of ``grid`` (a bin reaches half-way to the points
+    beside it; an episode is at its ``x``: its number, or the step it ended at), and each bin's episode count; a bin
+    no episode is in (more points than episodes) takes the nearest episode's value.  None when the run has no
+    value of ``y``."""
+    rows = rows.dropna(subset=[y]).sort_values(x)
+    if rows.empty or len(grid) == 0:
+        return None
+    at = rows[x].to_numpy(float)
+    values = rows[y].to_numpy(float)
+    inside = (at >= grid[0]) & (at <= grid[-1])
+    which = np.searchsorted((grid[:-1] + grid[1:]) / 2, at[inside], side="right")
+    n = np.bincount(which, minlength=len(grid))
+    sums = np.bincount(which, weights=values[inside], minlength=len(grid))
+    after = np.searchsorted(at, grid).clip(max=len(at) - 1)
+    before = (after - 1).clip(min=0)
+    nearest = np.where(np.abs(at[before] - grid) <= np.abs(at[after] - grid), before, after)
+    return np.where(n > 0, sums / n.clip(min=1), values[nearest]), n
 
 
 def change_steps(lead: pd.DataFrame, changes: pd.DataFrame, run_ids: Sequence[int],
