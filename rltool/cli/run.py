@@ -389,18 +389,18 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
 
 
 class _Progress:
-    """Rich progress bar: episodes or steps, last return, TD std, ETA."""
+    """Rich progress bar: episodes or steps, last return, TD std, time left (the time taken once done). Fits an
+    80-column terminal: the bar takes what the text leaves."""
 
     def __init__(self, eval_total: int | None = None, eval_modes: set[str] | None = None) -> None:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
         self.progress = Progress(
             TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed:>7.0f}/{task.total:.0f} {task.fields[unit]}"),
+            BarColumn(bar_width=None),
+            TextColumn("{task.completed:.0f}/{task.total:.0f} {task.fields[unit]}"),
             TextColumn("return {task.fields[ret]}  td_std {task.fields[td]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
+            TimeRemainingColumn(elapsed_when_finished=True),
             transient=False,
             refresh_per_second=5,
         )
@@ -429,7 +429,7 @@ class _Progress:
             self.progress.console.print(f"note: {note}", soft_wrap=True, markup=False)
         self.progress.start()
         self.task = self.progress.add_task(
-            f"run {run_id}", total=total, unit="steps" if self.by_steps else "episodes", ret="-", td="-"
+            f"run {run_id}", total=total, unit="steps" if self.by_steps else "eps", ret="-", td="-"
         )
 
     def episode(self, s: Any) -> None:

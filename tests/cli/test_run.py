@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -236,10 +237,21 @@ def test_a_step_budget_passed_at_an_episode_end_is_said(cli) -> None:
 def test_the_bar_of_a_multi_agent_run_names_the_agent_whose_return_it_shows(cli) -> None:
     res = cli("run", "hallway", "facl", "--episodes", "3", "--seed", "0")
     assert res.exit_code == 0, res.output
-    bar = next(line for line in res.output.splitlines() if "3/3 episodes" in line)
+    bar = next(line for line in res.output.splitlines() if "3/3 eps" in line)
     assert "(agent_0)" in bar and "agent_1" not in bar
     res = cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0")
-    assert "(agent)" not in next(line for line in res.output.splitlines() if "3/3 episodes" in line)
+    assert "(agent)" not in next(line for line in res.output.splitlines() if "3/3 eps" in line)
+
+
+def test_the_bar_fits_an_80_column_terminal_whole(cli, monkeypatch) -> None:
+    """Count, return, TD std and time all readable at 80 columns (they were cut to '0:0…'); the bar takes the rest."""
+    monkeypatch.setenv("COLUMNS", "80")
+    res = cli("run", "territory", "facl", "--episodes", "30", "--seed", "0")
+    assert res.exit_code == 0, res.output
+    bar = next(line for line in res.output.splitlines() if "30/30 eps" in line)
+    assert len(bar) <= 80 and "…" not in bar, bar
+    assert re.fullmatch(r"train ━+ 30/30 eps return -?[\d.]+ \((invader|defender)\)  td_std [\d.e-]+ \d+:\d\d:\d\d",
+                        bar.rstrip()), bar
 
 
 def test_start_notes_are_printed_with_quiet_and_the_name_note_only_for_a_run_that_starts(cli) -> None:
