@@ -70,9 +70,6 @@ def curves_figure(
     lead_agent = agent if agent is not None and agent in agents else agents[0]
     lead = train[train["agent"].astype(str) == lead_agent]
     whose = lead_agent if agent is not None or len(agents) > 1 else None
-    if len(agents) > 1 and agent is None and notes is not None:
-        notes.append(f"the {column} panel, its detected changes and the learning-on shading are agent {lead_agent}'s "
-                     f"(the first of {', '.join(agents)}); --agent NAME for another's")  # fmt: skip
     has_series = bool(lead[column].notna().any())
     groups = curve_groups(ret, labels)
     lower_label, binned = (lower_panel(groups, lead, ret.grid, labels, x=x, column=column, whose=whose)
@@ -105,6 +102,12 @@ def curves_figure(
         else:  # an episode spans the steps from the end of the one before to its own end
             ends = one["step"].to_numpy(float)
             learning = (ends, on, np.r_[0.0, ends[:-1]])
+    if len(agents) > 1 and agent is None and notes is not None:
+        shaded = learning is not None and bool(np.any(learning[1]))
+        said = lead_agent_note(column, lead_agent, agents, panel=has_series,
+                               detected=any(g.detected for g in groups), shaded=shaded)  # fmt: skip
+        if said:
+            notes.append(said)
     title = (
         ", ".join(sorted({str(e) for e in runs["env"]}))
         + f": training curves of {len(ret.run_ids)} run{'s' if len(ret.run_ids) != 1 else ''}"
@@ -122,6 +125,22 @@ def curves_figure(
         title=title,
         note=ret.how + "".join(f"\n{n}" for n in (binned, mixed, short) if n),
     )
+
+
+def lead_agent_note(column: str, lead: str, agents: Sequence[str], *, panel: bool, detected: bool,
+                    shaded: bool) -> str | None:
+    """The note naming the agent whose series the figure draws, listing only what it draws of that agent: the
+    ``column`` panel, the detections on it, the learning-on shading (None when it draws none of them)."""
+    parts = [f"the {column} panel"] if panel else []
+    if detected:
+        parts.append("its detected changes" if panel else "the detected changes")
+    if shaded:
+        parts.append("the learning-on shading")
+    if not parts:
+        return None
+    listed = parts[0] if len(parts) == 1 else f"{', '.join(parts[:-1])} and {parts[-1]}"
+    verb = "is" if len(parts) == 1 else "are"
+    return f"{listed} {verb} agent {lead}'s (the first of {', '.join(agents)}); --agent NAME for another's"
 
 
 def lower_panel(groups: Sequence[plots.CurveGroup], lead: pd.DataFrame, grid: np.ndarray, labels: dict[int, str],

@@ -55,7 +55,8 @@ def test_curves_of_a_two_agent_run_say_whose_series_they_draw_and_mark_changes_o
         assert cli("run", *SCHEDULED, "--seed", seed).exit_code == 0
     res = cli("plot", "curves", "1", "--series", "td_mean", "-o", str(tmp_path / "c.png"))
     assert res.exit_code == 0, res.output
-    assert ("note: the td_mean panel, its detected changes and the learning-on shading are agent agent_0's (the "
+    # pelt finds no change in run 1's td_mean: the note claims none (only what the figure draws)
+    assert ("note: the td_mean panel and the learning-on shading are agent agent_0's (the "
             "first of agent_0, agent_1); --agent NAME for another's") in res.output  # fmt: skip
     res = cli("plot", "curves", "1", "--series", "td_mean", "--agent", "agent_1", "-o", str(tmp_path / "a.png"))
     assert res.exit_code == 0 and "panel" not in res.output, res.output
