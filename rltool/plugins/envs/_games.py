@@ -111,6 +111,7 @@ def parse_schedule(
             raise ParamError(f"schedule.seed={seed!r}: expected an integer")
         return Schedule(every=every, seed=seed, regimes=regimes)
     scripted = []
+    keys: dict[int, Any] = {}  # episode → the key that named it: two spellings of one episode are refused
     for key, changes in raw.items():
         try:
             episode = int(key)
@@ -120,6 +121,10 @@ def parse_schedule(
             ) from None
         if episode < 1:
             raise ParamError(f"schedule key {key!r}: episodes are numbered from 1")
+        if episode in keys:
+            raise ParamError(f"schedule keys {keys[episode]!r} and {key!r} both name episode {episode}; give each "
+                             "episode once, with all its changes in one table")  # fmt: skip
+        keys[episode] = key
         if not isinstance(changes, Mapping) or not changes:
             raise ParamError(
                 f"schedule[{key}]={changes!r}: expected a table of new values, e.g. {{'m': 0.5}}"
