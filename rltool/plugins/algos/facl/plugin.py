@@ -53,13 +53,26 @@ def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
     ctx.event("loaded", {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
 
 
-def _parent_final(lineage: Mapping[str, Any] | None, key: str) -> str | None:
-    """A ``--from`` stage's parent final consequents, unless the stage itself changed ``key`` (init_from or
-    switch_from: an explicit source wins; the one it inherits from the parent was the parent's start)."""
+def _parent_final(lineage: Mapping[str, Any] | None, key: str, given: frozenset[str] | None = None) -> str | None:
+    """A ``--from`` stage's parent final consequents, unless the stage gives ``key`` itself (init_from: the
+    consequents, switch_from: the switch, each on its own; the one it inherits was the parent's start).
+
+    ``given``: the algo params the stage's own settings name (:func:`_stage_sets`), whatever their text; without
+    it (before the run row) only the params whose value differs from the parent's are known."""
     lineage = lineage or {}
-    if not lineage.get("checkpoint") or key in (lineage.get("changed") or {}).get("algo", {}):
+    if not lineage.get("checkpoint"):
+        return None
+    if key in (given if given is not None else (lineage.get("changed") or {}).get("algo", {})):
         return None
     return str(lineage["checkpoint"])
+
+
+def _parent_switch(lineage: Mapping[str, Any] | None, given: frozenset[str] | None = None) -> FACLPolicy | None:
+    """The parent's final consequents when a ``--from`` stage takes its switch from them: it does not give
+    switch_from (:func:`_parent_final`) and the parent saved one (else its switch_from, inherited or not, holds)."""
+    path = _parent_final(lineage, "switch_from", given)
+    loaded = None if path is None else load_consequents(path)
+    return loaded if loaded is not None and loaded.switch_actor is not None else None
 
 
 def _resolve(store: Any, key: str, ref: str) -> tuple[str, int | None]:
@@ -70,19 +83,32 @@ def _resolve(store: Any, key: str, ref: str) -> tuple[str, int | None]:
         raise ParamError(f"{key}={ref!r}: {exc}") from None
 
 
-def _recorded_source(ctx: RunContext, key: str) -> str | None:
-    """The run id that ``key`` resolved to when this run started (its config's ``sources``), so that the run
-    loads the very run its config names even when a newer run took the name since."""
+def _run_config(ctx: RunContext) -> dict[str, Any] | None:
+    """This run's stored config, or None where the context has no stored run."""
     store, run_id = getattr(ctx, "store", None), getattr(ctx, "run_id", None)
     if store is None or run_id is None:
         return None
     from rltool.store import read
 
     try:
-        config = read.run(store, run_id)["config"] or {}
+        return dict(read.run(store, run_id)["config"] or {})
     except UsageError:
         return None
-    source = ((config.get("sources") or {}).get(key) or {}).get("run")
+
+
+def _stage_sets(ctx: RunContext) -> frozenset[str] | None:
+    """The algo params this run's own settings give (its stored ``overrides``: --set, config file, grid), by bare
+    name: a stage that gives init_from sets it even when the text is its parent's. None: no stored config."""
+    config = _run_config(ctx)
+    if config is None:
+        return None
+    return frozenset(str(k).removeprefix("algo.") for k in (config.get("overrides") or {}))
+
+
+def _recorded_source(ctx: RunContext, key: str) -> str | None:
+    """The run id that ``key`` resolved to when this run started (its config's ``sources``), so that the run
+    loads the very run its config names even when a newer run took the name since."""
+    source = (((_run_config(ctx) or {}).get("sources") or {}).get(key) or {}).get("run")
     return None if source is None else str(source)
 
 
@@ -290,6 +316,31 @@ def _or(value: Any, default: Any) -> Any:
     return default if value is None else value
 
 
+def _start_note(lineage: Mapping[str, Any] | None, params: Params, *, consequents: bool, switch: bool,
+                given: frozenset[str] | None) -> str | None:
+    """What a ``--from`` stage took from its parent's final consequents (``consequents``, ``switch``) and what from
+    its own init_from/switch_from, for the start note; None when it uses nothing of the parent's."""
+    uses_switch = getattr(params, "learning", None) == "switch"
+    if lineage is None or not lineage.get("checkpoint") or not (consequents or (switch and uses_switch)):
+        return None
+    parent = lineage["parent_id"]
+    ref = str(getattr(params, "switch_from", "") or "")
+    own_switch = f"the learning switch of switch_from={ref!r}" if ref else "a fresh learning switch"
+    if consequents and not uses_switch:
+        return f"this run continues from run {parent}'s final consequents (set init_from to start from another policy)"
+    if consequents and switch:
+        return (f"this run continues from run {parent}'s final consequents and learning switch (set init_from to "
+                "start from another policy, switch_from to load another switch)")
+    if consequents:  # the switch is the stage's own, or the parent saved none
+        why = "" if _parent_final(lineage, "switch_from", given) is None else f", as run {parent} saved none"
+        return (f"this run continues from run {parent}'s final consequents, with {own_switch}{why} (set init_from "
+                "to start from another policy)")
+    init = str(getattr(params, "init_from", "") or "")
+    start = f"the consequents of init_from={init!r}" if init else "zero consequents (init_from is empty)"
+    return (f"this run starts from {start} and continues with run {parent}'s final learning switch (set switch_from "
+            "to load another switch)")
+
+
 class FACL(AlgoPlugin):
     """Algo plugin ``facl``: fuzzy actor-critic learning for the two agents of a differential game."""
 
@@ -329,6 +380,15 @@ class FACL(AlgoPlugin):
             path, run_id = _resolve(store, key, ref)
             if run_id is not None and not ref.strip().isdigit():
                 _refuse_unfinished(store, key, ref, run_id)
+            source = None
+            if store is not None:  # the source run's game first: it says more than shapes that may happen to fit
+                from rltool.store import read
+
+                if run_id is None:  # a file by path: the run that saved it, if this store's
+                    run_id = read.artifact_run(store, path, kind=FINAL_KIND)
+                if run_id is not None:
+                    source = read.run(store, run_id)
+                    _same_game(key, ref, run_id, source, game, env_params)
             loaded = load_consequents(path)
             uses_switch = key == "switch_from" and getattr(params, "learning", None) == "switch"
             if key == "init_from":  # a policy of another FIS layout
@@ -339,38 +399,33 @@ class FACL(AlgoPlugin):
                                  "run that trained one is needed)")  # fmt: skip
             if uses_switch:
                 _check_switch_shape(ref, loaded, game, params)
-            if run_id is None and store is not None:  # a file by path: the run that saved it, if this store's
-                from rltool.store import read
-
-                run_id = read.artifact_run(store, path, kind=FINAL_KIND)
-            if run_id is not None:  # arrays of the right shape may still come from another game
-                from rltool.store import read
-
-                source = read.run(store, run_id)
-                _same_game(key, ref, run_id, source, game, env_params)
-                if uses_switch:
-                    _check_switch_ranges(ref, run_id, source, game, params)
+            if uses_switch and source is not None and run_id is not None:
+                _check_switch_ranges(ref, run_id, source, game, params)
 
     def check_stage(self, lineage: Mapping[str, Any] | None, env_params: Params, params: Params) -> None:
-        """A ``--from`` stage goes on from its parent's consequents and switch, so it keeps their layout: the hallway
-        first_input, the MF counts, the switch's count and size (refused here, before the run row)."""
-        path = _parent_final(lineage, "init_from")
-        if path is None or lineage is None:
+        """A ``--from`` stage goes on from its parent's consequents (unless it gives init_from) and switch (unless it
+        gives switch_from), so it keeps their layout: the hallway first_input, the MF counts, the switch's count and
+        size (refused here, before the run row)."""
+        if lineage is None or not lineage.get("checkpoint"):
             return
-        parent = lineage["parent_id"]
-        if "first_input" in (lineage.get("changed") or {}).get("env", {}):
-            raise ParamError(f"--from run {parent}: a stage cannot change first_input (the parent's FIS reads the "
-                             "other input); set init_from to start another policy")  # fmt: skip
-        game = fuzzy_game(env_params)
-        loaded = load_consequents(path)
-        need = (len(game.dynamics.agents), game_fis(game.defaults, getattr(params, "mfs", None)).n_rules)
-        if loaded.actor.shape != need:
-            raise ParamError(f"--from run {parent}: its consequents have shape {loaded.actor.shape}, this "
-                             f"configuration's FIS needs {need}: a stage keeps its parent's MF counts (mfs); set "
-                             "init_from to start another policy")  # fmt: skip
-        if getattr(params, "learning", None) == "switch" and loaded.switch_actor is not None \
-                and _parent_final(lineage, "switch_from"):  # fmt: skip
-            d = game.defaults
+        parent, checkpoint = lineage["parent_id"], str(lineage["checkpoint"])
+        loaded = None
+        if _parent_final(lineage, "init_from") is not None:
+            if "first_input" in (lineage.get("changed") or {}).get("env", {}):
+                raise ParamError(f"--from run {parent}: a stage cannot change first_input (the parent's FIS reads "
+                                 "the other input); set init_from to start another policy")  # fmt: skip
+            game = fuzzy_game(env_params)
+            loaded = load_consequents(checkpoint)
+            need = (len(game.dynamics.agents), game_fis(game.defaults, getattr(params, "mfs", None)).n_rules)
+            if loaded.actor.shape != need:
+                raise ParamError(f"--from run {parent}: its consequents have shape {loaded.actor.shape}, this "
+                                 f"configuration's FIS needs {need}: a stage keeps its parent's MF counts (mfs); set "
+                                 "init_from to start another policy")  # fmt: skip
+        if getattr(params, "learning", None) == "switch" and _parent_final(lineage, "switch_from") is not None:
+            loaded = loaded or load_consequents(checkpoint)
+            if loaded.switch_actor is None:
+                return  # the parent saved no switch: the stage's switch_from (checked as any) or a fresh one
+            d = fuzzy_game(env_params).defaults
             mfs = _or(getattr(params, "switch_mfs", None), d.switch_mfs)
             shared = _or(getattr(params, "switch_source", None), d.switch_source) == "first"
             if loaded.switch_actor.shape != (1 if shared else 2, mfs * mfs):
@@ -383,14 +438,17 @@ class FACL(AlgoPlugin):
     ) -> dict[str, Any]:
         """The run (or file) and sha256 that ``init_from`` and, when the switch is used, ``switch_from`` resolved
         to: stored in the run's config, so that runs of one config that loaded different runs differ. A ``--from``
-        stage starts from its parent instead of the source it inherits: none is recorded for that."""
+        stage starts from its parent instead of the source it inherits: none is recorded for that (for switch_from
+        only where the parent saved a switch)."""
         from rltool.store.runs import sha256_of
 
         keys = ["init_from"] + (["switch_from"] if getattr(params, "learning", None) == "switch" else [])
         out: dict[str, Any] = {}
         for key in keys:
             ref = str(getattr(params, key, "") or "")
-            if not ref or (store is None and not ref.endswith(".npz")) or _parent_final(lineage, key):
+            if not ref or (store is None and not ref.endswith(".npz")):
+                continue
+            if (_parent_switch(lineage) if key == "switch_from" else _parent_final(lineage, key)) is not None:
                 continue
             path, run_id = _resolve(store, key, ref)
             out[key] = {"run": run_id} if run_id is not None else {"file": path}
@@ -415,26 +473,31 @@ class FACL(AlgoPlugin):
                      snapshots=params.snapshots, account=params.log_rules)  # fmt: skip
 
     def initial_policy(self, ctx: RunContext, params: FACLParams, setup: Setup) -> FACLPolicy:
-        """Zero consequents, another run's final ones (``init_from``) without its switch, or, for a ``--from``
-        stage, the parent's final consequents and switch (unless the stage sets init_from itself)."""
+        """Zero consequents or another run's final ones (``init_from``) without its switch; a ``--from`` stage takes
+        its parent's final consequents unless it gives init_from, and its switch unless it gives switch_from (each
+        on its own, whatever the text given; a note says which came from where)."""
         n_rules = setup.fis.n_rules
         lineage = getattr(ctx, "lineage", None)
-        parent = _parent_final(lineage, "init_from")
+        given = _stage_sets(ctx)
+        parent = _parent_final(lineage, "init_from", given)
         if parent is not None:  # its layout was checked before the run (check_stage)
             policy = load_consequents(parent)
             _record_loaded(ctx, "--from", str(lineage["parent_id"]), parent)  # type: ignore[index]
-            switch = policy.switch_actor is not None and _parent_final(lineage, "switch_from") is not None \
-                and getattr(params, "learning", None) == "switch"  # fmt: skip
-            ctx.note(f"this run continues from run {lineage['parent_id']}'s final consequents"  # type: ignore[index]
-                     f"{' and learning switch' if switch else ''} (set init_from to start from another policy)")
-            return policy
-        if not params.init_from:
-            return FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
-        path, _ = resolve_consequents(ctx, _recorded_source(ctx, "init_from") or params.init_from)
-        policy = load_consequents(path)
-        check_shape(policy, 2, n_rules, params.init_from)
-        _record_loaded(ctx, "init_from", params.init_from, path)
-        policy.switch_actor = policy.switch_critic = None
+        elif params.init_from:
+            path, _ = resolve_consequents(ctx, _recorded_source(ctx, "init_from") or params.init_from)
+            policy = load_consequents(path)
+            check_shape(policy, 2, n_rules, params.init_from)
+            _record_loaded(ctx, "init_from", params.init_from, path)
+        else:
+            policy = FACLPolicy(setup.game.dynamics.agents, np.zeros((2, n_rules)), np.zeros((2, n_rules)))
+        kept = _parent_switch(lineage, given)  # None: the switch is the stage's own (switch_from, or fresh)
+        if kept is not None and parent is None:
+            _record_loaded(ctx, "--from", str(lineage["parent_id"]), str(lineage["checkpoint"]))  # type: ignore[index]
+        policy.switch_actor = None if kept is None else kept.switch_actor
+        policy.switch_critic = None if kept is None else kept.switch_critic
+        note = _start_note(lineage, params, consequents=parent is not None, switch=kept is not None, given=given)
+        if note:
+            ctx.note(note)
         return policy
 
     def controller(
@@ -503,9 +566,8 @@ class FACLAdaptive(FACL):
         costs = as_costs(_or(params.switch_cost, d.switch_cost))
         costs = costs * n if len(costs) == 1 else costs[:n]
         switches = [LearningSwitch(replace(config, cost=float(c))) for c in costs]
-        parent = _parent_final(getattr(ctx, "lineage", None), "switch_from")
-        if parent is not None and policy.switch_actor is not None and policy.switch_critic is not None:
-            for k, sw in enumerate(switches):  # the stage goes on with the parent's switch (shape: check_stage)
+        if policy.switch_actor is not None and policy.switch_critic is not None:
+            for k, sw in enumerate(switches):  # a stage's parent's switch (initial_policy; shape: check_stage)
                 sw.actor[:] = policy.switch_actor[k]
                 sw.critic[:] = policy.switch_critic[k]
         elif params.switch_from:
