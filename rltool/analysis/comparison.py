@@ -820,7 +820,9 @@ def compare_from_store(
     if not refs:
         runs, replays = drop_replays(runs)
     if runs.empty:
-        raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
+        misses = read.filter_misses(store, env=env, algo=algo, sweep=sweep, tag=tag)
+        why = "; ".join(misses) if misses else "no runs match; check the ids or filters"
+        raise UsageError(f"{why} (see 'rltool runs')")
     episodes = read.episodes(
         store, runs["id"].astype(int).tolist(),
         columns=("run_id", "mode", "agent", "episode", "step", "return", "length", "success"),

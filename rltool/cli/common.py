@@ -130,7 +130,8 @@ def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag:
         which = " with ".join(w for w in (f"sweep {sweep!r}" if sweep else "", f"tag {tag!r}" if tag else "") if w)
         if refs and len(found):
             raise UsageError(f"none of the runs named ({', '.join(refs)}) is in {which} (see 'rltool runs')")
-        raise UsageError(f"no runs in {which} (see 'rltool runs')")
+        misses = read.filter_misses(store, sweep=sweep, tag=tag)
+        raise UsageError(f"{'; '.join(misses) if misses else f'no runs in {which}'} (see 'rltool runs')")
     return [str(i) for i in keep]
 
 

@@ -134,6 +134,31 @@ def stored_values(store: Store, column: str) -> list[str]:
         return sorted(str(v) for (v,) in conn.execute(select(col).where(col.is_not(None)).distinct()))
 
 
+def filter_misses(store: Store, **filters: str | None) -> list[str]:
+    """One phrase per filter (env, algo, sweep, tag) whose value no stored run has, naming the stored values (the
+    first ten) and the closest one: for the error of a command whose filters matched nothing."""
+    import difflib
+
+    out = []
+    for field, value in filters.items():
+        if value is None:
+            continue
+        if field == "tag":
+            stored = sorted({t for tags in runs(store)["tags"] for t in (tags or [])})
+        else:
+            stored = stored_values(store, "sweep_id" if field == "sweep" else field)
+        if value in stored:
+            continue
+        if not stored:
+            out.append(f"no run has a{'n' if field[0] in 'ae' else ''} {field}")
+            continue
+        shown = ", ".join(stored[:10]) + (f", … ({len(stored)} in all)" if len(stored) > 10 else "")
+        close = difflib.get_close_matches(value, stored, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        out.append(f"no run has {field} '{value}' (stored: {shown}{hint})")
+    return out
+
+
 def run(store: Store, run_id: int) -> dict[str, Any]:
     """One run as a dict (every column)."""
     df = runs(store, ids=[run_id])

@@ -262,7 +262,7 @@ def test_plot_selects_runs_by_tag_or_sweep(cli, filled, tmp_path: Path) -> None:
     res = cli("plot", "metrics", "--tag", "plain", "-o", str(out))  # ppo-1, ppo-2, a2c-1, a2c-2
     assert res.exit_code == 0 and out.read_bytes()[:4] == b"\x89PNG"
     res = cli("plot", "curves", "--sweep", "nope", "-o", str(out))
-    assert res.exit_code == 2 and "no runs in sweep 'nope'" in res.output
+    assert res.exit_code == 2 and "no run has a sweep (see 'rltool runs')" in res.output
     res = cli("plot", "curves", "-o", str(out))
     assert res.exit_code == 2 and "select them with --sweep or --tag" in res.output
     res = cli("plot", "curves", "hall")
@@ -273,7 +273,10 @@ def test_export_selects_runs_by_tag(cli, filled) -> None:
     df = pd.read_csv(io.StringIO(cli("export", "summary", "--tag", "plain").stdout))
     assert sorted(set(df["name"])) == ["a2c-1", "a2c-2", "ppo-1", "ppo-2"]
     res = cli("export", "compare", "--sweep", "nope")
-    assert res.exit_code == 2 and "no runs in sweep 'nope'" in res.output
+    assert res.exit_code == 2 and "no run has a sweep (see 'rltool runs')" in res.output
+    res = cli("compare", "--algo", "ppp", "--env", "CartPole-v1")
+    assert res.exit_code == 2 and res.output.strip() == (
+        "error: no run has algo 'ppp' (stored: a2c, facl, ppo; did you mean 'ppo'?) (see 'rltool runs')")
 
 
 def test_compare_by_filter_leaves_out_evaluation_replays(cli, filled, db_path) -> None:
