@@ -129,7 +129,8 @@ def test_consequents_skip_runs_without_snapshots(cli) -> None:
     res = cli("export", "consequents", "1", "--sweep", "nosuch")
     assert res.exit_code == 2 and res.output.strip() == "error: no run has a sweep (see 'rltool runs')"
     res = cli("export", "consequents", "1", "--tag", "shed")  # a typo of a stored tag
-    assert res.output.strip() == "error: no run has tag 'shed' (stored: sched; did you mean 'sched'?) (see 'rltool runs')"
+    assert res.output.strip() == ("error: no run has tag 'shed' (stored: sched; did you mean 'sched'?) (see 'rltool "
+                                  "runs')")
     res = cli("export", "consequents", "1", "--tag", "sched")
     assert res.exit_code == 2 and "none of the runs named (1) is in tag 'sched'" in res.output
 
