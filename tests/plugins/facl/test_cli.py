@@ -302,6 +302,10 @@ def test_export_consequents_of_a_run_that_never_learned_says_nothing_changed(cli
     for top in ("0", "-1"):
         refused = cli("export", "consequents", "1", "--opt", f"top={top}")
         assert refused.exit_code == 2 and f"consequents: top={top}: must be ≥ 1" in refused.output
+    both = cli("export", "consequents", "1", "--opt", "rules=1200", "--opt", "top=3")  # top was silently ignored
+    assert both.exit_code == 2 and both.output.strip() == (
+        "error: consequents: --opt rules=... and --opt top=... do not go together: top picks how many of the rules "
+        "that moved most to list, rules names the rules to list")
 
 
 @pytest.mark.parametrize(

@@ -5,7 +5,7 @@ its actor consequent before and after a change. A FACL run saves the consequents
 (artifact ``consequents``, episode = the last one before the change) and at the end (``consequents-final``);
 this table pairs each snapshot with the next one.
 
-    rltool export consequents RUN [--opt rules=172,173] [--opt top=16] [--opt agent=agent_0] -f md
+    rltool export consequents RUN [--opt rules=172,173 | --opt top=16] [--opt agent=agent_0] -f md
 """
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ def _options(options: Mapping[str, str], n_rules: int) -> tuple[list[int] | None
         bad = [r for r in rules if not 1 <= r <= n_rules]
         if bad:
             raise UsageError(f"consequents: rule(s) {bad} out of range 1..{n_rules}")
+        if "top" in options:
+            raise UsageError("consequents: --opt rules=... and --opt top=... do not go together: top picks how many "
+                             "of the rules that moved most to list, rules names the rules to list")
     try:
         top = int(options.get("top", "16"))
     except ValueError:
