@@ -517,7 +517,8 @@ def spec_from_run(store: Store, ref: str, overrides: Mapping[str, Any]) -> RunSp
 # Fine-tuning lineage (--from)
 # ---------------------------------------------------------------------------------------------
 def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | None:
-    """Stage, kind and changed params of a ``--from`` run, and the parent checkpoint it starts from.
+    """Stage, kind, changed params and the keys the stage gives of a ``--from`` run, and the parent checkpoint it
+    starts from.
 
     ``surgical``: only params the algo lists in ``surgical_params`` changed (optimiser state kept);
     ``rebuild``: anything else changed (rollout structure, copies, env) and only the weights are kept;
@@ -538,8 +539,11 @@ def lineage_of(store: Store, spec: RunSpec, res: Resolved) -> dict[str, Any] | N
     finals = _checkpoints(store, spec.parent_id, "final")
     kind = ("surgical" if is_surgical else "rebuild") if len(finals) else "fresh"  # fresh: no weights to start from
     return {
-        "parent_id": spec.parent_id, "stage": stage, "kind": kind,
-        "changed": changed, "checkpoint": read.verified_file(finals.iloc[-1]) if len(finals) else None,
+        "parent_id": spec.parent_id, "stage": stage, "kind": kind, "changed": changed,
+        # the keys the stage's own settings give (--set, config file, grid), as given: a value equal to the parent's
+        # is given all the same (a plugin may treat a key the stage names differently from one it inherits)
+        "given": sorted(str(k) for k in spec.overrides),
+        "checkpoint": read.verified_file(finals.iloc[-1]) if len(finals) else None,
     }  # fmt: skip
 
 

@@ -58,6 +58,10 @@ def test_a_stage_giving_init_from_sets_it_whatever_its_text(cli, store, three_ru
     assert _note_lines(by_name.output) == [switch_note.format("pre")]
     assert _note_lines(by_id.output) == [switch_note.format("1")]
     assert _numbers(store, 4).equals(_numbers(store, 5))
+    # recorded as the source the stage gave, before it started (what diff and compare show), either way
+    for run_id in (4, 5):
+        sources = read.run(store, run_id)["config"]["sources"]
+        assert sources["init_from"]["run"] == 1 and "switch_from" not in sources, sources
     # the same for switch_from: its parent's text is the stage's own choice, so the switch is sw's, not ad's
     same_switch = cli("run", "--from", "ad", "--episodes", "6", "--seed", "7", "--set", "switch_from=sw")  # run 6
     assert same_switch.exit_code == 0, same_switch.output

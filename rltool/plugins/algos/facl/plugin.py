@@ -96,6 +96,14 @@ def _run_config(ctx: RunContext) -> dict[str, Any] | None:
         return None
 
 
+def _lineage_given(lineage: Mapping[str, Any] | None) -> frozenset[str] | None:
+    """The algo params a ``--from`` stage's own settings give, by bare name, from its lineage (before the run row
+    exists); None for a lineage stored before it said."""
+    if lineage is None or "given" not in lineage:
+        return None
+    return frozenset(str(k).removeprefix("algo.") for k in lineage["given"] or ())
+
+
 def _stage_sets(ctx: RunContext) -> frozenset[str] | None:
     """The algo params this run's own settings give (its stored ``overrides``: --set, config file, grid), by bare
     name: a stage that gives init_from sets it even when the text is its parent's. None: no stored config."""
@@ -409,8 +417,9 @@ class FACL(AlgoPlugin):
         if lineage is None or not lineage.get("checkpoint"):
             return
         parent, checkpoint = lineage["parent_id"], str(lineage["checkpoint"])
+        given = _lineage_given(lineage)
         loaded = None
-        if _parent_final(lineage, "init_from") is not None:
+        if _parent_final(lineage, "init_from", given) is not None:
             if "first_input" in (lineage.get("changed") or {}).get("env", {}):
                 raise ParamError(f"--from run {parent}: a stage cannot change first_input (the parent's FIS reads "
                                  "the other input); set init_from to start another policy")  # fmt: skip
@@ -421,7 +430,7 @@ class FACL(AlgoPlugin):
                 raise ParamError(f"--from run {parent}: its consequents have shape {loaded.actor.shape}, this "
                                  f"configuration's FIS needs {need}: a stage keeps its parent's MF counts (mfs); set "
                                  "init_from to start another policy")  # fmt: skip
-        if getattr(params, "learning", None) == "switch" and _parent_final(lineage, "switch_from") is not None:
+        if getattr(params, "learning", None) == "switch" and _parent_final(lineage, "switch_from", given) is not None:
             loaded = loaded or load_consequents(checkpoint)
             if loaded.switch_actor is None:
                 return  # the parent saved no switch: the stage's switch_from (checked as any) or a fresh one
@@ -443,12 +452,14 @@ class FACL(AlgoPlugin):
         from rltool.store.runs import sha256_of
 
         keys = ["init_from"] + (["switch_from"] if getattr(params, "learning", None) == "switch" else [])
+        given = _lineage_given(lineage)
         out: dict[str, Any] = {}
         for key in keys:
             ref = str(getattr(params, key, "") or "")
             if not ref or (store is None and not ref.endswith(".npz")):
                 continue
-            if (_parent_switch(lineage) if key == "switch_from" else _parent_final(lineage, key)) is not None:
+            from_parent = _parent_switch(lineage, given) if key == "switch_from" else _parent_final(lineage, key, given)
+            if from_parent is not None:
                 continue
             path, run_id = _resolve(store, key, ref)
             out[key] = {"run": run_id} if run_id is not None else {"file": path}
