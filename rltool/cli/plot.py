@@ -19,15 +19,29 @@ def plot(
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
     by: Annotated[
-        str, typer.Option(help="Group by algo, env, name, grid or config.KEY / algo_params.KEY; several: algo,env.")
-    ] = "algo",
-    series: Annotated[str, typer.Option(help="curves: series drawn below and segmented.")] = "td_std",
+        str | None,
+        typer.Option(help="curves, profile, metrics: group by algo, env, name, grid or config.KEY / "
+                     "algo_params.KEY; several: algo,env.  [default: algo]", show_default=False),
+    ] = None,
+    series: Annotated[
+        str | None, typer.Option(help="curves: series drawn below and segmented.  [default: td_std]",
+                                 show_default=False)
+    ] = None,
     detector: Annotated[
-        str, typer.Option(help="curves: detector for the change markers ('none' for none).")
-    ] = "pelt",
-    x: Annotated[str, typer.Option(help="curves: x axis, episode or step.")] = "episode",
-    window: Annotated[int, typer.Option(help="profile: last K training episodes per seed.")] = 100,
-    mode: Annotated[str, typer.Option(help="profile: train | deterministic | stochastic | both.")] = "train",
+        str | None, typer.Option(help="curves: detector for the change markers ('none' for none).  "
+                                      "[default: pelt]", show_default=False)
+    ] = None,
+    x: Annotated[
+        str | None, typer.Option(help="curves: x axis, episode or step.  [default: episode]", show_default=False)
+    ] = None,
+    window: Annotated[
+        int | None, typer.Option(help="profile: last K training episodes per seed.  [default: 100]",
+                                 show_default=False)
+    ] = None,
+    mode: Annotated[
+        str | None, typer.Option(help="profile: train | deterministic | stochastic | both.  [default: train]",
+                                 show_default=False)
+    ] = None,
     include_incomplete: Annotated[
         bool, typer.Option("--include-incomplete", help="profile: also count runs that did not complete.")
     ] = False,
@@ -47,13 +61,20 @@ def plot(
     as markers, learning-on shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds
     above each score with a 95% bootstrap band (none for one seed); metrics: one logged metric (--key) against
     steps, mean ± SD per group.  Curves are cut to the runs' common range; a note names a run that cuts it
-    short, and one names a true change too close to the end to draw."""
+    short, and one names a true change too close to the end to draw.  Each kind reads only its own options
+    (curves: --by, --series, --detector, --x, --agent; rules: --agent; profile: --by, --window, --mode,
+    --include-incomplete, --agent; metrics: --by, --key); another one is an error."""
     from rltool.analysis.figures import plot as draw
     from rltool.errors import UsageError
 
+    given = {
+        "--by": by, "--series": series, "--detector": detector, "--x": x, "--window": window, "--mode": mode,
+        "--include-incomplete": include_incomplete or None, "--agent": agent, "--key": key,
+    }  # fmt: skip
+    check_options(kind, [k for k, v in given.items() if v is not None])
     if output is None:
         raise UsageError("say where to write the figure: -o FILE.png")
-    modes = episode_modes(mode)
+    modes = episode_modes("train" if mode is None else mode)
     notes: list[str] = []
     store = open_db(db, create=False)
     path = draw(
@@ -61,11 +82,11 @@ def plot(
         kind,
         selected_runs(store, runs or [], sweep=sweep, tag=tag),
         output,
-        by=by,
-        series=series,
-        detector=None if detector == "none" else detector,
-        x=x,
-        window=window,
+        by="algo" if by is None else by,
+        series="td_std" if series is None else series,
+        detector="pelt" if detector is None else None if detector == "none" else detector,
+        x="episode" if x is None else x,
+        window=100 if window is None else window,
         modes=modes,
         notes=notes,
         agent=agent,
@@ -75,6 +96,26 @@ def plot(
     for note in notes:
         typer.echo(f"note: {note}")
     typer.echo(f"wrote {path}")
+
+
+#: The options each plot kind reads (besides -o, --sweep, --tag and --db, which all of them take).
+KIND_OPTIONS = {
+    "curves": ("--by", "--series", "--detector", "--x", "--agent"),
+    "rules": ("--agent",),
+    "profile": ("--by", "--window", "--mode", "--include-incomplete", "--agent"),
+    "metrics": ("--by", "--key"),
+}
+
+
+def check_options(kind: str, given: list[str]) -> None:
+    """Refuse an option that plot ``kind`` does not read (it would be silently ignored), naming the kinds that
+    read it; an unknown kind is left to the plot's own error."""
+    from rltool.errors import UsageError
+
+    for option in given if kind in KIND_OPTIONS else []:
+        if option not in KIND_OPTIONS[kind]:
+            users = [k for k, opts in KIND_OPTIONS.items() if option in opts]
+            raise UsageError(f"{option} does not apply to the {kind} plot; it is for {', '.join(users)}")
 
 
 def register(app: typer.Typer) -> None:
