@@ -30,7 +30,10 @@ def runs(
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
-    """List stored runs, newest first (a run whose process died shows as crashed)."""
+    """List stored runs, newest first (a run whose process died shows as crashed).
+
+    When the table would be wider than the terminal, the env and algo that every row shares go into its title,
+    then the sweeps and the parents into lines under it (each value whole); --json has every field."""
     from rltool.analysis.tables import jsonable
     from rltool.errors import UsageError
     from rltool.store import read
@@ -41,6 +44,7 @@ def runs(
     if limit < 1:
         raise UsageError(f"--limit must be ≥ 1, got {limit}")
     store = open_db(db, create=False)
+    lineage_id = None
     if lineage is not None:
         lineage_id = read.resolve_run(store, lineage)
         chain = read.lineage(store, lineage_id)
@@ -66,23 +70,73 @@ def runs(
         for note in notes:  # stdout stays valid JSON
             typer.echo(note, err=True)
         return
+    from rich.measure import Measurement
+
+    con = console()
+    layouts = _compactions(df, lineage=lineage_id is not None)
+    for layout in layouts:  # the first that fits the terminal, else the most compact at its natural width
+        table = _runs_table(df, _title(len(df), total, lineage_id, layout), layout, lineage=lineage_id is not None)
+        if Measurement.get(con, con.options.update_width(10_000), table).maximum <= con.width:
+            break
+    print_table(con, table)
+    for line in _below_lines(df, layout):
+        typer.echo(line)
+    for note in notes:
+        typer.echo(note)
+
+
+def _compactions(df: Any, lineage: bool) -> list[dict[str, Any]]:
+    """The listing's layouts, widest first, each narrower and losing nothing: a shorter time header, the env and
+    algo every row shares said once in the title, then the sweeps, then the parents (not in a lineage, whose
+    tree they are) said in lines under the table."""
+    layout: dict[str, Any] = {"created": "created (UTC)", "shared": {}, "sweep": None, "parent": None}
+    if df.empty:
+        return [layout]
+    layout["sweep"] = "column" if df["sweep_id"].notna().any() else None
+    layout["parent"] = "column" if df["parent_id"].notna().any() else None
+    layouts = [layout, {**layout, "created": "created UTC"}]
+    shared = {c: df[c].iloc[0] for c in ("env", "algo") if df[c].nunique() == 1}
+    if shared:
+        layouts.append({**layouts[-1], "shared": shared})
+    if layout["sweep"]:
+        layouts.append({**layouts[-1], "sweep": "below"})
+    if layout["parent"] and not lineage:
+        layouts.append({**layouts[-1], "parent": "below"})
+    return layouts
+
+
+def _title(shown: int, total: int, lineage_id: int | None, layout: dict[str, Any]) -> str:
+    """The listing's title (Rich markup): how many runs or whose lineage, and the env/algo every row shares when
+    the layout leaves their columns out."""
+    from rich.markup import escape
+
+    shared = layout["shared"]
+    if "env" in shared and "algo" in shared:
+        common = f"{escape(shared['env'])} × {escape(shared['algo'])}"
+    else:
+        common = " ".join(f"{k} {escape(v)}" for k, v in shared.items())
+    if lineage_id is not None:
+        return f"lineage of run {lineage_id}: its ancestors and descendants" + (f", all {common}" if common else "")
+    of = f" of {common}" if common else ""
+    if total > shown:
+        return f"{shown} of {total} runs{of} (newest first; --limit to see more)"
+    return f"{total} run{'' if total == 1 else 's'}{of}"
+
+
+def _runs_table(df: Any, title: str, layout: dict[str, Any], lineage: bool) -> Any:
+    """The ``runs`` table in ``layout`` (see :func:`_compactions`): two spaces between columns, no edge."""
     from rich import box
     from rich.markup import escape
     from rich.table import Table
 
-    if lineage is not None:
-        title = f"lineage of run {lineage_id}: its ancestors and descendants"
-    elif total > len(df):
-        title = f"{len(df)} of {total} runs (newest first; --limit to see more)"
-    else:
-        title = f"{total} run{'' if total == 1 else 's'}"
-    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
-    has_parent = bool(df["parent_id"].notna().any()) if len(df) else False
-    has_sweep = bool(df["sweep_id"].notna().any()) if len(df) else False
-    headers = ["id", "name [tags]", "env", "algo", "seed", "status", "eps", "steps", "created (UTC)"]
-    headers += ["parent"] if has_parent else []
-    headers += ["stage"] if lineage is not None else []
-    headers += ["sweep"] if has_sweep else []
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True, show_edge=False)
+    has_tags = any(bool(t) for t in df["tags"]) if len(df) else False
+    headers = ["id", "name \\[tags]" if has_tags else "name"]  # escaped: '[tags]' would read as a style
+    headers += [c for c in ("env", "algo") if c not in layout["shared"]]
+    headers += ["seed", "status", "eps", "steps", layout["created"]]
+    headers += ["parent"] if layout["parent"] == "column" else []
+    headers += ["stage"] if lineage else []
+    headers += ["sweep"] if layout["sweep"] == "column" else []
     for c in headers:
         table.add_column(
             c,
@@ -90,25 +144,50 @@ def runs(
             no_wrap=True,
         )
     colours = {"completed": "green", "running": "cyan", "failed": "red", "crashed": "red", "interrupted": "yellow",
-               "deleted": "bright_black"}
+               "deleted": "bright_black"}  # fmt: skip
     for r in df.to_dict(orient="records"):
         parent = r["parent_id"]
-        cells = [
-            str(r["id"]), _name_cell(r), r["env"], r["algo"],
+        cells = [str(r["id"]), _name_cell(r)]
+        cells += [escape(r[c]) for c in ("env", "algo") if c not in layout["shared"]]
+        cells += [
             str(r["seed"]), f"[{colours.get(r['status'], 'white')}]{r['status']}[/]", str(r["n_episodes"]),
             str(r["n_steps"]), _ts(r["created_at"], short=True),
         ]  # fmt: skip
-        if has_parent:
+        if layout["parent"] == "column":
             cells.append("-" if parent is None or parent != parent else str(int(parent)))
-        if lineage is not None:
+        if lineage:
             st = _stage(r["config"])
             cells.append(st["kind"] if st["stage"] is None else f"{st['stage']} {st['kind']}")
-        if has_sweep:
+        if layout["sweep"] == "column":
             cells.append(escape(r["sweep_id"]) if isinstance(r["sweep_id"], str) else "-")
         table.add_row(*cells)
-    print_table(console(), table)
-    for note in notes:
-        typer.echo(note)
+    return table
+
+
+def _below_lines(df: Any, layout: dict[str, Any]) -> list[str]:
+    """The sweeps and parents a narrow layout says under the table, one line each with its runs and the value
+    whole: ``runs 2-4: sweep hallway-facl-20261219-015630``, ``run 5: parent run 1``."""
+    groups: dict[str, list[int]] = {}
+    for rid, sweep, parent in zip(df["id"], df["sweep_id"], df["parent_id"], strict=True):
+        if layout["sweep"] == "below" and isinstance(sweep, str):
+            groups.setdefault(f"sweep {sweep}", []).append(int(rid))
+        if layout["parent"] == "below" and parent is not None and parent == parent:
+            groups.setdefault(f"parent run {int(parent)}", []).append(int(rid))
+    return [f"{_id_list(ids)}: {what}" for what, ids in groups.items()]
+
+
+def _id_list(ids: list[int]) -> str:
+    """``run 3``, ``runs 2, 3`` or ``runs 2-9, 12``: ascending, three or more consecutive ids as a range."""
+    ids = sorted(set(ids))
+    parts: list[str] = []
+    i = 0
+    while i < len(ids):
+        j = i
+        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
+            j += 1
+        parts += [f"{ids[i]}-{ids[j]}"] if j - i >= 2 else [str(v) for v in ids[i : j + 1]]
+        i = j + 1
+    return ("run " if len(ids) == 1 else "runs ") + ", ".join(parts)
 
 
 def _descendants(all_runs: Any, run_id: int) -> list[int]:
