@@ -331,6 +331,10 @@ def _plain(v: Any) -> Any:
 def _check_artifacts_root(store: Store) -> None:
     """Create the artifacts directory now, so that an unusable one is bad input, not a failure after training."""
     root = store.artifacts_root
+    blocking = next((p for p in (root, *root.parents) if p.exists() and not p.is_dir()), None)
+    if blocking is not None:  # mkdir would say only "File exists"
+        raise UsageError(f"cannot write checkpoints to '{root}': '{blocking}' is a file, not a directory; move it away "
+                         "or set RLTOOL_ARTIFACTS to a writable directory")  # fmt: skip
     try:
         root.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=root):

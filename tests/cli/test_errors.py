@@ -132,6 +132,7 @@ def test_an_unusable_artifacts_directory_is_refused_before_the_run(tmp_path) -> 
     res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--db", str(tmp_path / "a.db")],
                              env={"RLTOOL_ARTIFACTS": str(bad)})  # fmt: skip
     assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}/"), res.output
+    assert f"': '{tmp_path / 'file'}' is a file, not a directory; move it away or set RLTOOL_ARTIFACTS" in res.output
     listing = CliRunner().invoke(app, ["runs", "--json", "--db", str(tmp_path / "a.db")])
     assert listing.output.strip() == "[]"
 
