@@ -293,7 +293,12 @@ def show(
         f"status [bold]{row['status']}[/]"
     )
     plain = {"markup": False, "highlight": False, "soft_wrap": True}  # stored text: no markup, one line each
-    con.print(f"created {_ts(row['created_at'])}  finished {_ts(row['finished_at'])} UTC  host {row['host']}", **plain)
+    created, finished = _ts(row["created_at"]), _ts(row["finished_at"])
+    if finished != "-":
+        when = f"created {created}  finished {finished} UTC"
+    else:  # a running run, or one whose process died before it could record its end
+        when = f"created {created} UTC  {'no end recorded' if row['status'] == 'crashed' else 'not finished'}"
+    con.print(f"{when}  host {row['host']}", **plain)
     con.print("rows: " + ", ".join(_count_text(k, v, tail) for k, v in counts.items()), **plain)
     con.print("env params: " + json.dumps(row["env_params"], default=str), **plain)
     con.print("algo params: " + json.dumps(row["algo_params"], default=str), **plain)
@@ -358,7 +363,8 @@ def _episodes_title(tail: Any) -> str:
     if tail.empty:
         return "no episodes stored"
     modes = list(dict.fromkeys(tail["mode"]))
-    parts = [f"last {tail.loc[tail['mode'] == m, 'episode'].nunique()} episodes ({m})" for m in modes]
+    counts = [(m, tail.loc[tail["mode"] == m, "episode"].nunique()) for m in modes]
+    parts = [f"last {n} episodes ({m})" if n > 1 else f"last episode ({m})" for m, n in counts]
     agents = sorted(set(tail["agent"]))
     return ", ".join(parts) + (f"; {len(agents)} agents each: {', '.join(agents)}" if len(agents) > 1 else "")
 
@@ -457,10 +463,12 @@ def tag(
     if unname and name is not None:
         raise UsageError("--name NAME renames the run, --unname removes its name: give one of them")
     new_name = None if name is None else name.strip()
-    if new_name is not None and (new_name == "latest" or new_name.isdigit() or not new_name):  # as run --name
+    from rltool.runner import name_problem
+
+    problem = name_problem(name) if name is not None else None
+    if problem:  # the rule of run --name
         hint = " (--unname removes a run's name)" if not new_name else ""
-        raise UsageError(f"--name {name!r} could never be looked up (it reads as an id or 'latest'); use a "
-                         f"word{hint}")  # fmt: skip
+        raise UsageError(f"--name {name!r} {problem}{hint}")
     store = open_db(db, create=False)
     store.require_writable("its runs cannot be changed")
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))

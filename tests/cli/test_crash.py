@@ -66,6 +66,12 @@ def test_kill_9_leaves_a_sound_db_and_a_crashed_run(tmp_path: Path) -> None:
     assert eps["episode"].tolist() == list(range(1, len(eps) + 1))
     # the counts come from the stored rows, not from the last heartbeat (up to 2 s old)
     assert (runs["n_episodes"].iloc[0], runs["n_steps"].iloc[0]) == (len(eps), eps["step"].max())
+    from typer.testing import CliRunner
+
+    from rltool.cli.main import app
+
+    shown = CliRunner().invoke(app, ["show", "--db", str(db)]).output.splitlines()
+    assert shown[1].startswith("created ") and " UTC  no end recorded  host " in shown[1], shown  # not 'finished -'
 
 
 def _interrupt_after(proc: subprocess.Popen, db: Path, n: int) -> bytes:

@@ -91,9 +91,9 @@ def test_tag_waits_for_a_database_another_process_holds_locked(cli, tmp_path, db
 
 
 def test_tag_name_follows_the_rule_of_run_name(cli) -> None:
-    """An empty name could never be looked up: refused as run --name '' is, the run's name kept."""
+    """An empty name cannot name a run: refused as run --name '' is, the run's name kept."""
     assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q", "--name", "first").exit_code == 0
-    line = "error: --name '' could never be looked up (it reads as an id or 'latest'); use a word"
+    line = "error: --name '' is empty; give a word"
     hint = " (--unname removes a run's name)"
     for args, want in ((["tag", "1", "--name", ""], line + hint),
                        (["tag", "1", "--name", "  "], line.replace("''", "'  '") + hint),

@@ -51,6 +51,8 @@ def test_show_last_lists_the_evaluation_episodes_after_the_training_ones(cli) ->
     res = cli("show", "latest")  # fewer episodes than --last: all of them, and the title says how many
     assert "last 5 episodes (train), last 3 episodes (deterministic)" in res.output
     assert len(_table_rows(res.output)) == 8
+    res = cli("show", "latest", "--last", "1")  # not 'last 1 episodes'
+    assert "last episode (train), last episode (deterministic)" in res.output
 
 
 @pytest.mark.parametrize(
@@ -155,7 +157,7 @@ def test_tag_adds_and_removes_tags_and_renames_one_run(cli, db_path) -> None:
     assert read.resolve_run(store, "first") == 1 and read.runs(store, tag="base")["id"].tolist() == [2, 1]
     for args, message in ((["1", "2", "--name", "x"], "--name changes one run; 2 were named"),
                           (["1", "--name", "7"], "reads as an id or 'latest'"),
-                          (["1", "--name", ""], "--name '' could never be looked up"),  # as run --name ''
+                          (["1", "--name", ""], "--name '' is empty; give a word"),  # as run --name ''
                           (["1"], "say what to change")):  # fmt: skip
         res = cli("tag", *args)
         assert res.exit_code == 2 and message in res.output
