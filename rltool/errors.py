@@ -24,7 +24,11 @@ class ParamError(UsageError):
 
 
 class PluginNotFound(UsageError):
-    """No plugin (or gymnasium id) of that name."""
+    """No plugin (or gymnasium id) of that name; ``kind`` says which kind was asked for ('env', 'algo', ...)."""
+
+    def __init__(self, message: str, kind: str | None = None) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 class PluginBroken(UsageError):

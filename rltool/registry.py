@@ -198,7 +198,7 @@ def get(kind: str, name: str) -> PluginInfo:
         return plugins[name]
     hidden = disabled_message(name, kind)
     if hidden:
-        raise PluginNotFound(hidden)
+        raise PluginNotFound(hidden, kind)
     if kind == "env":
         ids = _gym_ids()
         if name in ids:
@@ -206,7 +206,7 @@ def get(kind: str, name: str) -> PluginInfo:
         candidates = list(plugins) + ids
     else:
         candidates = list(plugins)
-    raise PluginNotFound(not_found_message(kind, name, candidates))
+    raise PluginNotFound(not_found_message(kind, name, candidates), kind)
 
 
 def not_found_message(kind: str, name: str, candidates: list[str]) -> str:

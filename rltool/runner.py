@@ -374,7 +374,9 @@ def _one_line(exc: BaseException) -> str:
 def _stored_plugin_missing(store: Store, spec: RunSpec, exc: PluginNotFound) -> str:
     """A stage or evaluation of a stored run whose plugin this installation lacks: say it is the run's own plugin,
     and which plugin packages the run was made with (its stored versions), rather than 'unknown env'."""
-    kind, name = ("env", spec.env) if str(exc).startswith("unknown env") else ("algo", spec.algo)
+    kind, name = ("env", spec.env) if exc.kind == "env" else ("algo", spec.algo)
+    if registry.disabled_message(name, kind):
+        return f"run {spec.parent_id}'s {exc}"
     row = read.run(store, spec.parent_id)
     packages = [f"{k.removeprefix('plugin:')} {v}" for k, v in (row.get("versions") or {}).items()
                 if k.startswith("plugin:") and k != "plugin:rltool"]  # fmt: skip

@@ -163,7 +163,12 @@ def test_init_from_a_policy_of_another_game_is_refused_before_the_run(tmp_path) 
     assert ok.exit_code == 0
     res = CliRunner().invoke(app, ["run", "hallway", "facl", "--episodes", "2", "--set", "init_from=bb", "--db", db])
     assert res.exit_code == 2
-    assert res.output.strip() == "error: consequents from 'bb' have shape (2, 225); this game's FIS needs (2, 2401)"
+    assert res.output.strip() == ("error: init_from='bb': run 1 was trained on ball-balance, this run plays hallway; "
+                                  "give a run of hallway")  # fmt: skip
+    res = CliRunner().invoke(app, ["run", "ball-balance", "facl", "--episodes", "2", "--set", "init_from=bb", "--set",
+                                   "mfs=5", "--db", db])  # fmt: skip
+    assert res.exit_code == 2
+    assert res.output.strip() == "error: consequents from 'bb' have shape (2, 225); this game's FIS needs (2, 25)"
     assert CliRunner().invoke(app, ["runs", "--json", "--db", db]).output.count('"status": "failed"') == 0
 
 

@@ -3,6 +3,7 @@ installed names the run's plugin and the packages it was made with, not 'unknown
 
 from __future__ import annotations
 
+import sqlite3
 from pathlib import Path
 
 import pytest
@@ -107,13 +108,24 @@ def test_make_returning_nothing_is_one_line(tmp_path: Path) -> None:
 def test_a_run_whose_plugin_is_gone_says_so_for_eval_and_from(tmp_path: Path) -> None:
     db = tmp_path / "g.db"
     assert _invoke(db, "run", "gonewalk", "gonefixed", "-q").exit_code == 0
-    gone = {"RLTOOL_DISABLE_PLUGINS": "gonewalk"}  # as if its package were uninstalled
-    want = ("error: run 1's env plugin 'gonewalk' is not installed here; it was made with gonepkg 0.3: install its "
-            "package to go on from the run or evaluate it (reading it needs no plugin)")  # fmt: skip
+    gone = {"RLTOOL_DISABLE_PLUGINS": "gonewalk"}  # installed, but hidden
+    want = ("error: run 1's env plugin 'gonewalk' is installed but disabled by RLTOOL_DISABLE_PLUGINS=gonewalk (take "
+            "it out of that list to use it)")  # fmt: skip
     for args in (["eval", "1"], ["run", "--from", "1"]):
         res = _invoke(db, *args, env=gone)
         assert res.exit_code == 2, res.output
         assert " ".join(res.output.split()) == want
     assert _invoke(db, "show", "1", env=gone).exit_code == 0
-    res = _invoke(db, "run", "gonewalk", "gonefixed", env=gone)  # a new run keeps the plain message
-    assert res.exit_code == 2 and "unknown env 'gonewalk'" in res.output
+    res = _invoke(db, "run", "gonewalk", "gonefixed", env=gone)  # a new run: the same, without the run
+    assert res.exit_code == 2 and res.output.startswith("error: env plugin 'gonewalk' is installed but disabled")
+    with sqlite3.connect(db) as con:  # as if run 1 were made where an env plugin 'gonegone' was installed
+        con.execute("UPDATE runs SET env = 'gonegone' WHERE id = 1")
+    want = ("error: run 1's env plugin 'gonegone' is not installed here; it was made with gonepkg 0.3: install its "
+            "package to go on from the run or evaluate it (reading it needs no plugin)")  # fmt: skip
+    for args in (["eval", "1"], ["run", "--from", "1"]):
+        res = _invoke(db, *args)
+        assert res.exit_code == 2, res.output
+        assert " ".join(res.output.split()) == want
+    assert _invoke(db, "show", "1").exit_code == 0
+    res = _invoke(db, "run", "gonegone", "gonefixed")  # a new run keeps the plain message
+    assert res.exit_code == 2 and "unknown env 'gonegone'" in res.output
