@@ -324,10 +324,10 @@ def _value_order(text: str) -> tuple[int, float, str]:
         return (1, 0.0, text)
 
 
-def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command: str = "compare",
+def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str,
                  power_diff: float | None = None) -> list[str]:
-    """Notes on what a group pools silently: several envs, several configs, runs repeating a seed (``command``:
-    see :func:`compare`; with ``power_diff``, the SD a several-env group's seeds needed come from)."""
+    """Notes on what a group pools silently: several envs, several configs, runs repeating a seed (with
+    ``power_diff``, the SD a several-env group's seeds needed come from)."""
     notes: list[str] = []
     labels = group_key(runs, by)
     used = set(per_seed["run_id"].astype(int))
@@ -343,11 +343,10 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str, command
             notes.append(f"group {group} pools algorithms {', '.join(algos)}; --by {by},algo to split")
         envs = sorted({str(e) for e in g["env"]})
         if len(envs) > 1:
-            pick = "select one env with --env" if command == "compare" else "name one env's runs"
             power = _within_env_sd_text(per_seed[per_seed["group"] == group]) if power_diff is not None else ""
             notes.append(
                 f"group {group} spans {len(envs)} envs ({', '.join(envs)}); raw returns of different envs "
-                f"are pooled in its statistics and AUC — {pick} or group by {by},env{power}"
+                f"are pooled in its statistics and AUC — select one env with --env or group by {by},env{power}"
             )
         params = [_params(r) for _, r in g.iterrows()]
         keys = sorted(set().union(*params)) if params else []
@@ -666,7 +665,7 @@ def compare(
             hint += replays_hint(replays) + evaluations_hint(named, evaluations, [*named, *replays])
         raise UsageError(f"the selected runs have no episodes in mode {', '.join(modes)}{within}{hint}")
     left, noted = left_out_notes(runs, episodes, per_seed, modes, no_agent=no_agent, evaluations=evaluations)
-    notes += (left + mixing_notes(runs, per_seed, by=by, command=command, power_diff=power_diff)
+    notes += (left + mixing_notes(runs, per_seed, by=by, power_diff=power_diff)
               + pair_notes(per_seed) + window_notes(per_seed, window, episode_range))  # fmt: skip
     if episode_range is not None and "train" in modes:
         scored = set(per_seed.loc[per_seed["mode"] == "train", "run_id"].astype(int))

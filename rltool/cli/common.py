@@ -108,15 +108,19 @@ def print_table(con: Any, table: Any) -> None:
         con.width = width
 
 
-def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag: str | None = None) -> list[str]:
-    """The runs a command works on: those named, narrowed to ``--sweep``/``--tag`` when given (as ``compare``
-    selects), or every run of the sweep/tag when none is named."""
+def selected_runs(
+    store: Any, refs: list[str], *, env: str | None = None, algo: str | None = None, sweep: str | None = None,
+    tag: str | None = None,
+) -> list[str]:
+    """The runs a command works on: those named, narrowed to ``--env``/``--algo``/``--sweep``/``--tag`` when given
+    (as ``compare`` selects), or every run those filters select when none is named."""
     from rltool.errors import UsageError
     from rltool.store import read
 
-    if not sweep and not tag:
+    filters = {"env": env, "algo": algo, "sweep": sweep, "tag": tag}
+    if not any(filters.values()):
         return list(refs)
-    found = read.runs(store, sweep=sweep, tag=tag)
+    found = read.runs(store, **filters)
     if not refs:  # picked by a filter: `rltool eval` replays carry their parent's tags but are not seeds
         from rltool.analysis.comparison import drop_replays
 
@@ -127,11 +131,11 @@ def selected_runs(store: Any, refs: list[str], *, sweep: str | None = None, tag:
     named = [read.resolve_run(store, r) for r in refs] if refs else sorted(pool)
     keep = [i for i in dict.fromkeys(named) if i in pool]
     if not keep:
-        which = " with ".join(w for w in (f"sweep {sweep!r}" if sweep else "", f"tag {tag!r}" if tag else "") if w)
+        which = " and ".join(f"{k} {v!r}" for k, v in filters.items() if v)
         if refs and len(found):
-            raise UsageError(f"none of the runs named ({', '.join(refs)}) is in {which} (see 'rltool runs')")
-        misses = read.filter_misses(store, sweep=sweep, tag=tag)
-        raise UsageError(f"{'; '.join(misses) if misses else f'no runs in {which}'} (see 'rltool runs')")
+            raise UsageError(f"none of the runs named ({', '.join(refs)}) has {which} (see 'rltool runs')")
+        misses = read.filter_misses(store, **filters)
+        raise UsageError(f"{'; '.join(misses) if misses else f'no run has {which}'} (see 'rltool runs')")
     return [str(i) for i in keep]
 
 

@@ -97,6 +97,8 @@ def export(
         typer.Option("--opt", help="KEY=VALUE for a plugin table (repeatable; e.g. rules=112,113) or events "
                      "(kind=change,loaded)."),
     ] = None,
+    env: Annotated[str | None, typer.Option(help="Only runs of this env (all of them when none are named).")] = None,
+    algo: Annotated[str | None, typer.Option(help="Only runs of this algo (all of them when none are named).")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
     db: DbOption = None,
@@ -138,7 +140,7 @@ def export(
         raise UsageError("Parquet is binary: give an output file with -o FILE.parquet")
     notes: list[str] = []
     store = open_db(db, create=False)
-    runs = selected_runs(store, runs or [], sweep=sweep, tag=tag)
+    runs = selected_runs(store, runs or [], env=env, algo=algo, sweep=sweep, tag=tag)
     df = table_from_store(
         store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,
         n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,

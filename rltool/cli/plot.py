@@ -13,9 +13,11 @@ from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
 def plot(
     kind: Annotated[str, typer.Argument(help="curves | rules | profile | metrics.")],
     runs: Annotated[
-        list[str] | None, typer.Argument(help="Run ids or names (or select them with --sweep/--tag).")
+        list[str] | None, typer.Argument(help="Run ids or names (or select them with --env/--algo/--sweep/--tag).")
     ] = None,
     output: Annotated[Path | None, typer.Option("--output", "-o", help="PNG file to write.")] = None,
+    env: Annotated[str | None, typer.Option(help="Only runs of this env (all of them when none are named).")] = None,
+    algo: Annotated[str | None, typer.Option(help="Only runs of this algo (all of them when none are named).")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
     by: Annotated[
@@ -80,7 +82,7 @@ def plot(
     path = draw(
         store,
         kind,
-        selected_runs(store, runs or [], sweep=sweep, tag=tag),
+        selected_runs(store, runs or [], env=env, algo=algo, sweep=sweep, tag=tag),
         output,
         by="algo" if by is None else by,
         series="td_std" if series is None else series,
@@ -98,7 +100,7 @@ def plot(
     typer.echo(f"wrote {path}")
 
 
-#: The options each plot kind reads (besides -o, --sweep, --tag and --db, which all of them take).
+#: The options each plot kind reads (besides -o, --env, --algo, --sweep, --tag and --db, which all of them take).
 KIND_OPTIONS = {
     "curves": ("--by", "--series", "--detector", "--x", "--agent"),
     "rules": ("--agent",),

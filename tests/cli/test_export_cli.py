@@ -22,16 +22,18 @@ def test_export_compare_prints_its_notes_beside_the_table(cli) -> None:
 
 
 def test_export_compare_notes_suggest_only_options_it_has(cli) -> None:
-    """export has no --env or --power: its notes say what to do with the options it has, or name rltool compare."""
+    """export has no --power: its notes say what to do with the options it has, or name rltool compare."""
     assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "-q").exit_code == 0
     assert cli("run", "Pendulum-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
     for table in ("compare", "compare-seeds"):
         res = cli("export", table, "--by", "seed", "-f", "csv")
         assert res.exit_code == 0, res.output
-        assert "are pooled in its statistics and AUC — name one env's runs or group by seed,env\n" in res.stderr
+        assert "are pooled in its statistics and AUC — select one env with --env or group by seed,env\n" in res.stderr
         assert "run more seeds ('rltool compare --power DIFF' says how many)" in res.stderr
-        assert "--env" not in res.stderr and "('--power" not in res.stderr
-    assert cli("export", "compare", "--env", "CartPole-v1").exit_code == 2  # what the notes no longer suggest
+        assert "('--power" not in res.stderr
+    assert cli("export", "compare", "--power", "1").exit_code == 2  # what the notes do not suggest
+    res = cli("export", "compare", "--by", "seed", "--env", "CartPole-v1", "-f", "json")  # what they suggest
+    assert res.exit_code == 0 and "spans" not in res.stderr and len(json.loads(res.stdout)) == 1
     res = cli("compare", "--by", "seed", "--window", "2")
     flat = " ".join(res.output.split())
     assert "select one env with --env or group by seed,env" in flat and "('--power DIFF' says how many)" in flat
@@ -132,7 +134,17 @@ def test_consequents_skip_runs_without_snapshots(cli) -> None:
     assert res.output.strip() == ("error: no run has tag 'shed' (stored: sched; did you mean 'sched'?) (see 'rltool "
                                   "runs')")
     res = cli("export", "consequents", "1", "--tag", "sched")
-    assert res.exit_code == 2 and "none of the runs named (1) is in tag 'sched'" in res.output
+    assert res.exit_code == 2 and "none of the runs named (1) has tag 'sched'" in res.output
+    res = cli("export", "runs", "--env", "halway")
+    assert res.exit_code == 2
+    assert res.output.strip() == ("error: no run has env 'halway' (stored: hallway; did you mean 'hallway'?) (see "
+                                  "'rltool runs')")  # fmt: skip
+    res = cli("export", "runs", "--env", "hallway", "--algo", "facl", "--tag", "sched", "-f", "json")
+    assert res.exit_code == 0, res.output
+    assert [r["id"] for r in json.loads(res.stdout)] == [2]
+    res = cli("export", "runs", "1", "--env", "hallway", "--algo", "ppo")
+    assert res.exit_code == 2
+    assert res.output.strip() == "error: no run has algo 'ppo' (stored: facl) (see 'rltool runs')"
 
 
 def test_events_table_shows_what_a_schedule_drew(cli) -> None:

@@ -21,6 +21,12 @@ def test_curves_of_a_competitive_game_take_one_agent_or_say_they_pool(cli, tmp_p
     assert res.exit_code == 0 and "averaged over the agents" not in res.output and (tmp_path / "d.png").exists()
     res = cli("plot", "curves", "latest", "-o", str(tmp_path / "x.png"), "--agent", "defendr")
     assert res.exit_code == 2 and "did you mean 'defender'?" in res.output
+    res = cli("plot", "curves", "--env", "territory", "--algo", "facl", "-o", str(tmp_path / "e.png"), "--agent",
+              "defender")  # fmt: skip
+    assert res.exit_code == 0 and (tmp_path / "e.png").exists()
+    res = cli("plot", "curves", "--env", "hallway", "-o", str(tmp_path / "h.png"))
+    assert res.exit_code == 2
+    assert res.output.strip() == "error: no run has env 'hallway' (stored: territory) (see 'rltool runs')"
 
 
 def test_rule_heatmap_leaves_scripted_rules_out_with_a_note(cli, tmp_path) -> None:
