@@ -184,6 +184,7 @@ def run(
         spec.sweep_id = sweep
     if store is None:
         runner.resolve(spec)  # plugins, params, budget, name: a typo is refused before a database file is made
+        runner.check_artifacts_before_creating(db)  # and so is an unwritable artifacts folder
         store = open_db(db, create=True)
     if seeds is not None or grid:
         import random

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from typer.testing import CliRunner
 
@@ -133,8 +135,14 @@ def test_an_unusable_artifacts_directory_is_refused_before_the_run(tmp_path) -> 
                              env={"RLTOOL_ARTIFACTS": str(bad)})  # fmt: skip
     assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}/"), res.output
     assert f"': '{tmp_path / 'file'}' is a file, not a directory; move it away or set RLTOOL_ARTIFACTS" in res.output
-    listing = CliRunner().invoke(app, ["runs", "--json", "--db", str(tmp_path / "a.db")])
-    assert listing.output.strip() == "[]"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # no database file was made for the refused run
+    db = str(tmp_path / "b.db")
+    assert CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "1", "-q", "--db", db]).exit_code == 0
+    res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--db", db],
+                             env={"RLTOOL_ARTIFACTS": str(bad)})  # fmt: skip
+    assert res.exit_code == 2 and res.output.startswith(f"error: cannot write checkpoints to '{bad}/"), res.output
+    listing = CliRunner().invoke(app, ["runs", "--json", "--db", db])
+    assert [r["id"] for r in json.loads(listing.output)] == [1]  # the refused run left no row
 
 
 def test_version() -> None:
