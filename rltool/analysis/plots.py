@@ -74,8 +74,14 @@ def value_label(groups: Sequence[CurveGroup], ylabel: str = "return", smooth: in
     if sizes and min(sizes) > 1:
         return f"{ylabel} (mean ± SD over runs)"
     if sizes and max(sizes) > 1:
-        return f"{ylabel} (mean over runs, ± SD band where n > 1)"
+        return f"{ylabel} (mean, ± SD band where n > 1)"
     return f"{ylabel} (trailing mean over {smooth} episodes)" if smooth > 1 else ylabel
+
+
+def _two_lines(label: str, width: int = 28) -> str:
+    """A long axis label with its parenthetical on a second line, so that it fits beside a short panel."""
+    head, sep, rest = label.partition(" (")
+    return f"{head}\n({rest}" if sep and len(label) > width else label
 
 
 def learning_curves(
@@ -147,10 +153,13 @@ def learning_curves(
             for k, (a, b) in enumerate(_spans(*learning)):
                 ax.axvspan(a, b, color="tab:green", alpha=0.18, lw=0, label=f"learning on{of}" if k == 0 else None)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(value_label(groups, ylabel, smooth))
+    axes[0].set_ylabel(_two_lines(value_label(groups, ylabel, smooth)))
     if two:
-        axes[1].set_ylabel(series_label)
+        axes[1].set_ylabel(_two_lines(series_label))
     axes[-1].set_xlabel(xlabel)
+    from matplotlib.ticker import MaxNLocator
+
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))  # episodes and steps are whole numbers
     axes[0].legend(loc="best", fontsize=8, framealpha=0.85)
     if title:
         axes[0].set_title(title)

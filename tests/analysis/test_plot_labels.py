@@ -37,7 +37,7 @@ def test_several_runs_keep_mean_and_sd_and_a_mix_says_where_the_band_is() -> Non
     assert value_label(curve_groups(aligned, {1: "a", 2: "a", 3: "a"}), "return", 3) == "return (mean ± SD over runs)"
     mixed = curve_groups(aligned, {1: "a", 2: "a", 3: "b"})
     assert [len(g.values) for g in mixed] == [2, 1]
-    assert value_label(mixed, "return", 3) == "return (mean over runs, ± SD band where n > 1)"
+    assert value_label(mixed, "return", 3) == "return (mean, ± SD band where n > 1)"
 
 
 def test_a_profile_of_single_seeds_claims_no_bootstrap_band() -> None:
