@@ -264,7 +264,7 @@ def test_plot_selects_runs_by_tag_or_sweep(cli, filled, tmp_path: Path) -> None:
     res = cli("plot", "curves", "--sweep", "nope", "-o", str(out))
     assert res.exit_code == 2 and "no run has a sweep (see 'rltool runs')" in res.output
     res = cli("plot", "curves", "-o", str(out))
-    assert res.exit_code == 2 and "select them with --sweep or --tag" in res.output
+    assert res.exit_code == 2 and "select them with --env, --algo, --sweep or --tag" in res.output
     res = cli("plot", "curves", "hall")
     assert res.exit_code == 2 and "-o FILE.png" in res.output
 
