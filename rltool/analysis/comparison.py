@@ -297,10 +297,10 @@ def _params(run: pd.Series) -> dict[str, str]:
     ``config.budget.KEY`` / ``config.sources.KEY`` -> JSON text: what makes two runs of one seed the same
     experiment."""
     out: dict[str, str] = {}
-    for head in ("algo_params", "env_params"):
+    for head in ("algo_params", "env_params"):  # one level: a dict parameter (a schedule) is one value
         blob = run[head] if head in run.index else None
-        if isinstance(blob, dict) and blob:
-            out.update(_flat(blob, head + "."))
+        if isinstance(blob, dict):
+            out.update({f"{head}.{k}": json.dumps(v, sort_keys=True, default=str) for k, v in blob.items()})
     config = run["config"] if "config" in run.index and isinstance(run["config"], dict) else {}
     if isinstance(config.get("budget"), dict):
         out.update(_flat(config["budget"], "config.budget."))
@@ -348,6 +348,7 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str,
                 f"group {group} spans {len(envs)} envs ({', '.join(envs)}); raw returns of different envs "
                 f"are pooled in its statistics and AUC — select one env with --env or group by {by},env{power}"
             )
+        g = g[~g["id"].astype(int).isin(list(stages.replays))]  # an eval run's config is its parent's, replayed
         params = [_params(r) for _, r in g.iterrows()]
         keys = sorted(set().union(*params)) if params else []
         # The parameters of different algorithms (or envs) are not comparable: their differences follow from those.
@@ -818,6 +819,11 @@ def compare_from_store(
     replays: list[str] = []
     if not refs:
         runs, replays = drop_replays(runs)
+    elif not runs.empty and len(runs) < len(set(ids or ())):  # named, but not what the filters select
+        left = [str(i) for i in dict.fromkeys(ids or ()) if i not in set(runs["id"].astype(int))]
+        which = " and ".join([f"{k} {v!r}" for k, v in (("env", env), ("algo", algo), ("tag", tag), ("sweep", sweep))
+                              if v] + [f"--set {k}={v}" for k, v in (sets or {}).items()])  # fmt: skip
+        replays.append(f"left out run{'s' if len(left) > 1 else ''} {', '.join(left)}: not of {which}")
     if runs.empty:
         misses = read.filter_misses(store, env=env, algo=algo, sweep=sweep, tag=tag)
         why = "; ".join(misses) if misses else "no runs match; check the ids or filters"
@@ -887,9 +893,12 @@ class Stages(dict[int, int]):
     """Run id -> parent id of the ``--from`` stages :func:`continued_from` finds; ``fresh`` holds those that started
     from new weights with their parent's seed (they replay its random stream)."""
 
-    def __init__(self, items: dict[int, int] | None = None, fresh: set[int] | None = None) -> None:
+    def __init__(self, items: dict[int, int] | None = None, fresh: set[int] | None = None,
+                 replays: dict[int, str] | None = None) -> None:
         super().__init__(items or {})
         self.fresh = frozenset(fresh or ())
+        #: ``rltool eval`` runs among them: run id -> the parent's checkpoint they replay.
+        self.replays = dict(replays or {})
 
 
 def continued_from(runs: pd.DataFrame) -> Stages:
@@ -902,16 +911,24 @@ def continued_from(runs: pd.DataFrame) -> Stages:
     seed_of = dict(zip(runs["id"].astype(int), runs["seed"], strict=True)) if "seed" in runs else {}
     out: dict[int, int] = {}
     fresh: set[int] = set()
+    replays: dict[int, str] = {}
     for rid, parent, config in zip(runs["id"].astype(int), runs["parent_id"], runs["config"], strict=True):
-        lineage = (config or {}).get("lineage") if isinstance(config, dict) else None
-        if pd.isna(parent) or int(parent) not in seed_of or not isinstance(lineage, dict):
+        if pd.isna(parent) or int(parent) not in seed_of or not isinstance(config, dict):
+            continue
+        evaluation = config.get("evaluation")
+        if isinstance(evaluation, dict):  # an `rltool eval` run: the parent's own weights, played again
+            out[rid] = int(parent)
+            replays[rid] = str(evaluation.get("checkpoint") or "final")
+            continue
+        lineage = config.get("lineage")
+        if not isinstance(lineage, dict):
             continue
         if lineage.get("kind") != "fresh":
             out[rid] = int(parent)
         elif _same_seed(seed_of.get(rid), seed_of.get(int(parent))):
             out[rid] = int(parent)
             fresh.add(rid)
-    return Stages(out, fresh)
+    return Stages(out, fresh, replays)
 
 
 def _same_seed(a: Any, b: Any) -> bool:
@@ -921,7 +938,10 @@ def _same_seed(a: Any, b: Any) -> bool:
 
 
 def _stage_what(child: int, parent: int, stages: Stages) -> str:
-    """What a stage is, in a note's words: it continues its parent, or it repeats its seed from new weights."""
+    """What a stage is, in a note's words: it continues its parent, or it repeats its seed from new weights (an
+    evaluation run: it replays the parent's checkpoint)."""
+    if child in stages.replays:
+        return f"run {child} replays run {parent}'s {stages.replays[child]} checkpoint (an rltool eval run)"
     if child in stages.fresh:
         return f"run {child} repeats run {parent}'s seed from new weights (a fresh --from stage: it replays run " \
                f"{parent}'s random stream)"  # fmt: skip

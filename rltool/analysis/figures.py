@@ -416,7 +416,8 @@ def plot(
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise UsageError(f"unknown plot '{kind}'{hint} (valid: {', '.join(KINDS)})")
     if not refs:
-        raise UsageError("name at least one run (id, name or 'latest'), or select them with --env, --algo, --sweep or --tag")
+        raise UsageError("name at least one run (id, name or 'latest'), or select them with --env, --algo, --sweep or "
+                         "--tag")
     ids = list(dict.fromkeys(read.resolve_run(store, r) for r in refs))
     runs = read.runs(store, ids=ids)
     if kind == "metrics":

@@ -159,7 +159,8 @@ def learning_curves(
     axes[-1].set_xlabel(xlabel)
     from matplotlib.ticker import MaxNLocator
 
-    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True, steps=[1, 2, 5, 10]))  # episodes and steps are whole numbers
+    # episodes and steps are whole numbers
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True, steps=[1, 2, 5, 10]))
     axes[0].legend(loc="best", fontsize=8, framealpha=0.85)
     if title:
         axes[0].set_title(title)

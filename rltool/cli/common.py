@@ -130,8 +130,11 @@ def selected_runs(
     pool = set(found["id"].astype(int))
     named = [read.resolve_run(store, r) for r in refs] if refs else sorted(pool)
     keep = [i for i in dict.fromkeys(named) if i in pool]
+    which = " and ".join(f"{k} {v!r}" for k, v in filters.items() if v)
+    if keep and refs and len(keep) < len(set(named)):
+        left = [str(i) for i in dict.fromkeys(named) if i not in pool]
+        typer.echo(f"note: left out run{'s' if len(left) > 1 else ''} {', '.join(left)}: not of {which}", err=True)
     if not keep:
-        which = " and ".join(f"{k} {v!r}" for k, v in filters.items() if v)
         if refs and len(found):
             raise UsageError(f"none of the runs named ({', '.join(refs)}) has {which} (see 'rltool runs')")
         misses = read.filter_misses(store, **filters)

@@ -101,3 +101,24 @@ def test_export_compare_of_all_runs_leaves_out_the_stage_as_compare_does(cli, st
 
     assert pd.read_csv(io.StringIO(res.stdout))["run_id"].tolist() == [1, 2, 4]
     assert f"note: {LEFT_OUT}" in res.stderr
+
+
+def test_an_evaluation_named_with_its_run_is_noted_as_a_replay_not_a_seed(cli, staged) -> None:
+    """An `rltool eval` run plays its parent's weights again: named with the parent, it counts, with a note, and its
+    budget (one episode, no steps) is not reported as a config the group mixes."""
+    assert cli("run", *PPO, "--seed", "5", "--eval-episodes", "2", "-q").exit_code == 0  # run 5
+    assert cli("eval", "5", "--episodes", "2", "--mode", "deterministic", "-q").exit_code == 0  # run 6
+    data = _compare(cli, "5", "6", "--mode", "deterministic")
+    assert [s["run_id"] for s in data["seeds"]] == [5, 6]
+    assert ("run 6 replays run 5's final checkpoint (an rltool eval run): not an independent seed, though counted "
+            "as one") in data["notes"]  # fmt: skip
+    assert not any("mixes configs" in n for n in data["notes"]), data["notes"]
+
+
+def test_a_named_run_the_filters_do_not_select_is_named_in_a_note(cli, staged) -> None:
+    data = _compare(cli, "1", "4", "--algo", "ppo")
+    assert [s["run_id"] for s in data["seeds"]] == [1]
+    assert "left out run 4: not of algo 'ppo'" in data["notes"]
+    res = cli("export", "summary", "1", "4", "--algo", "ppo", "-f", "json")
+    assert res.exit_code == 0 and "note: left out run 4: not of algo 'ppo'" in res.stderr
+    assert [r["run_id"] for r in json.loads(res.stdout)] == [1]
