@@ -30,6 +30,13 @@ def fmt_number(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+def _seeds_cell(value: Any) -> str:
+    """A count of seeds as a whole number (the group table holds it as a float column beside missing values)."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return str(int(value))
+
+
 def compare(
     runs: Annotated[
         list[str] | None, typer.Argument(help="Run ids or names (default: all matching the filters).")
@@ -167,7 +174,7 @@ def render(result: dict[str, Any]) -> None:
             fmt_number(r["iqm"]),
             f"[{fmt_number(r['iqm_low'])}, {fmt_number(r['iqm_high'])}]",
         ]
-        cells += [fmt_number(r[c]) for c in extra]
+        cells += [_seeds_cell(r[c]) if c == "seeds_needed" else fmt_number(r[c]) for c in extra]
         t.add_row(*cells)
     print_table(out, t)
     if not pairs.empty:
@@ -196,7 +203,7 @@ def render(result: dict[str, Any]) -> None:
             if holm:
                 cells += [fmt_number(r["welch_p_holm"], 4), fmt_number(r["mwu_p_holm"], 4)]
             if "seeds_needed" in r:
-                cells.append(fmt_number(r["seeds_needed"]))
+                cells.append(_seeds_cell(r["seeds_needed"]))
             t.add_row(*cells)
         print_table(out, t)
     for note in result.get("notes", []):

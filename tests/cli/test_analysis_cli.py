@@ -148,6 +148,11 @@ def test_compare_prints_both_tables_and_repeats_exactly(cli, filled) -> None:
     (pair,) = data["pairs"]
     assert (pair["a"], pair["b"], pair["p_improve"]) == ("a2c", "ppo", 0.0)
     assert "fewer than 3 seeds" not in first.output  # three seeds per group: no warning
+    power = json.loads(cli(*args, "--json").output)
+    needed = [g["seeds_needed"] for g in power["groups"]] + [p["seeds_needed"] for p in power["pairs"]]
+    cells = [ln.split()[-2] for ln in first.output.splitlines() if ln.startswith("│ ") and "[" in ln]  # group rows
+    assert cells and all(c.isdigit() or c == "-" for c in cells), cells  # seeds are whole numbers, not 6.000
+    assert {int(c) for c in cells if c != "-"} <= {int(v) for v in needed if v is not None}
 
 
 def test_compare_warns_when_a_group_has_fewer_than_three_seeds(cli, filled) -> None:
