@@ -74,6 +74,10 @@ def plot(
         "--include-incomplete": include_incomplete or None, "--agent": agent, "--key": key,
     }  # fmt: skip
     check_options(kind, [k for k, v in given.items() if v is not None])
+    if window is not None:
+        from rltool.analysis.comparison import scored_episodes
+
+        scored_episodes(window, None)  # a window below 1 is refused as compare refuses it
     if output is None:
         raise UsageError("say where to write the figure: -o FILE.png")
     modes = episode_modes("train" if mode is None else mode)

@@ -44,3 +44,6 @@ def test_the_options_a_kind_reads_are_taken(cli, tmp_path) -> None:
     assert res.exit_code == 2 and res.output == "error: --window does not apply to the curves plot; it is for profile\n"
     res = cli("plot", "rules", "1", "--x", "step", "-o", str(tmp_path / "r.png"))
     assert res.exit_code == 2 and res.output == "error: --x does not apply to the rules plot; it is for curves\n"
+    for bad in ("0", "-5"):  # as compare and export refuse it, not as 'no episodes'
+        res = cli("plot", "profile", "1", "--window", bad, "-o", str(tmp_path / "w.png"))
+        assert res.exit_code == 2 and res.output == f"error: --window {bad} must be >= 1\n", res.output
