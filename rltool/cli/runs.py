@@ -55,7 +55,7 @@ def runs(
         df = read.runs(store, env=env, algo=algo, status=status, tag=tag, sweep=sweep)
         total = len(df)
         df = df.head(limit)
-    notes = _no_match_notes(store, env=env, algo=algo) if lineage is None and df.empty else []
+    notes = read.filter_misses(store, env=env, algo=algo, sweep=sweep, tag=tag) if lineage is None and df.empty else []
     notes += _presumed_note(df)
     cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id",
             "sweep_id"]  # fmt: skip
@@ -216,29 +216,6 @@ def _stage(config: Any) -> dict[str, Any]:
     if not lin:
         return {"stage": 0, "kind": "root"}
     return {"stage": int(lin.get("stage", 0)), "kind": str(lin.get("kind", "-"))}
-
-
-def _no_match_notes(store: Any, **filters: str | None) -> list[str]:
-    """One line per env/algo filter whose value no stored run has, naming the stored values and the closest."""
-    import difflib
-
-    from rltool.store import read
-
-    notes = []
-    for field, value in filters.items():
-        if not value:
-            continue
-        stored = read.stored_values(store, field)
-        if value in stored:
-            continue
-        if not stored:
-            notes.append(f"no runs with {field} '{value}'; no runs are stored yet")
-            continue
-        shown = ", ".join(stored[:_MAX_LISTED]) + (f", … ({len(stored)} in all)" if len(stored) > _MAX_LISTED else "")
-        close = difflib.get_close_matches(value, stored, n=1)
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
-        notes.append(f"no runs with {field} '{value}'; stored {field}s: {shown}{hint}")
-    return notes
 
 
 def _presumed_note(df: Any) -> list[str]:

@@ -85,17 +85,21 @@ def test_a_filter_matching_nothing_names_the_closest_stored_value(cli) -> None:
     res = cli("runs", "--env", "CartPol-v1")
     assert res.exit_code == 0 and " 0 runs " in res.output
     assert res.output.splitlines()[-1] == (
-        "no runs with env 'CartPol-v1'; stored envs: CartPole-v1, hallway (did you mean 'CartPole-v1'?)"
+        "no run has env 'CartPol-v1' (stored: CartPole-v1, hallway; did you mean 'CartPole-v1'?)"
     )
     res = cli("runs", "--algo", "ppoo", "--json")  # the note goes to stderr: stdout stays JSON
     assert res.exit_code == 0 and _strict(res.stdout) == []
-    assert res.stderr == "no runs with algo 'ppoo'; stored algos: facl, random\n"
+    assert res.stderr == "no run has algo 'ppoo' (stored: facl, random)\n"
     res = cli("runs", "--algo", "rndom", "--env", "hallway")  # hallway is stored: only the algo gets a note
-    note = "no runs with algo 'rndom'; stored algos: facl, random (did you mean 'random'?)"
+    note = "no run has algo 'rndom' (stored: facl, random; did you mean 'random'?)"
     assert res.output.splitlines()[-1] == note
     res = cli("runs", "--env", "hallway", "--algo", "random")  # both stored, no such pair: no note
-    assert res.exit_code == 0 and " 0 runs " in res.output and "no runs with" not in res.output
+    assert res.exit_code == 0 and " 0 runs " in res.output and "no run has" not in res.output
     assert " 1 run " in cli("runs", "--env", "hallway").output
+    assert cli("runs", "--sweep", "sw").output.splitlines()[-1] == "no run has a sweep"
+    assert cli("tag", "1", "--add", "base").exit_code == 0
+    assert cli("runs", "--tag", "bse").output.splitlines()[-1] == "no run has tag 'bse' (stored: base; did you mean " \
+                                                                    "'base'?)"  # fmt: skip
 
 
 def test_runs_and_show_json_have_null_for_missing_values(cli) -> None:
