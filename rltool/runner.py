@@ -116,6 +116,8 @@ def name_problem(name: str) -> str | None:
         return "is empty; give a word"
     if bare == "latest" or bare.isdigit():
         return "could never be looked up (it reads as an id or 'latest'); use a word"
+    if bare.startswith("-"):
+        return "starts with '-', so commands would read it as an option; use a word"
     return None
 
 

@@ -231,7 +231,6 @@ def _presumed_note(df: Any) -> list[str]:
 
 
 #: How many stored values a no-match note lists before it abbreviates.
-_MAX_LISTED = 10
 
 
 def show(
@@ -455,6 +454,9 @@ def tag(
         raise UsageError(f"tag {bad!r} is empty")
     for bad in [t for t in add or [] if t != t.strip()]:  # as run --tag: tags are matched exactly
         raise UsageError(f"tag {bad!r}: give a word without surrounding spaces (it is matched exactly)")
+    both = [t for t in dict.fromkeys(add or []) if t in (remove or [])]
+    if both:
+        raise UsageError(f"tag {both[0]!r} is both added and removed; give it to --add or to --remove")
     for bad in [t for t in add or [] if "," in t]:  # listings join tags with commas: 'a,b' would read as two
         parts = " ".join(f"--add {p.strip()}" for p in bad.split(",") if p.strip())
         raise UsageError(f"tag {bad!r} contains a comma, which listings use between tags; give one tag per --add "

@@ -162,6 +162,10 @@ def test_tag_adds_and_removes_tags_and_renames_one_run(cli, db_path) -> None:
     for args, message in ((["1", "2", "--name", "x"], "--name changes one run; 2 were named"),
                           (["1", "--name", "7"], "reads as an id or 'latest'"),
                           (["1", "--name", ""], "--name '' is empty; give a word"),  # as run --name ''
+                          (["1", "--name", "-x"], "--name '-x' starts with '-', so commands would read it as an "
+                                                  "option; use a word"),
+                          (["1", "--add", "x", "--remove", "x"], "tag 'x' is both added and removed; give it to "
+                                                                 "--add or to --remove"),
                           (["1"], "say what to change")):  # fmt: skip
         res = cli("tag", *args)
         assert res.exit_code == 2 and message in res.output
