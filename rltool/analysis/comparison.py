@@ -645,7 +645,7 @@ def compare(
 
     Only completed runs count unless ``include_incomplete``; ``notes`` says what was left out or pooled.
     ``episode_range`` scores the training episodes so numbered instead of the last ``window``. ``command`` is the
-    one printing the notes: ``"export"`` has no ``--env`` or ``--power``, so its notes do not suggest them.
+    one printing the notes: ``"export"`` has no ``--power``, so its notes do not suggest it.
     ``evaluations`` (:func:`evaluation_runs`) names the eval runs of runs left out for lacking an evaluation mode;
     what :func:`select_agent` and :func:`drop_replays` left out, they record in the frames' ``attrs``.
     """
@@ -661,6 +661,12 @@ def compare(
         within = f" within training episodes {episode_range[0]}-{episode_range[1]}" if episode_range else ""
         have = sorted(set(episodes["mode"].astype(str))) if len(episodes) else []
         hint = f" (they have {', '.join(have)}: --mode {'|'.join(have)})" if have else ""
+        train = episodes[episodes["mode"] == "train"]
+        if episode_range is not None and "train" in modes and len(train):
+            last = train.groupby("run_id")["episode"].max()
+            if last.max() < episode_range[0]:  # the range, not the mode, is what the runs lack
+                raise UsageError(f"no selected run reaches training episode {episode_range[0]} (the longest, run "
+                                 f"{int(last.idxmax())}, has {int(last.max())}); give --episodes within it")
         if set(modes) & set(EVAL_MODES):
             named = runs["id"].astype(int).tolist()
             hint += replays_hint(replays) + evaluations_hint(named, evaluations, [*named, *replays])

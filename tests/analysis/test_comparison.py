@@ -125,8 +125,10 @@ def test_an_episode_range_scores_the_episodes_so_numbered() -> None:
     assert out["episodes"] == [51, 70] and out["window"] is None
     assert "1 of 2 runs have fewer than 20 training episodes in 51-70 (fewest: run 2, 10)" in out["notes"]
     assert "left out run 2: no training episodes in 61-70" in compare(runs, eps, episode_range=(61, 70))["notes"]
-    with pytest.raises(UsageError, match="no episodes in mode train within training episodes 200-300"):
+    with pytest.raises(UsageError) as err:  # the range is what is missing, not a mode
         compare(runs, eps, episode_range=(200, 300))
+    assert str(err.value) == ("no selected run reaches training episode 200 (the longest, run 1, has 100); give "
+                              "--episodes within it")  # fmt: skip
 
 
 @pytest.mark.parametrize("text", ["5", "10-5", "0-3", "a-b", "5-"])
