@@ -66,9 +66,13 @@ def curves_figure(
             notes.append(note)
     # The lower panel, its detections and the learning shading follow one agent (``agent``, else the first), as a
     # learning switch reads one agent's TD; the legend names it when there is a choice.
+    # Each run's own first agent: a single-agent run beside a two-agent one keeps its series.
     agents = sorted(map(str, train["agent"].unique()))
-    lead_agent = agent if agent is not None and agent in agents else agents[0]
-    lead = train[train["agent"].astype(str) == lead_agent]
+    own = train.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a)))[0])
+    leads = {int(r): agent if agent is not None and agent in agents else str(a) for r, a in own.items()}
+    lead = train[train["agent"].astype(str).to_numpy() == train["run_id"].astype(int).map(leads).to_numpy()]
+    lead_agents = sorted(set(leads.values()))
+    lead_agent = "/".join(lead_agents)
     whose = lead_agent if agent is not None or len(agents) > 1 else None
     has_series = bool(lead[column].notna().any())
     groups = curve_groups(ret, labels)
@@ -104,8 +108,10 @@ def curves_figure(
             learning = (ends, on, np.r_[0.0, ends[:-1]])
     if len(agents) > 1 and agent is None and notes is not None:
         shaded = learning is not None and bool(np.any(learning[1]))
+        by_agent = {a: [r for r, la in sorted(leads.items()) if la == a] for a in lead_agents}
         said = lead_agent_note(column, lead_agent, agents, panel=has_series,
-                               detected=any(g.detected for g in groups), shaded=shaded)  # fmt: skip
+                               detected=any(g.detected for g in groups), shaded=shaded,
+                               per_run=by_agent if len(lead_agents) > 1 else None)  # fmt: skip
         if said:
             notes.append(said)
     title = (
@@ -128,9 +134,10 @@ def curves_figure(
 
 
 def lead_agent_note(column: str, lead: str, agents: Sequence[str], *, panel: bool, detected: bool,
-                    shaded: bool) -> str | None:
+                    shaded: bool, per_run: dict[str, list[int]] | None = None) -> str | None:
     """The note naming the agent whose series the figure draws, listing only what it draws of that agent: the
-    ``column`` panel, the detections on it, the learning-on shading (None when it draws none of them)."""
+    ``column`` panel, the detections on it, the learning-on shading (None when it draws none of them).
+    ``per_run`` (agent -> run ids): runs whose first agents differ, each drawn with its own."""
     parts = [f"the {column} panel"] if panel else []
     if detected:
         parts.append("its detected changes" if panel else "the detected changes")
@@ -140,6 +147,10 @@ def lead_agent_note(column: str, lead: str, agents: Sequence[str], *, panel: boo
         return None
     listed = parts[0] if len(parts) == 1 else f"{', '.join(parts[:-1])} and {parts[-1]}"
     verb = "is" if len(parts) == 1 else "are"
+    if per_run:
+        each = "; ".join(f"{a} for run{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))}"
+                         for a, ids in per_run.items())  # fmt: skip
+        return f"{listed} {verb} each run's first agent's ({each}); --agent NAME for one agent's"
     return f"{listed} {verb} agent {lead}'s (the first of {', '.join(agents)}); --agent NAME for another's"
 
 

@@ -88,3 +88,13 @@ def test_curves_with_an_agent_name_the_runs_that_lack_it(cli, tmp_path) -> None:
         res = cli("plot", kind, "1", "2", "-o", str(tmp_path / f"{kind}.png"), "--agent", "defender")
         assert res.exit_code == 0, res.output
         assert "note: left out run 2: no agent 'defender' (its agents: agent_0, agent_1)" in res.output
+
+
+def test_curves_of_single_and_two_agent_runs_draw_each_run_with_its_own_first_agent(cli, tmp_path) -> None:
+    assert cli("run", "CartPole-v1", "ppo", "--steps", "64", "--set", "n_steps=32", "--set", "batch_size=32",
+               "--seed", "0", "-q").exit_code == 0  # fmt: skip
+    assert cli("run", "hallway", "facl", "--episodes", "12", "--seed", "1", "-q").exit_code == 0
+    res = cli("plot", "curves", "1", "2", "--detector", "none", "-o", str(tmp_path / "c.png"))
+    assert res.exit_code == 0, res.output
+    assert ("note: the td_std panel is each run's first agent's (agent for run 1; agent_0 for run 2); --agent NAME "
+            "for one agent's") in " ".join(res.output.split())  # fmt: skip
