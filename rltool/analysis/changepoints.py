@@ -355,10 +355,15 @@ def _predict_n(algo: object, n_changes: int, n: int, min_size: int) -> list[int]
 # ---------------------------------------------------------------------------------------
 # Online detectors
 # ---------------------------------------------------------------------------------------
-def _reference(x: np.ndarray) -> tuple[float, float]:
-    """Mean and SD (ddof=1) of a warm-up window, taken as the in-control reference."""
-    sd = float(x.std(ddof=1))
-    return float(x.mean()), sd if sd > 1e-12 else 1.0
+#: Smallest noise unit of an online detector, as a fraction of the series' largest absolute value.
+_NOISE_FLOOR = 1e-6
+
+
+def _reference(x: np.ndarray, magnitude: float) -> tuple[float, float]:
+    """Mean and SD (ddof=1) of a warm-up window, the in-control reference; the SD is at least ``_NOISE_FLOOR`` of
+    ``magnitude`` (the series' largest ``|x|``), so a constant warm-up gets a unit in the series' own scale."""
+    sd = max(float(x.std(ddof=1)), _NOISE_FLOOR * magnitude)
+    return float(x.mean()), sd if sd > 0 else 1.0  # sd 0: the series is all zeros, every z is 0
 
 
 def _first_column(signal: np.ndarray, name: str) -> np.ndarray:
@@ -373,7 +378,8 @@ class Cusum:
 
     After ``warmup`` samples fix the reference mean and noise level, it accumulates
     ``S+ = max(0, S+ + z - drift)`` and ``S- = max(0, S- - z - drift)`` and signals when either
-    exceeds ``threshold`` (both in noise units); it then restarts with a new warm-up.
+    exceeds ``threshold`` (both in noise units); it then restarts with a new warm-up.  The noise unit is the
+    warm-up's SD, at least 1e-6 of the series' largest ``|x|`` (so a constant warm-up still has one).
     """
 
     online: ClassVar[bool] = True
@@ -391,10 +397,11 @@ class Cusum:
         """Run over the series once, recording the index of each alarm."""
         x = _first_column(signal, "cusum")
         n, w, h, k = len(x), self.warmup, self.threshold, self.drift
+        scale = float(np.abs(x).max()) if n else 0.0
         alarms: list[int] = []
         start = 0
         while start + w < n:
-            mu, sigma = _reference(x[start : start + w])
+            mu, sigma = _reference(x[start : start + w], scale)
             z = (x[start + w :] - mu) / sigma
             hit = _cusum_first_alarm(z, k, h)
             if hit < 0:
@@ -426,7 +433,7 @@ class PageHinkley:
 
     Signals when the cumulative deviation from the running mean (both from the end of the warm-up),
     less ``delta`` per sample, rises more than ``threshold`` above its minimum (or falls below its
-    maximum); then restarts.
+    maximum); then restarts.  Noise unit as for :class:`Cusum`.
     """
 
     online: ClassVar[bool] = True
@@ -444,10 +451,11 @@ class PageHinkley:
         """Run over the series once, recording the index of each alarm."""
         x = _first_column(signal, "page-hinkley")
         n, w = len(x), self.warmup
+        scale = float(np.abs(x).max()) if n else 0.0
         alarms: list[int] = []
         start = 0
         while start + w < n:
-            mu, sigma = _reference(x[start : start + w])
+            mu, sigma = _reference(x[start : start + w], scale)
             hit = _ph_first_alarm((x[start:] - mu) / sigma, w, self.delta, self.threshold)
             if hit < 0:
                 break
@@ -482,8 +490,8 @@ def _ph_first_alarm(z: np.ndarray, warmup: int, delta: float, threshold: float) 
 class Bocpd:
     """Bayesian online change-point detection (Adams & MacKay 2007), Gaussian with unknown mean and variance.
 
-    Normal-gamma prior on the series standardised by its first ``warmup`` samples, constant
-    hazard ``1 / expected_run``, run lengths truncated at ``max_run``; a series longer than
+    Normal-gamma prior on the series standardised by its first ``warmup`` samples (noise unit as for
+    :class:`Cusum`), constant hazard ``1 / expected_run``, run lengths truncated at ``max_run``; a series longer than
     ``max_points`` is averaged into bins first and an alarm is dated at the end of its bin.  A
     change is signalled at the first sample where the posterior probability of a run shorter
     than ``lag`` exceeds ``threshold``; the next alarm needs that probability to fall below it again.
@@ -530,7 +538,7 @@ class Bocpd:
         if n <= self.warmup:
             self._changes = []
             return self
-        mu, sigma = _reference(x[: self.warmup])
+        mu, sigma = _reference(x[: self.warmup], float(np.abs(x).max()))
         z = (x - mu) / sigma
         r_max = self.max_run
         log_h = math.log(1.0 / self.expected_run)
@@ -695,7 +703,8 @@ def make_detector(
     any other keyword parameters (text from ``--detector-opt`` is converted to the parameter's type).
 
     Raises :class:`UsageError` for an unknown name (with a suggestion), an option the detector does not
-    take (with the closest one) or a value out of range (naming the option that set it).
+    take (with the closest one), a value out of range (naming the option that set it) or both ``penalty`` and
+    ``n_changes`` (a fixed count uses no penalty).
     """
     from rltool import registry
 
@@ -713,6 +722,9 @@ def make_detector(
                 f"detector '{name}' is online and cannot be given a number of changes; "
                 "use an offline one (pelt, binseg, kernel)"
             )
+        if penalty is not None:  # it would be silently ignored
+            raise UsageError("give --penalty or --n-changes, not both: --n-changes fixes the number of changes, "
+                             "so no penalty is used")  # fmt: skip
         kwargs["n_changes"] = n_changes
     kwargs.update(detector_options(name, options))
     try:

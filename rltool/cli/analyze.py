@@ -27,7 +27,7 @@ def analyze(
         ),
     ] = None,
     n_changes: Annotated[
-        int | None, typer.Option(help="Exact number of changes (offline detectors).")
+        int | None, typer.Option(help="Exact number of changes (offline detectors), instead of --penalty.")
     ] = None,
     tolerance: Annotated[
         int, typer.Option(help="Episodes after a true change in which a detection counts.")
