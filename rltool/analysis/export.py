@@ -361,7 +361,7 @@ def table_from_store(
     ``tolerance`` and ``detector_opts`` are ``rltool analyze``'s settings for the changes table.
     """
     from rltool.analysis.comparison import EVAL_MODES, compare, evaluation_runs, select_agent
-    from rltool.analysis.report import run_report
+    from rltool.analysis.report import NOT_RECORDED, run_report
     from rltool.store import read
 
     ids = [read.resolve_run(store, r) for r in refs] if refs else None
@@ -416,7 +416,7 @@ def table_from_store(
             for sec in report["sections"]:
                 for note in sec["changes"].get("notes", []):
                     text = note if len(run_ids) == 1 else f"run {r}: {note}"
-                    if note.startswith("true change") and text not in notes:
+                    if note.startswith(("true change", NOT_RECORDED)) and text not in notes:
                         notes.append(text)
     return pd.concat(frames, ignore_index=True)
 

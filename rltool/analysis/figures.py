@@ -75,6 +75,9 @@ def curves_figure(
     lead_agent = "/".join(lead_agents)
     whose = lead_agent if agent is not None or len(agents) > 1 else None
     has_series = bool(lead[column].notna().any())
+    if not has_series and notes is not None:
+        notes.append(f"no training episode of {'this run' if len(ret.run_ids) == 1 else 'these runs'} records "
+                     f"{column}{f' (agent {lead_agent})' if whose else ''}: the figure has no lower panel")
     groups = curve_groups(ret, labels)
     lower_label, binned = (lower_panel(groups, lead, ret.grid, labels, x=x, column=column, whose=whose)
                            if has_series else ("", None))  # fmt: skip

@@ -186,6 +186,8 @@ def section(
     found: list[int] = []
     n_used = int(valid.sum())
     segmented = n_used >= 10
+    if n_used == 0 and len(ep):
+        notes.append(f"{NOT_RECORDED} {'+'.join(series)}: nothing to segment")
     if segmented:
         try:
             det.fit(signal[valid])
@@ -243,6 +245,9 @@ def section(
         }
     return out
 
+
+#: How the note on a series no episode of a section holds begins (export passes it on).
+NOT_RECORDED = "no episode here records"
 
 #: An offline detector's segmentation of fewer than this many minimum segments gets a note: the cost of a
 #: segment of a few samples fits their noise (a Gaussian cost most of all: their spread looks small).

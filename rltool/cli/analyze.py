@@ -126,7 +126,9 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
         f"{setting}{opts}{res}; {ch['n_used']} episodes with data)",
         highlight=False,
     )
-    if ch["n_used"] < 10:
+    if ch["n_used"] == 0:
+        pass  # a note says the series is not recorded
+    elif ch["n_used"] < 10:
         out.print("  too few episodes with this series to segment")
     else:
         out.print(f"  detected: {', '.join(map(str, ch['detected'])) or 'none'}")

@@ -98,3 +98,15 @@ def test_curves_of_single_and_two_agent_runs_draw_each_run_with_its_own_first_ag
     assert res.exit_code == 0, res.output
     assert ("note: the td_std panel is each run's first agent's (agent for run 1; agent_0 for run 2); --agent NAME "
             "for one agent's") in " ".join(res.output.split())  # fmt: skip
+
+
+def test_a_series_no_episode_records_is_named_by_analyze_export_and_plot(cli, tmp_path) -> None:
+    assert cli("run", "CartPole-v1", "random", "--episodes", "12", "--seed", "0", "-q").exit_code == 0
+    res = cli("analyze", "1", "--series", "success")
+    assert res.exit_code == 0 and "too few episodes" not in res.output
+    assert "note: no episode here records success: nothing to segment" in res.output
+    res = cli("export", "changes", "1", "--series", "success")
+    assert res.exit_code == 0 and "note: no episode here records success: nothing to segment" in res.stderr
+    res = cli("plot", "curves", "1", "--series", "success", "-o", str(tmp_path / "s.png"))
+    assert res.exit_code == 0
+    assert "note: no training episode of this run records success: the figure has no lower panel" in res.output
