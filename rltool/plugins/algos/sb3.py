@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
 import re
 import types
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -688,6 +689,25 @@ class SB3Plugin(AlgoPlugin):
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
             _check_device_here(device, dev)
 
+    #: Params that shape the network: a stage that goes on from its parent's weights cannot change them.
+    network_params: ClassVar[frozenset[str]] = frozenset({"policy", "policy_kwargs", "use_sde"})
+
+    def check_stage(self, lineage: Mapping[str, Any] | None, env_params: Params, params: Params) -> None:
+        """A ``--from`` stage loads its parent's weights into the same network: refuse one that changes its shape
+        (the policy class, policy_kwargs, gSDE's extra parameters) before the run row, not at the load."""
+        if not lineage or lineage.get("kind") == "fresh":  # fresh: the parent kept no weights; nothing is loaded
+            return
+        changed = (lineage.get("changed") or {}).get("algo") or {}
+        shaping = sorted(k for k in changed if k in self.network_params)
+        if shaping:
+            key = shaping[0]
+            old, new = changed[key]
+            raise ParamError(
+                f"--from run {lineage.get('parent_id')}: {key} {_json_text(old)} → {_json_text(new)} changes the "
+                f"network, and a stage goes on from its parent's weights; train a new run with these settings "
+                f"instead ('rltool run ENV ALGO --set {key}=...', or a config file)"
+            )
+
     def check_spaces(
         self, params: Params, observation_space: Any, *, action_space: Any = None, n_agents: int = 1
     ) -> None:
@@ -937,6 +957,13 @@ def _eval_actions(model: Any, actions: np.ndarray) -> np.ndarray:
     if isinstance(model.action_space, spaces.Box):
         return model.policy.scale_action(actions)
     return actions
+
+
+def _json_text(value: Any) -> str:
+    """A parameter value as typed on the command line (JSON for dicts and lists)."""
+    if value is None:
+        return "unset"
+    return json.dumps(value, default=str) if isinstance(value, dict | list) else str(value)
 
 
 def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -> type[SB3Plugin]:
