@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, open_db
+from rltool.cli.common import DbOption, JsonOption, open_db, whole_number
 from rltool.errors import UsageError, choose
 
 CHECKPOINTS = ("final", "best")
@@ -17,9 +17,14 @@ CHECKPOINTS = ("final", "best")
 def eval_run(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
     checkpoint: Annotated[str, typer.Option(help="final | best | step-N (saved with save_freq)")] = "final",
-    episodes: Annotated[int, typer.Option("--episodes", "-e", help="Games (episodes) per mode.")] = 10,
+    episodes: Annotated[
+        int, typer.Option("--episodes", "-e", parser=whole_number, metavar="<int>", help="Games (episodes) per mode.")
+    ] = 10,
     mode: Annotated[str, typer.Option(help="deterministic | stochastic | both")] = "both",
-    seed: Annotated[int | None, typer.Option(help="Seed of the games (default: the run's own).")] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(parser=whole_number, metavar="<int>", help="Seed of the games (default: the run's own)."),
+    ] = None,
     final_regime: Annotated[
         bool,
         typer.Option("--final-regime", help="Play the env params the run's training ended with (every scheduled "

@@ -100,7 +100,10 @@ def run(
         typer.Option("--steps", "-n", parser=whole_number, metavar="<int>",
                      help="Training budget in env steps (agent-steps for shared-policy PPO/A2C; 1e5 is 100000)."),
     ] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed (default: drawn at random and recorded).")] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(parser=whole_number, metavar="<int>", help="Seed (default: drawn at random and recorded)."),
+    ] = None,
     set_: Annotated[
         list[str] | None,
         typer.Option("--set", "-s", help="Parameter key=value (repeatable); env./algo. prefix when ambiguous."),
@@ -109,7 +112,8 @@ def run(
     name: Annotated[str | None, typer.Option(help="A name to find the run by.")] = None,
     tag: Annotated[list[str] | None, typer.Option("--tag", "-t", help="Tag (repeatable).")] = None,
     eval_episodes: Annotated[
-        int | None, typer.Option("--eval-episodes", help="Evaluate the final policy for N episodes [default: 0].")
+        int | None, typer.Option("--eval-episodes", parser=whole_number, metavar="<int>",
+                                 help="Evaluate the final policy for N episodes [default: 0].")
     ] = None,
     eval_mode: Annotated[
         str | None, typer.Option("--eval-mode", help="deterministic | stochastic | both [default: deterministic]")
@@ -129,7 +133,10 @@ def run(
         list[str] | None,
         typer.Option("--grid", help="KEY=V1,V2: one run per value (repeatable: every combination), as one sweep."),
     ] = None,
-    jobs: Annotated[int, typer.Option("--jobs", "-j", help="With --seeds/--grid: how many runs at a time.")] = 1,
+    jobs: Annotated[
+        int, typer.Option("--jobs", "-j", parser=whole_number, metavar="<int>",
+                          help="With --seeds/--grid: how many runs at a time.")
+    ] = 1,
     sweep: Annotated[
         str | None, typer.Option("--sweep", help="Sweep id grouping runs (default for --seeds: ENV-ALGO-TIME).")
     ] = None,
@@ -180,26 +187,39 @@ def run(
         spec.eval_mode = eval_mode
     if spec.eval_episodes < 0:
         raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
+    if eval_mode is not None and not spec.eval_episodes and eval_mode in ("deterministic", "stochastic", "both"):
+        raise UsageError("--eval-mode says how the final evaluation plays, but there is none: give --eval-episodes N "
+                         "too")  # a config file may list eval_mode beside eval_episodes = 0, as a default
     if sweep is not None:
         spec.sweep_id = sweep
+    sweep_args = None
+    if seeds is not None or grid:  # checked before a database file is made, as a run's settings are
+        import random
+
+        from rltool.cli.sweep import check_jobs, parse_grid, parse_seeds
+
+        if seeds is not None and seed is not None:
+            raise UsageError("give --seed or --seeds, not both")
+        if jobs < 1:
+            raise UsageError(f"--jobs must be >= 1, got {jobs}")
+        # A grid without --seeds: every combination plays the same seed (--seed, or one drawn for all).
+        chosen = parse_seeds(seeds) if seeds is not None else [
+            spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)]
+        sweep_args = (chosen, parse_grid(grid or []), parse_sets(set_))
+        if store is None:
+            check_jobs(spec, chosen, sweep_args[1], sweep_args[2], runner.resolve)
+    elif jobs != 1:
+        raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
     if store is None:
         runner.resolve(spec)  # plugins, params, budget, name: a typo is refused before a database file is made
         runner.check_artifacts_before_creating(db)  # and so is an unwritable artifacts folder
         store = open_db(db, create=True)
-    if seeds is not None or grid:
-        import random
+    if sweep_args is not None:
+        from rltool.cli.sweep import run_sweep
 
-        from rltool.cli.sweep import parse_grid, parse_seeds, run_sweep
-
-        if seeds is not None and seed is not None:
-            raise UsageError("give --seed or --seeds, not both")
-        # A grid without --seeds: every combination plays the same seed (--seed, or one drawn for all).
-        chosen = parse_seeds(seeds) if seeds is not None else [
-            spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)]
-        raise typer.Exit(run_sweep(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json,
-                                   grid=parse_grid(grid or []), set_keys=parse_sets(set_)))  # fmt: skip
-    if jobs != 1:
-        raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
+        chosen, grid_items, set_keys = sweep_args
+        raise typer.Exit(run_sweep(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json, grid=grid_items,
+                                   set_keys=set_keys))  # fmt: skip
 
     holder = name_holder(store, spec.name) if spec.name else None  # said once the run passed its checks
     final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from typing import Any
 
@@ -95,6 +95,22 @@ def jobs_of(seeds: list[int], grid: list[tuple[str, list[str]]]) -> list[Job]:
     return [Job(seed, tuple(combo)) for combo in combos for seed in seeds]
 
 
+def check_jobs(spec: Any, seeds: list[int], grid: list[tuple[str, list[str]]], set_keys: Iterable[str],
+               check: Callable[[Any], Any]) -> None:
+    """Check each grid combination's spec with ``check`` (``runner.resolve`` before the database exists,
+    ``runner.prepare`` with it): bad input is one line before any seed starts; combinations that type to the same
+    parameters, and a grid key also given with --set, are refused."""
+    seen: dict[str, Job] = {}
+    for job in dict.fromkeys(Job(seeds[0], j.values) for j in jobs_of(seeds, grid)):
+        res = check(job.spec(spec))
+        same = json.dumps([res.env_params.to_dict(), res.algo_params.to_dict()], sort_keys=True, default=str)
+        if same in seen:
+            a, b = (", ".join(f"{k}={v}" for k, v in j.values) for j in (seen[same], job))
+            raise UsageError(f"--grid: {a} and {b} are the same parameters once typed; list each value once")
+        seen[same] = job
+        _refuse_set_and_grid(res, spec, job.values, set_keys)  # once typed: --set algo.x meets --grid x
+
+
 def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool,
               grid: list[tuple[str, list[str]]] | None = None, set_keys: Iterable[str] = ()) -> int:  # fmt: skip
     """Run ``spec`` once per seed and grid combination (``jobs`` at a time); print a line per finished run and a
@@ -109,15 +125,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     work = jobs_of(seeds, grid)
     if not spec.sweep_id:
         spec.sweep_id = f"{spec.env}-{spec.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
-    seen: dict[str, Job] = {}
-    for job in dict.fromkeys(Job(seeds[0], j.values) for j in work):  # bad input: one line, before any starts
-        res = runner.prepare(store, job.spec(spec))
-        same = json.dumps([res.env_params.to_dict(), res.algo_params.to_dict()], sort_keys=True, default=str)
-        if same in seen:
-            a, b = (", ".join(f"{k}={v}" for k, v in j.values) for j in (seen[same], job))
-            raise UsageError(f"--grid: {a} and {b} are the same parameters once typed; list each value once")
-        seen[same] = job
-        _refuse_set_and_grid(res, spec, job.values, set_keys)  # once typed: --set algo.x meets --grid x
+    check_jobs(spec, seeds, grid, set_keys, lambda s: runner.prepare(store, s))
     out = console()
     live: dict[Job, subprocess.Popen] = {}
     told: set[Job] = set()  # the seeds the sweep has passed a stop on to

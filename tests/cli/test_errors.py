@@ -259,3 +259,17 @@ def test_help_shows_no_value_type_beside_a_flag() -> None:
     res = CliRunner().invoke(app, ["show", "--help"], terminal_width=100)
     lines = {ln.split()[1]: ln.split()[2] for ln in res.output.splitlines() if ln.startswith("│ --")}
     assert (lines["--last"], lines["--json"], lines["--db"]) == ("<int>", "Print", "<str>")
+
+
+def test_eval_mode_without_an_evaluation_is_refused_and_counts_take_1e1(tmp_path) -> None:
+    db = str(tmp_path / "m.db")
+    res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "-e", "2", "--eval-mode", "both", "--db", db])
+    assert res.exit_code == 2 and res.output.strip() == (
+        "error: --eval-mode says how the final evaluation plays, but there is none: give --eval-episodes N too")
+    res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--eval-episodes", "1e0",
+                                   "--seed", "1e1", "--json", "--db", db])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["seed"] == 10 and summary["eval_deterministic"]["episodes"] == 1
+    res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--seed", "1.5", "--db", db])
+    assert res.exit_code == 2 and "'1.5' is not a whole number" in res.output

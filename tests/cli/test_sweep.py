@@ -317,3 +317,27 @@ def test_each_seed_passes_on_its_notes(cli) -> None:  # noqa: ANN001
         assert (f"note: seed {seed}: this run continues from run 1's final consequents (set init_from to start "
                 "from another policy)") in res.stderr  # fmt: skip
         assert f"note: seed {seed}: schedule change at episode 9 lies beyond the budget of 2 episodes" in res.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["CartPole-v1", "ppo", "--jobs", "2"], "--jobs runs several seeds side by side: give --seeds or --grid too"),
+        (["CartPole-v1", "ppo", "--seed", "1", "--seeds", "0-1"], "give --seed or --seeds, not both"),
+        (["CartPole-v1", "ppo", "--seeds", "3-1"], "--seeds '3-1': range 3-1 runs backwards"),
+        (["CartPole-v1", "ppo", "--seeds", "0-1", "--jobs", "0"], "--jobs must be >= 1, got 0"),
+        (["CartPole-v1", "ppo", "--grid", "foo"], "--grid 'foo': give KEY=V1,V2,... (values without commas)"),
+        (["hallway", "facl", "--grid", "beta=0.1,abc"], "beta='abc' for facl: expected float or None"),
+        (["hallway", "facl", "--grid", "beta=0.1,0.2", "--set", "beta=0.3"],
+         "beta is set by both --set and --grid; give it in one of them"),
+    ],
+)
+def test_refused_sweep_options_leave_no_database_file(tmp_path: Path, args: list[str], message: str) -> None:
+    from typer.testing import CliRunner
+
+    from rltool.cli.main import app
+
+    db = tmp_path / "n.db"
+    res = CliRunner().invoke(app, ["run", *args, "--episodes", "2", "--db", str(db)])
+    assert res.exit_code == 2 and res.output.strip() == f"error: {message}", res.output
+    assert not db.exists()
