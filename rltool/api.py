@@ -235,9 +235,10 @@ def coerce(raw: Any, tp: Any, *, key: str, owner: str = "") -> Any:
     if origin in (list, tuple, Sequence) or tp in (list, tuple):
         if isinstance(raw, str):
             try:
-                raw = json.loads(raw)
+                parsed = json.loads(raw)
             except json.JSONDecodeError:
-                raw = [p.strip() for p in raw.split(",") if p.strip()]
+                parsed = [p.strip() for p in raw.split(",") if p.strip()]
+            raw = [raw.strip()] if isinstance(parsed, int | float | str | bool) else parsed  # `3`: a list of one
         if isinstance(raw, list | tuple):
             inner = args[0] if args else Any
             items = [coerce(x, inner, key=key, owner=owner) for x in raw]

@@ -83,7 +83,11 @@ def config_to_overrides(cfg: dict[str, Any]) -> dict[str, Any]:
         out[f"env.{key}"] = value
     for key, value in params.get("algo", {}).items():
         out[f"algo.{key}"] = value
-    out.update(cfg.get("set", {}))
+    for key, value in cfg.get("set", {}).items():
+        if key in ("env", "algo") and isinstance(value, dict):  # TOML reads `env.dt = 0.05` as a table env
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
     return out
 
 

@@ -98,6 +98,16 @@ def test_config_file(cli, db_path, tmp_path) -> None:
     assert len(eps) == 7 and eps["td_n"].eq(0).all()
 
 
+def test_a_dotted_key_in_a_config_set_table_is_a_prefixed_parameter(cli, db_path, tmp_path) -> None:
+    """TOML reads `env.dt = 0.05` as a table `env`: [set] takes it as the key env.dt, as --set env.dt=0.05."""
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('env = "hallway"\nalgo = "facl"\nepisodes = 2\n[set]\nenv.dt = 0.05\nalgo.beta = 0.2\nsigma = 0.5\n')
+    res = cli("run", "--config", str(cfg), "-q")
+    assert res.exit_code == 0, res.output
+    row = read.run(open_store(str(db_path)), 1)
+    assert (row["env_params"]["dt"], row["algo_params"]["beta"], row["algo_params"]["sigma"]) == (0.05, 0.2, 0.5)
+
+
 def test_the_readme_config_example_runs_as_documented(cli, db_path, tmp_path) -> None:
     """Every key of README.md's config example is accepted and lands where the comments say."""
     from pathlib import Path

@@ -25,6 +25,10 @@ def test_strings_are_parsed_to_the_declared_types() -> None:
     p = Demo.from_dict({"lr": "1e-3", "n": "16", "flag": "true", "limit": "none", "table": '{"a": 1}', "ids": "3,4"})
     assert (p.lr, p.n, p.flag, p.limit, p.table, p.ids) == (1e-3, 16, True, None, {"a": 1}, [3, 4])
     assert Demo.from_dict({"limit": "7"}).limit == 7
+    assert Demo.from_dict({"ids": "3"}).ids == [3]  # one item without a comma is a list of one
+    assert Demo.from_dict({"ids": "[5]"}).ids == [5] and Demo.from_dict({"ids": "[]"}).ids == []
+    with pytest.raises(ParamError, match=r"ids='x'.*expected an integer"):
+        Demo.from_dict({"ids": "x"})
 
 
 def test_unknown_key_names_the_closest_and_the_valid_keys() -> None:
