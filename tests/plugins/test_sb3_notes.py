@@ -30,6 +30,15 @@ def test_an_off_policy_budget_inside_the_warm_up_says_no_update_was_made(cli) ->
         "update was made; the final policy is the initial one (lower learning_starts, or give a larger budget)"]
 
 
+def test_gradient_steps_zero_is_named_as_the_cause_of_no_update(cli) -> None:
+    res = cli("run", "CartPole-v1", "dqn", "--steps", "96", "--seed", "2", "-q", "--set", "learning_starts=32",
+              "--set", "gradient_steps=0")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert _notes(res.output) == [
+        "note: gradient_steps=0: the run made no update in its 96 steps; the final checkpoint is the initial policy "
+        "(gradient_steps=-1 makes as many as the steps collected, N > 0 that many per rollout)"]
+
+
 def test_a_run_that_updated_says_nothing(cli) -> None:
     for args in (["a2c", "--episodes", "3"], ["ppo", "--steps", "64", "--set", "n_steps=64"],
                  ["dqn", "--steps", "64", "--set", "learning_starts=32"]):  # fmt: skip

@@ -384,6 +384,10 @@ def note_no_update(ctx: RunContext, params: Params, model: Any, *, unit: str = "
         why = (f"within the warm-up of learning_starts={starts} random steps" if ctx.steps_done <= starts
                else "before the first update")  # fmt: skip
         hint = "lower learning_starts, or give a larger budget"
+        if ctx.steps_done > starts and getattr(model, "gradient_steps", 1) == 0:
+            note(f"gradient_steps=0: the run made no update in its {ctx.steps_done} {unit}; the final {what} is "
+                 f"{start} (gradient_steps=-1 makes as many as the steps collected, N > 0 that many per rollout)")
+            return
     note(f"the {which} budget ({b.episodes if which == 'episode' else b.steps}) ended after {ctx.steps_done} {unit}, "
          f"{why}: no update was made; the final {what} is {start} ({hint})")
 
