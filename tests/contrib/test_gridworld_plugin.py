@@ -36,12 +36,14 @@ def test_installed_plugin_is_listed_from_metadata(installed: None) -> None:
 def test_installed_plugin_runs_and_stores_td_statistics(installed: None, tmp_path: Path) -> None:
     db = tmp_path / "g.db"
     res = _rltool("run", "gridworld", "q-learning", "--episodes", "60", "--seed", "0", "--json", "--db", str(db),
-                  "--set", "size=4", "--eval-episodes", "2")  # fmt: skip
+                  "--set", "size=4", "--set", "epsilon=0.5", "--eval-episodes", "5", "--eval-mode", "both")  # fmt: skip
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
     assert summary["episodes"] == 60
     # a learnt greedy policy takes the shortest path: 6 moves on a 4x4 grid, return 5*(-1) + 10
     assert summary["eval_deterministic"]["mean_return"] == 5.0
+    # the stochastic mode plays the ε-greedy policy: random moves (and wall hits) cost steps
+    assert summary["eval_stochastic"]["mean_return"] < 5.0
     from rltool.store import read
     from rltool.store.db import open_store
 

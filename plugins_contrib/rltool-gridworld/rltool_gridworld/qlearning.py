@@ -20,13 +20,17 @@ class QLearningParams(Params):
 
 
 class QTable:
-    """Greedy policy of a Q-table, with the ``predict`` signature rltool's evaluation uses."""
+    """The policy of a Q-table, with the ``predict`` signature rltool's evaluation uses: greedy, or (stochastic) the
+    ε-greedy policy it was trained with."""
 
-    def __init__(self, q: np.ndarray) -> None:
-        self.q = q
+    def __init__(self, q: np.ndarray, epsilon: float = 0.0, seed: int = 0) -> None:
+        self.q, self.epsilon = q, epsilon
+        self.rng = np.random.default_rng(seed)
 
     def predict(self, obs: int, deterministic: bool = True) -> tuple[int, None]:
-        """The greedy action."""
+        """The greedy action; with ``deterministic=False`` a random one with probability ε."""
+        if not deterministic and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.q.shape[1])), None
         return int(np.argmax(self.q[int(obs)])), None
 
 
@@ -58,10 +62,10 @@ class QLearning(AlgoPlugin):
                 s, done = s2, terminated or truncated
             ctx.end_episode()
             k += 1
-        return QTable(q)
+        return QTable(q, params.epsilon, seed=ctx.seed + 1)
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
-        """Greedy episodes; TD errors of the learnt table along the way."""
+        """Greedy episodes, or ε-greedy ones (``deterministic=False``); TD errors of the learnt table along the way."""
         assert isinstance(params, QLearningParams)
         env = ctx.make_env()
         q = policy.q
@@ -69,7 +73,7 @@ class QLearning(AlgoPlugin):
             s, _ = env.reset(seed=ctx.seed + 10_000 + k)
             done = False
             while not done:
-                a, _ = policy.predict(s)
+                a, _ = policy.predict(s, deterministic=deterministic)
                 s2, r, terminated, truncated, _ = env.step(a)
                 ctx.td(float(r + params.gamma * np.max(q[s2]) * (not terminated) - q[s, a]))
                 s, done = s2, terminated or truncated
