@@ -14,12 +14,14 @@ import pandas as pd
 from rltool.api import EVENT_CHANGE, EVENT_CHECKPOINT, EVENT_SWITCH
 from rltool.errors import UsageError
 
-TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "changes", "rules", "metrics", "events")
+TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "compare-pairs", "changes", "rules", "metrics",
+          "events")
 #: The ``rltool export`` options each built-in table reads; any other option given is refused, not ignored.
 TABLE_OPTIONS: dict[str, tuple[str, ...]] = {
     "summary": ("--window", "--mode"),
     "compare": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
     "compare-seeds": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
+    "compare-pairs": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
     "changes": ("--series", "--detector", "--penalty", "--n-changes", "--tolerance", "--detector-opt"),
     "events": ("--opt",),
 }
@@ -389,7 +391,7 @@ def table_from_store(
         events = pd.concat([read.events(store, r) for r in run_ids], ignore_index=True)
         check_event_kinds(kinds, events["kind"].unique().tolist())
         return events_table(events, kinds or None)
-    if name in ("compare", "compare-seeds"):
+    if name in ("compare", "compare-seeds", "compare-pairs"):
         if not refs:  # all runs: leave out eval replays and --from stages, as compare does
             from rltool.analysis.comparison import drop_replays
 
@@ -404,7 +406,13 @@ def table_from_store(
                          episode_range=episode_range, command="export", evaluations=evaluations)  # fmt: skip
         if notes is not None:
             notes.extend(result.get("notes", []))
-        return result["groups"] if name == "compare" else result["seeds"]
+        table = {"compare": result["groups"], "compare-seeds": result["seeds"], "compare-pairs": result["pairs"]}[name]
+        # what was scored, so that a file says it: training window or episode range, one agent or the mean of all
+        scored = (f"training episodes {episode_range[0]}-{episode_range[1]}" if episode_range is not None
+                  else f"last {window} training episodes")  # fmt: skip
+        if "mode" in table and len(table):
+            scored = [scored if m == "train" else "every evaluation game" for m in table["mode"]]
+        return table.assign(scored=scored, agent=agent if agent is not None else "mean over agents")
     if name == "rules":
         return rules_table(pd.concat([read.rule_firings(store, r) for r in run_ids], ignore_index=True))
     frames = []

@@ -39,13 +39,14 @@ def curves_figure(
     path: str | Path,
     *,
     by: str = "algo",
-    series: str = "td_std",
+    series: str | None = None,
     detector: str | None = "pelt",
     x: str = "episode",
     notes: list[str] | None = None,
     agent: str | None = None,
 ) -> Path:
-    """Training curves per group (mean ± SD band), the detected series below, changes and learning marked.
+    """Training curves per group (mean ± SD band), the detected series below (``series``, default td_std; a
+    series asked for that no episode records is noted), changes and learning marked.
 
     ``agent`` names the one agent whose episodes ``episodes`` holds (in the title); several agents' returns
     are averaged per game, and the title says so.
@@ -55,7 +56,8 @@ def curves_figure(
     train = episodes[episodes["mode"] == "train"]
     if train.empty:
         raise UsageError("the selected runs have no training episodes to plot")
-    column = parse_series(series)[0]
+    series_named = series is not None
+    column = parse_series(series or "td_std")[0]
     labels = dict(zip(runs["id"].astype(int), group_key(runs, by), strict=True))
     team = team_episodes(train)
     ret = align_curves(team, x=x)
@@ -75,7 +77,7 @@ def curves_figure(
     lead_agent = "/".join(lead_agents)
     whose = lead_agent if agent is not None or len(agents) > 1 else None
     has_series = bool(lead[column].notna().any())
-    if not has_series and notes is not None:
+    if not has_series and notes is not None and series_named:
         notes.append(f"no training episode of {'this run' if len(ret.run_ids) == 1 else 'these runs'} records "
                      f"{column}{f' (agent {lead_agent})' if whose else ''}: the figure has no lower panel")
     groups = curve_groups(ret, labels)
@@ -406,7 +408,7 @@ def plot(
     path: str | Path,
     *,
     by: str = "algo",
-    series: str = "td_std",
+    series: str | None = None,
     detector: str | None = "pelt",
     x: str = "episode",
     window: int | None = 100,

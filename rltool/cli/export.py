@@ -38,8 +38,8 @@ def export(
     table: Annotated[
         str,
         typer.Argument(
-            help="runs | episodes | summary | compare | compare-seeds | changes | rules | metrics | events, or a "
-            "table of the runs' algo plugin (facl: consequents)."
+            help="runs | episodes | summary | compare | compare-seeds | compare-pairs | changes | rules | metrics | "
+            "events, or a table of the runs' algo plugin (facl: consequents)."
         ),
     ],
     runs: Annotated[
@@ -105,8 +105,9 @@ def export(
 ) -> None:
     """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '.
 
-    Each table reads only its own options (compare: --by, --window or --episodes, --mode, --agent; changes: analyze's
-    --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another one is an error."""
+    Each table reads only its own options (compare, compare-seeds, compare-pairs: --by, --window or --episodes, --mode,
+    --agent; changes: analyze's --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another
+    one is an error."""
     from rltool.analysis import tables
     from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
     from rltool.analysis.comparison import scored_episodes

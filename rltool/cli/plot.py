@@ -89,7 +89,7 @@ def plot(
         selected_runs(store, runs or [], env=env, algo=algo, sweep=sweep, tag=tag),
         output,
         by="algo" if by is None else by,
-        series="td_std" if series is None else series,
+        series=series,  # None: td_std (a series asked for that no episode records is noted)
         detector="pelt" if detector is None else None if detector == "none" else detector,
         x="episode" if x is None else x,
         window=100 if window is None else window,

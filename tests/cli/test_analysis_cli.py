@@ -257,7 +257,8 @@ def test_a_table_no_core_or_plugin_offers_is_a_usage_error(cli, filled) -> None:
     res = cli("export", "consequents", "ppo-0")
     assert res.exit_code == 2
     assert "unknown table 'consequents' for run" in res.output and "(ppo)" in res.output
-    assert "valid: runs, episodes, summary, compare, compare-seeds, changes, rules, metrics, events)" in res.output
+    valid = "valid: runs, episodes, summary, compare, compare-seeds, compare-pairs, changes, rules, metrics, events)"
+    assert valid in res.output
     res = cli("export", "rulez")
     assert res.exit_code == 2 and "did you mean 'rules'" in res.output
 

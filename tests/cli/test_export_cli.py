@@ -213,3 +213,20 @@ def test_an_unknown_event_kind_is_refused_with_the_valid_ones(cli) -> None:
     with pytest.raises(UsageError, match=r"did you mean 'reset_seed'\? \(valid: change, switch, loaded, checkpoint, "
                                          r"reset_seed\)"):  # fmt: skip
         check_event_kinds(["reset_sed"], stored=["reset_seed"])
+
+
+def test_compare_pairs_exports_the_between_groups_tests_and_every_compare_table_says_what_it_scored(cli) -> None:
+    for algo in ("random", "ppo"):
+        for seed in ("0", "1"):
+            extra = ("--steps", "64", "--set", "n_steps=32", "--set", "batch_size=32") if algo == "ppo" else (
+                "--episodes", "4")  # fmt: skip
+            assert cli("run", "CartPole-v1", algo, *extra, "--seed", seed, "-q").exit_code == 0
+    res = cli("export", "compare-pairs", "--window", "2", "-f", "json")
+    assert res.exit_code == 0, res.output
+    (pair,) = json.loads(res.stdout)
+    asked = json.loads(cli("compare", "--window", "2", "--json").stdout)["pairs"][0]
+    assert (pair["a"], pair["b"]) == (asked["a"], asked["b"])
+    assert pair["welch_p"] == pytest.approx(asked["welch_p"]) and pair["p_improve"] == asked["p_improve"]
+    assert (pair["scored"], pair["agent"]) == ("last 2 training episodes", "mean over agents")
+    seeds = json.loads(cli("export", "compare-seeds", "--episodes", "1-2", "-f", "json").stdout)
+    assert {s["scored"] for s in seeds} == {"training episodes 1-2"}
