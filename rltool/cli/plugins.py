@@ -46,6 +46,11 @@ def plugins(
         rows.append(row)
     broken = [f"{r['kind']} {r['name']}" for r in rows if r.get("status") == "broken"]
     clashes = list({(i.kind, i.name): i.clash_message() for i in infos if i.clashes}.values())
+    ids = set(registry.gym_ids())
+    for r in rows:  # a plugin of a gymnasium id's name is what that name runs: say so, it is easy to miss
+        if r["kind"] == "env" and r["name"] in ids:
+            typer.echo(f"note: env plugin '{r['name']}' ({r['package']}) has the name of a gymnasium id; "
+                       f"'rltool run {r['name']} ...' runs the plugin, not gymnasium's env", err=True)  # fmt: skip
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         _report(broken, clashes, check)

@@ -15,6 +15,7 @@ ENTRY_POINTS = """\
 [rltool.envs]
 gonewalk = gonepkg.plug:WalkEnv
 gonenone = gonepkg.plug:NoEnv
+Acrobot-v1 = gonepkg.plug:WalkEnv
 
 [rltool.algos]
 gonefixed = gonepkg.plug:Fixed
@@ -129,3 +130,11 @@ def test_a_run_whose_plugin_is_gone_says_so_for_eval_and_from(tmp_path: Path) ->
     assert _invoke(db, "show", "1").exit_code == 0
     res = _invoke(db, "run", "gonegone", "gonefixed")  # a new run keeps the plain message
     assert res.exit_code == 2 and "unknown env 'gonegone'" in res.output
+
+
+def test_an_env_plugin_with_a_gymnasium_ids_name_is_noted_by_plugins() -> None:
+    res = CliRunner().invoke(app, ["plugins"], env={"COLUMNS": "400"})
+    assert res.exit_code == 0, res.output
+    assert ("note: env plugin 'Acrobot-v1' (gonepkg) has the name of a gymnasium id; 'rltool run Acrobot-v1 ...' runs "
+            "the plugin, not gymnasium's env") in res.output  # fmt: skip
+    assert "note: env plugin 'gonewalk'" not in res.output
