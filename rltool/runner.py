@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import os
 import platform
 import random
 import signal
@@ -265,15 +266,41 @@ class _Signals:
             signal.signal(signum, previous)
 
 
-def _stop_on_signal(ctx: Context) -> _Signals:
-    """First Ctrl-C asks the algorithm to stop at its next check; a second one interrupts at once."""
+#: Said once when a further Ctrl-C comes while the algorithm stops and saves its final checkpoint.
+STILL_STOPPING = ("note: still stopping: the run saves its final checkpoint first; a further Ctrl-C is ignored "
+                  "(kill -9 ends it at once, as crashed)\n")
 
-    def handle(signum: int, frame: Any) -> None:
-        if ctx.stop_requested:
+
+class _StopOnSignal(_Signals):
+    """The first Ctrl-C or SIGTERM asks the algorithm to stop at its next check; what further ones do depends on
+    ``phase``. ``saving`` (training, up to its final checkpoint and registration): ignored, with a note the first
+    time, so that however often Ctrl-C comes the checkpoint is saved; only ``kill -9`` cuts a stuck save short.
+    ``evaluating`` (the checkpoint saved, or none to save): the second interrupts at once. ``closing`` (the final
+    write and the run row's close, then the run's result): ignored."""
+
+    def __init__(self, ctx: Context, phase: str) -> None:
+        super().__init__(self.handle)
+        self.ctx = ctx
+        self.phase = phase
+        self.noted = False
+
+    def handle(self, signum: int, frame: Any) -> None:
+        if self.phase == "closing":
+            return
+        if not self.ctx.stop_requested:
+            self.ctx.stop_requested = True
+        elif self.phase == "evaluating":
+            self.phase = "closing"  # one KeyboardInterrupt at most: the next ones must not cut its unwinding short
             raise KeyboardInterrupt
-        ctx.stop_requested = True
+        elif not self.noted:
+            self.noted = True
+            with contextlib.suppress(OSError):  # a raw write: a print here could re-enter one in progress
+                os.write(2, STILL_STOPPING.encode())
 
-    return _Signals(handle)
+
+def _stop_on_signal(ctx: Context, *, saving: bool) -> _StopOnSignal:
+    """Ctrl-C and SIGTERM for a run's whole course; ``saving``: it trains (and saves a final checkpoint) first."""
+    return _StopOnSignal(ctx, "saving" if saving else "evaluating")
 
 
 def _stop_on_notice(ctx: Context, notice: int | None) -> Any:
@@ -286,12 +313,6 @@ def _stop_on_notice(ctx: Context, notice: int | None) -> Any:
         ctx.stop_requested = True
 
     return _Signals(handle, (notice,))
-
-
-def _shielded() -> _Signals:
-    """Ignore Ctrl-C and SIGTERM while the buffered episodes are written and the run row is closed (seconds at
-    most; a locked database is retried for the writer's ``retry_for_s``, and ``kill -9`` still ends it)."""
-    return _Signals(signal.SIG_IGN)
 
 
 def config_of(spec: RunSpec, res: Resolved) -> dict[str, Any]:
@@ -392,9 +413,15 @@ def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
 
 
 def _one_line(exc: BaseException) -> str:
-    """``Type: first line of the message`` (SQLAlchemy appends the SQL and its parameters), for a failed run's line."""
-    first = (str(exc).strip().splitlines() or [""])[0]
-    return f"{type(exc).__name__}: {first[:300]}"
+    """``Type: first line of the message`` for a failed run's line, with the next non-empty line when the first ends
+    with ':' (torch's 'Error(s) in loading state_dict for X:' says what failed below); at most 300 characters of
+    message. Later lines are left out (SQLAlchemy appends the SQL and its parameters)."""
+    lines = [line.strip() for line in str(exc).strip().splitlines()]
+    text = lines[0] if lines else ""
+    if text.endswith(":"):
+        more = next((line for line in lines[1:] if line), "")
+        text = f"{text} {more}" if more else text
+    return f"{type(exc).__name__}: {text[:300]}"
 
 
 def _stored_plugin_missing(store: Store, spec: RunSpec, exc: PluginNotFound) -> str:
@@ -473,12 +500,16 @@ def execute(
         if on_start is not None:
             on_start(run_id, res)
         status, error = "completed", None
-        try:
-            with _stop_on_signal(ctx):
+        # Ctrl-C from here until the run's result is raised: see _StopOnSignal for what a further one does.
+        signals = _stop_on_signal(ctx, saving=load_from is None)
+        with signals:
+            try:
                 if load_from:
                     policy = res.algo_plugin.load(ctx, res.algo_params, load_from)
                 else:
                     policy = res.algo_plugin.train(ctx, res.algo_params)
+                if signals.phase == "saving":
+                    signals.phase = "evaluating"  # the final checkpoint is saved: nothing left to cut short
                 if not ctx.stop_requested and spec.eval_episodes > 0:
                     modes = ["deterministic", "stochastic"] if spec.eval_mode == "both" else [spec.eval_mode]
                     for mode in modes:
@@ -492,12 +523,12 @@ def execute(
                     ctx.set_mode("train")
                 if ctx.stop_requested:
                     status = "interrupted"
-        except KeyboardInterrupt:
-            status = "interrupted"
-        except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
-            status, error, failure = "failed", traceback.format_exc(), _one_line(exc)
-        finally:
-            with _shielded():  # a further Ctrl-C must not cut the final write short
+            except KeyboardInterrupt:
+                status = "interrupted"
+            except Exception as exc:  # noqa: BLE001 - any plugin failure is stored with its traceback
+                status, error, failure = "failed", traceback.format_exc(), _one_line(exc)
+            finally:
+                signals.phase = "closing"  # a further Ctrl-C must not cut the final write short
                 ctx.close_envs()
                 recorder.drain()
                 try:
@@ -510,19 +541,20 @@ def execute(
                     store_runs.finish_run(
                         store, run_id, status=status, n_episodes=n_episodes, n_steps=n_steps, error=error
                     )
-    result = RunResult(run_id, status, n_episodes, n_steps, error)
-    db_file = store.engine.url.database if store.is_sqlite else None
-    if db_file and db_file != ":memory:" and not Path(db_file).exists():  # removed while the run wrote to it
-        raise RunFailed(f"the database file '{db_file}' was deleted during run {run_id}: none of the run is stored")
-    if status == "failed":
-        raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
-    if status == "interrupted":
-        what = "evaluation games" if load_from else "episodes"
-        games = 0 if load_from else evaluated()[0]
-        if games:  # stopped in the final evaluation: its games are stored too
-            raise Interrupted(f"run {run_id} stopped after {n_episodes} training episodes and {games} evaluation "
-                              f"game{'' if games == 1 else 's'}; both so far are stored")
-        raise Interrupted(f"run {run_id} stopped after {n_episodes} {what}; {what} so far are stored")
+            result = RunResult(run_id, status, n_episodes, n_steps, error)
+            db_file = store.engine.url.database if store.is_sqlite else None
+            if db_file and db_file != ":memory:" and not Path(db_file).exists():  # removed while the run wrote to it
+                raise RunFailed(f"the database file '{db_file}' was deleted during run {run_id}: none of the run is "
+                                "stored")
+            if status == "failed":
+                raise RunFailed(f"run {run_id} failed: {failure} (traceback stored; see 'rltool show {run_id}')")
+            if status == "interrupted":
+                what = "evaluation games" if load_from else "episodes"
+                games = 0 if load_from else evaluated()[0]
+                if games:  # stopped in the final evaluation: its games are stored too
+                    raise Interrupted(f"run {run_id} stopped after {n_episodes} training episodes and {games} "
+                                      f"evaluation game{'' if games == 1 else 's'}; both so far are stored")
+                raise Interrupted(f"run {run_id} stopped after {n_episodes} {what}; {what} so far are stored")
     return result
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sqlite3
@@ -10,14 +11,19 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from rltool import runner
+from rltool.errors import Interrupted
 from rltool.store import read
 from rltool.store.db import open_store
 
 
-def _start(db: Path, *budget: str, flags: tuple[str, ...] = ("-q",)) -> subprocess.Popen:
+def _start(db: Path, *budget: str, flags: tuple[str, ...] = ("-q",),
+           target: tuple[str, ...] = ("CartPole-v1", "random")) -> subprocess.Popen:  # fmt: skip
     code = "from rltool.cli.main import main; main()"
     budget = budget or ("--episodes", "100000000")
-    args = ["run", "CartPole-v1", "random", *budget, "--seed", "0", *flags, "--db", str(db)]
+    args = ["run", *target, *budget, "--seed", "0", *flags, "--db", str(db)]
     env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
     return subprocess.Popen(
         [sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
@@ -143,3 +149,146 @@ def test_ctrl_c_during_the_final_evaluation_leaves_the_train_bar_at_its_final_co
     assert proc.returncode == 130, err
     train = [line for line in out.splitlines() if line.startswith("train")]
     assert train and "128/128 steps" in train[-1], out
+
+
+# ---------------------------------------------------------------------------------------------
+# Ctrl-C several times: the final checkpoint is still saved and registered
+# ---------------------------------------------------------------------------------------------
+#: DQN learning from its 64th step on a small buffer, so that its first episodes come within seconds.
+TINY_DQN = ("--set", "buffer_size=10000", "--set", "learning_starts=64")
+
+
+def _final(store, run_id: int) -> Path | None:  # noqa: ANN001
+    """The run's registered ``final`` checkpoint file, checked against its stored sha256; None when it has none."""
+    rows = read.artifacts(store, run_id, kind="checkpoint")
+    rows = rows[[read.checkpoint_name(p) == "final" for p in rows["path"]]]
+    return Path(read.verified_file(rows.iloc[-1])) if len(rows) else None
+
+
+def _running(db: Path) -> bool:
+    """Whether run 1's row is still open (its status ``running``)."""
+    with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)) as conn:
+        return conn.execute("SELECT status FROM runs WHERE id = 1").fetchone()[0] == "running"
+
+
+def _interrupt_repeatedly(proc: subprocess.Popen, db: Path, n: int, signums: tuple[int, ...]) -> bytes:
+    """Once ``n`` episode rows are stored, send ``signums`` 0.01 s apart (Ctrl-C pressed again and again while the
+    run stops and saves), each while the run's row is still open; the process's stderr once it has ended. (One
+    that came after the row's close would reach the command's exit, not the run.)"""
+    try:
+        _wait_for_episodes(proc, db, n)
+    except AssertionError:
+        proc.kill()
+        raise
+    sent = 0
+    for signum in signums:
+        if sent and not _running(db):
+            break
+        proc.send_signal(signum)
+        sent += 1
+        time.sleep(0.01)
+    assert sent >= 2, "the run ended before a second signal"
+    return proc.communicate(timeout=60)[1]
+
+
+def _assert_interrupted_with_final(db: Path, proc: subprocess.Popen, err: bytes, *, train_episodes: int | None = None
+                                   ) -> None:  # fmt: skip
+    """Exit 130, run 1 interrupted with its episodes, and a registered ``final`` checkpoint that ``eval`` plays."""
+    from typer.testing import CliRunner
+
+    from rltool.cli.main import app
+
+    text = err.decode()
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text and "error:" not in text, text
+    assert text.count("note: still stopping") <= 1, text
+    store = open_store(str(db))
+    row = read.run(store, 1)
+    eps = read.episodes(store, 1)
+    train = eps[eps["mode"] == "train"]
+    assert row["status"] == "interrupted" and row["n_episodes"] == train["episode"].max() > 0
+    assert sorted(set(train["episode"])) == list(range(1, row["n_episodes"] + 1))
+    if train_episodes is not None:
+        assert row["n_episodes"] == train_episodes
+    assert text.strip().splitlines()[-1].startswith(f"interrupted: run 1 stopped after {row['n_episodes']} "), text
+    final = _final(store, 1)
+    assert final is not None and final.stat().st_size > 0
+    shown = CliRunner().invoke(app, ["show", "1", "--db", str(db)]).output
+    assert "checkpoints: final" in shown, shown
+    res = CliRunner().invoke(app, ["eval", "1", "--episodes", "1", "--db", str(db), "-q"])
+    assert res.exit_code == 0, res.output
+    assert read.run(store, 2)["config"]["evaluation"]["path"] == str(final)
+
+
+def test_ctrl_c_three_times_still_saves_facls_final_checkpoint(tmp_path: Path) -> None:
+    """A further Ctrl-C once cut the final save short: the file was written but never registered."""
+    db = tmp_path / "f.db"
+    proc = _start(db, target=("hallway", "facl"))
+    err = _interrupt_repeatedly(proc, db, 200, (signal.SIGINT,) * 3)
+    _assert_interrupted_with_final(db, proc, err)
+
+
+def test_ctrl_c_and_sigterm_again_and_again_still_save_dqns_final_checkpoint(tmp_path: Path) -> None:
+    db = tmp_path / "d.db"
+    proc = _start(db, "--steps", "100000000", *TINY_DQN, target=("CartPole-v1", "dqn"))
+    err = _interrupt_repeatedly(proc, db, 20, (signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGINT))
+    _assert_interrupted_with_final(db, proc, err)
+
+
+def test_ctrl_c_again_and_again_in_the_final_evaluation_keeps_the_final_checkpoint(tmp_path: Path) -> None:
+    """The first Ctrl-C comes in the final evaluation, after the checkpoint was saved: it stays registered."""
+    db = tmp_path / "e.db"
+    proc = _start(db, "--episodes", "20", "--eval-episodes", "100000000", target=("hallway", "facl"))
+    err = _interrupt_repeatedly(proc, db, 2 * 20 + 2 * 30, (signal.SIGINT,) * 3)  # two agents' rows per game
+    _assert_interrupted_with_final(db, proc, err, train_episodes=20)
+    assert " training episodes and " in err.decode().strip().splitlines()[-1], err
+
+
+def _tiny_ppo_spec() -> runner.RunSpec:
+    """A PPO run far longer than the tests let it go on."""
+    return runner.RunSpec(env="CartPole-v1", algo="ppo", steps=100_000, seed=0,
+                          overrides={"n_steps": 64, "batch_size": 32, "n_epochs": 1})  # fmt: skip
+
+
+def test_ctrl_c_again_before_the_algorithm_stops_is_ignored_with_one_note(store, capfd) -> None:  # noqa: ANN001
+    """Three Ctrl-Cs before PPO has seen the first: it stops at its next step all the same, and saves ``final``."""
+
+    def interrupt(ep) -> None:  # noqa: ANN001
+        if ep.episode == 3:
+            for _ in range(3):
+                os.kill(os.getpid(), signal.SIGINT)
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(Interrupted) as stopped:
+        runner.execute(store, _tiny_ppo_spec(), on_episode=interrupt)
+    assert str(stopped.value) == "run 1 stopped after 3 episodes; episodes so far are stored"
+    row = read.run(store, 1)
+    assert row["status"] == "interrupted" and row["n_episodes"] == len(read.episodes(store, 1)) == 3
+    assert _final(store, 1) is not None
+    assert capfd.readouterr().err.count(runner.STILL_STOPPING) == 1
+    assert signal.getsignal(signal.SIGINT) is before  # put back as it was
+
+
+def test_ctrl_c_while_the_final_checkpoint_is_registered_does_not_cut_it_short(store, monkeypatch) -> None:  # noqa: ANN001
+    """A stop asked at episode 3; two more Ctrl-Cs and a SIGTERM land as each checkpoint row is written."""
+    from rltool.store import runs as store_runs
+
+    real = store_runs.add_artifact
+
+    def add_artifact(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):
+            os.kill(os.getpid(), signum)
+        return real(*args, **kwargs)
+
+    def interrupt(ep) -> None:  # noqa: ANN001
+        if ep.episode == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(store_runs, "add_artifact", add_artifact)
+    spec = runner.RunSpec(env="hallway", algo="facl", episodes=100_000, seed=0)
+    with pytest.raises(Interrupted):
+        runner.execute(store, spec, on_episode=interrupt)
+    row = read.run(store, 1)
+    assert row["status"] == "interrupted" and row["n_episodes"] == 3
+    names = sorted(read.checkpoint_name(p) for p in read.artifacts(store, 1, kind="checkpoint")["path"])
+    assert names == ["final"] and _final(store, 1) is not None
