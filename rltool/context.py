@@ -60,7 +60,10 @@ class Context:
         self.parent_id = parent_id
         #: For a ``--from`` run: parent, stage, kind (surgical/rebuild), changed params, parent checkpoint.
         self.lineage: dict[str, Any] | None = None
-        self.stop_requested = False
+        self._stop_requested = False
+        #: Monotonic time of the stop request, and whether the algorithm has read it since (it is stopping).
+        self.stop_asked_at: float | None = None
+        self.stop_seen = False
         #: Notes given with :meth:`note`, in order.
         self.notes: list[str] = []
         self.artifacts_dir = str(store.artifacts_root / f"run-{run_id}")
@@ -281,6 +284,21 @@ class Context:
         if b.episodes is not None and self.recorder.episodes_done("train") >= b.episodes:
             return True
         return b.steps is not None and self.recorder.steps_done("train") >= b.steps
+
+    @property
+    def stop_requested(self) -> bool:
+        """True once Ctrl-C (or SIGTERM) asked the run to stop; reading it as True marks the request seen."""
+        if self._stop_requested:
+            self.stop_seen = True
+        return self._stop_requested
+
+    @stop_requested.setter
+    def stop_requested(self, value: bool) -> None:
+        if value and not self._stop_requested:
+            import time
+
+            self.stop_asked_at = time.monotonic()
+        self._stop_requested = bool(value)
 
     def should_stop(self) -> bool:
         """Budget spent or stop requested."""

@@ -10,6 +10,7 @@ import random
 import signal
 import sys
 import tempfile
+import time
 import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -266,6 +267,9 @@ class _Signals:
             signal.signal(signum, previous)
 
 
+#: A further Ctrl-C while training interrupts at once when the algorithm has not read the first stop request for
+#: this long (its loop never checks ``should_stop()``); otherwise it is ignored until the final checkpoint is saved.
+UNHEEDED_AFTER_S = 5.0
 #: Said once when a further Ctrl-C comes while the algorithm stops and saves its final checkpoint.
 STILL_STOPPING = ("note: still stopping: the run saves its final checkpoint first; a further Ctrl-C is ignored "
                   "(kill -9 ends it at once, as crashed)\n")
@@ -274,7 +278,8 @@ STILL_STOPPING = ("note: still stopping: the run saves its final checkpoint firs
 class _StopOnSignal(_Signals):
     """The first Ctrl-C or SIGTERM asks the algorithm to stop at its next check; what further ones do depends on
     ``phase``. ``saving`` (training, up to its final checkpoint and registration): ignored, with a note the first
-    time, so that however often Ctrl-C comes the checkpoint is saved; only ``kill -9`` cuts a stuck save short.
+    time, so that however often Ctrl-C comes the checkpoint is saved; only ``kill -9`` cuts a stuck save short
+    (an algorithm that has not read the request :data:`UNHEEDED_AFTER_S` after it came is interrupted by the next).
     ``evaluating`` (the checkpoint saved, or none to save): the second interrupts at once. ``closing`` (the final
     write and the run row's close, then the run's result): ignored."""
 
@@ -287,8 +292,14 @@ class _StopOnSignal(_Signals):
     def handle(self, signum: int, frame: Any) -> None:
         if self.phase == "closing":
             return
-        if not self.ctx.stop_requested:
-            self.ctx.stop_requested = True
+        ctx = self.ctx
+        if not ctx._stop_requested:  # noqa: SLF001 - read without marking the request seen
+            ctx.stop_requested = True
+        elif self.phase == "saving" and not ctx.stop_seen and ctx.stop_asked_at is not None \
+                and time.monotonic() - ctx.stop_asked_at > UNHEEDED_AFTER_S:
+            # the algorithm has not looked at the request for that long: a loop that never checks should_stop()
+            self.phase = "closing"
+            raise KeyboardInterrupt
         elif self.phase == "evaluating":
             self.phase = "closing"  # one KeyboardInterrupt at most: the next ones must not cut its unwinding short
             raise KeyboardInterrupt

@@ -143,8 +143,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             return {**base, "status": "not started"}
         payload = json.dumps({"db": store.url, "spec": dataclasses.asdict(job.spec(spec)), "grid": dict(job.values),
                               "parent": os.getpid()})  # fmt: skip
-        # Its own session: a Ctrl-C at the terminal reaches the sweep only, which passes on exactly one (a second
-        # one would make the run stop at once, before its final checkpoint).
+        # Its own session: a Ctrl-C at the terminal reaches the sweep only, which passes on what it decides (one
+        # stop per seed; a seed then saves its final checkpoint whatever comes next).
         try:
             proc = subprocess.Popen([sys.executable, "-m", "rltool.cli.sweep"], stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -195,7 +195,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
                     bar.console.print("stopping: the running seeds store what they have; no new seed starts")
                 stop()
                 return
-            except KeyboardInterrupt:  # another one, at once: passed on again (the seeds then stop at once)
+            except KeyboardInterrupt:  # another one, at once: passed on again (each seed still saves its checkpoint)
                 continue
 
     if not quiet and not as_json:

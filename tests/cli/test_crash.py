@@ -292,3 +292,25 @@ def test_ctrl_c_while_the_final_checkpoint_is_registered_does_not_cut_it_short(s
     assert row["status"] == "interrupted" and row["n_episodes"] == 3
     names = sorted(read.checkpoint_name(p) for p in read.artifacts(store, 1, kind="checkpoint")["path"])
     assert names == ["final"] and _final(store, 1) is not None
+
+
+def test_ctrl_c_again_interrupts_at_once_an_algorithm_that_never_read_the_first(store, monkeypatch) -> None:  # noqa: ANN001
+    """A training loop that never checks should_stop() is not unstoppable: a Ctrl-C past UNHEEDED_AFTER_S after the
+    first, which the algorithm has not read, interrupts at once (here the loop is held inside episode 3's report)."""
+    import time
+
+    monkeypatch.setattr(runner, "UNHEEDED_AFTER_S", 0.2)
+
+    def stuck(ep) -> None:  # noqa: ANN001
+        if ep.episode == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)  # too soon: ignored, with the note
+            time.sleep(0.3)
+            os.kill(os.getpid(), signal.SIGINT)  # the first is still unread: this one stops the run here
+            raise AssertionError("not interrupted")
+
+    spec = runner.RunSpec(env="CartPole-v1", algo="random", episodes=100_000, seed=0)
+    with pytest.raises(Interrupted):
+        runner.execute(store, spec, on_episode=stuck)
+    row = read.run(store, 1)
+    assert row["status"] == "interrupted" and row["n_episodes"] == 3

@@ -127,9 +127,9 @@ def test_the_parent_gone_notice_three_times_is_one_stop_request(store) -> None: 
     assert signal.getsignal(PARENT_GONE) is before  # put back as it was
 
 
-def test_a_second_ctrl_c_still_interrupts_a_run_at_once(store, cli) -> None:  # noqa: ANN001
-    """SIGINT twice: the first asks for a stop, the second interrupts at once, before the final checkpoint; a stage
-    of that run then says why it starts from fresh weights."""
+def test_a_second_ctrl_c_in_training_still_leaves_the_final_checkpoint(store, cli) -> None:  # noqa: ANN001
+    """SIGINT twice before PPO has seen the first: the second no longer cuts the run short, so it still saves its
+    final checkpoint, and a stage of it goes on from those weights."""
 
     def interrupt(ep) -> None:  # noqa: ANN001
         if ep.episode == 3:
@@ -140,12 +140,11 @@ def test_a_second_ctrl_c_still_interrupts_a_run_at_once(store, cli) -> None:  # 
         runner.execute(store, _tiny_ppo_spec(), on_episode=interrupt, stop_notice=PARENT_GONE)
     row = read.run(store, 1)
     assert row["status"] == "interrupted" and row["n_episodes"] == 3
-    assert _final(store, 1) is None
+    assert _final(store, 1) is not None
     res = cli("run", "--from", "1", "--steps", "64", "-q")
     assert res.exit_code == 0, res.output
-    assert ("note: run 1 kept no final checkpoint: it was stopped before saving one; this run repeats its config "
-            "from fresh weights") in res.output  # fmt: skip
-    assert read.run(store, 2)["config"]["lineage"]["kind"] == "fresh"
+    assert "kept no final checkpoint" not in res.output and "from run 1's final weights" in res.output, res.output
+    assert read.run(store, 2)["config"]["lineage"]["kind"] == "surgical"
 
 
 def test_a_stage_of_an_interrupted_run_trained_without_checkpoints_says_so(store, cli) -> None:  # noqa: ANN001
