@@ -413,19 +413,39 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     return out
 
 
+def _time_column() -> Any:
+    """Time left while a bar runs; once its run has ended (completed, interrupted, failed, or stopped by the other
+    budget), the time it took, never a time left that will not come."""
+    from rich.progress import TimeRemainingColumn
+    from rich.text import Text
+
+    class TimeColumn(TimeRemainingColumn):
+        def render(self, task: Any) -> Text:
+            if not task.fields.get("ended"):
+                return super().render(task)
+            elapsed = task.finished_time if task.finished else task.elapsed
+            if elapsed is None:
+                return Text("-:--:--", style="progress.elapsed")
+            minutes, seconds = divmod(int(elapsed), 60)
+            hours, minutes = divmod(minutes, 60)
+            return Text(f"{hours:d}:{minutes:02d}:{seconds:02d}", style="progress.elapsed")
+
+    return TimeColumn(elapsed_when_finished=True)
+
+
 class _Progress:
     """Rich progress bar: episodes or steps, last return, TD std, time left (the time taken once done). Fits an
     80-column terminal: the bar takes what the text leaves."""
 
     def __init__(self, eval_total: int | None = None, eval_modes: set[str] | None = None) -> None:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import BarColumn, Progress, TextColumn
 
         self.progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(bar_width=None),
             TextColumn("{task.completed:.0f}/{task.total:.0f} {task.fields[unit]}"),
             TextColumn("return {task.fields[ret]}  td_std {task.fields[td]}"),
-            TimeRemainingColumn(elapsed_when_finished=True),
+            _time_column(),
             transient=False,
             refresh_per_second=5,
         )
@@ -503,7 +523,12 @@ class _Progress:
         row = read.run(store, run_id)
         done = int(row["n_steps"] if self.by_steps else row["n_episodes"])
         task = self.progress.tasks[self.task]
-        self.progress.update(self.task, completed=done, total=max(done, task.total or 0), description="train")
+        self.progress.update(self.task, completed=done, total=max(done, task.total or 0), description="train",
+                             ended=True)
+        self.progress.stop_task(self.task)
+        if self.eval_task is not None:  # an evaluation cut short by Ctrl-C
+            self.progress.update(self.eval_task, ended=True)
+            self.progress.stop_task(self.eval_task)
         self.latest = None
 
     def stop(self) -> None:

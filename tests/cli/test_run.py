@@ -292,3 +292,23 @@ def test_budgets_may_be_written_as_in_papers(cli, tmp_path) -> None:
     cfg.write_text('env = "CartPole-v1"\nalgo = "random"\nsteps = 30.5\n')
     res = cli("run", "--config", str(cfg))
     assert res.exit_code == 2 and "steps = 30.5 should be an integer" in res.output
+
+
+def test_a_bar_whose_run_ended_shows_the_time_taken_not_a_time_left() -> None:
+    """Interrupted, or stopped by the other budget: the bar is short of its total, and says how long it ran."""
+    from rich.progress import Progress
+
+    from rltool.cli.run import _time_column
+
+    column = _time_column()
+    progress = Progress(column, auto_refresh=False)
+    task_id = progress.add_task("train", total=100, completed=0)
+    task = progress.tasks[task_id]
+    task.start_time = task.stop_time = None
+    progress.start_task(task_id)
+    task.start_time -= 75.0  # it has run 75 s
+    progress.update(task_id, completed=40)
+    assert str(column.render(task)) != "0:01:15"  # still running: a time left
+    progress.update(task_id, ended=True)
+    progress.stop_task(task_id)
+    assert str(column.render(task)) == "0:01:15"
