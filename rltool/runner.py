@@ -377,8 +377,8 @@ def check_artifacts_before_creating(url_or_path: str | None) -> None:
     except ArgumentError:  # opening the store says what is wrong with it
         return
     path = parsed.database if parsed.get_backend_name() == "sqlite" else None
-    if not path or path == ":memory:" or "uri" in parsed.query or Path(path).exists() or not Path(path).parent.is_dir():
-        return
+    if not path or path == ":memory:" or parsed.query or Path(path).exists() or not Path(path).parent.is_dir():
+        return  # mode=ro/rw and URI files: opening the store refuses or opens them as they are
     engine = create_engine(url)  # never connected: no file is made
     try:
         _check_artifacts_root(Store(engine=engine, url=url))

@@ -46,7 +46,7 @@ def plugins(
         rows.append(row)
     broken = [f"{r['kind']} {r['name']}" for r in rows if r.get("status") == "broken"]
     clashes = list({(i.kind, i.name): i.clash_message() for i in infos if i.clashes}.values())
-    ids = set(registry.gym_ids())
+    ids = set(registry.gym_ids()) if check else set()  # the listing itself imports no env library
     for r in rows:  # a plugin of a gymnasium id's name is what that name runs: say so, it is easy to miss
         if r["kind"] == "env" and r["name"] in ids:
             typer.echo(f"note: env plugin '{r['name']}' ({r['package']}) has the name of a gymnasium id; "

@@ -132,9 +132,8 @@ def test_a_run_whose_plugin_is_gone_says_so_for_eval_and_from(tmp_path: Path) ->
     assert res.exit_code == 2 and "unknown env 'gonegone'" in res.output
 
 
-def test_an_env_plugin_with_a_gymnasium_ids_name_is_noted_by_plugins() -> None:
-    res = CliRunner().invoke(app, ["plugins"], env={"COLUMNS": "400"})
-    assert res.exit_code == 0, res.output
+def test_an_env_plugin_with_a_gymnasium_ids_name_is_noted_by_plugins_check() -> None:
+    res = CliRunner().invoke(app, ["plugins", "--check"], env={"COLUMNS": "400"})
     assert ("note: env plugin 'Acrobot-v1' (gonepkg) has the name of a gymnasium id; 'rltool run Acrobot-v1 ...' runs "
             "the plugin, not gymnasium's env") in res.output  # fmt: skip
     assert "note: env plugin 'gonewalk'" not in res.output
