@@ -165,6 +165,11 @@ def run(
         env = env or cfg.get("env")
         algo = algo or cfg.get("algo")
         if not env or not algo:
+            if config:  # the file was given: say what it lacks
+                lacks = [k for k, v in (("env", env), ("algo", algo)) if not v]
+                add = " and ".join(f'{k} = "..."' for k in lacks)
+                raise UsageError(f"{config} gives no {' and '.join(lacks)}: add {add} to it, or give ENV ALGO on the "
+                                 "command line")  # fmt: skip
             raise UsageError("give ENV and ALGO (e.g. 'rltool run CartPole-v1 ppo'), or --config FILE, or --from RUN")
         spec = runner.RunSpec(env=env, algo=algo, overrides=overrides)
     # The file's settings over the repeated run's (with --from) or the defaults; the command line over both.

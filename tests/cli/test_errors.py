@@ -273,3 +273,18 @@ def test_eval_mode_without_an_evaluation_is_refused_and_counts_take_1e1(tmp_path
     assert summary["seed"] == 10 and summary["eval_deterministic"]["episodes"] == 1
     res = CliRunner().invoke(app, ["run", "CartPole-v1", "random", "--episodes", "2", "--seed", "1.5", "--db", db])
     assert res.exit_code == 2 and "'1.5' is not a whole number" in res.output
+
+
+def test_a_config_file_without_env_or_algo_says_what_it_lacks(tmp_path) -> None:
+    empty, half = tmp_path / "e.toml", tmp_path / "h.toml"
+    empty.write_text("")
+    half.write_text('env = "hallway"\n')
+    db = str(tmp_path / "c.db")
+    res = CliRunner().invoke(app, ["run", "--config", str(empty), "--db", db])
+    assert res.exit_code == 2 and res.output.strip() == (
+        f'error: {empty} gives no env and algo: add env = "..." and algo = "..." to it, or give ENV ALGO on the '
+        "command line")  # fmt: skip
+    res = CliRunner().invoke(app, ["run", "--config", str(half), "--db", db])
+    assert res.exit_code == 2 and f'{half} gives no algo: add algo = "..." to it' in res.output
+    assert CliRunner().invoke(app, ["run", "--config", str(half), "hallway", "facl", "-e", "1", "-q", "--db",
+                                    db]).exit_code == 0  # fmt: skip
