@@ -314,6 +314,17 @@ def profile_figure(
     mixed = envs_note(runs[runs["id"].isin(per_seed["run_id"])], "pooled on one score axis")
     if mixed and notes is not None:
         notes.append(mixed)
+    if notes is not None:  # what compare says of the same seeds: short windows, mixed configs, too few seeds
+        from rltool.analysis.comparison import MIN_SEEDS, mixing_notes, window_notes
+
+        said = window_notes(per_seed, window) + [n for n in mixing_notes(runs, per_seed, by=by)
+                                                 if " spans " not in n]  # the envs: said above  # fmt: skip
+        sizes = per_seed.groupby(["group", "mode"], sort=True).size()
+        few = [f"{g} ({m}): {n}" for (g, m), n in sizes.items() if n < MIN_SEEDS]
+        if few:
+            said.append(f"fewer than {MIN_SEEDS} seeds in {', '.join(few)}: a profile of so few seeds is a step or "
+                        "two, and its band collapses; run more seeds ('rltool compare --power DIFF' says how many)")
+        notes.extend(n for n in said if n not in notes)
     lo, hi = float(per_seed["mean"].min()), float(per_seed["mean"].max())
     pad = 0.05 * (hi - lo) if hi > lo else 1.0
     tau = np.linspace(lo - pad, hi + pad, 200)

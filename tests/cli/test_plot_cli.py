@@ -110,3 +110,13 @@ def test_a_series_no_episode_records_is_named_by_analyze_export_and_plot(cli, tm
     res = cli("plot", "curves", "1", "--series", "success", "-o", str(tmp_path / "s.png"))
     assert res.exit_code == 0
     assert "note: no training episode of this run records success: the figure has no lower panel" in res.output
+
+
+def test_a_profile_says_what_compare_says_of_the_same_seeds(cli, tmp_path) -> None:
+    for seed in ("0", "1"):
+        assert cli("run", "CartPole-v1", "random", "--episodes", "5", "--seed", seed, "-q").exit_code == 0
+    res = cli("plot", "profile", "--algo", "random", "-o", str(tmp_path / "p.png"))
+    assert res.exit_code == 0, res.output
+    flat = " ".join(res.output.split())
+    assert "note: 2 of 2 runs have fewer than 100 training episodes (shortest: run 1, 5)" in flat
+    assert "note: fewer than 3 seeds in random (train): 2: a profile of so few seeds is a step or two" in flat
