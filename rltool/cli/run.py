@@ -435,7 +435,9 @@ def _time_column() -> Any:
             hours, minutes = divmod(minutes, 60)
             return Text(f"{hours:d}:{minutes:02d}:{seconds:02d}", style="progress.elapsed")
 
-    return TimeColumn(elapsed_when_finished=True)
+    from rich.table import Column
+
+    return TimeColumn(elapsed_when_finished=True, table_column=Column(min_width=7, no_wrap=True))  # never cut
 
 
 class _Progress:
@@ -449,7 +451,7 @@ class _Progress:
             TextColumn("[bold]{task.description}"),
             BarColumn(bar_width=None),
             TextColumn("{task.completed:.0f}/{task.total:.0f} {task.fields[unit]}"),
-            TextColumn("return {task.fields[ret]}  td_std {task.fields[td]}"),
+            TextColumn("return {task.fields[ret]} td_std {task.fields[td]}"),
             _time_column(),
             transient=False,
             refresh_per_second=5,

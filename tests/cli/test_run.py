@@ -260,8 +260,13 @@ def test_the_bar_fits_an_80_column_terminal_whole(cli, monkeypatch) -> None:
     assert res.exit_code == 0, res.output
     bar = next(line for line in res.output.splitlines() if "30/30 eps" in line)
     assert len(bar) <= 80 and "…" not in bar, bar
-    assert re.fullmatch(r"train ━+ 30/30 eps return -?[\d.]+ \((invader|defender)\)  td_std [\d.e-]+ \d+:\d\d:\d\d",
+    assert re.fullmatch(r"train ━+ 30/30 eps return -?[\d.]+ \((invader|defender)\) td_std [\d.e-]+ \d+:\d\d:\d\d",
                         bar.rstrip()), bar
+    res = cli("run", "territory", "facl", "--episodes", "3", "--seed", "0", "--eval-episodes", "3", "--eval-mode",
+              "both")  # the evaluation bars, whose label is longer: their time was cut  # fmt: skip
+    bars = [line for line in res.output.splitlines() if line.startswith("eval ") and "━" in line]
+    assert len(bars) == 2 and all(len(b) <= 80 and "…" not in b and re.search(r" \d+:\d\d:\d\d$", b.rstrip())
+                                  for b in bars), bars  # fmt: skip
 
 
 def test_start_notes_are_printed_with_quiet_and_the_name_note_only_for_a_run_that_starts(cli) -> None:
