@@ -222,7 +222,19 @@ def run(
     if store is None:
         runner.resolve(spec)  # plugins, params, budget, name: a typo is refused before a database file is made
         runner.check_artifacts_before_creating(db)  # and so is an unwritable artifacts folder
+        made = _files_a_new_store_makes(db)
         store = open_db(db, create=True)
+        if made:  # the checks that need the store (pairing, spaces, sources): refused, the new file goes again
+            from rltool.cli.sweep import check_jobs
+
+            try:
+                if sweep_args is not None:
+                    check_jobs(spec, sweep_args[0], sweep_args[1], sweep_args[2], lambda s: runner.prepare(store, s))
+                else:
+                    runner.prepare(store, spec)
+            except UsageError:
+                _remove_new_store(store, made)
+                raise
     if sweep_args is not None:
         from rltool.cli.sweep import run_sweep
 
@@ -416,6 +428,39 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
                 summary["mean_return_by_agent"] = {str(a): float(v) for a, v in by_agent.mean().items()}
             out[f"eval_{mode}"] = summary  # fmt: skip
     return out
+
+
+def _files_a_new_store_makes(db: str | None) -> list[Path]:
+    """The SQLite file (with its -wal/-shm and artifacts folder) that opening ``db`` will create, when it is not
+    there yet; empty for an existing file or another backend."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    from rltool.store.db import default_url, normalise_url
+
+    try:
+        url = make_url(normalise_url(db or default_url()))
+    except ArgumentError:
+        return []
+    path = url.database if url.get_backend_name() == "sqlite" else None
+    if not path or path == ":memory:" or url.query or Path(path).exists():
+        return []
+    file = Path(path)
+    return [file, file.with_name(file.name + "-wal"), file.with_name(file.name + "-shm")]
+
+
+def _remove_new_store(store: Any, files: list[Path]) -> None:
+    """Undo the creation of a database file whose first run was refused: the file, its -wal/-shm and its artifacts
+    folder if still empty (a refused run leaves nothing behind, as a typo does)."""
+    from rltool.store.db import close_store
+
+    root = store.artifacts_root
+    close_store(store)
+    for f in files:
+        with contextlib.suppress(OSError):
+            f.unlink()
+    with contextlib.suppress(OSError):
+        root.rmdir()  # only when empty
 
 
 def _time_column() -> Any:

@@ -555,6 +555,13 @@ def _check_file_exists(url: str, *, create: bool) -> None:
                          "RLTOOL_DB choose another)")  # fmt: skip
 
 
+def close_store(store: Store) -> None:
+    """Dispose one opened store and forget it (a later open makes a new engine)."""
+    store.dispose()
+    if _OPEN.get(store.url) is store:
+        del _OPEN[store.url]
+
+
 def close_all() -> None:
     """Dispose every store opened in this process (tests, end of CLI)."""
     for store in _OPEN.values():

@@ -288,3 +288,21 @@ def test_a_config_file_without_env_or_algo_says_what_it_lacks(tmp_path) -> None:
     assert res.exit_code == 2 and f'{half} gives no algo: add algo = "..." to it' in res.output
     assert CliRunner().invoke(app, ["run", "--config", str(half), "hallway", "facl", "-e", "1", "-q", "--db",
                                     db]).exit_code == 0  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["CartPole-v1", "sac", "--steps", "256"],  # the pairing
+        ["CartPole-v1", "sac", "--steps", "256", "--seeds", "0-1"],  # a sweep's
+        ["hallway", "facl", "-e", "2", "--set", "init_from=nonexistent"],  # a source the store must hold
+    ],
+)
+def test_a_first_run_refused_by_a_check_that_needs_the_store_leaves_no_database(tmp_path, args) -> None:
+    db = tmp_path / "first.db"
+    res = CliRunner().invoke(app, ["run", *args, "--db", str(db)])
+    assert res.exit_code == 2 and res.output.startswith("error: "), res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no file, no -wal/-shm, no artifacts folder
+    assert CliRunner().invoke(app, ["run", "CartPole-v1", "random", "-e", "1", "-q", "--db", str(db)]).exit_code == 0
+    res = CliRunner().invoke(app, ["run", *args, "--db", str(db)])  # into an existing file: refused, the file stays
+    assert res.exit_code == 2 and db.exists()
