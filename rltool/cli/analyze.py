@@ -132,7 +132,9 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
         out.print("  too few episodes with this series to segment")
     else:
         out.print(f"  detected: {', '.join(map(str, ch['detected'])) or 'none'}")
-    out.print(f"  true:     {', '.join(map(str, ch['true'])) or 'no change events stored'}")
+    left = any(str(n).startswith("true change") for n in ch.get("notes", []))
+    none = "none scored (left out: see the note)" if left else "no change events stored"
+    out.print(f"  true:     {', '.join(map(str, ch['true'])) or none}")
     for note in ch.get("notes", []):
         out.print(f"  [yellow]note[/]: {escape(note)}", highlight=False)
     score = ch["score"]

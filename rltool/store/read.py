@@ -56,8 +56,9 @@ def resolve_run(store: Store, ref: str | int) -> int:
         if ref_s.isdigit():
             found = conn.execute(select(Run.id, Run.status).where(Run.id == int(ref_s))).first()
             if found is not None and found.status == DELETED:
-                raise RunNotFound(f"run {found.id} was deleted ('rltool rm'): its episodes and files are gone; its "
-                                  "row is kept so that the id is not reused ('rltool runs --status deleted')")
+                raise RunNotFound(f"run {found.id} was deleted ('rltool rm'): its episodes are gone, and the files "
+                                  "in its database's own folders; its row is kept so that the id is not reused "
+                                  "('rltool runs --status deleted')")
             if found is not None:
                 return int(found.id)
         rid = conn.execute(select(func.max(Run.id)).where(Run.name == ref_s, kept)).scalar()

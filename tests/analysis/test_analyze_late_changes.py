@@ -56,6 +56,8 @@ def test_the_threshold_is_the_detectors_minimum_segment(cli) -> None:
     ch = longer["sections"][0]["changes"]
     assert ch["true"] == [21] and ch["notes"][0].endswith("fewer than the 20 episodes of pelt's minimum segment, "
                                                           "so no detection could place it")  # fmt: skip
+    text = " ".join(cli("analyze", "late", "--detector-opt", "min_size=30").output.split())  # both left out
+    assert "true: none scored (left out: see the note)" in text and "no change events stored" not in text
     online = json.loads(cli("analyze", "late", "--json", "--detector", "cusum").output)
     assert online["sections"][0]["changes"]["true"] == [21]  # no minimum segment: the default 5
 

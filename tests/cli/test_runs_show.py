@@ -141,8 +141,9 @@ def test_rm_deletes_a_runs_data_and_files_and_keeps_its_id_taken(cli, db_path) -
     assert read.runs(store, status="deleted")["id"].tolist() == [1]
     for ref in ("1", "p"):
         res = cli("show", ref)
-        assert res.exit_code == 2 and ("run 1 was deleted ('rltool rm'): its episodes and files are gone; its row is "
-                                       "kept so that the id is not reused ('rltool runs --status deleted')"
+        assert res.exit_code == 2 and ("run 1 was deleted ('rltool rm'): its episodes are gone, and the files in its "
+                                       "database's own folders; its row is kept so that the id is not reused "
+                                       "('rltool runs --status deleted')"
                                        in " ".join(res.output.split()) or "no run 'p'" in res.output)  # fmt: skip
     assert cli("run", "CartPole-v1", "random", "--episodes", "1", "-q").exit_code == 0
     assert read.resolve_run(store, "latest") == 3  # the deleted id is not given again
