@@ -43,6 +43,9 @@ def parse_series(series: str) -> list[str]:
             close = difflib.get_close_matches(name, SERIES, n=1)
             hint = f"; did you mean '{close[0]}'?" if close else ""
             raise UsageError(f"unknown series '{name}'{hint} (valid: {', '.join(SERIES)})")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # a repeated column would weigh twice in a joint segmentation (and raise its default penalty)
+        raise UsageError(f"--series names {', '.join(twice)} twice; give each column once")
     return names
 
 

@@ -122,6 +122,8 @@ def test_bad_series_and_detector_names_suggest_the_right_one() -> None:
     with pytest.raises(UsageError, match="did you mean 'td_std'"):
         parse_series("td_sd")
     assert parse_series("td_mean, td_std") == ["td_mean", "td_std"]
+    with pytest.raises(UsageError, match=r"^--series names td_std twice; give each column once$"):
+        parse_series("td_std,td_mean,td_std")
     with pytest.raises(UsageError, match="did you mean 'pelt'"):
         make_detector("pelx")
     with pytest.raises(UsageError, match="online"):
