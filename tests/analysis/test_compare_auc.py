@@ -73,11 +73,12 @@ def test_curves_and_profile_of_two_envs_say_their_returns_are_not_comparable(cli
     ]
     res = cli("plot", "profile", "1", "2", "3", "-o", str(tmp_path / "p.png"))
     assert res.exit_code == 0, res.output
-    assert res.output.splitlines() == [
-        "note: runs of 2 envs (CartPole-v1, Pendulum-v1) pooled on one score axis, though returns of different "
-        "envs are not comparable; plot each env's runs apart",
-        f"wrote {tmp_path / 'p.png'}",
-    ]
-    for kind in ("curves", "profile"):  # one env: no note
+    lines = res.output.splitlines()
+    assert lines[0] == ("note: runs of 2 envs (CartPole-v1, Pendulum-v1) pooled on one score axis, though returns of "
+                        "different envs are not comparable; plot each env's runs apart")  # fmt: skip
+    assert lines[-1] == f"wrote {tmp_path / 'p.png'}"
+    assert not any("spans" in line for line in lines)  # compare's per-group envs note: said once, above
+    for kind in ("curves", "profile"):  # one env: no envs note (the profile keeps compare's other notes)
         res = cli("plot", kind, "1", "2", "-o", str(tmp_path / f"{kind}1.png"))
-        assert res.output.splitlines() == [f"wrote {tmp_path / f'{kind}1.png'}"]
+        lines = res.output.splitlines()
+        assert lines[-1] == f"wrote {tmp_path / f'{kind}1.png'}" and not any("envs" in line for line in lines)
