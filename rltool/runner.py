@@ -362,30 +362,6 @@ def _plain(v: Any) -> Any:
     return v if isinstance(v, str | int | float | bool | type(None) | list | dict) else str(v)
 
 
-def check_artifacts_before_creating(url_or_path: str | None) -> None:
-    """The artifacts-directory check of :func:`prepare`, made before a new SQLite file is created for the run (its
-    folder exists): a refused run then leaves no empty database behind. Other stores are checked by prepare."""
-    from sqlalchemy import create_engine
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
-
-    from rltool.store.db import default_url, normalise_url
-
-    url = normalise_url(url_or_path or default_url())
-    try:
-        parsed = make_url(url)
-    except ArgumentError:  # opening the store says what is wrong with it
-        return
-    path = parsed.database if parsed.get_backend_name() == "sqlite" else None
-    if not path or path == ":memory:" or parsed.query or Path(path).exists() or not Path(path).parent.is_dir():
-        return  # mode=ro/rw and URI files: opening the store refuses or opens them as they are
-    engine = create_engine(url)  # never connected: no file is made
-    try:
-        _check_artifacts_root(Store(engine=engine, url=url))
-    finally:
-        engine.dispose()
-
-
 def _check_artifacts_root(store: Store) -> None:
     """Create the artifacts directory now, so that an unusable one is bad input, not a failure after training."""
     root = store.artifacts_root

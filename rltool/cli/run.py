@@ -221,10 +221,10 @@ def run(
         raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
     if store is None:
         runner.resolve(spec)  # plugins, params, budget, name: a typo is refused before a database file is made
-        runner.check_artifacts_before_creating(db)  # and so is an unwritable artifacts folder
         made = _files_a_new_store_makes(db)
         store = open_db(db, create=True)
-        if made:  # the checks that need the store (pairing, spaces, sources): refused, the new file goes again
+        if made:  # the checks that need the store (pairing, spaces, sources, artifacts folder): refused, the new
+            # file goes again
             from rltool.cli.sweep import check_jobs
 
             try:
