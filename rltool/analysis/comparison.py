@@ -11,7 +11,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from itertools import combinations
 from typing import Any
 
@@ -794,6 +794,19 @@ def select_runs(runs: pd.DataFrame, sets: dict[str, str]) -> pd.DataFrame:
     return runs[np.asarray(keep, dtype=bool)]
 
 
+def filter_words(*, sets: dict[str, str] | None = None, **filters: str | None) -> str:
+    """The filters a selection was made with, in a note's words: ``env 'x' and tag 'y' and --set k=v``."""
+    return " and ".join([f"{k} {v!r}" for k, v in filters.items() if v]
+                        + [f"--set {k}={v}" for k, v in (sets or {}).items()])  # fmt: skip
+
+
+def not_selected_note(named: Sequence[int], kept: Iterable[int], which: str) -> str | None:
+    """The note on runs named on the command line that the filters (``which``, :func:`filter_words`) left out."""
+    pool = {int(i) for i in kept}
+    left = [str(i) for i in dict.fromkeys(named) if i not in pool]
+    return f"left out run{'s' if len(left) > 1 else ''} {', '.join(left)}: not of {which}" if left else None
+
+
 def compare_from_store(
     store: Any,
     refs: Sequence[str] = (),
@@ -825,11 +838,9 @@ def compare_from_store(
     replays: list[str] = []
     if not refs:
         runs, replays = drop_replays(runs)
-    elif not runs.empty and len(runs) < len(set(ids or ())):  # named, but not what the filters select
-        left = [str(i) for i in dict.fromkeys(ids or ()) if i not in set(runs["id"].astype(int))]
-        which = " and ".join([f"{k} {v!r}" for k, v in (("env", env), ("algo", algo), ("tag", tag), ("sweep", sweep))
-                              if v] + [f"--set {k}={v}" for k, v in (sets or {}).items()])  # fmt: skip
-        replays.append(f"left out run{'s' if len(left) > 1 else ''} {', '.join(left)}: not of {which}")
+    elif not runs.empty:  # named, but not what the filters select
+        which = filter_words(env=env, algo=algo, sweep=sweep, tag=tag, sets=sets)
+        replays += [n for n in [not_selected_note(ids or [], runs["id"].astype(int), which)] if n]
     if runs.empty:
         misses = read.filter_misses(store, env=env, algo=algo, sweep=sweep, tag=tag)
         why = "; ".join(misses) if misses else "no runs match; check the ids or filters"

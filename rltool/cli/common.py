@@ -114,6 +114,7 @@ def selected_runs(
 ) -> list[str]:
     """The runs a command works on: those named, narrowed to ``--env``/``--algo``/``--sweep``/``--tag`` when given
     (as ``compare`` selects), or every run those filters select when none is named."""
+    from rltool.analysis.comparison import filter_words, not_selected_note
     from rltool.errors import UsageError
     from rltool.store import read
 
@@ -130,10 +131,10 @@ def selected_runs(
     pool = set(found["id"].astype(int))
     named = [read.resolve_run(store, r) for r in refs] if refs else sorted(pool)
     keep = [i for i in dict.fromkeys(named) if i in pool]
-    which = " and ".join(f"{k} {v!r}" for k, v in filters.items() if v)
-    if keep and refs and len(keep) < len(set(named)):
-        left = [str(i) for i in dict.fromkeys(named) if i not in pool]
-        typer.echo(f"note: left out run{'s' if len(left) > 1 else ''} {', '.join(left)}: not of {which}", err=True)
+    which = filter_words(**filters)
+    note = not_selected_note(named, pool, which) if keep and refs else None
+    if note:
+        typer.echo(f"note: {note}", err=True)
     if not keep:
         if refs and len(found):
             raise UsageError(f"none of the runs named ({', '.join(refs)}) has {which} (see 'rltool runs')")
