@@ -126,11 +126,9 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
         f"{setting}{opts}{res}; {ch['n_used']} episodes with data)",
         highlight=False,
     )
-    if ch["n_used"] == 0:
-        pass  # a note says the series is not recorded
-    elif ch["n_used"] < 10:
+    if 0 < ch["n_used"] < 10:
         out.print("  too few episodes with this series to segment")
-    else:
+    elif ch["n_used"]:  # none: a note says the series is not recorded
         out.print(f"  detected: {', '.join(map(str, ch['detected'])) or 'none'}")
     left = any(str(n).startswith("true change") for n in ch.get("notes", []))
     none = "none scored (left out: see the note)" if left else "no change events stored"
