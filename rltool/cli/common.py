@@ -35,13 +35,17 @@ def whole_number(value: Any) -> int:
 def open_db(db: str | None, *, create: bool) -> Any:
     """Open the store named by ``--db`` (or the default); a directory is named as one, not as a file SQLite could
     not open. ``create``: make a missing SQLite file (``run``, once its input passed its checks); a command that reads
-    or changes stored runs, or needs one (``eval``, ``run --from``), says there is no database instead."""
+    or changes stored runs, or needs one (``eval``, ``run --from``), says there is no database instead, and refuses an
+    in-memory one (always empty)."""
     from pathlib import Path
 
     from rltool.errors import StoreError
-    from rltool.store.db import default_url, normalise_url, open_store
+    from rltool.store.db import default_url, is_memory_url, normalise_url, open_store
 
     url = normalise_url(db or default_url())
+    if not create and is_memory_url(url):  # a new, empty database: there is no run to read or change in it
+        raise StoreError(f"'{url}' is an in-memory database: it holds no runs (nothing in one outlives the command "
+                         "that made it); give an SQLite file or a server URL with --db")  # fmt: skip
     if url.startswith("sqlite:"):
         from sqlalchemy.engine import make_url
         from sqlalchemy.exc import ArgumentError

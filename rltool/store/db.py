@@ -99,6 +99,15 @@ def _is_memory_url(parsed: URL) -> bool:
     return parsed.query.get("mode") == "memory"
 
 
+def is_memory_url(url: str) -> bool:
+    """True for a URL (as :func:`normalise_url` gives it) of an in-memory SQLite database; False for anything else,
+    an unparsable URL included (opening it says what is wrong)."""
+    try:
+        return _is_memory_url(make_url(url))
+    except ArgumentError:
+        return False
+
+
 @dataclass
 class Store:
     """An open store: its engine and where its artifacts live."""

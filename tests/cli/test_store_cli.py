@@ -34,10 +34,13 @@ def test_a_run_into_an_in_memory_database_is_refused_and_makes_no_folder(cli, tm
 def test_memory_given_as_a_path_or_a_file_uri_is_in_memory_too(cli, tmp_path, monkeypatch, given, shown) -> None:
     """Not a file called ':memory:' (or 'file::memory:') in the working directory, with its artifacts folder."""
     monkeypatch.chdir(tmp_path)
-    for args in (["run", "CartPole-v1", "random", "--episodes", "3"], ["tag", "1", "--add", "x"], ["rm", "1", "-y"]):
+    res = cli("run", "CartPole-v1", "random", "--episodes", "3", "--db", given)
+    assert res.exit_code == 2
+    assert res.output.startswith(f"error: '{shown}' is an in-memory database, discarded when this command ends")
+    for args in (["tag", "1", "--add", "x"], ["rm", "1", "-y"]):  # commands on stored runs: there are none
         res = cli(*args, "--db", given)
         assert res.exit_code == 2
-        assert res.output.startswith(f"error: '{shown}' is an in-memory database, discarded when this command ends")
+        assert res.output.startswith(f"error: '{shown}' is an in-memory database: it holds no runs")
     assert list(tmp_path.iterdir()) == []
 
 
