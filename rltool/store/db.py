@@ -116,6 +116,14 @@ class Store:
     url: str
     #: An SQLite file this process may not write (permissions, a read-only mount): it is read as it is.
     read_only: bool = False
+    #: The schema revision its tables are at: this code's, or an older one a read-only store is read at.
+    revision: str = SCHEMA_REVISION
+
+    @property
+    def rules_per_row(self) -> bool:
+        """True for a store of the first schema (read as it is, read-only): one ``rule_firings`` row per rule that
+        fired, not one ``episode_rules`` row per episode."""
+        return self.revision == FIRST_REVISION
 
     @property
     def is_sqlite(self) -> bool:
@@ -489,14 +497,28 @@ def _file_or_url(url: str) -> str:
     return _display(url)
 
 
-def _check_readable_schema(engine: Engine, url: str) -> None:
-    """A read-only database is read as it is: its schema must be this code's (no migration can run)."""
+#: The first schema revision: its tables are this code's but for the rule firings (one row per rule), which the read
+#: API reads as they are, so a read-only store of it is read without a migration.
+FIRST_REVISION = "0001_initial"
+#: Older revisions a read-only store is read at as it is (every read command works on them).
+READ_COMPATIBLE = (FIRST_REVISION,)
+
+
+def _check_readable_schema(engine: Engine, url: str) -> str:
+    """A read-only database is read as it is (no migration can run): its revision must be this code's or one it
+    reads as it is (:data:`READ_COMPATIBLE`). Returns that revision."""
     rev = current_revision(engine)
-    if rev != SCHEMA_REVISION and rev != head_revision():
-        raise StoreError(
-            f"database '{_display(url)}' is read-only and its schema is at revision '{rev}', not this rltool's "
-            f"'{SCHEMA_REVISION}': copy it to a writable place (rltool upgrades it on first use there)"
-        )
+    if rev in (SCHEMA_REVISION, head_revision(), *READ_COMPATIBLE):
+        return str(rev)
+    where = f"database '{_display(url)}' is read-only and"
+    if rev is None:
+        raise StoreError(f"{where} holds no rltool tables yet (a blank file): there are no runs to read in it")
+    if rev not in known_revisions():
+        raise StoreError(f"{where} was written by a newer rltool (schema revision '{rev}'; this rltool knows up to "
+                         f"'{SCHEMA_REVISION}'): upgrade rltool to read it")  # fmt: skip
+    raise StoreError(f"{where} its schema is at revision '{rev}', older than this rltool's '{SCHEMA_REVISION}' and "
+                     "not readable as it is: copy it to a writable place (rltool upgrades it on first use "
+                     "there)")  # fmt: skip
 
 
 def _migrate_racing(engine: Engine, attempts: int = 6) -> None:
@@ -524,10 +546,11 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True, c
         return _OPEN[url]
     read_only = sqlite_read_only(url)
     engine = make_engine(url, read_only=read_only)
+    revision = SCHEMA_REVISION
     try:
         _check_is_rltool(engine, url)
         if read_only:
-            _check_readable_schema(engine, url)
+            revision = _check_readable_schema(engine, url)
         elif migrate_schema:
             _migrate_racing(engine)
         else:
@@ -539,7 +562,7 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True, c
     except StoreError:
         engine.dispose()
         raise
-    store = Store(engine=engine, url=url, read_only=read_only)
+    store = Store(engine=engine, url=url, read_only=read_only, revision=revision)
     _OPEN[url] = store
     return store
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Select, func, or_, select
+from sqlalchemy import Select, column, func, or_, select, table
 
 from rltool.errors import RunNotFound, StoreError
 from rltool.store.db import Store
@@ -271,6 +271,8 @@ def _column(name: str, values: Sequence[Any]) -> np.ndarray:
 
 def rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.DataFrame:
     """Per (agent, episode, rule): steps fired and strength sum, one row per rule that fired (long format)."""
+    if store.rules_per_row:
+        return _first_schema_rule_firings(store, run_id, mode=mode)
     t = EpisodeRules.__table__
     q = select(t.c.mode, t.c.agent, t.c.episode, t.c.rules, t.c.n_fired, t.c.strength_sum).where(
         t.c.run_id == run_id
@@ -291,6 +293,33 @@ def rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.Da
             "rule": np.array([str(x) for r in rows for x in r[3]], dtype=object),
             "n_fired": np.concatenate(parts[0]).astype(np.int64) if rows else np.empty(0, dtype=np.int64),
             "strength_sum": np.concatenate(parts[1]).astype(np.float64) if rows else np.empty(0),
+        }
+    )
+    return df.sort_values(["agent", "episode", "rule"], kind="stable", ignore_index=True)
+
+
+#: The first schema's rule table (one row per rule that fired), read from a read-only store of that revision.
+_RULE_ROWS = table("rule_firings", *(column(c) for c in ("run_id", "mode", "agent", "episode", "rule", "n_fired",
+                                                          "strength_sum")))  # fmt: skip
+
+
+def _first_schema_rule_firings(store: Store, run_id: int, *, mode: str | None = None) -> pd.DataFrame:
+    """:func:`rule_firings` of a store at the first schema revision, whose rows are already one per rule."""
+    t = _RULE_ROWS
+    q = select(t.c.mode, t.c.agent, t.c.episode, t.c.rule, t.c.n_fired, t.c.strength_sum).where(t.c.run_id == run_id)
+    if mode:
+        q = q.where(t.c.mode == mode)
+    with store.engine.connect() as conn:
+        rows = conn.execute(q).all()
+    df = pd.DataFrame(
+        {
+            "run_id": np.full(len(rows), run_id, dtype=np.int64),
+            "mode": np.array([r[0] for r in rows], dtype=object),
+            "agent": np.array([r[1] for r in rows], dtype=object),
+            "episode": np.array([r[2] for r in rows], dtype=np.int64),
+            "rule": np.array([str(r[3]) for r in rows], dtype=object),
+            "n_fired": np.array([r[4] for r in rows], dtype=np.int64),
+            "strength_sum": np.array([r[5] for r in rows], dtype=np.float64),
         }
     )
     return df.sort_values(["agent", "episode", "rule"], kind="stable", ignore_index=True)
@@ -381,6 +410,11 @@ def counts(store: Store, run_id: int) -> dict[str, int]:
     with store.engine.connect() as conn:
         for name, model in (("episodes", Episode), ("episode_rules", EpisodeRules), ("events", Event),
                             ("metrics", Metric), ("artifacts", Artifact)):  # fmt: skip
+            if name == "episode_rules" and store.rules_per_row:  # the first schema: its episodes with rule rows
+                t = _RULE_ROWS
+                keys = select(t.c.mode, t.c.agent, t.c.episode).where(t.c.run_id == run_id).distinct().subquery()
+                out[name] = int(conn.execute(select(func.count()).select_from(keys)).scalar() or 0)
+                continue
             out[name] = int(conn.execute(select(func.count()).where(model.run_id == run_id)).scalar() or 0)
     return out
 

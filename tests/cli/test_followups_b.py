@@ -3,7 +3,13 @@ step-budget overruns, one vocabulary across the --json outputs."""
 
 from __future__ import annotations
 
+import json
+import sqlite3
+from pathlib import Path
+
 import pytest
+
+from rltool.store import db as store_db
 
 
 @pytest.mark.parametrize("args", [["eval", "1"], ["show", "1"], ["runs"], ["run", "--from", "1"]])
@@ -12,3 +18,55 @@ def test_a_read_of_an_in_memory_database_is_refused_not_told_there_is_no_run(cli
     assert res.exit_code == 2
     assert res.output == ("error: 'sqlite://' is an in-memory database: it holds no runs (nothing in one outlives the "
                           "command that made it); give an SQLite file or a server URL with --db\n")
+
+
+def _first_schema_file(path: Path) -> Path:
+    """An SQLite file at the first schema revision (0001: one rule_firings row per rule), with one run whose first
+    episode fired rules 7 and 12."""
+    from alembic import command
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(f"sqlite:///{path}")
+    command.upgrade(store_db._alembic_config(engine), "0001_initial")
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO runs (id, name, env, algo, seed, status, config, env_params, algo_params, "
+                          "versions, tags, host, pid, created_at, n_episodes, n_steps) VALUES (1, 'old', 'e', 'a', 3, "
+                          "'completed', '{}', '{}', '{}', '{}', '[]', 'h', 1, '2026-01-01', 2, 20)"))  # fmt: skip
+        conn.execute(text("INSERT INTO episodes (run_id, mode, agent, episode, step, return, length, td_n) VALUES "
+                          "(1, 'train', 'agent', 1, 10, 1.5, 10, 0), (1, 'train', 'agent', 2, 20, 2.5, 10, 0)"))
+        conn.execute(text("INSERT INTO rule_firings (run_id, mode, agent, episode, rule, n_fired, strength_sum) VALUES "
+                          "(1, 'train', 'agent', 1, '7', 3, 0.5), (1, 'train', 'agent', 1, '12', 1, 0.25), "
+                          "(1, 'train', 'agent', 2, '7', 2, 1.0)"))  # fmt: skip
+    engine.dispose()
+    return path
+
+
+def test_every_read_command_reads_a_read_only_store_of_the_first_schema_as_it_is(cli, tmp_path) -> None:
+    path = _first_schema_file(tmp_path / "old.db")
+    url = f"sqlite:///{path}?mode=ro"
+    res = cli("runs", "--json", "--db", url)
+    assert res.exit_code == 0, res.output
+    assert [(r["name"], r["seed"], r["status"]) for r in json.loads(res.stdout)] == [("old", 3, "completed")]
+    res = cli("show", "old", "--json", "--db", url)
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["counts"] == {"episodes": 2, "episode_rules": 2, "events": 0, "metrics": 0,
+                                                "artifacts": 0}  # fmt: skip
+    from rltool.store import read
+
+    rules = read.rule_firings(store_db.open_store(url, create=False), 1)
+    assert rules[["episode", "rule", "n_fired", "strength_sum"]].values.tolist() == [
+        [1, "12", 1, 0.25], [1, "7", 3, 0.5], [2, "7", 2, 1.0]]  # fmt: skip
+    store_db.close_all()
+    with sqlite3.connect(path) as raw:  # read as it is: not migrated
+        assert raw.execute("SELECT version_num FROM alembic_version").fetchall() == [("0001_initial",)]
+
+
+def test_a_read_only_store_of_a_newer_rltool_says_to_upgrade_rltool(cli, tmp_path) -> None:
+    path = _first_schema_file(tmp_path / "new.db")
+    with sqlite3.connect(path) as raw:
+        raw.execute("UPDATE alembic_version SET version_num = '0099_future'")
+    url = f"sqlite:///{path}?mode=ro"
+    res = cli("runs", "--db", url)
+    assert res.exit_code == 2
+    assert res.output == (f"error: database '{url}' is read-only and was written by a newer rltool (schema revision "
+                          "'0099_future'; this rltool knows up to '0002_episode_rules'): upgrade rltool to read it\n")
