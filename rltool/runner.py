@@ -12,6 +12,7 @@ import sys
 import tempfile
 import time
 import traceback
+import unicodedata
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
@@ -112,7 +113,8 @@ def split_overrides(
 
 
 def name_problem(name: str) -> str | None:
-    """Why ``name`` cannot name a run (empty, or it reads as an id or 'latest' and could never be looked up)."""
+    """Why ``name`` cannot name a run: empty, read as an id or 'latest' (never looked up), taken for an option, or
+    more than one line of printable text (a newline, tab or control character); inner spaces are fine."""
     bare = name.strip()
     if not bare:
         return "is empty; give a word"
@@ -120,6 +122,12 @@ def name_problem(name: str) -> str | None:
         return "could never be looked up (it reads as an id or 'latest'); use a word"
     if bare.startswith("-"):
         return "starts with '-', so commands would read it as an option; use a word"
+    bad = next((c for c in name if unicodedata.category(c) in ("Cc", "Zl", "Zp")), None)
+    if bad is not None:  # listings and notes print a name on one line, and a shell types it back only quoted
+        named = {"\n": "a newline", "\r": "a carriage return", "\t": "a tab"}
+        kind = "control character" if unicodedata.category(bad) == "Cc" else "line separator"
+        what = named.get(bad, f"the {kind} U+{ord(bad):04X}")
+        return f"contains {what}; give one line of printable characters (inner spaces are fine)"
     return None
 
 

@@ -70,3 +70,27 @@ def test_a_read_only_store_of_a_newer_rltool_says_to_upgrade_rltool(cli, tmp_pat
     assert res.exit_code == 2
     assert res.output == (f"error: database '{url}' is read-only and was written by a newer rltool (schema revision "
                           "'0099_future'; this rltool knows up to '0002_episode_rules'): upgrade rltool to read it\n")
+
+
+@pytest.mark.parametrize(("name", "what"), [("a\nb", "a newline"), ("a\tb", "a tab"), ("a\rb", "a carriage return"),
+                                            ("a\x07b", "the control character U+0007"),
+                                            ("a\u2028b", "the line separator U+2028")])  # fmt: skip
+def test_a_run_name_of_more_than_one_printable_line_is_refused(cli, tmp_path, name, what) -> None:
+    db = tmp_path / "names.db"
+    res = cli("run", "gridworld", "q-learning", "-e", "1", "-q", "--name", name, "--db", str(db))
+    assert res.exit_code == 2
+    assert res.output == (f"error: --name {name!r} contains {what}; give one line of printable characters (inner "
+                          "spaces are fine)\n")
+    assert not db.exists()  # refused before the file is made
+
+
+def test_a_run_name_with_inner_spaces_is_kept_and_finds_the_run_and_tag_refuses_a_newline(cli, tmp_path) -> None:
+    db = str(tmp_path / "names.db")
+    assert cli("run", "gridworld", "q-learning", "-e", "1", "-q", "--seed", "0", "--name", "two words", "--db",
+               db).exit_code == 0  # fmt: skip
+    res = cli("show", "two words", "--json", "--db", db)
+    assert res.exit_code == 0 and json.loads(res.stdout)["name"] == "two words"
+    res = cli("tag", "two words", "--name", "x\ny", "--db", db)
+    assert res.exit_code == 2
+    assert res.output == ("error: --name 'x\\ny' contains a newline; give one line of printable characters (inner "
+                          "spaces are fine)\n")
