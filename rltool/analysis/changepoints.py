@@ -78,16 +78,23 @@ def as_signal(signal: np.ndarray) -> np.ndarray:
     return x
 
 
+#: Smallest noise unit of a detector, as a fraction of the series' largest absolute value (per column offline):
+#: a spread below it is float dust, whatever the series' units.
+_NOISE_FLOOR = 1e-6
+
+
 def robust_sigma(x: np.ndarray) -> np.ndarray:
-    """Per-column noise level of ``x`` (n, d): MAD of first differences, falling back to the SD, else 1."""
+    """Per-column noise level of ``x`` (n, d): MAD of first differences, falling back to the SD, at least
+    ``_NOISE_FLOOR`` of the column's largest ``|x|`` (so the result scales with the series), else 1 (all zeros)."""
     x = as_signal(x)
     if len(x) < 3:
         return np.ones(x.shape[1])
+    floor = _NOISE_FLOOR * np.abs(x).max(axis=0)
     diffs = np.diff(x, axis=0)
     mad = np.median(np.abs(diffs - np.median(diffs, axis=0)), axis=0) / _MAD_DIFF_SCALE
     sd = x.std(axis=0, ddof=1)
-    sigma = np.where(mad > 1e-12, mad, sd)
-    return np.where(sigma > 1e-12, sigma, 1.0)
+    sigma = np.maximum(np.where(mad > floor, mad, sd), floor)
+    return np.where(sigma > 0, sigma, 1.0)
 
 
 def bin_signal(x: np.ndarray, max_points: int | None) -> tuple[np.ndarray, np.ndarray]:
@@ -355,10 +362,6 @@ def _predict_n(algo: object, n_changes: int, n: int, min_size: int) -> list[int]
 # ---------------------------------------------------------------------------------------
 # Online detectors
 # ---------------------------------------------------------------------------------------
-#: Smallest noise unit of an online detector, as a fraction of the series' largest absolute value.
-_NOISE_FLOOR = 1e-6
-
-
 def _reference(x: np.ndarray, magnitude: float) -> tuple[float, float]:
     """Mean and SD (ddof=1) of a warm-up window, the in-control reference; the SD is at least ``_NOISE_FLOOR`` of
     ``magnitude`` (the series' largest ``|x|``), so a constant warm-up gets a unit in the series' own scale."""
@@ -495,9 +498,14 @@ class Bocpd:
     ``max_points`` is averaged into bins first and an alarm is dated at the end of its bin.  A
     change is signalled at the first sample where the posterior probability of a run shorter
     than ``lag`` exceeds ``threshold``; the next alarm needs that probability to fall below it again.
+
+    A two-valued series (success, learning flags) is read as Bernoulli instead (:func:`_bernoulli_log_pred`): a
+    Gaussian fitted to runs of one value has no spread, so each return to the other value read as a new change.
     """
 
     online: ClassVar[bool] = True
+    #: The model of the last fitted series: ``bernoulli`` for a two-valued one, else ``normal``.
+    model_: str = "normal"
 
     def __init__(
         self,
@@ -535,11 +543,16 @@ class Bocpd:
         ends = np.append(starts[1:], len(raw)) - 1  # a bin's mean is known at its last sample
         self.resolution_ = int(starts[1] - starts[0]) if len(starts) > 1 else 1
         n = len(x)
+        values = np.unique(x)
+        self.model_ = "bernoulli" if len(values) == 2 else "normal"
         if n <= self.warmup:
             self._changes = []
             return self
-        mu, sigma = _reference(x[: self.warmup], float(np.abs(x).max()))
-        z = (x - mu) / sigma
+        if self.model_ == "bernoulli":
+            z = (x == values[1]).astype(float)  # 1 for the higher value
+        else:
+            mu, sigma = _reference(x[: self.warmup], float(np.abs(x).max()))
+            z = (x - mu) / sigma
         r_max = self.max_run
         log_h = math.log(1.0 / self.expected_run)
         log_1h = math.log1p(-1.0 / self.expected_run)
@@ -563,11 +576,13 @@ class Bocpd:
         for t in range(n):
             v = z[t]
             m = min(t + 1, r_max)  # run lengths 0..m-1 are live before this sample
-            # Student-t predictive (df 2*alpha) of v under each live run length.
-            c = 2.0 * beta[:m] * (kappa[:m] + 1) / kappa[:m]
-            log_pred = (
-                log_norm[:m] - 0.5 * np.log(np.pi * c) - (alpha[:m] + 0.5) * np.log1p((v - mean[:m]) ** 2 / c)
-            )
+            if self.model_ == "bernoulli":
+                log_pred = _bernoulli_log_pred(cum[t] - cum[t - r[:m]], r[:m], bool(v))
+            else:  # Student-t predictive (df 2*alpha) of v under each live run length
+                c = 2.0 * beta[:m] * (kappa[:m] + 1) / kappa[:m]
+                log_pred = (
+                    log_norm[:m] - 0.5 * np.log(np.pi * c) - (alpha[:m] + 0.5) * np.log1p((v - mean[:m]) ** 2 / c)
+                )
             joint = log_p[:m] + log_pred
             cp = np.logaddexp.reduce(joint) + log_h
             grown = joint + log_1h
@@ -603,6 +618,28 @@ class Bocpd:
     def predict(self) -> list[int]:
         """Indices at which a change was signalled."""
         return list(self._changes)
+
+
+#: Prior weight of a Bernoulli run being constant (all of one value, either value alike); the rest is uniform on p.
+_CONSTANT_RUN = 0.5
+
+
+def _bernoulli_log_pred(ones: np.ndarray, r: np.ndarray, value: bool) -> np.ndarray:
+    """Log predictive of the next 0/1 sample after runs of ``r`` samples with ``ones`` ones each: a prior half on a
+    constant run (success 1 every episode, learning off throughout), half uniform on p.  So the first departure from
+    a constant stretch is a change, as for a constant warm-up of the Gaussian model, and a mixed run is Beta(1, 1)."""
+    from scipy.special import gammaln
+
+    zeros = r - ones
+    constant = math.log(_CONSTANT_RUN / 2)
+    log_one = np.where(zeros == 0, constant, -np.inf)  # the run so far is all ones (or empty)
+    log_zero = np.where(ones == 0, constant, -np.inf)
+    log_uniform = math.log1p(-_CONSTANT_RUN) + gammaln(zeros + 1) + gammaln(ones + 1) - gammaln(r + 2)
+    same = log_one if value else log_zero
+    count = ones if value else zeros
+    with np.errstate(divide="ignore"):
+        top = np.logaddexp(same, log_uniform + np.log((count + 1) / (r + 2)))
+    return top - np.logaddexp(np.logaddexp(log_one, log_zero), log_uniform)
 
 
 # ---------------------------------------------------------------------------------------
