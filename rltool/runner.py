@@ -59,6 +59,15 @@ class RunSpec:
     sweep_id: str | None = None
     env_base: dict[str, Any] = field(default_factory=dict)
     algo_base: dict[str, Any] = field(default_factory=dict)
+    #: Where a setting given outside the command line came from (config key → its file), for messages.
+    origins: dict[str, str] = field(default_factory=dict)
+
+    def given(self, key: str, flag: str, value: Any = None) -> str:
+        """How a message names setting ``key``: ``seed in F.toml`` when a config file gave it, else its flag
+        (``--seed``); with ``value``: ``name 'x' in F.toml`` or ``--name 'x'``."""
+        file = self.origins.get(key)
+        shown = "" if value is None else f" {value!r}"
+        return f"{key}{shown} in {file}" if file else f"{flag}{shown}"
 
 
 @dataclass
@@ -147,20 +156,21 @@ def resolve(spec: RunSpec) -> Resolved:
     algo_params = algo_plugin.Params.from_dict({**spec.algo_base, **algo_vals}, owner=spec.algo)
     for budget_key, value in (("episodes", spec.episodes), ("steps", spec.steps)):
         if value is not None and value < 1:
-            raise ParamError(f"the {budget_key} budget (--{budget_key}, or {budget_key} in a config file) must be "
-                             f">= 1, got {value}")  # fmt: skip
+            raise ParamError(f"the {budget_key} budget ({spec.given(budget_key, '--' + budget_key)}) must be >= 1, "
+                             f"got {value}")  # fmt: skip
     problem = name_problem(spec.name) if spec.name is not None else None
     if problem:
-        raise ParamError(f"--name {spec.name!r} {problem}")
+        raise ParamError(f"{spec.given('name', '--name', spec.name)} {problem}")
     for text, what in [(t, "--tag") for t in spec.tags] + ([(spec.sweep_id, "--sweep")] if spec.sweep_id is not None
                                                              else []):  # fmt: skip
         if not str(text).strip() or str(text) != str(text).strip():
-            raise ParamError(f"{what} {text!r}: give a word without surrounding spaces (it is matched exactly)")
+            label = spec.given("sweep", what, text) if what == "--sweep" else f"{what} {text!r}"
+            raise ParamError(f"{label}: give a word without surrounding spaces (it is matched exactly)")
         if what == "--tag" and "," in str(text):  # listings join tags with commas: 'a,b' would read as two
             raise ParamError(f"--tag {text!r} contains a comma, which listings use between tags; give one tag per "
                              "--tag")
     if spec.seed is not None and not 0 <= spec.seed <= MAX_SEED:
-        raise ParamError(f"--seed must be in [0, {MAX_SEED}], got {spec.seed}")
+        raise ParamError(f"{spec.given('seed', '--seed')} must be in [0, {MAX_SEED}], got {spec.seed}")
     if spec.eval_mode not in EVAL_MODES:
         raise choose("--eval-mode", spec.eval_mode, EVAL_MODES, cls=ParamError)
     if spec.episodes is None and spec.steps is None:

@@ -182,8 +182,16 @@ def run(
         spec.tags = list(dict.fromkeys([*spec.tags, *cfg["tags"]]))
     if "eval_episodes" in cfg:
         spec.eval_episodes = int(cfg["eval_episodes"])
+    # a refused value names the file it came from; one the command line replaces, the flag
+    spec.origins = {k: str(config) for k in ("episodes", "steps", "seed", "name", "eval_mode", "sweep",
+                                             "eval_episodes") if k in cfg}  # fmt: skip
     if episodes is not None or steps is not None:
         spec.episodes, spec.steps = episodes, steps
+        spec.origins.pop("episodes", None), spec.origins.pop("steps", None)
+    for key, value in (("seed", seed), ("name", name), ("eval_episodes", eval_episodes), ("eval_mode", eval_mode),
+                       ("sweep", sweep)):  # fmt: skip
+        if value is not None:
+            spec.origins.pop(key, None)
     if seed is not None:
         spec.seed = seed
     if name is not None:
@@ -195,7 +203,7 @@ def run(
     if eval_mode is not None:
         spec.eval_mode = eval_mode
     if spec.eval_episodes < 0:
-        raise UsageError(f"--eval-episodes must be >= 0, got {spec.eval_episodes}")
+        raise UsageError(f"{spec.given('eval_episodes', '--eval-episodes')} must be >= 0, got {spec.eval_episodes}")
     if eval_mode is not None and not spec.eval_episodes and eval_mode in ("deterministic", "stochastic", "both"):
         raise UsageError("--eval-mode says how the final evaluation plays, but there is none: give --eval-episodes N "
                          "too")  # a config file may list eval_mode beside eval_episodes = 0, as a default
@@ -209,6 +217,9 @@ def run(
 
         if seeds is not None and seed is not None:
             raise UsageError("give --seed or --seeds, not both")
+        if seeds is not None:  # they replace a config file's seed, as a grid's values replace its params
+            spec.seed = None
+            spec.origins.pop("seed", None)
         if jobs < 1:
             raise UsageError(f"--jobs must be >= 1, got {jobs}")
         # A grid without --seeds: every combination plays the same seed (--seed, or one drawn for all).

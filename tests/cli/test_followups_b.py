@@ -94,3 +94,32 @@ def test_a_run_name_with_inner_spaces_is_kept_and_finds_the_run_and_tag_refuses_
     assert res.exit_code == 2
     assert res.output == ("error: --name 'x\\ny' contains a newline; give one line of printable characters (inner "
                           "spaces are fine)\n")
+
+
+@pytest.mark.parametrize(("line", "error"), [
+    ("seed = -1", "seed in {f} must be in [0, 4294967295], got -1"),
+    ('name = "12"', "name '12' in {f} could never be looked up (it reads as an id or 'latest'); use a word"),
+    ('sweep = " s"', "sweep ' s' in {f}: give a word without surrounding spaces (it is matched exactly)"),
+    ("steps = -5", "the steps budget (steps in {f}) must be >= 1, got -5"),
+    ("eval_episodes = -1", "eval_episodes in {f} must be >= 0, got -1"),
+])  # fmt: skip
+def test_a_refused_config_value_is_named_by_its_key_and_file_not_by_a_flag(cli, tmp_path, line, error) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'env = "gridworld"\nalgo = "q-learning"\n{line}\n')
+    db = tmp_path / "cfg.db"
+    res = cli("run", "--config", str(cfg), "-q", "--db", str(db))
+    assert res.exit_code == 2
+    assert res.output == f"error: {error.format(f=cfg)}\n"
+    assert not db.exists()
+
+
+def test_a_config_value_the_command_line_replaces_is_not_blamed_and_seeds_replace_its_seed(cli, tmp_path) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('env = "gridworld"\nalgo = "q-learning"\nepisodes = 1\nseed = -1\nname = "12"\n')
+    db = str(tmp_path / "cfg.db")
+    res = cli("run", "--config", str(cfg), "-q", "--name", "13", "--seed", "2", "--db", db)
+    assert res.exit_code == 2
+    assert res.output == "error: --name '13' could never be looked up (it reads as an id or 'latest'); use a word\n"
+    res = cli("run", "--config", str(cfg), "--name", "ok", "--seeds", "0-1", "--json", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert [r["seed"] for r in json.loads(res.stdout)["runs"]] == [0, 1]
