@@ -29,6 +29,30 @@ class RunNote(UserWarning):
     """What the person who started a run should know about how it went (``rltool run`` prints ``note: ...``)."""
 
 
+class _WatchedEnv(RecordedEnv):
+    """A recorded env that tells its run when an episode begins (a training one past the step budget is noted)."""
+
+    begins: Any = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
+        """Say an episode begins, then reset and record as :class:`RecordedEnv` does."""
+        if self.begins is not None:
+            self.begins()
+        return super().reset(**kwargs)
+
+
+class _WatchedParallelEnv(RecordedParallelEnv):
+    """:class:`_WatchedEnv` for a PettingZoo ParallelEnv."""
+
+    begins: Any = None
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Say a game begins, then reset and record as :class:`RecordedParallelEnv` does."""
+        if self.begins is not None:
+            self.begins()
+        return super().reset(seed=seed, options=options)
+
+
 class Context:
     """Implements :class:`rltool.api.RunContext` for one run."""
 
@@ -71,6 +95,12 @@ class Context:
         #: Metric values not stored (NaN or infinite): key → [first value, its step, how many].
         self._dropped_metrics: dict[str, list[Any]] = {}
         self._names = names
+        #: Training steps taken when each training episode past the step budget began (one that stops on time
+        #: begins none, or only resets an env it then leaves).
+        self._begun_past_steps: list[int] = []
+        #: Steps of the algorithm's whole rollouts (SB3's n_steps × n_envs), when it learns in them: it then runs
+        #: to the end of one past a step budget, as it says when the run starts (the runner sets it).
+        self.rollout_steps: int | None = None
         recorder.plugin_names = self.plugin_names
         recorder.note = self.note
 
@@ -94,9 +124,10 @@ class Context:
         """A new recorded env instance (each copy gets its own ``slot`` and seed offset)."""
         env = self.env_plugin.make(self.env_params, seed=self.seed + slot)
         if is_parallel_env(env):
-            wrapped: Any = RecordedParallelEnv(env, self.recorder, slot, team=self.team)
+            wrapped: Any = _WatchedParallelEnv(env, self.recorder, slot, team=self.team)
         else:
-            wrapped = RecordedEnv(env, self.recorder, slot)
+            wrapped = _WatchedEnv(env, self.recorder, slot)
+        wrapped.begins = self._episode_begins
         self._envs.append(wrapped)
         return wrapped
 
@@ -180,6 +211,7 @@ class Context:
                 raise ValueError(f"rules: {len(ids)} ids, {len(counts)} counts and {len(sums)} sums")
         text = dumps(extra, what="ctx.record_episode extra") if extra else None
         rec = self.recorder
+        self._episode_begins()
         if count_steps:
             rec.add_steps(int(length))
         rec.write(agent, rec.steps_done(), ret, int(length), stats, learning, success, terminated, wall_s, text, rules)
@@ -217,16 +249,34 @@ class Context:
                   "empty")  # fmt: skip
         bad.clear()
 
+    def _episode_begins(self) -> None:
+        """Keep the step count at which a training episode begins once the step budget was spent."""
+        steps, done = self.budget.steps, self.recorder.steps_done("train")
+        if steps is not None and self.recorder.mode == "train" and done >= steps:
+            self._begun_past_steps.append(done)
+
     def note_overrun(self) -> None:
-        """A note when training played more episodes than its budget by more than its env copies can finish in one
-        step (those, SB3's vector envs for one, say so themselves) and, for an algorithm that closes its episodes
-        itself, the one it may play before closing the last: the algorithm does not stop at should_stop."""
-        budget, played = self.budget.episodes, self.recorder.episodes_done("train")
-        allowed = max(0, len(self._envs) - 1) + (1 if self.recorder.wait_for_algo else 0)
-        if budget is None or self.stop_requested or played <= budget + allowed:
+        """A note when training played more episodes than its budget, or began more episodes once its step budget
+        was spent, by more than its env copies can finish (or begin) in one step (those, SB3's vector envs for one,
+        say so themselves) and, for an algorithm that closes its episodes itself, the one it may play before closing
+        the last: the algorithm does not stop at should_stop. A step budget ends with the episode (or the whole
+        rollout) that reaches it, unnoted."""
+        if self.stop_requested:
             return
-        self.note(f"{self.plugin_names()[1]} played {played} training episodes against a budget of {budget}: it does "
-                  "not stop when ctx.should_stop() says so (every episode is stored and counted)")  # fmt: skip
+        allowed = max(0, len(self._envs) - 1) + (1 if self.recorder.wait_for_algo else 0)
+        algo = self.plugin_names()[1]
+        budget, played = self.budget.episodes, self.recorder.episodes_done("train")
+        if budget is not None and played > budget + allowed:
+            self.note(f"{algo} played {played} training episodes against a budget of {budget}: it does not stop when "
+                      "ctx.should_stop() says so (every episode is stored and counted)")  # fmt: skip
+            return
+        steps, taken = self.budget.steps, self.recorder.steps_done("train")
+        begun = sum(1 for at in self._begun_past_steps if at < taken)  # an env reset and then left took no step
+        if steps is None or self.rollout_steps or begun <= allowed:
+            return
+        self.note(f"{algo} took {taken} training steps against a budget of {steps}, "
+                  f"beginning {begun} episode{'s' if begun > 1 else ''} once it was spent: it does not stop when "
+                  "ctx.should_stop() says so (every step is stored and counted)")  # fmt: skip
 
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the episode being played (or about to start)."""

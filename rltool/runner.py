@@ -481,6 +481,7 @@ def execute(
         parent_id=spec.parent_id, names=(spec.env, spec.algo),
     )  # fmt: skip
     ctx.lineage = config["lineage"]
+    ctx.rollout_steps = res.algo_plugin.rollout_steps(res.algo_params)
     recorder.stop_requested = lambda: ctx.stop_requested
 
     def evaluated() -> tuple[int, int]:

@@ -66,7 +66,7 @@ class LinePlugin(EnvPlugin):
 class StepperParams(Params):
     what: str = param("none", "misbehaviour", choices=("none", "metric_nan", "event_np", "event_obj", "extra_np",
                                                        "extra_obj", "ret_nan", "refused_last", "overrun",
-                                                       "td_nan"))  # fmt: skip
+                                                       "td_nan", "overrun_steps"))  # fmt: skip
     at: int = param(2, "episode of the misbehaviour", range=(1, None))
 
 
@@ -82,7 +82,10 @@ class Stepper(AlgoPlugin):
         env = ctx.make_env()
         k = 0
         losses = [float("nan"), float("inf"), float("nan"), float("nan")]
-        while not ctx.should_stop() or (params.what == "overrun" and k < ctx.budget.episodes + params.at):
+        past = k  # overrun_steps: the episodes played once the step budget was spent
+        while (not ctx.should_stop() or (params.what == "overrun" and k < ctx.budget.episodes + params.at)
+               or (params.what == "overrun_steps" and past < params.at)):  # fmt: skip
+            past += ctx.budget_spent()
             k += 1
             if params.what == "ret_nan" and k == params.at:
                 ctx.record_episode(ret=float("nan"), length=3)
@@ -214,6 +217,28 @@ def test_an_algorithm_playing_past_its_episode_budget_is_noted(store, plugins) -
     with warnings.catch_warnings():
         warnings.simplefilter("error", RunNote)  # one that stops on time gets no note
         _run(store)
+
+
+def test_an_algorithm_playing_past_its_step_budget_is_noted(store, plugins) -> None:
+    """A step budget of 7 ends with the third 3-step episode (9 steps); two more begun after it are noted."""
+    def steps_run(at: str) -> int:
+        spec = RunSpec(env="line", algo="stepper", steps=7, seed=0, overrides={"what": "overrun_steps", "at": at})
+        return execute(store, spec).run_id
+
+    with pytest.warns(RunNote) as notes:
+        run_id = steps_run("2")
+    assert [str(n.message) for n in notes] == [
+        "stepper took 15 training steps against a budget of 7, beginning 2 episodes once it was spent: it does not "
+        "stop when ctx.should_stop() says so (every step is stored and counted)"
+    ]
+    assert read.run(store, run_id)["n_steps"] == 15
+    with warnings.catch_warnings():  # one episode past: an algorithm closing its episodes may play it, unnoted
+        warnings.simplefilter("error", RunNote)
+        steps_run("1")
+    with warnings.catch_warnings():  # one that stops with the episode reaching the budget gets no note
+        warnings.simplefilter("error", RunNote)
+        assert read.run(store, execute(store, RunSpec(env="line", algo="stepper", steps=7, seed=0)).run_id)[
+            "n_steps"] == 9  # fmt: skip
 
 
 def test_nan_td_errors_are_said_once_and_their_episodes_stored_without_td_statistics(store, plugins) -> None:
