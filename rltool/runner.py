@@ -452,14 +452,16 @@ def execute(
     load_from: str | None = None,
     extra_config: Mapping[str, Any] | None = None,
     stop_notice: int | None = None,
+    prepared: Resolved | None = None,
 ) -> RunResult:
     """Run a spec to completion; the run row always ends completed, interrupted or failed.
 
     With ``load_from`` (a checkpoint path) nothing is trained: the loaded policy is only evaluated. ``stop_notice``:
     a signal that, from ``on_start`` to the run's end, stops it as one Ctrl-C does however many times it comes (a
-    sweep's seed is told so that its sweep died, which Linux may say several times).
+    sweep's seed is told so that its sweep died, which Linux may say several times). ``prepared``: what
+    :func:`prepare` gave for this spec and store just before, whose checks are then not made again.
     """
-    res = prepare(store, spec, stage=load_from is None)
+    res = prepared if prepared is not None else prepare(store, spec, stage=load_from is None)
     config = config_of(spec, res)
     config["lineage"] = res.lineage
     found = None if load_from else res.algo_plugin.sources(res.env_params, res.algo_params, store=store,

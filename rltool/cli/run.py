@@ -230,6 +230,7 @@ def run(
             check_jobs(spec, chosen, sweep_args[1], sweep_args[2], runner.resolve)
     elif jobs != 1:
         raise UsageError("--jobs runs several seeds side by side: give --seeds or --grid too")
+    prepared, swept = None, False  # prepare's checks, once made here: execute and run_sweep do not make them again
     if store is None:
         runner.resolve(spec)  # plugins, params, budget, name: a typo is refused before a database file is made
         made = _files_a_new_store_makes(db)
@@ -241,8 +242,9 @@ def run(
             try:
                 if sweep_args is not None:
                     check_jobs(spec, sweep_args[0], sweep_args[1], sweep_args[2], lambda s: runner.prepare(store, s))
+                    swept = True
                 else:
-                    runner.prepare(store, spec)
+                    prepared = runner.prepare(store, spec)
             except UsageError:
                 _remove_new_store(store, made)
                 raise
@@ -251,7 +253,7 @@ def run(
 
         chosen, grid_items, set_keys = sweep_args
         raise typer.Exit(run_sweep(store, spec, chosen, jobs=jobs, quiet=quiet, as_json=as_json, grid=grid_items,
-                                   set_keys=set_keys))  # fmt: skip
+                                   set_keys=set_keys, checked=swept))  # fmt: skip
 
     holder = name_holder(store, spec.name) if spec.name else None  # said once the run passed its checks
     final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))
@@ -277,6 +279,7 @@ def run(
                 store, spec,
                 on_start=on_start,
                 on_episode=progress.episode if progress else None,
+                prepared=prepared,
             )  # fmt: skip
         if progress:
             progress.finish(store, result.run_id)

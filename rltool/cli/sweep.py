@@ -112,10 +112,12 @@ def check_jobs(spec: Any, seeds: list[int], grid: list[tuple[str, list[str]]], s
 
 
 def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool, as_json: bool,
-              grid: list[tuple[str, list[str]]] | None = None, set_keys: Iterable[str] = ()) -> int:  # fmt: skip
+              grid: list[tuple[str, list[str]]] | None = None, set_keys: Iterable[str] = (),
+              checked: bool = False) -> int:  # fmt: skip
     """Run ``spec`` once per seed and grid combination (``jobs`` at a time); print a line per finished run and a
     table; the exit code is 0 when every run completed, 130 after Ctrl-C, 1 when one failed. ``set_keys``: the
-    keys given with ``--set``, which a grid key may not repeat (a config file's values are defaults it overrides)."""
+    keys given with ``--set``, which a grid key may not repeat (a config file's values are defaults it overrides).
+    ``checked``: :func:`check_jobs` with ``runner.prepare`` was just made on this store (it is not made again)."""
     from rltool import runner
     from rltool.cli.common import console
 
@@ -125,7 +127,8 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     work = jobs_of(seeds, grid)
     if not spec.sweep_id:
         spec.sweep_id = f"{spec.env}-{spec.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
-    check_jobs(spec, seeds, grid, set_keys, lambda s: runner.prepare(store, s))
+    if not checked:
+        check_jobs(spec, seeds, grid, set_keys, lambda s: runner.prepare(store, s))
     out = console()
     live: dict[Job, subprocess.Popen] = {}
     told: set[Job] = set()  # the seeds the sweep has passed a stop on to

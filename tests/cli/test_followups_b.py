@@ -123,3 +123,24 @@ def test_a_config_value_the_command_line_replaces_is_not_blamed_and_seeds_replac
     res = cli("run", "--config", str(cfg), "--name", "ok", "--seeds", "0-1", "--json", "--db", db)
     assert res.exit_code == 0, res.output
     assert [r["seed"] for r in json.loads(res.stdout)["runs"]] == [0, 1]
+
+
+@pytest.mark.parametrize(("extra", "calls"), [(["--seed", "0"], 1), (["--seeds", "0-1", "--grid", "alpha=0.1,0.2"], 2)])
+def test_a_first_run_into_a_new_file_makes_prepares_checks_once(cli, tmp_path, monkeypatch, extra, calls) -> None:
+    """Once before the new file is kept (a refused run removes it), not again when the run (or sweep) starts: one
+    call per grid combination in this process (each seed's own process makes its run's)."""
+    from rltool import runner
+
+    made: list[str] = []
+    real = runner.prepare
+
+    def counted(store, spec, **kwargs):  # noqa: ANN001, ANN202
+        made.append(spec.name)
+        return real(store, spec, **kwargs)
+
+    monkeypatch.setattr(runner, "prepare", counted)
+    db = tmp_path / "first.db"
+    res = cli("run", "gridworld", "q-learning", "-e", "1", "-q", "--db", str(db), *extra)
+    assert res.exit_code == 0, res.output
+    assert len(made) == calls
+    assert len(json.loads(cli("runs", "--json", "--db", str(db)).stdout)) == (1 if calls == 1 else 4)
