@@ -43,9 +43,9 @@ def train(seeds: list[int], db: str, logs: Path) -> None:
     print(f"trained {len(seeds)} seeds + random in {time.perf_counter() - t0:.0f} s; exit codes {codes}")
 
 
-def report(db: str, out: Path) -> None:
+def report(seeds: list[int], db: str, out: Path) -> None:
     """``rltool compare`` of both evaluation modes (printed and kept), and ``rltool export`` to LaTeX and CSV."""
-    names = [f"pistonball-ppo-s{s}" for s in (0, 1, 2)] + ["pistonball-random"]
+    names = [f"pistonball-ppo-s{s}" for s in seeds] + ["pistonball-random"]
     env = {**os.environ, "COLUMNS": "200"}
     cmd = [sys.executable, "-c", "from rltool.cli.main import main; main()", "compare", *names, "--mode", "both",
            "--db", db]  # fmt: skip
@@ -72,7 +72,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
         train(args.seeds, args.db, out)
-    report(args.db, out)
+    report(args.seeds, args.db, out)
 
 
 if __name__ == "__main__":

@@ -117,6 +117,8 @@ class Params:
                 )
             kwargs[key] = coerce(raw, hints.get(key, Any), key=key, owner=owner)
         obj = cls(**kwargs)
+        if owner:
+            object.__setattr__(obj, "_owner", owner)
         obj.check()
         return obj
 
@@ -129,15 +131,21 @@ class Params:
                 close = difflib.get_close_matches(str(value).lower(), [str(c) for c in choices], n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 raise ParamError(
-                    f"{f.name}={value!r} is not allowed; choose one of {', '.join(map(str, choices))}{hint}"
+                    f"{self.value_text(f.name, value)} is not allowed; choose one of {', '.join(map(str, choices))}"
+                    f"{hint}"
                 )
             rng = f.metadata.get("range")
             if rng is not None and value is not None:
                 open_lo = bool(f.metadata.get("exclusive_lo", False))
                 if out_of_range(value, rng, exclusive_lo=open_lo):
-                    raise ParamError(
-                        f"{f.name}={value!r} is out of range; it must be {range_text(rng, exclusive_lo=open_lo)}"
-                    )
+                    raise ParamError(f"{self.value_text(f.name, value)} is out of range; it must be "
+                                     f"{range_text(rng, exclusive_lo=open_lo)}")
+
+    def value_text(self, name: str, value: Any) -> str:
+        """``name=value`` for an error message, with `` for PLUGIN`` when :meth:`from_dict` was told the plugin (the
+        way a type error names it)."""
+        owner = getattr(self, "_owner", "")
+        return f"{name}={value!r}" + (f" for {owner}" if owner else "")
 
     def to_dict(self) -> dict[str, Any]:
         """Every field (defaults included) as JSON-ready values."""

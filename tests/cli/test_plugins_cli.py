@@ -27,7 +27,7 @@ def test_ranges_are_shown_as_the_errors_state_them() -> None:
     (line,) = [ln for ln in out.splitlines() if "│ eval_freq " in ln]
     assert "keeping the best (≥ 0)" in line
     res = CliRunner().invoke(app, ["run", "CartPole-v1", "ppo", "--set", "eval_freq=-1"])
-    assert res.exit_code == 2 and "eval_freq=-1 is out of range; it must be ≥ 0" in res.output
+    assert res.exit_code == 2 and "eval_freq=-1 for ppo is out of range; it must be ≥ 0" in res.output
 
 
 @pytest.mark.parametrize(
@@ -40,7 +40,7 @@ def test_a_lower_bound_the_run_refuses_is_shown_as_exclusive(algo: str, name: st
     (line,) = [ln for ln in out.splitlines() if f"│ {name} " in ln]
     assert line.rstrip(" │").endswith("(> 0.0)"), line
     res = CliRunner().invoke(app, ["run", "hallway", algo, "--set", f"{name}=0"])
-    assert res.exit_code == 2 and f"{name}=0 is out of range; it must be > 0" in res.output
+    assert res.exit_code == 2 and f"{name}=0 for {algo} is out of range; it must be > 0" in res.output
 
 
 def _broken_plugin_dir(tmp_path: Path) -> Path:

@@ -86,7 +86,7 @@ def test_periodic_checkpoints_are_kept_and_can_be_evaluated(store) -> None:
     assert arts["step"].tolist() == [128, 256, 320]
     child = evaluate_run(store, str(run), checkpoint="step-128", episodes=2, mode="deterministic")
     assert read.run(store, child.run_id)["config"]["evaluation"]["checkpoint"] == "step-128"
-    with pytest.raises(ParamError, match="save_freq=-1 is out of range"):
+    with pytest.raises(ParamError, match="save_freq=-1 for ppo is out of range"):
         execute(store, RunSpec(env="CartPole-v1", algo="ppo", steps=64, seed=0, overrides={"save_freq": "-1"}))
 
 

@@ -122,7 +122,7 @@ def test_valid_optimizer_kwargs_still_train(cli) -> None:
          "Adam refuses them (ValueError: Invalid epsilon value: -1)"),
         ("CartPole-v1", "a2c", ['policy_kwargs={"optimizer_kwargs":{"eps":1e-6}}'],
          "with use_rms_prop=true, A2C builds its RMSprop optimiser itself"),
-        ("CartPole-v1", "ppo", ["clip_range_vf=0"], "clip_range_vf=0.0 is out of range; it must be > 0.0"),
+        ("CartPole-v1", "ppo", ["clip_range_vf=0"], "clip_range_vf=0.0 for ppo is out of range; it must be > 0.0"),
         ("Pendulum-v1", "sac", ["ent_coef=auto_0"], "ent_coef='auto_0': expected a number (fixed), auto"),
         ("Pendulum-v1", "sac", ["target_entropy=x"], "target_entropy='x': expected a number or auto"),
         ("CartPole-v1", "dqn", ["optimize_memory_usage=true"],

@@ -67,6 +67,13 @@ class RandomPlugin(AlgoPlugin):
         self._play(ctx, None, 0)
         return None
 
+    def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
+        """A uniform random policy has no deterministic form: say so when a deterministic evaluation is asked."""
+        if "deterministic" in eval_modes:
+            return ["random has no deterministic policy: its deterministic evaluation plays uniform random actions, "
+                    "as a stochastic one does"]
+        return []
+
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
-        """Play ``episodes`` random episodes."""
+        """Play ``episodes`` random episodes (``deterministic`` changes nothing: see :meth:`run_notes`)."""
         self._play(ctx, episodes, 1_000_000)

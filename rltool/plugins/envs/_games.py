@@ -337,7 +337,7 @@ class ScheduledParams:
             open_lo = bool(fields.get(name, {}).get("exclusive_lo", False))
             if out_of_range(value, rng, exclusive_lo=open_lo):
                 valid = range_text(rng, exclusive_lo=open_lo)
-                raise ParamError(f"{where}={value!r} is out of range; {name} must be {valid}")
+                raise ParamError(f"{self.value_text(where, value)} is out of range; {name} must be {valid}")
 
     def check(self) -> None:
         """Ranges and choices of the fields (``Params.check``, next in the MRO), at least one step per

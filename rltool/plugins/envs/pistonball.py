@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from rltool.api import INFO_SUCCESS, EnvPlugin, Params, param
+from rltool.api import INFO_SUCCESS, Budget, EnvPlugin, Params, param
 from rltool.errors import ParamError
 
 GRAY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)
@@ -205,6 +205,18 @@ class Pistonball(EnvPlugin):
     )
     multi_agent = True
     team_reward = True
+
+    def run_notes(self, params: Params, budget: Budget) -> list[str]:
+        """Too few pistons for a game: the ball is dropped so near the left wall that games end on their first step
+        (all of them with 2 pistons, about a third with 3; measured on random play)."""
+        assert isinstance(params, PistonballParams)
+        if params.n_pistons == 2:
+            return ["n_pistons=2: the ball starts at the left wall, so every game ends on its first step (return "
+                    "100, success): nothing to learn; 4 or more pistons make a game"]
+        if params.n_pistons == 3:
+            return ["n_pistons=3: the ball starts near the left wall and about a third of the games end on their "
+                    "first step; 4 or more pistons make a game"]
+        return []
 
     def make(self, params: Params, *, seed: int | None = None, render_mode: str | None = None) -> Any:
         """The preprocessed parallel env."""

@@ -90,7 +90,7 @@ def test_init_from_a_run_loads_its_final_consequents(cli, store) -> None:  # noq
 
 def test_facl_refuses_other_envs_and_bad_values(cli) -> None:  # noqa: ANN001
     result = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "engine=fast")
-    assert result.exit_code == 2 and "engine='fast' is not allowed" in result.output
+    assert result.exit_code == 2 and "engine='fast' for facl is not allowed" in result.output
     result = cli("run", "hallway", "facl", "--episodes", "2", "-q", "--set", "init_from=nosuchrun")
     assert result.exit_code != 0 and "nosuchrun" in result.output
 

@@ -270,7 +270,7 @@ class FACLAdaptiveParams(FACLParams):
         """Ranges, choices and the [lo, hi] pairs; a and d divide, so they must be > 0."""
         for name in ("switch_a", "switch_d"):
             if getattr(self, name) == 0:
-                raise ParamError(f"{name}=0 is out of range; it must be > 0 (it divides in Eq. 18)")
+                raise ParamError(f"{self.value_text(name, 0)} is out of range; it must be > 0 (it divides in Eq. 18)")
         super().check()
         costs = as_costs(self.switch_cost)
         if self.switch_cost is not None and (len(costs) not in (1, 2) or any(c < 0 for c in costs)):
@@ -301,7 +301,7 @@ class FACLThresholdParams(FACLParams):
         """Ranges and choices; a threshold of 0 would divide by zero in the switch's output."""
         for name in ("threshold_mean", "threshold_std"):
             if getattr(self, name) == 0:
-                raise ParamError(f"{name}=0 is out of range; it must be > 0")
+                raise ParamError(f"{self.value_text(name, 0)} is out of range; it must be > 0")
         super().check()
 
 
