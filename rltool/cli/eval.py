@@ -57,7 +57,9 @@ def eval_run(
         return
     rows = summarise(read.episodes(store, result.run_id))
     if as_json:
-        typer.echo(json.dumps({"run_id": result.run_id, "modes": rows}, indent=2))
+        # the evaluation run's id as `runs`/`show --json` name it (and run_id, its name before), and the run evaluated
+        typer.echo(json.dumps({"id": result.run_id, "parent_id": parent, "modes": rows, "run_id": result.run_id},
+                              indent=2))  # fmt: skip
         return
     from rich.table import Table
 

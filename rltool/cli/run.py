@@ -314,15 +314,15 @@ def run(
         why = (f" (the {first[:-1]} budget, {summary['budget'][first]}, ran out before the {other[:-1]} budget, "
                f"{summary['budget'][other]})" if first and other else "")  # fmt: skip
         step_budget = (summary.get("budget") or {}).get("steps")
-        if step_budget and summary["steps"] > step_budget and result.status == "completed":
+        if step_budget and summary["n_steps"] > step_budget and result.status == "completed":
             if why:
                 why = f"{why[:-1]}, at the end of the episode or rollout that reached it)"
             else:
                 why = f" (a step budget of {step_budget} ends with the episode or rollout that reaches it)"
         mean = f"mean return (last {summary['window']}) {returns}; " if summary["window"] else ""  # none finished
         out.print(
-            f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['episodes'], 'episode')}, "
-            f"{_count(summary['steps'], 'step')} in {wall:.1f} s{why}; {mean}see 'rltool show {result.run_id}'",
+            f"run [bold]{result.run_id}[/] {result.status}: {_count(summary['n_episodes'], 'episode')}, "
+            f"{_count(summary['n_steps'], 'step')} in {wall:.1f} s{why}; {mean}see 'rltool show {result.run_id}'",
             soft_wrap=True,
         )
         for mode in ("deterministic", "stochastic"):
@@ -410,17 +410,17 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     eps = read.episodes(store, run_id)
     train = eps[eps["mode"] == "train"]
     out: dict[str, Any] = {
-        "run_id": run_id, "name": row["name"] if isinstance(row["name"], str) else None,
+        "id": run_id, "name": row["name"] if isinstance(row["name"], str) else None,
         "env": row["env"], "algo": row["algo"], "seed": row["seed"],
-        "status": row["status"], "episodes": int(row["n_episodes"]), "steps": int(row["n_steps"]),
+        "status": row["status"], "n_episodes": int(row["n_episodes"]), "n_steps": int(row["n_steps"]),
         "wall_s": round(wall, 3),
     }  # fmt: skip
     budget = (row["config"] or {}).get("budget") or {}
     if budget.get("episodes") is not None or budget.get("steps") is not None:
         out["budget"] = {"episodes": budget.get("episodes"), "steps": budget.get("steps")}
     if budget.get("episodes") is not None and budget.get("steps") is not None:  # both: whichever runs out first
-        out["stopped_by"] = ("steps" if out["steps"] >= budget["steps"] else "episodes"
-                             if out["episodes"] >= budget["episodes"] else None)  # fmt: skip
+        out["stopped_by"] = ("steps" if out["n_steps"] >= budget["steps"] else "episodes"
+                             if out["n_episodes"] >= budget["episodes"] else None)  # fmt: skip
     # The last 100 episodes of each agent (a multi-agent run's rows come sorted by agent, not by time).
     last = train.sort_values(["agent", "episode"]).groupby("agent", sort=True).tail(100)
     by_agent = last.groupby("agent", sort=True)["return"].mean()
@@ -441,6 +441,8 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
             if several:
                 summary["mean_return_by_agent"] = {str(a): float(v) for a, v in by_agent.mean().items()}
             out[f"eval_{mode}"] = summary  # fmt: skip
+    # The names these had before the summary took those of `runs`/`show --json`, kept for scripts reading them.
+    out.update(run_id=run_id, episodes=out["n_episodes"], steps=out["n_steps"])
     return out
 
 

@@ -327,9 +327,9 @@ def _bar(out: Any) -> Any:
 
 def _line(res: dict[str, Any], keys: list[str]) -> str:
     who = ", ".join([f"{k}={res[k]}" for k in keys] + [f"seed {res['seed']}"])
-    if "run_id" not in res:
+    if "id" not in res:
         return f"{who}: {res['status']}: {res.get('error', '')}"
-    text = f"{who}: run {res['run_id']} {res['status']}, {res['episodes']} episodes"
+    text = f"{who}: run {res['id']} {res['status']}, {res['n_episodes']} episodes"
     if res.get("return_last") is not None:
         label = f"mean return (last {res['window']})" if res["window"] > 1 else "return"
         text += f", {label} {_returns(res)}"
@@ -358,8 +358,8 @@ def _table(out: Any, sweep: str, rows: list[dict[str, Any]], keys: list[str]) ->
         table.add_column(col, justify="left" if col == "status" or col in keys else "right")
     for r in rows:
         ret = _returns(r) if r.get("return_last") is not None else "-"
-        table.add_row(*[escape(str(r[k])) for k in keys], str(r["seed"]), str(r.get("run_id", "-")), r["status"],
-                      str(r.get("episodes", "-")), str(r.get("steps", "-")), escape(ret),
+        table.add_row(*[escape(str(r[k])) for k in keys], str(r["seed"]), str(r.get("id", "-")), r["status"],
+                      str(r.get("n_episodes", "-")), str(r.get("n_steps", "-")), escape(ret),
                       f"{r['wall_s']:.1f}" if "wall_s" in r else "-")  # fmt: skip
     print_table(out, table)
     done = [r for r in rows if r.get("status") == "completed"]

@@ -29,7 +29,7 @@ def parent(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, int]:
 def _run(db: str, *args: str) -> int:
     res = CliRunner().invoke(app, [*args, "--db", db, "--json"], catch_exceptions=False)
     assert res.exit_code == 0, res.output
-    return int(json.loads(res.output[res.output.index("{"):])["run_id"])
+    return int(json.loads(res.output[res.output.index("{"):])["id"])
 
 
 def _returns(store, run_id: int, mode: str) -> list[float]:

@@ -144,3 +144,26 @@ def test_a_first_run_into_a_new_file_makes_prepares_checks_once(cli, tmp_path, m
     assert res.exit_code == 0, res.output
     assert len(made) == calls
     assert len(json.loads(cli("runs", "--json", "--db", str(db)).stdout)) == (1 if calls == 1 else 4)
+
+
+def test_run_runs_show_and_eval_json_name_a_run_with_one_vocabulary(cli, tmp_path) -> None:
+    db = str(tmp_path / "vocab.db")
+    res = cli("run", "CartPole-v1", "ppo", "--steps", "64", "--seed", "0", "--set", "n_steps=64", "--set",
+              "batch_size=32", "--set", "n_epochs=1", "--name", "v", "--json", "--db", db)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    ran = json.loads(res.stdout)
+    shared = ("id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps")
+    (listed,) = json.loads(cli("runs", "--json", "--db", db).stdout)
+    shown = json.loads(cli("show", "v", "--json", "--db", db).stdout)
+    assert [ran[k] for k in shared] == [listed[k] for k in shared] == [shown[k] for k in shared]
+    assert (ran["id"], ran["n_steps"]) == (1, 64)
+    assert (ran["run_id"], ran["episodes"], ran["steps"]) == (1, ran["n_episodes"], 64)  # the names before, kept
+    res = cli("eval", "v", "-e", "2", "--mode", "deterministic", "--json", "--db", db)
+    assert res.exit_code == 0, res.output
+    evaluated = json.loads(res.stdout)
+    assert (evaluated["id"], evaluated["parent_id"], evaluated["run_id"]) == (2, 1, 2)
+    (child,) = [r for r in json.loads(cli("runs", "--json", "--db", db).stdout) if r["id"] == evaluated["id"]]
+    assert (child["parent_id"], child["n_episodes"]) == (1, 2) and [m["games"] for m in evaluated["modes"]] == [2]
+    res = cli("run", "CartPole-v1", "random", "-e", "1", "--seeds", "0-1", "--json", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert [(r["id"], r["n_episodes"], r["seed"]) for r in json.loads(res.stdout)["runs"]] == [(3, 1, 0), (4, 1, 1)]

@@ -119,7 +119,7 @@ def _invoke(db: Path, *args: str):  # noqa: ANN202
 def _trained(db: Path, env: str) -> int:
     res = _invoke(db, "run", env, "apifixed", "--episodes", "3", "--seed", "1", "--json")
     assert res.exit_code == 0, res.output
-    return int(json.loads(res.output[res.output.index("{"):])["run_id"])
+    return int(json.loads(res.output[res.output.index("{"):])["id"])
 
 
 def test_changes_that_are_no_params_are_played_from_episode_1_without_offering_final_regime(tmp_path: Path) -> None:
