@@ -137,8 +137,12 @@ def build_model(cfg: Mapping[str, Any]) -> Any:
             st["out"].append(out.reshape(-1))
             return torch.stack(list(st["out"])).mean(0)
 
+    def critic() -> Any:
+        """A value MLP on the perception z_t (kept off the recurrent features the policies use)."""
+        return nn.Sequential(nn.Linear(cfg["obs_dim"], 64), nn.Tanh(), nn.Linear(64, 1))
+
     class FuN(nn.Module):
-        """Worker (LSTM → U_t, critic) and Manager (f^Mspace → dilated LSTM → g_t, critic); φ without bias."""
+        """Worker (LSTM → U_t) and Manager (f^Mspace → dilated LSTM → g_t), a critic each; φ without bias."""
 
         def __init__(self) -> None:
             super().__init__()
@@ -146,11 +150,15 @@ def build_model(cfg: Mapping[str, Any]) -> Any:
             o, a, k, d = cfg["obs_dim"], cfg["n_actions"], cfg["embed_dim"], cfg["goal_dim"]
             self.mspace = nn.Sequential(nn.Linear(o, d), nn.ReLU())
             self.mrnn = DilatedLSTM(d, cfg["dilation"])
-            self.mcritic = nn.Linear(d, 1)
+            self.mcritic = critic()
             self.wrnn = nn.LSTM(o, cfg["hidden"], batch_first=True)
             self.u = nn.Linear(cfg["hidden"], a * k)
-            self.wcritic = nn.Linear(cfg["hidden"], 1)
+            self.wcritic = critic()
             self.phi = nn.Linear(d, k, bias=False)
+
+        def critics(self) -> list[Any]:
+            """The critics' parameters (clipped apart: their squared errors dwarf the policy gradients)."""
+            return [*self.mcritic.parameters(), *self.wcritic.parameters()]
 
         def manager_modules(self) -> list[Any]:
             """What a transferred Manager consists of."""
@@ -193,7 +201,7 @@ class Agent:
         h, _ = m.wrnn(obs)
         b, t, _ = obs.shape
         u = m.u(h).reshape(b, t, self.n_actions, self.k)
-        vw = m.wcritic(h).squeeze(-1)
+        vw = m.wcritic(obs).squeeze(-1)
         if self.stub:
             s = obs[..., self.axis : self.axis + 1]
             g = torch.ones_like(s)
@@ -204,7 +212,7 @@ class Agent:
                 s = m.mspace(obs)
                 gh = m.mrnn(s)
                 g = _unit(gh)
-                vm = m.mcritic(gh).squeeze(-1)
+                vm = m.mcritic(obs).squeeze(-1)
             csum = torch.cumsum(g.detach(), dim=1)  # no gradient from the Worker into the Manager
             c = self.c + 1
             before = torch.cat([torch.zeros_like(csum[:, :c]), csum[:, :-c]], dim=1)[:, :t] if t > c else 0.0
@@ -226,7 +234,7 @@ class Agent:
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).reshape(1, 1, -1)
         h, st["w"] = m.wrnn(x, st["w"])
         u = m.u(h).reshape(self.n_actions, self.k)
-        vw = float(m.wcritic(h))
+        vw = float(m.wcritic(x))
         if self.stub:
             s = x.reshape(-1)[self.axis : self.axis + 1]
             g = torch.ones_like(s)
@@ -236,7 +244,7 @@ class Agent:
             s = m.mspace(x).reshape(-1)
             gh = m.mrnn.step(s, st["m"])
             g = _unit(gh)
-            vm = float(m.mcritic(gh))
+            vm = float(m.mcritic(x))
             st["goals"].append(g)
             w = m.phi(torch.stack(list(st["goals"])).sum(0))
         logits = u @ w
@@ -554,7 +562,10 @@ class FuN(AlgoPlugin):
             opt.zero_grad()
             loss.backward()
             if params.max_grad_norm > 0:
-                torch.nn.utils.clip_grad_norm_(agent.model.parameters(), params.max_grad_norm)
+                critics = {id(p) for p in agent.model.critics()}
+                actors = [p for p in agent.model.parameters() if id(p) not in critics]
+                torch.nn.utils.clip_grad_norm_(actors, params.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(agent.model.critics(), params.max_grad_norm)
             opt.step()
         return stats
 
