@@ -11,6 +11,7 @@ optimiser state for a surgical stage).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -483,7 +484,16 @@ def build(plugin: Any, ctx: RunContext, params: Params) -> Any:
     vec = GameVecEnv(copies, team=bool(getattr(ctx, "team", False)))
     kw = plugin.sb3_kwargs(params)
     policy = plugin.resolve_policy(kw.pop("policy"), vec.observation_space)
-    return plugin.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+    with warnings.catch_warnings():  # SB3 says it in its own terms (its n_envs = agents × copies): said below in ours
+        warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+        model = plugin.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+    batch, n_steps = kw.get("batch_size"), kw.get("n_steps")
+    if batch and n_steps and (n_steps * vec.num_envs) % batch:
+        rollout = n_steps * vec.num_envs
+        ctx.note(f"batch_size={batch} does not divide a rollout of n_steps × agents × copies = {n_steps} × "
+                 f"{vec.num_envs // n_copies} × {n_copies} = {rollout} agent-steps, so every epoch ends on a "
+                 f"mini-batch of {rollout % batch}")
+    return model
 
 
 def flush_metrics(model: Any) -> None:
