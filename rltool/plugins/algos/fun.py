@@ -57,7 +57,7 @@ class FuNParams(Params):
     gamma: float = param(0.99, "discount of the Worker", range=(0.0, 1.0))
     manager_gamma: float = param(0.99, "discount of the Manager", range=(0.0, 1.0))
     lam: float = param(0.97, "GAE λ of the Worker's advantages (Spinning Up VPG's default)", range=(0.0, 1.0))
-    lr: float = param(0.003, "Adam learning rate", range=(0.0, 1.0), exclusive_lo=True)
+    lr: float = param(0.01, "Adam learning rate", range=(0.0, 1.0), exclusive_lo=True)
     batch_episodes: int = param(4, "episodes per policy-gradient update", range=(1, None))
     train_iters: int = param(1, "gradient steps per update (VPG: 1)", range=(1, None))
     vf_coef: float = param(0.5, "weight of the critics' squared error", range=(0.0, None))
@@ -283,6 +283,25 @@ def discounted(rewards: np.ndarray, last: float, gamma: float) -> np.ndarray:
     return out
 
 
+class _Rows:
+    """A growing array of per-step vectors (``rows``: the filled part), so each step's reward needs no copy."""
+
+    def __init__(self, first: np.ndarray) -> None:
+        self.buf = np.zeros((256, len(first)))
+        self.buf[0] = first
+        self.n = 1
+
+    def append(self, row: np.ndarray) -> None:
+        if self.n == len(self.buf):
+            self.buf = np.concatenate([self.buf, np.zeros_like(self.buf)])
+        self.buf[self.n] = row
+        self.n += 1
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.buf[: self.n]
+
+
 @dataclass
 class Episode:
     """One played episode: T actions, T + 1 observations (the last for bootstrapping)."""
@@ -473,10 +492,10 @@ class FuN(AlgoPlugin):
         torch = agent.torch
         obs, _ = env.reset(seed=seed)
         st = agent.start()
-        with torch.no_grad():
+        with torch.inference_mode():
             out = agent.step(obs, st)
             obs_l, acts, rews, intr = [np.asarray(obs, dtype=np.float32)], [], [], []
-            s_l, g_l = [out["s"]], [out["g"]]
+            s_buf, g_buf = _Rows(out["s"]), _Rows(out["g"])
             terminated = False
             while True:
                 probs = policy_from_logits(out["logits"])
@@ -487,9 +506,9 @@ class FuN(AlgoPlugin):
                 obs, r, terminated, truncated, _ = env.step(a)
                 v_prev = out["vw"]
                 out = agent.step(obs, st)
-                s_l.append(out["s"])
-                g_l.append(out["g"])
-                r_i = intrinsic_reward(np.asarray(s_l), np.asarray(g_l), len(s_l) - 1, agent.c)
+                s_buf.append(out["s"])
+                g_buf.append(out["g"])
+                r_i = intrinsic_reward(s_buf.rows, g_buf.rows, s_buf.n - 1, agent.c)
                 v_next = 0.0 if terminated else out["vw"]
                 ctx.td(float(r) + params.alpha * r_i + params.gamma * v_next - v_prev)
                 obs_l.append(np.asarray(obs, dtype=np.float32))
