@@ -49,6 +49,8 @@ REST_SPEED = 0.01
 CONTACT_MARGIN = 0.05
 #: PyBullet steps between two checks of boards, rest and closed-form slides while stones collide.
 CHECK_EVERY = 2
+#: Collision filter groups: the ice meets running bands only, striking bands meet each other only.
+ICE_GROUP, RUNNING_GROUP, STRIKING_GROUP = 1, 2, 4
 RED = (0.85, 0.1, 0.1, 1.0)
 BLUE = (0.1, 0.2, 0.85, 1.0)
 
@@ -198,10 +200,11 @@ class CurlingEnv(gymnasium.Env):
         # The ice is a plane (Bullet's cheapest contact with a cylinder), drawn white; the boards bound the sheet.
         ice = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
         pb.changeVisualShape(ice, -1, textureUniqueId=-1, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
-        # Bullet multiplies the two bodies' coefficients: ice × stone = μ, stone × stone = stone_friction².
-        stone_mu = max(math.sqrt(p.stone_friction), 1e-6)
-        pb.changeDynamics(ice, -1, lateralFriction=p.friction / stone_mu, spinningFriction=0.0, rollingFriction=0.0,
+        # Bullet multiplies the two bodies' friction and restitution coefficients: the ice carries μ (the stone's
+        # running band 1) and no bounce; a stone's striking band carries √ of the stone-on-stone values.
+        pb.changeDynamics(ice, -1, lateralFriction=p.friction, spinningFriction=0.0, rollingFriction=0.0,
                           restitution=0.0, physicsClientId=cid)  # fmt: skip
+        pb.setCollisionFilterGroupMask(ice, -1, ICE_GROUP, RUNNING_GROUP, physicsClientId=cid)
         board = [0.05, (far - near) / 2, 0.1]
         for side in (-1, 1):
             vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=board, rgbaColor=[0.3, 0.3, 0.3, 1],
@@ -211,14 +214,27 @@ class CurlingEnv(gymnasium.Env):
         end = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[SHEET_WIDTH / 2 + 0.1, 0.05, 0.1],
                                    rgbaColor=[0.3, 0.3, 0.3, 1], physicsClientId=cid)  # fmt: skip
         pb.createMultiBody(0, -1, end, basePosition=[0, far + 0.05, 0.1], physicsClientId=cid)
-        shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=STONE_RADIUS, height=STONE_HEIGHT, physicsClientId=cid)
+        # A stone is a cylinder that touches only the ice (its running band) with a sphere of the same radius fixed
+        # at its centre that touches only other stones' spheres (its striking band): Bullet keeps the restitution of
+        # sphere contacts, while cylinder-on-cylinder contacts lose most of it at these time steps.
+        running = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=STONE_RADIUS, height=STONE_HEIGHT,
+                                          physicsClientId=cid)  # fmt: skip
+        striking = pb.createCollisionShape(pb.GEOM_SPHERE, radius=STONE_RADIUS, physicsClientId=cid)
         vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=STONE_RADIUS, length=STONE_HEIGHT, rgbaColor=RED,
                                    physicsClientId=cid)  # fmt: skip
         self._bodies = []
         for k in range(SLOTS):
-            body = pb.createMultiBody(p.stone_mass, shape, vis, basePosition=self._parking(k), physicsClientId=cid)
-            pb.changeDynamics(body, -1, lateralFriction=stone_mu, spinningFriction=0.0, rollingFriction=0.0,
-                              restitution=p.restitution, linearDamping=0.0, angularDamping=0.0,
+            body = pb.createMultiBody(
+                p.stone_mass, running, vis, basePosition=self._parking(k), linkMasses=[1e-3],
+                linkCollisionShapeIndices=[striking], linkVisualShapeIndices=[-1], linkPositions=[[0, 0, 0]],
+                linkOrientations=[[0, 0, 0, 1]], linkInertialFramePositions=[[0, 0, 0]],
+                linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0], linkJointTypes=[pb.JOINT_FIXED],
+                linkJointAxis=[[0, 0, 1]], physicsClientId=cid,
+            )  # fmt: skip
+            pb.changeDynamics(body, -1, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0,
+                              restitution=0.0, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)  # fmt: skip
+            pb.changeDynamics(body, 0, lateralFriction=math.sqrt(p.stone_friction), spinningFriction=0.0,
+                              rollingFriction=0.0, restitution=math.sqrt(p.restitution),
                               physicsClientId=cid)  # fmt: skip
             self._bodies.append(body)
         self._colours: list[tuple[float, ...]] = [RED] * SLOTS
@@ -246,8 +262,13 @@ class CurlingEnv(gymnasium.Env):
                 self._colours[k] = colour
 
     def _enable(self, body: int, on: bool) -> None:
-        """Collisions on for a stone in play, off for a parked one."""
-        self._pb.setCollisionFilterGroupMask(body, -1, 1 if on else 0, 1 if on else 0, physicsClientId=self._client)
+        """Collisions on for a stone in play (running band with the ice, striking band with stones), off for a parked
+        one."""
+        pb, cid = self._pb, self._client
+        pb.setCollisionFilterGroupMask(body, -1, RUNNING_GROUP if on else 0, ICE_GROUP if on else 0,
+                                       physicsClientId=cid)  # fmt: skip
+        pb.setCollisionFilterGroupMask(body, 0, STRIKING_GROUP if on else 0, STRIKING_GROUP if on else 0,
+                                       physicsClientId=cid)  # fmt: skip
 
     def _state(self, bodies: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """Positions (x, y) and planar velocities of ``bodies``."""
