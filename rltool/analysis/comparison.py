@@ -11,6 +11,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import re
 from collections.abc import Iterable, Sequence
 from itertools import combinations
 from typing import Any
@@ -78,6 +79,36 @@ def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
             value = value[part]
         labels.append(f"{path}={value}")
     return pd.Series(labels, index=runs.index)
+
+
+#: A number inside a group label (``size=10``, ``lr=3e-4``, ``ppo/n_steps=64``).
+_NUMBER = re.compile(r"(?:(?<==)[-+])?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")  # a sign only after '=': run-10
+
+
+def label_key(label: Any) -> tuple[tuple[int, float, str], ...]:
+    """Sort key of a group label that orders the numbers in it by value (``size=9`` before ``size=10``, ``lr=3e-4``
+    before ``lr=1e-3``) and the text between them as text."""
+    text, parts, at = str(label), [], 0
+    for m in _NUMBER.finditer(text):
+        if m.start() > at:
+            parts.append((1, 0.0, text[at : m.start()]))
+        parts.append((0, float(m.group()), m.group()))
+        at = m.end()
+    if at < len(text):
+        parts.append((1, 0.0, text[at:]))
+    return tuple(parts)
+
+
+def label_order(labels: Iterable[Any]) -> list[Any]:
+    """The distinct ``labels`` sorted by :func:`label_key`: the order of the groups in every compare table."""
+    return sorted(dict.fromkeys(labels), key=label_key)
+
+
+def _by_label(frame: pd.DataFrame, columns: Sequence[str], label: str = "group") -> pd.DataFrame:
+    """``frame`` sorted by ``columns``, the ``label`` column among them in :func:`label_order`."""
+    rank = {g: i for i, g in enumerate(label_order(frame[label]))} if len(frame) else {}
+    return frame.sort_values(list(columns), kind="stable",
+                             key=lambda c: c.map(rank) if c.name == label else c)  # fmt: skip
 
 
 def _keys(blob: dict, prefix: str = "") -> list[str]:
@@ -153,7 +184,7 @@ def seed_table(
         "mean_length",
         "success_rate",
     ]
-    return table[cols].sort_values(["mode", "group", "seed", "run_id"], kind="stable").reset_index(drop=True)
+    return _by_label(table[cols], ["mode", "group", "seed", "run_id"]).reset_index(drop=True)
 
 
 def group_table(
@@ -186,7 +217,8 @@ def group_table(
             sd = seeds.pooled_sd([g.loc[g["env"] == e, "mean"].to_numpy() for e in dict.fromkeys(g["env"])])
             row["seeds_needed"] = seeds.seeds_needed(sd, sd, power_diff)
         rows.append(row)
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    return _by_label(table, ["mode", "group"]).reset_index(drop=True) if len(table) else table
 
 
 def pair_table(
@@ -202,7 +234,7 @@ def pair_table(
     """
     rows = []
     for mode, m in per_seed.groupby("mode", sort=True):
-        groups = sorted(m["group"].unique())
+        groups = label_order(m["group"])
         envs = sorted(m["env"].unique())
         mode_rows = []
         for a, b in combinations(groups, 2):
@@ -577,6 +609,16 @@ def evaluation_runs(store: Any, run_ids: Sequence[int]) -> dict[int, list[int]]:
 MIN_SEEDS = 3  # below this a group's bootstrap CI collapses and the tests have (almost) no power
 
 
+def few_seeds_note(sizes: Iterable[tuple[Any, Any, Any]], *, power_option: str = "--power DIFF") -> str | None:
+    """The note on groups of fewer than :data:`MIN_SEEDS` seeds, from (group, mode, seeds) triples, as compare,
+    export and plot profile say it; ``power_option`` is how the command at hand asks for the seeds needed."""
+    few = [f"{g} ({m}): {int(n)}" for g, m, n in sizes if int(n) < MIN_SEEDS]
+    if not few:
+        return None
+    return (f"fewer than {MIN_SEEDS} seeds in {', '.join(few)}; their CIs collapse and the tests have little or no "
+            f"power: run more seeds ('{power_option}' says how many)")  # fmt: skip
+
+
 def window_notes(per_seed: pd.DataFrame, window: int | None,
                  episode_range: tuple[int, int] | None = None) -> list[str]:
     """Say when the training window is longer than some runs (their rows then average early training in), or
@@ -638,14 +680,14 @@ def compare(
     seed: int = seeds.DEFAULT_SEED,
     include_incomplete: bool = False,
     episode_range: tuple[int, int] | None = None,
-    command: str = "compare",
+    power_option: str = "--power DIFF",
     evaluations: dict[int, list[int]] | None = None,
 ) -> dict[str, Any]:
     """Every table of ``rltool compare``: seeds, groups, pairs, how the curves were aligned, and notes.
 
     Only completed runs count unless ``include_incomplete``; ``notes`` says what was left out or pooled.
-    ``episode_range`` scores the training episodes so numbered instead of the last ``window``. ``command`` is the
-    one printing the notes: ``"export"`` has no ``--power``, so its notes do not suggest it.
+    ``episode_range`` scores the training episodes so numbered instead of the last ``window``. ``power_option`` is
+    how the command printing the notes asks for the seeds needed (``rltool compare --power DIFF`` where it cannot).
     ``evaluations`` (:func:`evaluation_runs`) names the eval runs of runs left out for lacking an evaluation mode;
     what :func:`select_agent` and :func:`drop_replays` left out, they record in the frames' ``attrs``.
     """
@@ -702,12 +744,10 @@ def compare(
                     float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else math.nan)
     groups = group_table(per_seed, target=target, auc=auc, n_boot=n_boot, seed=seed, power_diff=power_diff)
     pairs = pair_table(per_seed, n_boot=n_boot, seed=seed, power_diff=power_diff)
-    few = groups[groups["n_seeds"] < MIN_SEEDS] if len(groups) else groups
-    if len(few):
-        listed = ", ".join(f"{r['group']} ({r['mode']}): {r['n_seeds']}" for r in few.to_dict(orient="records"))
-        power = "--power DIFF" if command == "compare" else "rltool compare --power DIFF"
-        notes.append(f"fewer than {MIN_SEEDS} seeds in {listed}; their CIs collapse and the tests have little "
-                     f"or no power: run more seeds ('{power}' says how many)")  # fmt: skip
+    few = few_seeds_note(zip(groups["group"], groups["mode"], groups["n_seeds"], strict=True) if len(groups) else [],
+                         power_option=power_option)  # fmt: skip
+    if few:
+        notes.append(few)
     return {
         "by": by,
         "window": None if episode_range else window,
@@ -727,7 +767,8 @@ def compare(
 
 def _lookup(run: pd.Series, key: str) -> tuple[bool, Any]:
     """The value of a ``--set`` key for one run: ``env.X`` (env param), ``algo.X``, ``config.A.B``, or, bare as
-    ``rltool run --set`` takes it, the algo's param of that name, else the env's."""
+    ``rltool run --set`` takes it, the algo's param of that name, else the env's (:func:`check_set_keys` refuses a
+    bare key that is both)."""
     if key.startswith("env."):
         blob, path = run["env_params"] or {}, key[4:]
     elif key.startswith("algo."):
@@ -765,17 +806,23 @@ def _set_keys(runs: pd.DataFrame) -> list[str]:
 
 
 def check_set_keys(runs: pd.DataFrame, sets: dict[str, str]) -> None:
-    """A ``--set`` key none of ``runs`` has is a usage error: the closest key, or ``env.KEY`` for an env
-    parameter given without its prefix."""
+    """A ``--set`` key none of ``runs`` has is a usage error naming the closest key; so is a bare key that is an env
+    parameter and an algo parameter of the selected runs (``rltool run`` refuses it too): which one it filters on
+    would be a guess, so the error names ``env.KEY`` and ``algo.KEY``."""
     for key in sets:
+        if not key.startswith(("env.", "algo.", "config.")):
+            homes = [h for h in ("env", "algo") if any(_lookup(run, f"{h}.{key}")[0] for _, run in runs.iterrows())]
+            if len(homes) == 2:
+                raise UsageError(f"--set {key}: '{key}' is both an env and an algo parameter of the selected runs; "
+                                 f"write env.{key} or algo.{key}")  # fmt: skip
         if any(_lookup(run, key)[0] for _, run in runs.iterrows()):
             continue
         known = _set_keys(runs)
         known += [k[4:] for k in known if k.startswith("env.")]  # bare, as a bare key finds them
         close = difflib.get_close_matches(key, known, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
-        raise UsageError(f"--set {key}: no parameter '{key}' in the selected runs{hint} (a bare key is an algo "
-                         "param, else an env param; or algo.KEY, env.KEY, config.KEY)")  # fmt: skip
+        raise UsageError(f"--set {key}: no parameter '{key}' in the selected runs{hint} (a bare key is an algo or "
+                         "env param; or algo.KEY, env.KEY, config.KEY)")  # fmt: skip
 
 
 def select_runs(runs: pd.DataFrame, sets: dict[str, str]) -> pd.DataFrame:

@@ -19,9 +19,12 @@ TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "compare-pa
 #: The ``rltool export`` options each built-in table reads; any other option given is refused, not ignored.
 TABLE_OPTIONS: dict[str, tuple[str, ...]] = {
     "summary": ("--window", "--mode"),
-    "compare": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
+    # compare's --target and --align change only the group table, --power and --seed the group and pair tables
+    "compare": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete", "--target", "--power",
+                "--seed", "--align"),
     "compare-seeds": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
-    "compare-pairs": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete"),
+    "compare-pairs": ("--by", "--window", "--episodes", "--mode", "--agent", "--include-incomplete", "--power",
+                      "--seed"),
     "changes": ("--series", "--detector", "--penalty", "--n-changes", "--tolerance", "--detector-opt"),
     "events": ("--opt",),
 }
@@ -163,16 +166,20 @@ def empty_note(store: Any, name: str, refs: Sequence[str]) -> str:
 
 
 def grid_columns(runs: pd.DataFrame) -> pd.DataFrame:
-    """One column per ``--grid`` key of the runs (the value each run was given, as typed), and ``run_id``; a key
-    that is also a table column gets the prefix ``grid.``."""
+    """One column per ``--grid`` key of the runs (the value each run was given, as typed; whole numbers as such
+    where some run lacks the key), and ``run_id``; a key that is also a table column gets the prefix ``grid.``."""
     configs = runs["config"] if "config" in runs else [None] * len(runs)
     grids = [(c.get("grid") or {}) if isinstance(c, dict) else {} for c in configs]
     keys = list(dict.fromkeys(k for g in grids for k in g))
     out = pd.DataFrame({"run_id": runs["id"].astype(int).to_numpy()})
     params = [(_mapping(r.get("env_params")), _mapping(r.get("algo_params"))) for r in runs.to_dict("records")]
     for key in keys:
-        out[key] = [_typed(g.get(key), key, env, algo) if key in g else None
-                    for g, (env, algo) in zip(grids, params, strict=True)]  # fmt: skip
+        values = [_typed(g.get(key), key, env, algo) if key in g else None
+                  for g, (env, algo) in zip(grids, params, strict=True)]  # fmt: skip
+        given = [v for v in values if v is not None]
+        whole = given and all(isinstance(v, int) and not isinstance(v, bool) for v in given)
+        # whole numbers stay whole beside a run without the key (9, not 9.0 as a float column would show it)
+        out[key] = pd.array(values, dtype="Int64") if whole else values
     return out
 
 
@@ -355,11 +362,16 @@ def table_from_store(
     include_incomplete: bool = False,
     notes: list[str] | None = None,
     episode_range: tuple[int, int] | None = None,
+    target: float | None = None,
+    power_diff: float | None = None,
+    seed: int = 0,
+    align: str = "episode",
 ) -> pd.DataFrame:
     """Build table ``name`` for the runs ``refs`` (all runs when empty, for runs/summary/compare).
 
     ``modes`` selects the episode modes of compare (default train) and summary (None: all); ``agent`` one
-    agent's episodes for compare, ``episode_range`` the training episodes it scores; ``penalty``, ``n_changes``,
+    agent's episodes for compare, ``episode_range`` the training episodes it scores, ``target``, ``power_diff``,
+    ``seed`` and ``align`` its other settings (as ``rltool compare`` takes them); ``penalty``, ``n_changes``,
     ``tolerance`` and ``detector_opts`` are ``rltool analyze``'s settings for the changes table.
     """
     from rltool.analysis.comparison import EVAL_MODES, compare, evaluation_runs, select_agent
@@ -402,8 +414,11 @@ def table_from_store(
         episodes = select_agent(read.episodes(store, run_ids), agent)
         asked = tuple(modes or ("train",))
         evaluations = evaluation_runs(store, run_ids) if set(asked) & set(EVAL_MODES) else None  # for its notes
+        # the seeds-needed column is in this file when --power reads it (compare, compare-pairs), else compare's
+        power = "--power DIFF" if "--power" in TABLE_OPTIONS[name] else "rltool compare --power DIFF"
         result = compare(runs, episodes, by=by, window=window, modes=asked, include_incomplete=include_incomplete,
-                         episode_range=episode_range, command="export", evaluations=evaluations)  # fmt: skip
+                         episode_range=episode_range, power_option=power, evaluations=evaluations, target=target,
+                         power_diff=power_diff, seed=seed, align=align)  # fmt: skip
         if notes is not None:
             notes.extend(result.get("notes", []))
         table = {"compare": result["groups"], "compare-seeds": result["seeds"], "compare-pairs": result["pairs"]}[name]

@@ -15,6 +15,7 @@ from rltool.analysis.comparison import (
     AGENT_ATTR,
     continued_from,
     group_key,
+    label_order,
     no_agent_note,
     pooled_agents_note,
     range_note,
@@ -44,9 +45,12 @@ def curves_figure(
     x: str = "episode",
     notes: list[str] | None = None,
     agent: str | None = None,
+    penalty: float | None = None,
+    detector_opts: dict[str, Any] | None = None,
 ) -> Path:
     """Training curves per group (mean ± SD band), the detected series below (``series``, default td_std; a
-    series asked for that no episode records is noted), changes and learning marked.
+    series asked for that no episode records is noted), changes and learning marked.  ``penalty`` and
+    ``detector_opts`` set the detector as ``rltool analyze`` does.
 
     ``agent`` names the one agent whose episodes ``episodes`` holds (in the title); several agents' returns
     are averaged per game, and the title says so.
@@ -83,12 +87,15 @@ def curves_figure(
     groups = curve_groups(ret, labels)
     lower_label, binned = (lower_panel(groups, lead, ret.grid, labels, x=x, column=column, whose=whose)
                            if has_series else ("", None))  # fmt: skip
+    def detector_now() -> Any:
+        return make_detector(detector, penalty=penalty, options=detector_opts) if detector else None
+
     if detector and has_series and len(ret.run_ids) <= 4:
         for rid in ret.run_ids:
             g = lead[lead["run_id"] == rid].dropna(subset=[column])
             if len(g) < 10:
                 continue
-            found = make_detector(detector).fit(g[column].to_numpy(float)).predict()
+            found = detector_now().fit(g[column].to_numpy(float)).predict()
             target = next(gr for gr in groups if gr.label == labels[rid])
             at = g[x].to_numpy()[found].astype(float)
             # only where the curves are drawn: detections past the common range would float under nothing
@@ -96,7 +103,7 @@ def curves_figure(
     truth: list[float] = []
     if not events.empty:  # the changes analyze scores (none at the first episode, none too close to the end)
         kept = true_changes(events, mode="train", episodes=lead["episode"].to_numpy(),
-                            detector=make_detector(detector) if detector else None, notes=notes)  # fmt: skip
+                            detector=detector_now(), notes=notes)  # fmt: skip
         ev = events[(events["kind"] == "change") & (events["mode"] == "train") & events["episode"].isin(kept)]
         if x == "episode":
             truth = [float(e) for e in kept]
@@ -315,15 +322,14 @@ def profile_figure(
     if mixed and notes is not None:
         notes.append(mixed)
     if notes is not None:  # what compare says of the same seeds: short windows, mixed configs, too few seeds
-        from rltool.analysis.comparison import MIN_SEEDS, mixing_notes, window_notes
+        from rltool.analysis.comparison import few_seeds_note, mixing_notes, window_notes
 
         said = window_notes(per_seed, window) + [n for n in mixing_notes(runs, per_seed, by=by)
                                                  if " spans " not in n]  # the envs: said above  # fmt: skip
         sizes = per_seed.groupby(["group", "mode"], sort=True).size()
-        few = [f"{g} ({m}): {n}" for (g, m), n in sizes.items() if n < MIN_SEEDS]
-        if few:
-            said.append(f"fewer than {MIN_SEEDS} seeds in {', '.join(few)}: a profile of so few seeds is a step or "
-                        "two, and its band collapses; run more seeds ('rltool compare --power DIFF' says how many)")
+        few = few_seeds_note(((g, m, n) for (g, m), n in sizes.items()), power_option="rltool compare --power DIFF")
+        if few:  # a profile's band is a bootstrap CI too
+            said.append(few)
         notes.extend(n for n in said if n not in notes)
     lo, hi = float(per_seed["mean"].min()), float(per_seed["mean"].max())
     pad = 0.05 * (hi - lo) if hi > lo else 1.0
@@ -331,7 +337,8 @@ def profile_figure(
     profiles: dict[str, Any] = {}
     group_of: dict[str, str] = {}
     dashed = []
-    for (mode, group), g in per_seed.groupby(["mode", "group"], sort=True):
+    order = {g: i for i, g in enumerate(label_order(per_seed["group"]))}  # size=9 before size=10, as compare
+    for (mode, group), g in sorted(per_seed.groupby(["mode", "group"]), key=lambda kg: (kg[0][0], order[kg[0][1]])):
         label = f"{group} ({mode}, n={len(g)})" if len(modes) > 1 else f"{group} (n={len(g)})"
         profiles[label] = seeds.performance_profile(g["mean"].to_numpy(), tau, seed=seed)
         group_of[label] = str(group)
@@ -428,6 +435,8 @@ def plot(
     agent: str | None = None,
     key: str | None = None,
     include_incomplete: bool = False,
+    penalty: float | None = None,
+    detector_opts: dict[str, Any] | None = None,
 ) -> Path:
     """Read the runs named by ``refs`` and draw figure ``kind`` (curves, rules, profile, metrics) to ``path``.
 
@@ -481,5 +490,6 @@ def plot(
     if len(unfinished) and notes is not None:
         notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
     return curves_figure(
-        runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes, agent=agent
+        runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes, agent=agent,
+        penalty=penalty, detector_opts=detector_opts,
     )

@@ -10,6 +10,24 @@ import typer
 from rltool.cli.common import DbOption, JsonOption, open_db, print_table
 from rltool.cli.compare import fmt_number, wide_console
 
+#: ``--penalty`` and ``--detector-opt`` as analyze, ``export changes`` and ``plot curves`` read them.
+PENALTY_HELP = ("Penalty per change (offline; default BIC-style on a robust noise estimate) or alarm threshold "
+                "(online).")  # fmt: skip
+DETECTOR_OPT_HELP = ("KEY=VALUE for another parameter of the detector (repeatable; e.g. min_size=10, drift=1, "
+                     "lag=20; 'rltool plugins show DETECTOR' lists them).")  # fmt: skip
+
+
+def detector_settings(
+    detector: str, *, penalty: float | None = None, n_changes: int | None = None, detector_opt: list[str] | None = None
+) -> dict[str, Any]:
+    """The ``--detector-opt`` values checked against ``detector`` and typed; the detector is built once with them and
+    ``--penalty``/``--n-changes``, so a bad value is one ``error:`` line before any run is read."""
+    from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
+
+    options = detector_options(detector, parse_detector_opts(detector_opt))
+    make_detector(detector, penalty=penalty, n_changes=n_changes, options=options)
+    return options
+
 
 def analyze(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
@@ -19,27 +37,14 @@ def analyze(
     detector: Annotated[
         str, typer.Option(help="pelt | pelt-l2 | binseg | kernel (offline), cusum | page-hinkley | bocpd (online).")
     ] = "pelt",
-    penalty: Annotated[
-        float | None,
-        typer.Option(
-            help="Penalty per change (offline; default BIC-style on a robust noise estimate) "
-            "or alarm threshold (online)."
-        ),
-    ] = None,
+    penalty: Annotated[float | None, typer.Option(help=PENALTY_HELP)] = None,
     n_changes: Annotated[
         int | None, typer.Option(help="Exact number of changes (offline detectors), instead of --penalty.")
     ] = None,
     tolerance: Annotated[
         int, typer.Option(help="Episodes after a true change in which a detection counts.")
     ] = 50,
-    detector_opt: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--detector-opt",
-            help="KEY=VALUE for another parameter of the detector (repeatable; e.g. min_size=10, drift=1, "
-            "lag=20; 'rltool plugins show DETECTOR' lists them).",
-        ),
-    ] = None,
+    detector_opt: Annotated[list[str] | None, typer.Option("--detector-opt", help=DETECTOR_OPT_HELP)] = None,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
@@ -50,13 +55,11 @@ def analyze(
     which they signal, so the delay is a true detection delay.  Precision, recall and F1 match
     detections one-to-one to the env's change events within the tolerance window.
     """
-    from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
     from rltool.analysis.report import parse_series, run_report
     from rltool.analysis.tables import jsonable
 
     parse_series(series)
-    options = detector_options(detector, parse_detector_opts(detector_opt))
-    make_detector(detector, penalty=penalty, n_changes=n_changes, options=options)
+    options = detector_settings(detector, penalty=penalty, n_changes=n_changes, detector_opt=detector_opt)
     report = run_report(
         open_db(db, create=False),
         run,

@@ -30,6 +30,26 @@ def fmt_number(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+#: Help of the compare options ``export compare`` and ``export compare-pairs`` also take.
+TARGET_HELP = "Score for the optimality gap."
+POWER_HELP = "Difference in mean return to detect: seeds needed (Welch, 0.05, 0.8)."
+ALIGN_HELP = "Align learning curves on 'episode' or 'step' (for the AUC)."
+SEED_HELP = "Seed of every bootstrap."
+ALIGNS = ("episode", "step")
+
+
+def check_statistics_options(*, power: float | None = None, seed: int | None = None, align: str | None = None) -> None:
+    """Refuse a ``--power`` of 0 or less, a negative ``--seed`` or an unknown ``--align`` before any run is read."""
+    from rltool.errors import UsageError, did_you_mean
+
+    if power is not None and not power > 0:  # a difference of 0 or less needs no (or infinitely many) seeds
+        raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
+    if seed is not None and seed < 0:
+        raise UsageError(f"--seed {seed} must be >= 0 (the seed of the bootstrap resampling)")
+    if align is not None and align not in ALIGNS:
+        raise UsageError(f"unknown --align '{align}'; valid: {', '.join(ALIGNS)}{did_you_mean(align, ALIGNS)}")
+
+
 def _seeds_cell(value: Any) -> str:
     """A count of seeds as a whole number (the group table holds it as a float column beside missing values)."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
@@ -64,13 +84,10 @@ def compare(
     mode: Annotated[
         str, typer.Option(help="train | deterministic | stochastic | both (eval side by side).")
     ] = "train",
-    target: Annotated[float | None, typer.Option(help="Score for the optimality gap.")] = None,
-    power: Annotated[
-        float | None,
-        typer.Option(help="Difference in mean return to detect: seeds needed (Welch, 0.05, 0.8)."),
-    ] = None,
-    align: Annotated[str, typer.Option(help="Align learning curves on 'episode' or 'step'.")] = "episode",
-    seed: Annotated[int, typer.Option(help="Seed of every bootstrap.")] = 0,
+    target: Annotated[float | None, typer.Option(help=TARGET_HELP)] = None,
+    power: Annotated[float | None, typer.Option(help=POWER_HELP)] = None,
+    align: Annotated[str, typer.Option(help=ALIGN_HELP)] = "episode",
+    seed: Annotated[int, typer.Option(help=SEED_HELP)] = 0,
     agent: Annotated[
         str | None, typer.Option(help="Only this agent's episodes (multi-agent runs; default: mean over agents).")
     ] = None,
@@ -95,11 +112,9 @@ def compare(
     tested, and notes name groups that pool several envs or configs.
     """
     from rltool.analysis.comparison import compare_from_store, scored_episodes
-    from rltool.errors import UsageError
 
     window, episode_range = scored_episodes(window, episodes)
-    if power is not None and not power > 0:  # a difference of 0 or less needs no (or infinitely many) seeds
-        raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
+    check_statistics_options(power=power, seed=seed, align=align)
     modes = episode_modes(mode)
     result = compare_from_store(
         open_db(db, create=False),

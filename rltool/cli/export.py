@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
+from rltool.cli.compare import ALIGN_HELP, POWER_HELP, SEED_HELP, TARGET_HELP
 
 #: File extensions that name an export format: ``-o x.md`` writes Markdown without ``-f``.
 EXTENSIONS = {".csv": "csv", ".md": "md", ".markdown": "md", ".tex": "latex", ".latex": "latex", ".json": "json",
@@ -71,6 +72,14 @@ def export(
     agent: Annotated[
         str | None, typer.Option(help="compare: only this agent's episodes (default: the mean over agents).")
     ] = None,
+    target: Annotated[float | None, typer.Option(help=f"compare: {TARGET_HELP}")] = None,
+    power: Annotated[float | None, typer.Option(help=f"compare, compare-pairs: {POWER_HELP}")] = None,
+    seed: Annotated[
+        int | None, typer.Option(help=f"compare, compare-pairs: {SEED_HELP}  [default: 0]", show_default=False)
+    ] = None,
+    align: Annotated[
+        str | None, typer.Option(help=f"compare: {ALIGN_HELP}  [default: episode]", show_default=False)
+    ] = None,
     series: Annotated[
         str | None, typer.Option(help="changes: the series to segment.  [default: td_std]", show_default=False)
     ] = None,
@@ -106,12 +115,14 @@ def export(
     """Export a table; CSV cells that would run as spreadsheet formulas are prefixed with '.
 
     Each table reads only its own options (compare, compare-seeds, compare-pairs: --by, --window or --episodes, --mode,
-    --agent; changes: analyze's --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another
-    one is an error."""
+    --agent, and compare's --target, --power, --seed, --align where they change the table; changes: analyze's
+    --series, --detector, --penalty, --n-changes, --tolerance, --detector-opt); another one is an error."""
     from rltool.analysis import tables
-    from rltool.analysis.changepoints import detector_options, make_detector, parse_detector_opts
+    from rltool.analysis.changepoints import parse_detector_opts
     from rltool.analysis.comparison import scored_episodes
     from rltool.analysis.export import check_options, check_table, empty_note, table_from_store
+    from rltool.cli.analyze import detector_settings
+    from rltool.cli.compare import check_statistics_options
     from rltool.errors import UsageError
 
     if not runs:
@@ -120,8 +131,10 @@ def export(
         "--by": by, "--window": window, "--episodes": episodes, "--mode": mode, "--agent": agent, "--series": series,
         "--detector": detector, "--penalty": penalty, "--n-changes": n_changes, "--tolerance": tolerance,
         "--detector-opt": detector_opt, "--include-incomplete": include_incomplete or None, "--opt": opt,
+        "--target": target, "--power": power, "--seed": seed, "--align": align,
     }  # fmt: skip
     check_options(table, [k for k, v in given.items() if v is not None])
+    check_statistics_options(power=power, seed=seed, align=align)
     fmt = output_format(fmt, output)
     window, episode_range = scored_episodes(window, episodes)
     options = {}
@@ -133,8 +146,8 @@ def export(
     modes = episode_modes(mode) if mode is not None else (None if table == "summary" else ("train",))
     detector_opts = parse_detector_opts(detector_opt)
     if table == "changes":
-        detector_opts = detector_options(detector or "pelt", detector_opts)
-        make_detector(detector or "pelt", penalty=penalty, n_changes=n_changes, options=detector_opts)
+        detector_opts = detector_settings(detector or "pelt", penalty=penalty, n_changes=n_changes,
+                                          detector_opt=detector_opt)  # fmt: skip
         if tolerance is not None and tolerance < 0:
             raise UsageError(f"--tolerance {tolerance} must be >= 0")
     if fmt == "parquet" and output is None:
@@ -146,7 +159,8 @@ def export(
         store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,
         n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,
         by=by or "algo", window=window, modes=modes, agent=agent, options=options,
-        include_incomplete=include_incomplete, notes=notes, episode_range=episode_range,
+        include_incomplete=include_incomplete, notes=notes, episode_range=episode_range, target=target,
+        power_diff=power, seed=0 if seed is None else seed, align=align or "episode",
     )  # fmt: skip
     if df.empty:
         notes.append(empty_note(store, table, runs or []))

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from rltool.cli.analyze import DETECTOR_OPT_HELP, PENALTY_HELP
 from rltool.cli.common import DbOption, episode_modes, open_db, selected_runs
 
 
@@ -32,6 +33,10 @@ def plot(
     detector: Annotated[
         str | None, typer.Option(help="curves: detector for the change markers ('none' for none).  "
                                       "[default: pelt]", show_default=False)
+    ] = None,
+    penalty: Annotated[float | None, typer.Option(help=f"curves: {PENALTY_HELP}")] = None,
+    detector_opt: Annotated[
+        list[str] | None, typer.Option("--detector-opt", help=f"curves: {DETECTOR_OPT_HELP}")
     ] = None,
     x: Annotated[
         str | None, typer.Option(help="curves: x axis, episode or step.  [default: episode]", show_default=False)
@@ -64,16 +69,24 @@ def plot(
     above each score with a 95% bootstrap band (none for one seed); metrics: one logged metric (--key) against
     steps, mean ± SD per group.  Curves are cut to the runs' common range; a note names a run that cuts it
     short, and one names a true change too close to the end to draw.  Each kind reads only its own options
-    (curves: --by, --series, --detector, --x, --agent; rules: --agent; profile: --by, --window, --mode,
-    --include-incomplete, --agent; metrics: --by, --key); another one is an error."""
+    (curves: --by, --series, --detector, --penalty, --detector-opt (as analyze reads them), --x, --agent; rules:
+    --agent; profile: --by, --window, --mode, --include-incomplete, --agent; metrics: --by, --key); another one is
+    an error."""
     from rltool.analysis.figures import plot as draw
+    from rltool.cli.analyze import detector_settings
     from rltool.errors import UsageError
 
     given = {
-        "--by": by, "--series": series, "--detector": detector, "--x": x, "--window": window, "--mode": mode,
-        "--include-incomplete": include_incomplete or None, "--agent": agent, "--key": key,
+        "--by": by, "--series": series, "--detector": detector, "--penalty": penalty, "--detector-opt": detector_opt,
+        "--x": x, "--window": window, "--mode": mode, "--include-incomplete": include_incomplete or None,
+        "--agent": agent, "--key": key,
     }  # fmt: skip
     check_options(kind, [k for k, v in given.items() if v is not None])
+    detector = "pelt" if detector is None else None if detector == "none" else detector
+    if detector is None and (penalty is not None or detector_opt):
+        option = "--penalty" if penalty is not None else "--detector-opt"
+        raise UsageError(f"{option} sets the detector, and --detector none draws no change markers; drop one")
+    detector_opts = detector_settings(detector, penalty=penalty, detector_opt=detector_opt) if detector else None
     if window is not None:
         from rltool.analysis.comparison import scored_episodes
 
@@ -90,7 +103,9 @@ def plot(
         output,
         by="algo" if by is None else by,
         series=series,  # None: td_std (a series asked for that no episode records is noted)
-        detector="pelt" if detector is None else None if detector == "none" else detector,
+        detector=detector,
+        penalty=penalty,
+        detector_opts=detector_opts,
         x="episode" if x is None else x,
         window=100 if window is None else window,
         modes=modes,
@@ -106,7 +121,7 @@ def plot(
 
 #: The options each plot kind reads (besides -o, --env, --algo, --sweep, --tag and --db, which all of them take).
 KIND_OPTIONS = {
-    "curves": ("--by", "--series", "--detector", "--x", "--agent"),
+    "curves": ("--by", "--series", "--detector", "--penalty", "--detector-opt", "--x", "--agent"),
     "rules": ("--agent",),
     "profile": ("--by", "--window", "--mode", "--include-incomplete", "--agent"),
     "metrics": ("--by", "--key"),

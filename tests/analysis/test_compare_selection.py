@@ -168,7 +168,7 @@ def test_mixed_configs_and_repeated_seeds_are_noted(cli, store) -> None:
         "but are not independent",
     ]
     split = _compare(cli, "--by", "algo,algo_params.n_steps")
-    assert [(g["group"], g["n_seeds"]) for g in split["groups"]] == [("ppo/n_steps=2048", 1), ("ppo/n_steps=64", 3)]
+    assert [(g["group"], g["n_seeds"]) for g in split["groups"]] == [("ppo/n_steps=64", 3), ("ppo/n_steps=2048", 1)]
     assert split["notes"] == [
         "group ppo/n_steps=64 repeats a seed with an identical config: runs 1, 4 (seed 0); they count as "
         "separate seeds but are not independent",

@@ -22,16 +22,17 @@ def test_export_compare_prints_its_notes_beside_the_table(cli) -> None:
 
 
 def test_export_compare_notes_suggest_only_options_it_has(cli) -> None:
-    """export has no --power: its notes say what to do with the options it has, or name rltool compare."""
+    """export compare-seeds has no --power: its notes say what to do with the options it has, or name rltool
+    compare; export compare (the group table, with its seeds-needed column) takes --power."""
     assert cli("run", "CartPole-v1", "random", "--episodes", "3", "--seed", "0", "-q").exit_code == 0
     assert cli("run", "Pendulum-v1", "random", "--episodes", "2", "--seed", "0", "-q").exit_code == 0
-    for table in ("compare", "compare-seeds"):
+    for table, power in (("compare", "--power DIFF"), ("compare-seeds", "rltool compare --power DIFF")):
         res = cli("export", table, "--by", "seed", "-f", "csv")
         assert res.exit_code == 0, res.output
         assert "are pooled in its statistics and AUC — select one env with --env or group by seed,env\n" in res.stderr
-        assert "run more seeds ('rltool compare --power DIFF' says how many)" in res.stderr
-        assert "('--power" not in res.stderr
-    assert cli("export", "compare", "--power", "1").exit_code == 2  # what the notes do not suggest
+        assert f"run more seeds ('{power}' says how many)" in res.stderr
+    assert cli("export", "compare-seeds", "--power", "1").exit_code == 2  # what the notes do not suggest
+    assert cli("export", "compare", "--power", "1").exit_code == 0
     res = cli("export", "compare", "--by", "seed", "--env", "CartPole-v1", "-f", "json")  # what they suggest
     assert res.exit_code == 0 and "spans" not in res.stderr and len(json.loads(res.stdout)) == 1
     res = cli("compare", "--by", "seed", "--window", "2")

@@ -119,4 +119,5 @@ def test_a_profile_says_what_compare_says_of_the_same_seeds(cli, tmp_path) -> No
     assert res.exit_code == 0, res.output
     flat = " ".join(res.output.split())
     assert "note: 2 of 2 runs have fewer than 100 training episodes (shortest: run 1, 5)" in flat
-    assert "note: fewer than 3 seeds in random (train): 2: a profile of so few seeds is a step or two" in flat
+    assert ("note: fewer than 3 seeds in random (train): 2; their CIs collapse and the tests have little or no power: "
+            "run more seeds ('rltool compare --power DIFF' says how many)") in flat  # compare's words
