@@ -257,9 +257,9 @@ def test_cli_run_of_each_algo(algo: str, registered, cli, db_path) -> None:
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output[res.output.index("{"):])
     store = open_store(str(db_path))
-    eps = read.episodes(store, summary["run_id"])
+    eps = read.episodes(store, summary["id"])
     train = eps[eps["mode"] == "train"]
-    assert summary["episodes"] == 20 and len(train) == 40 and set(train["agent"]) == {"turtle_2", "turtle_3"}
+    assert summary["n_episodes"] == 20 and len(train) == 40 and set(train["agent"]) == {"turtle_2", "turtle_3"}
     assert (train["length"] == 15).all()
     pivot = train.pivot(index="episode", columns="agent", values="return")
     assert (pivot["turtle_2"] == pivot["turtle_3"]).all()  # a pass counts for both robots
@@ -267,7 +267,7 @@ def test_cli_run_of_each_algo(algo: str, registered, cli, db_path) -> None:
         assert (train["td_n"] == 15).all() and train["td_std"].notna().all()
     else:
         assert train["td_n"].fillna(0).eq(0).all()
-    rules = read.rule_firings(store, summary["run_id"])
+    rules = read.rule_firings(store, summary["id"])
     roles = set(rules.loc[rules["rule"].astype(str).str.startswith("role_"), "rule"])
     assert roles <= {"role_pass", "role_receive", "role_move", "role_intercept"} and roles
     if algo == "rule-based":
@@ -275,10 +275,10 @@ def test_cli_run_of_each_algo(algo: str, registered, cli, db_path) -> None:
         assert "role_intercept" not in set(t3["rule"])  # turtle 3 never intercepts (the source's Fig. 5)
         assert train["return"].mean() > 5
     if algo in ("simple-pg", "vpg"):
-        metrics = read.metrics(store, summary["run_id"])
+        metrics = read.metrics(store, summary["id"])
         evals = metrics[metrics["key"] == "eval/deterministic_return"]
         assert len(evals) == 3  # before training and after each of the 2 updates of 10 games
-        assert read.artifacts(store, summary["run_id"], kind="checkpoint")["path"].str.endswith("final.pt").any()
+        assert read.artifacts(store, summary["id"], kind="checkpoint")["path"].str.endswith("final.pt").any()
 
 
 def test_rule_based_refuses_another_env(registered, cli) -> None:
