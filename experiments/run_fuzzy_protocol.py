@@ -76,7 +76,7 @@ def run_game(game: str, db: str) -> dict[str, float]:
         t0 = time.perf_counter()
         summary = rltool("run", "--config", str(cfg), "--db", db)
         walls[stage] = time.perf_counter() - t0
-        print(f"{game:9s} {stage:15s} run {summary['run_id']:4d} {walls[stage]:7.1f} s", flush=True)
+        print(f"{game:9s} {stage:15s} run {summary['id']:4d} {walls[stage]:7.1f} s", flush=True)
     t0 = time.perf_counter()
     for seed in REPLICATE_SEEDS:
         for test in REPLICATED:

@@ -57,9 +57,8 @@ def eval_run(
         return
     rows = summarise(read.episodes(store, result.run_id))
     if as_json:
-        # the evaluation run's id as `runs`/`show --json` name it (and run_id, its name before), and the run evaluated
-        typer.echo(json.dumps({"id": result.run_id, "parent_id": parent, "modes": rows, "run_id": result.run_id},
-                              indent=2))  # fmt: skip
+        # the evaluation run's id as `runs`/`show --json` name it, and the run evaluated
+        typer.echo(json.dumps({"id": result.run_id, "parent_id": parent, "modes": rows}, indent=2))
         return
     from rich.table import Table
 

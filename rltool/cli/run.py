@@ -441,8 +441,6 @@ def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
             if several:
                 summary["mean_return_by_agent"] = {str(a): float(v) for a, v in by_agent.mean().items()}
             out[f"eval_{mode}"] = summary  # fmt: skip
-    # The names these had before the summary took those of `runs`/`show --json`, kept for scripts reading them.
-    out.update(run_id=run_id, episodes=out["n_episodes"], steps=out["n_steps"])
     return out
 
 

@@ -136,8 +136,9 @@ def test_ctrl_c_with_json_still_prints_the_summary(tmp_path: Path) -> None:
     assert proc.returncode == 130, err
     summary = json.loads(out)
     row = read.runs(open_store(str(db))).iloc[0]
-    assert (summary["run_id"], summary["status"]) == (1, "interrupted")
-    assert (summary["episodes"], summary["steps"]) == (row["n_episodes"], row["n_steps"]) and summary["episodes"] > 0
+    assert (summary["id"], summary["status"]) == (1, "interrupted")
+    assert (summary["n_episodes"], summary["n_steps"]) == (row["n_episodes"], row["n_steps"])
+    assert summary["n_episodes"] > 0
     assert err.decode().strip().splitlines()[-1].startswith("interrupted: run 1 stopped after "), err
 
 

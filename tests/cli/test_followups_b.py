@@ -157,11 +157,11 @@ def test_run_runs_show_and_eval_json_name_a_run_with_one_vocabulary(cli, tmp_pat
     shown = json.loads(cli("show", "v", "--json", "--db", db).stdout)
     assert [ran[k] for k in shared] == [listed[k] for k in shared] == [shown[k] for k in shared]
     assert (ran["id"], ran["n_steps"]) == (1, 64)
-    assert (ran["run_id"], ran["episodes"], ran["steps"]) == (1, ran["n_episodes"], 64)  # the names before, kept
+    assert not {"run_id", "episodes", "steps"} & set(ran)  # one name for each thing
     res = cli("eval", "v", "-e", "2", "--mode", "deterministic", "--json", "--db", db)
     assert res.exit_code == 0, res.output
     evaluated = json.loads(res.stdout)
-    assert (evaluated["id"], evaluated["parent_id"], evaluated["run_id"]) == (2, 1, 2)
+    assert (evaluated["id"], evaluated["parent_id"]) == (2, 1) and "run_id" not in evaluated
     (child,) = [r for r in json.loads(cli("runs", "--json", "--db", db).stdout) if r["id"] == evaluated["id"]]
     assert (child["parent_id"], child["n_episodes"]) == (1, 2) and [m["games"] for m in evaluated["modes"]] == [2]
     res = cli("run", "CartPole-v1", "random", "-e", "1", "--seeds", "0-1", "--json", "--db", db)

@@ -35,7 +35,7 @@ def test_a_sweep_runs_each_seed_once_under_one_sweep_id(cli, db_path) -> None:
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert out["sweep"] == "base" and [r["seed"] for r in out["runs"]] == [5, 6, 7]
-    assert {r["status"] for r in out["runs"]} == {"completed"} and {r["episodes"] for r in out["runs"]} == {4}
+    assert {r["status"] for r in out["runs"]} == {"completed"} and {r["n_episodes"] for r in out["runs"]} == {4}
     runs = read.runs(open_store(str(db_path)), sweep="base").sort_values("seed")
     assert runs["seed"].tolist() == [5, 6, 7] and runs["name"].tolist() == ["r-s5", "r-s6", "r-s7"]
     listed = [ln.split() for ln in cli("runs").stdout.splitlines() if ln.strip()]

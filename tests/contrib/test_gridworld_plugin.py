@@ -39,7 +39,7 @@ def test_installed_plugin_runs_and_stores_td_statistics(installed: None, tmp_pat
                   "--set", "size=4", "--set", "epsilon=0.5", "--eval-episodes", "5", "--eval-mode", "both")  # fmt: skip
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
-    assert summary["episodes"] == 60
+    assert summary["n_episodes"] == 60
     # a learnt greedy policy takes the shortest path: 6 moves on a 4x4 grid, return 5*(-1) + 10
     assert summary["eval_deterministic"]["mean_return"] == 5.0
     # the stochastic mode plays the ε-greedy policy: random moves (and wall hits) cost steps
@@ -48,9 +48,9 @@ def test_installed_plugin_runs_and_stores_td_statistics(installed: None, tmp_pat
     from rltool.store.db import open_store
 
     store = open_store(str(db))
-    eps = read.episodes(store, summary["run_id"], mode="train")
+    eps = read.episodes(store, summary["id"], mode="train")
     assert (eps["td_n"] == eps["length"]).all() and eps["td_std"].notna().all()
-    rules = read.rule_firings(store, summary["run_id"])
+    rules = read.rule_firings(store, summary["id"])
     assert set(rules["rule"]) == {"wall_hit"} and (rules["n_fired"] > 0).all()
 
 

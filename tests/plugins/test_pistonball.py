@@ -65,19 +65,19 @@ def test_ci_run_stores_team_games_of_both_modes_with_td(cli, db_path) -> None:
     from rltool.store.db import open_store
 
     store = open_store(str(db_path))
-    eps = read.episodes(store, summary["run_id"])
+    eps = read.episodes(store, summary["id"])
     assert set(eps["agent"]) == {"team"}
     counts = eps.groupby("mode").size().to_dict()
     assert counts["deterministic"] == 2 and counts["stochastic"] == 2
-    assert counts["train"] == summary["episodes"] >= 1
+    assert counts["train"] == summary["n_episodes"] >= 1
     # --steps counts agent-steps: 2 rollouts of 256 steps × 4 pistons, and the run's step count says so
-    assert summary["steps"] == 2048 and eps.loc[eps["mode"] == "train", "step"].max() <= 2048
+    assert summary["n_steps"] == 2048 and eps.loc[eps["mode"] == "train", "step"].max() <= 2048
     # every piston's δ of a game is pooled into its one team row
     assert (eps["td_n"] == 4 * eps["length"]).all()
     assert eps["td_std"].notna().all() and eps["return"].notna().all()
     ends = eps["success"].astype(bool) == (eps["length"] < 125)
     assert ends.all()
-    assert read.artifacts(store, summary["run_id"], kind="checkpoint")["path"].str.endswith("final.zip").any()
+    assert read.artifacts(store, summary["id"], kind="checkpoint")["path"].str.endswith("final.zip").any()
 
 
 def test_ten_games_of_twenty_pistons_are_ten_team_episodes(store) -> None:
