@@ -96,12 +96,12 @@ def test_seeded_cli_run_stores_td_per_step_and_repeats(registered, cli, db_path:
     first = _run(cli, db_path, "--episodes", "10", "--seed", "3", "--set", "manager=trained")
     again = _run(cli, db_path, "--episodes", "10", "--seed", "3", "--set", "manager=trained")
     store = open_store(str(db_path))
-    eps = read.episodes(store, first["run_id"])
-    assert first["episodes"] == 10 and list(eps["episode"]) == list(range(1, 11))
+    eps = read.episodes(store, first["id"])
+    assert first["n_episodes"] == 10 and list(eps["episode"]) == list(range(1, 11))
     assert (eps["td_n"] == eps["length"]).all() and eps["td_std"].notna().all()
-    assert list(eps["return"]) == list(read.episodes(store, again["run_id"])["return"])
-    assert not read.metrics(store, first["run_id"], key="losses/policy").empty
-    (path,) = read.artifacts(store, first["run_id"], kind="checkpoint")["path"]
+    assert list(eps["return"]) == list(read.episodes(store, again["id"])["return"])
+    assert not read.metrics(store, first["id"], key="losses/policy").empty
+    (path,) = read.artifacts(store, first["id"], kind="checkpoint")["path"]
     assert path.endswith("final.pt") and read_checkpoint(path)["manager"] == "trained"
 
 
@@ -110,9 +110,9 @@ def test_manager_transfer_with_init_from(registered, cli, db_path: Path) -> None
     child = _run(cli, db_path, "--episodes", "4", "--seed", "1", "--set", "body=5", "--set", "manager=trained",
                  "--set", "init_from=mgr", "--set", "batch_episodes=2")  # fmt: skip
     store = open_store(str(db_path))
-    assert read.run(store, child["run_id"])["config"]["sources"]["init_from"]["run"] == src["run_id"]
-    (a,) = read.artifacts(store, src["run_id"], kind="checkpoint")["path"]
-    (b,) = read.artifacts(store, child["run_id"], kind="checkpoint")["path"]
+    assert read.run(store, child["id"])["config"]["sources"]["init_from"]["run"] == src["id"]
+    (a,) = read.artifacts(store, src["id"], kind="checkpoint")["path"]
+    (b,) = read.artifacts(store, child["id"], kind="checkpoint")["path"]
     sa, sb = read_checkpoint(a)["state"], read_checkpoint(b)["state"]
     manager = [k for k in sa if k.split(".")[0] in ("mspace", "mrnn", "mcritic")]
     assert len(manager) == 10 and all(torch.equal(sa[k], sb[k]) for k in manager)  # loaded and kept frozen
@@ -122,4 +122,4 @@ def test_manager_transfer_with_init_from(registered, cli, db_path: Path) -> None
     assert res.exit_code == 2
     assert ("error: init_from='stub': that run's Manager was never trained (manager=untrained); give a run with "
             "manager=learned") in res.output  # fmt: skip
-    assert stub["episodes"] == 2
+    assert stub["n_episodes"] == 2

@@ -595,6 +595,9 @@ class FuN(AlgoPlugin):
         torch = _torch()
         env = ctx.make_env(slot=0)
         agent = self.build(ctx, params, env)
+        if (getattr(ctx, "lineage", None) or {}).get("checkpoint"):
+            ctx.note("fun does not continue a parent's weights: this --from stage starts a new Worker and Manager "
+                     "(set init_from to start from a run's Manager)")  # fmt: skip
         trainable = [p for p in agent.model.parameters() if p.requires_grad]
         opt = torch.optim.Adam(trainable, lr=params.lr)
         gen = torch.Generator().manual_seed(ctx.seed)
