@@ -3,9 +3,9 @@
 Part 1 (the thesis's Tables 1 and 2): seed i on body i (i = 0..7), untrained Manager (|w_t| = 1e-5) against the
 trained-Manager stub (g_t = +1, |w_t| = 1). Part 2: a full FuN learned on body 0 whose Manager, frozen, is reused
 over new Workers on bodies 2 and 5, against a full FuN from scratch on the same bodies and seeds. Then writes
-docs/RESULTS-fun.md. Runs in one process (one torch import), one torch thread, about 3 minutes on a free core:
+docs/RESULTS-fun.md. Runs in one process (one torch import), one torch thread, about 2 minutes on a shared CPU:
 
-    nice -n 10 python experiments/fun/run_study.py [--db /tmp/fun-study.db] [--steps 3000] [--out docs/RESULTS-fun.md]
+    nice -n 10 python experiments/fun/run_study.py [--db /tmp/fun-study.db] [--steps 4000] [--out docs/RESULTS-fun.md]
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def main() -> None:
     """Run both parts and write the results page."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--db", default=str(Path(tempfile.gettempdir()) / "fun-study.db"))
-    ap.add_argument("--steps", type=int, default=3000, help="env steps per run (part 2's source: twice this)")
+    ap.add_argument("--steps", type=int, default=4000, help="env steps per run (part 2's source: twice this)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-fun.md"))
     args = ap.parse_args()
     ensure_registered()
@@ -120,6 +120,8 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
     u, t = rows["untrained"], rows["trained"]
     diff = [t[b]["last20"] - u[b]["last20"] for b in BODIES]
     p = wilcoxon(diff).pvalue if any(diff) else float("nan")
+    n_eps = np.array([d[b]["episodes"] for d in (u, t) for b in BODIES], int)
+    rand = np.array([u[b]["first20"] for b in BODIES])
     lines = [
         "# FuN on cart-pole bodies: results at a small budget",
         "",
@@ -128,14 +130,17 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
         "",
         "## Budget, against the thesis's",
         "",
-        f"Each run here trains for **{args.steps} env steps** (about 50-150 episodes of at most 200 steps); the "
-        f"Manager source of part 2 for {2 * args.steps}. Part 1 took {t_a:.0f} s, part 2 {t_b:.0f} s, on a shared "
-        "2-core CPU, one torch thread. The thesis does not state its budget in the text (its Figures 11-12 are "
-        "plots not recoverable from it); it ran Spinning Up's VPG, whose defaults are 50 epochs of 4000 steps, "
-        "200,000 steps per run, so these runs are about 1/60 of that. Only the early part of training is compared.",
+        f"Each run here trains for **{args.steps} env steps** ({n_eps.min()}-{n_eps.max()} episodes of at most 200 "
+        f"steps); the Manager source of part 2 for {2 * args.steps}. Part 1 took {t_a:.0f} s, part 2 {t_b:.0f} s, "
+        "on a shared 2-core CPU, one torch thread. The thesis does not state its budget in the text (its Figures "
+        "11-12 are plots not recoverable from it); it ran Spinning Up's VPG, whose defaults are 50 epochs of 4000 "
+        f"steps, 200,000 steps per run: these runs are 1/{200_000 / args.steps:.0f} of that. Only the early part "
+        "of training is compared.",
         "",
         f"Convergence here: the first episode at which the rolling mean of 10 returns reaches {THRESHOLD:.0f} "
-        "(a uniformly random policy averages about 25 on these bodies; 200 is the maximum).",
+        "(200 is the maximum). The untrained condition plays a uniformly random policy (see Reading): its first-20 "
+        f"returns, {rand.min():.0f} to {rand.max():.0f} by body, are each body's random level, so a heavy, long "
+        "pole can pass the threshold without learning.",
         "",
         "## Part 1: the thesis's Tables 1 and 2 (seed i on body i)",
         "",
