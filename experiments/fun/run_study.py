@@ -172,6 +172,8 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
         f"{np.mean(diff):.1f} (higher on {sum(d > 0 for d in diff)} of 8 bodies; Wilcoxon signed-rank p = "
         f"{fmt(p, 3)}).",
         "",
+        verdict(float(np.mean(diff)), p),
+        "",
         "## Part 2: a learned Manager transferred to other bodies (not in the thesis)",
         "",
         f"Source: full FuN on body 0, seed 0, {2 * args.steps} steps: last-20 return {fmt(source['last20'])}. "
@@ -188,6 +190,16 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
                      f"{fmt(f['to_eps'], 0)} |")  # fmt: skip
     lines += ["", "## Reading", "", READING, ""]
     out.write_text("\n".join(lines))
+
+
+def verdict(mean_diff: float, p: float) -> str:
+    """Whether part 1 reproduces the thesis's conclusion, from the paired difference and its p-value."""
+    if mean_diff > 0 and np.isfinite(p) and p < 0.05:
+        return (f"At this budget the thesis's conclusion is reproduced: the Workers under the trained-Manager stub "
+                f"end higher (paired mean difference {mean_diff:.1f}, p = {p:.3f}).")
+    return (f"At this budget the thesis's conclusion is not reproduced: the Workers under the trained-Manager stub "
+            f"do not end reliably higher than the untrained-Manager ones (paired mean difference {mean_diff:.1f}, "
+            f"p = {fmt(p, 3)}).")
 
 
 READING = (
