@@ -39,6 +39,7 @@ INFO_SUCCESS = "is_success"
 EVENT_CHANGE = "change"  # data: the env parameters that took new values
 EVENT_SWITCH = "switch"  # data: {"learning": bool, ...}
 EVENT_CHECKPOINT = "checkpoint"
+EVENT_STEP_UNIT = "step_unit"  # data: {"unit": "agent-steps"}: the run counts a step once per acting agent
 
 #: The agent name used for single-agent (gymnasium) environments.
 SINGLE_AGENT = "agent"

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
+from rltool.api import EVENT_STEP_UNIT, SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
 from rltool.errors import PluginBroken
 from rltool.recorder import EpisodeRecorder, RecordedEnv, RecordedParallelEnv
 from rltool.stats import TDStats
@@ -325,7 +325,10 @@ class Context:
         return self.recorder.steps_done("train")
 
     def count_agent_steps(self) -> None:
-        """A multi-agent env's step counts once per acting agent from now on (see the protocol)."""
+        """A multi-agent env's step counts once per acting agent from now on (see the protocol); stored as a
+        ``step_unit`` event, so that analysis can tell such a run's step axis from one counting game steps."""
+        if not self.recorder.agent_steps:
+            self.recorder.event(EVENT_STEP_UNIT, {"unit": "agent-steps"})
         self.recorder.agent_steps = True
 
     def budget_spent(self) -> bool:

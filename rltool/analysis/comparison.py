@@ -916,8 +916,31 @@ def compare_from_store(
     grids = {json.dumps((c or {}).get("grid") or {}, sort_keys=True) for c in runs["config"]}
     hint = ["these runs come from a --grid sweep: --by grid compares its combinations"] \
         if by != "grid" and len(grids) > 1 and "{}" not in grids else []  # fmt: skip
-    result["notes"] = replays + hint + list(result.get("notes", []))
+    units = step_units_note(store, runs["id"].astype(int).tolist(), "the curves aligned on steps hold steps") \
+        if align == "step" else None  # fmt: skip
+    result["notes"] = replays + hint + list(result.get("notes", [])) + ([units] if units else [])
     return result
+
+
+def step_units_note(store: Any, run_ids: Sequence[int], how: str) -> str | None:
+    """A note when some runs count a step once per acting agent and others once per env step (a shared policy
+    beside e.g. ``random`` on one multi-agent env), so that one step axis holds two units; ``how`` says what the
+    figure or table does with the steps."""
+    from rltool.store import read
+
+    ids = [int(r) for r in dict.fromkeys(run_ids)]
+    agent_steps = read.agent_step_runs(store, ids)
+    if not agent_steps or len(agent_steps) == len(ids):
+        return None
+    env_steps = [r for r in ids if r not in agent_steps]
+    verb = "counts" if len(agent_steps) == 1 else "count"
+    return (f"{_runs_of_ids(sorted(agent_steps))} {verb} a step once per acting agent (agent-steps), "
+            f"{_runs_of_ids(env_steps)} once per env step: {how} in two units (apart by the number of agents)")
+
+
+def _runs_of_ids(ids: Sequence[int]) -> str:
+    """'run 4' or 'runs 4, 5'."""
+    return ("run " if len(ids) == 1 else "runs ") + ", ".join(map(str, ids))
 
 
 def pooled_agents_note(episodes: pd.DataFrame) -> str | None:

@@ -22,6 +22,7 @@ from rltool.analysis.comparison import (
     seed_table,
     select_agent,
     stage_note,
+    step_units_note,
 )
 from rltool.analysis.curves import N_POINTS, align_curves, team_episodes
 from rltool.analysis.export import rule_kind, without_rule_log
@@ -458,6 +459,9 @@ def plot(
     runs = read.runs(store, ids=ids)
     if kind == "metrics":
         logged = read.metrics(store, ids)
+        units = step_units_note(store, ids, "the step axis holds steps")
+        if units and notes is not None:
+            notes.append(units)
         return metrics_figure(runs, logged, path, key=key, by=by, notes=notes)
     episodes = read.episodes(store, ids)
     first_events = read.events(store, ids[0])
@@ -489,6 +493,9 @@ def plot(
     unfinished = runs[runs["status"] != "completed"]
     if len(unfinished) and notes is not None:
         notes.append(f"{_runs_of(unfinished)} did not complete: drawn as far as they got")
+    units = step_units_note(store, ids, "the step axis holds steps") if x == "step" else None
+    if units and notes is not None:
+        notes.append(units)
     return curves_figure(
         runs, episodes, first_events, path, by=by, series=series, detector=detector, x=x, notes=notes, agent=agent,
         penalty=penalty, detector_opts=detector_opts,

@@ -50,7 +50,7 @@ def eval_run(
     parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
     note = regime_note(store, parent, final_regime)
     result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed,
-                                 final_regime=final_regime)  # fmt: skip
+                                 final_regime=final_regime, on_start=None if quiet else _notes(mode))  # fmt: skip
     if note and not quiet:
         typer.echo(f"note: {note}", err=True)
     if quiet and not as_json:
@@ -132,3 +132,20 @@ def _summary(mode: str, agent: str, ev: Any) -> dict[str, Any]:
 def register(app: typer.Typer) -> None:
     """Add ``eval`` to the app."""
     app.command("eval")(eval_run)
+
+
+def _notes(mode: str) -> Any:
+    """What ``run`` says of its final evaluation's modes, said here too (a deterministic actor's stochastic games,
+    a random policy's deterministic ones); the games play no periodic evaluation, so none is read into it."""
+    import dataclasses
+
+    modes = {"deterministic", "stochastic"} if mode == "both" else {mode}
+
+    def on_start(run_id: int, res: Any) -> None:
+        params = res.algo_params
+        if any(f.name == "eval_freq" for f in dataclasses.fields(params)):
+            params = dataclasses.replace(params, eval_freq=0)
+        for note in res.algo_plugin.run_notes(params, modes):
+            typer.echo(f"note: {note}", err=True)
+
+    return on_start

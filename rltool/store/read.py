@@ -339,6 +339,18 @@ def events(store: Store, run_id: int, *, kind: str | None = None) -> pd.DataFram
     return df
 
 
+def agent_step_runs(store: Store, run_ids: Iterable[int]) -> set[int]:
+    """The runs among ``run_ids`` whose steps count once per acting agent (a ``step_unit`` event: shared-policy SB3
+    on a multi-agent env); every other run counts env (game) steps."""
+    ids = [int(r) for r in run_ids]
+    if not ids:
+        return set()
+    t = Event.__table__
+    q = select(t.c.run_id).where(t.c.run_id.in_(ids), t.c.kind == "step_unit").distinct()
+    with store.engine.connect() as conn:
+        return {int(r) for (r,) in conn.execute(q)}
+
+
 def metrics(store: Store, run_ids: int | Iterable[int], *, key: str | None = None) -> pd.DataFrame:
     """Per-update scalars of a run (or of several, ordered by run, key and step)."""
     t = Metric.__table__

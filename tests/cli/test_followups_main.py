@@ -35,3 +35,34 @@ def test_a_batch_size_that_does_not_divide_a_shared_policy_rollout_is_said_in_rl
     assert ("note: batch_size=64 does not divide a rollout of n_steps × agents × copies = 16 × 5 × 1 = 80 "
             "agent-steps, so every epoch ends on a mini-batch of 16") in text
     assert "mini-batch size of 64" not in text  # SB3's own warning, whose n_envs (5) is not the user's
+
+
+def test_eval_says_what_run_says_of_a_deterministic_actors_stochastic_games(cli) -> None:
+    note = "note: td3's actor is deterministic and action_noise_sigma is 0"
+    res = cli("run", "Pendulum-v1", "td3", "--steps", "60", "--seed", "0", "--set", "learning_starts=50",
+              "--set", "eval_freq=30", "--set", "eval_modes=both", "-q")  # fmt: skip
+    assert res.exit_code == 0
+    res = cli("eval", "latest", "--episodes", "1", "--mode", "both")
+    assert res.exit_code == 0 and note in " ".join(res.output.split())
+    res = cli("eval", "1", "--episodes", "1", "--mode", "deterministic")  # its periodic modes play no part here
+    assert res.exit_code == 0 and note not in " ".join(res.output.split())
+
+
+def test_a_step_axis_holding_agent_steps_and_env_steps_is_noted(cli, db_path, tmp_path) -> None:
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    tiny = ["--set", "n_pistons=4", "--seed", "0", "-q"]
+    assert cli("run", "pistonball", "ppo", "--steps", "128", "--set", "n_steps=16", "--set", "batch_size=32",
+               "--set", "n_epochs=1", *tiny).exit_code == 0  # fmt: skip
+    assert cli("run", "pistonball", "random", "--episodes", "2", *tiny).exit_code == 0
+    assert read.agent_step_runs(open_store(str(db_path)), [1, 2]) == {1}
+    note = ("note: run 1 counts a step once per acting agent (agent-steps), run 2 once per env step: the step axis "
+            "holds steps in two units (apart by the number of agents)")
+    res = cli("plot", "curves", "1", "2", "--x", "step", "-o", str(tmp_path / "c.png"))
+    assert res.exit_code == 0 and note in " ".join(res.output.split())
+    res = cli("plot", "curves", "1", "2", "-o", str(tmp_path / "e.png"))  # on episodes: one unit
+    assert res.exit_code == 0 and "agent-steps" not in res.output
+    res = cli("compare", "1", "2", "--align", "step")
+    assert res.exit_code == 0 and "once per env step: the curves aligned on steps hold steps in two units" in \
+        " ".join(res.output.split())
