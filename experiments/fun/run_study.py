@@ -5,17 +5,14 @@ trained-Manager stub (g_t = +1, |w_t| = 1). Part 2: a full FuN learned on body 0
 over new Workers on bodies 2 and 5, against a full FuN from scratch on the same bodies and seeds. Then writes
 docs/RESULTS-fun.md. Runs in one process (one torch import), one torch thread, about 2 minutes on a shared CPU:
 
-    nice -n 10 python experiments/fun/run_study.py [--db /tmp/fun-study.db] [--steps 4000] [--out docs/RESULTS-fun.md]
+    nice -n 10 python experiments/fun/run_study.py [--db out/fun/study.db] [--steps 4000] [--out docs/RESULTS-fun.md]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-import tempfile
 import time
 import tomllib
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -26,21 +23,6 @@ HERE = Path(__file__).resolve().parent
 #: The rolling-10 mean return that counts as converged at this budget (a random policy plays about 25).
 THRESHOLD = 60.0
 TRANSFER_BODIES = (2, 5)
-
-
-def ensure_registered() -> None:
-    """Put the plugins' entry points on sys.path when the installed rltool does not register them yet."""
-    if any(ep.name == "fun" for ep in entry_points(group="rltool.algos")):
-        return
-    site = Path(tempfile.mkdtemp(prefix="rltool-fun-site-"))
-    info = site / "rltool_fun_study-0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: rltool-fun-study\nVersion: 0\n")
-    (info / "entry_points.txt").write_text(
-        "[rltool.envs]\ncartpole-body = rltool.plugins.envs.cartpole_body:CartPoleBody\n"
-        "[rltool.algos]\nfun = rltool.plugins.algos.fun:FuN\n"
-    )
-    sys.path.insert(0, str(site))
 
 
 def run(store: Any, config: str, *, seed: int, body: int | None, steps: int, name: str | None = None) -> int:
@@ -81,14 +63,14 @@ def fmt(x: float, digits: int = 1) -> str:
 def main() -> None:
     """Run both parts and write the results page."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--db", default=str(Path(tempfile.gettempdir()) / "fun-study.db"))
+    ap.add_argument("--db", default="out/fun/study.db")
     ap.add_argument("--steps", type=int, default=4000, help="env steps per run (part 2's source: twice this)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-fun.md"))
     args = ap.parse_args()
-    ensure_registered()
     from rltool.plugins.envs.cartpole_body import BODIES
     from rltool.store.db import open_store
 
+    Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     store = open_store(args.db)
     t0 = time.perf_counter()
     rows: dict[str, dict[int, dict[str, float]]] = {"untrained": {}, "trained": {}}
@@ -125,8 +107,8 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
     lines = [
         "# FuN on cart-pole bodies: results at a small budget",
         "",
-        "Produced by `nice -n 10 python experiments/fun/run_study.py` (configs in `experiments/fun/`; database "
-        f"`{args.db}`). What the algorithm and env are: docs/FUN.md.",
+        "Produced by `nice -n 10 python experiments/fun/run_study.py` (configs in `experiments/fun/`; its runs go "
+        "to `--db`, default `out/fun/study.db`). What the algorithm and env are: docs/FUN.md.",
         "",
         "## Budget, against the thesis's",
         "",

@@ -15,18 +15,6 @@ from rltool.plugins.envs.cartpole_body import CartPoleBody, CartPoleBodyParams
 from rltool.store import read
 from rltool.store.db import open_store
 
-ENTRY_POINTS = (
-    "[rltool.envs]\ncartpole-body = rltool.plugins.envs.cartpole_body:CartPoleBody\n"
-    "[rltool.algos]\nfun = rltool.plugins.algos.fun:FuN\n"
-)
-
-
-@pytest.fixture
-def registered(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, plugin_site) -> None:
-    """The two plugins' entry points on sys.path (as pyproject.toml registers them)."""
-    root = plugin_site(tmp_path / "site", "rltool-dev-fun", "0", ENTRY_POINTS, {})
-    monkeypatch.syspath_prepend(str(root))
-
 
 def _step_from(state: tuple[float, ...], params: CartPoleBodyParams, action: int) -> np.ndarray:
     env = CartPoleBody().make(params, seed=0)
@@ -92,7 +80,7 @@ def _run(cli, db: Path, *args: str) -> dict:
     return json.loads(res.output[res.output.index("{"):])
 
 
-def test_seeded_cli_run_stores_td_per_step_and_repeats(registered, cli, db_path: Path) -> None:
+def test_seeded_cli_run_stores_td_per_step_and_repeats(cli, db_path: Path) -> None:
     first = _run(cli, db_path, "--episodes", "10", "--seed", "3", "--set", "manager=trained")
     again = _run(cli, db_path, "--episodes", "10", "--seed", "3", "--set", "manager=trained")
     store = open_store(str(db_path))
@@ -105,7 +93,7 @@ def test_seeded_cli_run_stores_td_per_step_and_repeats(registered, cli, db_path:
     assert path.endswith("final.pt") and read_checkpoint(path)["manager"] == "trained"
 
 
-def test_manager_transfer_with_init_from(registered, cli, db_path: Path) -> None:
+def test_manager_transfer_with_init_from(cli, db_path: Path) -> None:
     src = _run(cli, db_path, "--episodes", "4", "--seed", "0", "--name", "mgr", "--set", "batch_episodes=2")
     child = _run(cli, db_path, "--episodes", "4", "--seed", "1", "--set", "body=5", "--set", "manager=trained",
                  "--set", "init_from=mgr", "--set", "batch_episodes=2")  # fmt: skip

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,22 +34,6 @@ from rltool.plugins.envs.passing import (
 )
 from rltool.store import read
 from rltool.store.db import open_store
-
-ENTRY_POINTS = """[rltool.envs]
-passing = rltool.plugins.envs.passing:Passing
-[rltool.algos]
-simple-pg = rltool.plugins.algos.pg:SimplePG
-vpg = rltool.plugins.algos.pg:VPG
-rule-based = rltool.plugins.algos.pg:RuleBased
-"""
-
-
-@pytest.fixture
-def registered(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, plugin_site) -> None:
-    """The passing plugins on the path as an installed distribution (the same targets as rltool's own entry
-    points, so this is no clash once those are registered)."""
-    root = plugin_site(tmp_path / "site", "rltool-dev-passing", "0", ENTRY_POINTS, {})
-    monkeypatch.syspath_prepend(str(root))
 
 
 def _game(seed: int, actions: list[tuple[int, int]]) -> list:
@@ -252,7 +235,7 @@ def test_rewards_to_go_gae_and_td_errors_by_hand() -> None:
 
 # -- CLI runs -------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ["simple-pg", "vpg", "rule-based", "random"])
-def test_cli_run_of_each_algo(algo: str, registered, cli, db_path) -> None:
+def test_cli_run_of_each_algo(algo: str, cli, db_path) -> None:
     res = cli("run", "passing", algo, "--episodes", "20", "--seed", "3", "--json", "--db", str(db_path))
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output[res.output.index("{"):])
@@ -281,7 +264,7 @@ def test_cli_run_of_each_algo(algo: str, registered, cli, db_path) -> None:
         assert read.artifacts(store, summary["id"], kind="checkpoint")["path"].str.endswith("final.pt").any()
 
 
-def test_rule_based_refuses_another_env(registered, cli) -> None:
+def test_rule_based_refuses_another_env(cli) -> None:
     res = cli("run", "ball-balance", "rule-based", "--episodes", "1")
     assert res.exit_code == 2
     assert "error: rule-based plays the passing env's roles only; use it with env 'passing'" in res.output
