@@ -128,6 +128,19 @@ def report(args: argparse.Namespace, wall: float | None) -> str:
         fin = np.array(data["final"])
         rows.append(f"| {cell[0].upper()}, {cell[1]} | " + " | ".join(cells)
                     + f" | {fin.mean():.2f} ± {fin.std(ddof=1) if len(fin) > 1 else 0:.2f} |")  # fmt: skip
+    first, last = steps[0], steps[-1]
+    start = {c: d["by_step"].loc[first, "mean"] for c, d in per_cell.items() if first in d["by_step"].index}
+    end = {c: float(np.mean(d["final"])) for c, d in per_cell.items()}
+    best = max(end, key=end.get)
+    below = sum(end[c] < start.get(c, -np.inf) for c in end)
+    reading = [
+        f"At step {first}, before any update, every actor plays its initial output, which is near action 0 and so "
+        f"draws to the tee: {', '.join(f'{v:.2f}' for v in start.values())}, like the draw-to-the-tee reference. "
+        f"After {last} steps the best cell is {best[0].upper()}, {best[1]} ({end[best]:.2f}); {below} of "
+        f"{len(end)} cells end below their step-{first} score: at this budget the learners have not yet improved "
+        "on the initial draw to the tee, and the cells' order says nothing about Table 2's (one point in the "
+        f"{EVAL_GAMES * len(args.seeds)} games of a cell moves its mean by {1 / (EVAL_GAMES * len(args.seeds)):.2f}).",
+    ]
     refs = reference_returns(args.seeds)
     ref_rows = [f"| {k} | {v[0]:.2f} | {v[1]:.2f} | {v[2]:.2f} | {v[3]:.2f} |" for k, v in refs.items()]
     rules = [f"| {a.upper()}, {lay} | {d['house']:.2f} | {d['wall']:.2f} |" for (a, lay), d in per_cell.items()]
@@ -160,6 +173,8 @@ def report(args: argparse.Namespace, wall: float | None) -> str:
         "both layouts are tested on fresh layouts: see CURLING.md).",
         "",
         *rows,
+        "",
+        *reading,
         "",
         "Reference policies: mean return and success rate (return > 0) on the same evaluation games, and on 200 "
         "other fresh layouts:",
@@ -209,7 +224,12 @@ def main() -> None:
     args = ap.parse_args()
     args.db = str((ROOT / args.db).resolve()) if not Path(args.db).is_absolute() else args.db
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
-    wall = None if args.report_only else train(args)
+    timing = Path(args.db).with_suffix(".wall_s")
+    if args.report_only:
+        wall = float(timing.read_text()) if timing.exists() else None
+    else:
+        wall = train(args)
+        timing.write_text(f"{wall:.1f}\n")
     text = report(args, wall)
     out = ROOT / args.out
     out.write_text(text)
