@@ -25,8 +25,6 @@ from rltool.plugins.envs.curling import (
     score,
 )
 
-ENTRY_POINTS = "[rltool.envs]\ncurling = rltool.plugins.envs.curling:Curling\n"
-
 
 def _release(p: CurlingParams, action: tuple[float, float]) -> tuple[float, float]:
     """The release velocity (across, along the sheet) the paper's action maps to."""
@@ -188,16 +186,7 @@ def test_params_are_checked() -> None:
     assert BACK_Y - HOG_Y == pytest.approx(8.23)
 
 
-@pytest.fixture
-def registered(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch, plugin_site) -> None:  # noqa: ANN001
-    """The curling env registered as an installed distribution would register it (until pyproject.toml does)."""
-    root = tmp_path_factory.getbasetemp() / "curling-site"
-    if not root.exists():
-        plugin_site(root, "rltool-dev-curling", "0", ENTRY_POINTS, {})
-    monkeypatch.syspath_prepend(str(root))
-
-
-def test_cli_td3_run_with_start_steps_then_eval_analyze_export(registered, cli, db_path: Path, tmp_path: Path) -> None:  # noqa: ANN001
+def test_cli_td3_run_with_start_steps_then_eval_analyze_export(cli, db_path: Path, tmp_path: Path) -> None:  # noqa: ANN001
     res = cli("run", "curling", "td3", "--steps", "200", "--set", "learning_starts=100", "--set", "batch_size=64",
               "--set", "policy_kwargs={\"net_arch\": [64, 64]}", "--set", "action_noise_sigma=0.1",
               "--eval-episodes", "3", "--seed", "1", "--json", "--db", str(db_path))  # fmt: skip
@@ -227,7 +216,7 @@ def test_cli_td3_run_with_start_steps_then_eval_analyze_export(registered, cli, 
     assert len(out.read_text().splitlines()) == 1 + 200 + 3
 
 
-def test_cli_pixels_run_picks_cnn_policy(registered, cli, db_path: Path) -> None:  # noqa: ANN001
+def test_cli_pixels_run_picks_cnn_policy(cli, db_path: Path) -> None:  # noqa: ANN001
     res = cli("run", "curling", "ddpg", "--steps", "40", "--set", "obs=pixels", "--set", "layout=sequential",
               "--set", "learning_starts=20", "--set", "buffer_size=200", "--set", "batch_size=16", "--seed", "2",
               "--json", "--db", str(db_path))  # fmt: skip
