@@ -88,7 +88,8 @@ class CurlingParams(Params):
     solver_iterations: int = param(10, "PyBullet constraint solver iterations per step", range=(1, 1000))
     max_throw_time: float = param(60.0, "simulated seconds after which a throw is stopped", range=(1.0, None))
     free_slide: Literal["analytic", "simulate"] = param(
-        "analytic", "a lone stone's clear slide: analytic (closed-form Coulomb slide, fast) | simulate (PyBullet)",
+        "analytic", "slides where no stone can meet another: analytic (closed-form Coulomb slides, fast) | simulate "
+        "(PyBullet)",
         choices=("analytic", "simulate"),
     )  # fmt: skip
     side_wall_reward: Literal["zero", "score"] = param(
@@ -382,7 +383,9 @@ class CurlingEnv(gymnasium.Env):
         lim = SHEET_WIDTH / 2 - STONE_RADIUS
         if np.any(np.abs(ends[:, 0]) >= lim) or np.any(ends[:, 1] >= WALL_Y - STONE_RADIUS):
             return False
-        n_t = int(min(np.ceil(float(stop.max()) * float(speed.max()) / (CONTACT_MARGIN / 4)), 20_000)) + 1
+        n_t = int(np.ceil(float(stop.max()) * float(speed.max()) / (CONTACT_MARGIN / 4))) + 1
+        if n_t > 20_000:  # slides too long to sample finely enough (a tiny friction): leave them to PyBullet
+            return False
         t = np.linspace(0.0, float(stop.max()), n_t)[None, :]
         tt = np.minimum(t, stop[:, None])
         travelled = speed[:, None] * tt - 0.5 * mu_g * tt * tt  # (moving, times)
