@@ -145,6 +145,14 @@ def test_layouts_reinitialised_and_sequential() -> None:
     assert np.array_equal(fresh, first)  # a seeded reset always draws the seed's layout
     env.close()
 
+    # SB3 seeds the first reset itself: make's seed must not come back at the second and redraw the layout
+    env = CurlingEnv(CurlingParams(layout="sequential"), seed=3)
+    env.reset(seed=5)
+    after, *_ = env.step(np.array([0.1, 0.2]))
+    again, info = env.reset()
+    assert info["throws"] == 1 and np.array_equal(again, after)
+    env.close()
+
     env = CurlingEnv(CurlingParams(layout="reinitialised", min_stones=4, max_stones=4), seed=3)
     env.reset()
     after, *_ = env.step(np.array([0.1, 0.2]))

@@ -455,8 +455,9 @@ class CurlingEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Start a throw: a new layout (always after a seeded reset; in ``sequential`` mode otherwise only after
         ``end_throws`` throws or a full sheet), or the stones the last throw left."""
-        if seed is None and self._first_seed is not None:
-            seed, self._first_seed = self._first_seed, None
+        if self._first_seed is not None:  # only the first reset takes make's seed, and only if it gives none
+            seed = self._first_seed if seed is None else seed
+            self._first_seed = None
         super().reset(seed=seed)
         if self._client < 0:
             self._connect()
