@@ -66,3 +66,13 @@ def test_a_step_axis_holding_agent_steps_and_env_steps_is_noted(cli, db_path, tm
     res = cli("compare", "1", "2", "--align", "step")
     assert res.exit_code == 0 and "once per env step: the curves aligned on steps hold steps in two units" in \
         " ".join(res.output.split())
+
+
+def test_a_curling_game_prints_nothing_of_pybullets_own() -> None:
+    import subprocess
+    import sys
+
+    code = ("from rltool.plugins.envs.curling import CurlingEnv, CurlingParams\n"
+            "env = CurlingEnv(CurlingParams(), seed=0)\nenv.reset(seed=0)\nenv.step(env.action_space.sample())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert (out.stdout, out.stderr) == ("", "")  # pybullet's C module prints its build time when imported

@@ -16,7 +16,11 @@ is what PyBullet integrates there too (``free_slide = simulate`` integrates it s
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -189,7 +193,8 @@ class CurlingEnv(gymnasium.Env):
     # -- PyBullet world ------------------------------------------------------------------------
     def _connect(self) -> None:
         """The DIRECT-mode world: the ice, the side and end boards (drawn only) and SLOTS stone bodies."""
-        import pybullet as pb
+        with _stderr_silenced():  # the C module's "pybullet build time: ..." line, printed when it is imported
+            import pybullet as pb
 
         p = self.params
         cid = pb.connect(pb.DIRECT)
@@ -550,6 +555,21 @@ def _stones_option(stones: Any) -> tuple[np.ndarray, np.ndarray]:
     if len(rows) > MAX_ON_SHEET or not set(rows[:, 2]) <= {FRIENDLY, OPPONENT}:
         raise ValueError(f"stones: at most {MAX_ON_SHEET} rows of [x, y, team] with team 1 (friendly) or -1")
     return rows[:, :2].copy(), rows[:, 2].astype(int)
+
+
+@contextlib.contextmanager
+def _stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 sent to the null device for the block (C code's prints, which Python cannot catch)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 class Curling(EnvPlugin):
