@@ -324,6 +324,15 @@ class NoParams(Params):
 # ---------------------------------------------------------------------------------------
 # Records and budget
 # ---------------------------------------------------------------------------------------
+def episode_seed(run_seed: int, k: int) -> int:
+    """The reset seed of training episode ``k`` of a run seeded ``run_seed``: mixed (numpy's SeedSequence), so
+    runs of neighbouring seeds play independent games, where ``run_seed + k`` would replay one another's shifted by
+    one.  (A final evaluation's game k is ``run_seed + 1,000,000 + k`` on purpose: common random numbers.)"""
+    import numpy as np
+
+    return int(np.random.SeedSequence([abs(int(run_seed)), int(k)]).generate_state(1)[0])
+
+
 @dataclass(frozen=True)
 class Budget:
     """How long to train: a number of episodes, of environment steps, or both (first reached)."""
@@ -367,6 +376,10 @@ class RunContext(Protocol):
 
     def make_env(self, *, slot: int = 0) -> Any:
         """A new recorded env instance (gymnasium.Env or pettingzoo.ParallelEnv); ``slot`` tells copies apart."""
+
+    def make_raw_env(self) -> Any:
+        """An unrecorded env instance: for probing spaces, or for games that must not be stored (a learner's own
+        periodic evaluation that logs its score as a metric)."""
 
     def td(self, deltas: Iterable[float] | float, *, agent: str = SINGLE_AGENT, slot: int = 0) -> None:
         """Report TD errors of the current episode of ``agent`` in env copy ``slot``."""

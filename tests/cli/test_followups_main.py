@@ -76,3 +76,18 @@ def test_a_curling_game_prints_nothing_of_pybullets_own() -> None:
             "env = CurlingEnv(CurlingParams(), seed=0)\nenv.reset(seed=0)\nenv.step(env.action_space.sample())\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert (out.stdout, out.stderr) == ("", "")  # pybullet's C module prints its build time when imported
+
+
+def test_runs_of_neighbouring_seeds_train_on_independent_games(cli, db_path) -> None:
+    from rltool.api import episode_seed
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    assert episode_seed(0, 0) == 2968811710
+    # run seed + k would share 99 of 100 reset seeds between runs 0 and 1; the mixed seeds share none
+    assert not {episode_seed(0, k) for k in range(100)} & {episode_seed(1, k) for k in range(100)}
+    for seed in ("0", "1", "0"):
+        assert cli("run", "FrozenLake-v1", "random", "--episodes", "12", "--seed", seed, "-q").exit_code == 0
+    store = open_store(str(db_path))
+    a, b, again = (read.episodes(store, r)["return"].tolist() for r in (1, 2, 3))
+    assert again == a and b != a  # a seed repeats its games, another seed plays others

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
 
 
 @dataclass
@@ -51,7 +51,7 @@ class QLearning(AlgoPlugin):
         q = np.zeros((env.observation_space.n, env.action_space.n))
         k = 0
         while not ctx.should_stop():
-            s, _ = env.reset(seed=ctx.seed + k)
+            s, _ = env.reset(seed=episode_seed(ctx.seed, k))
             done = False
             while not done:
                 a = int(rng.integers(q.shape[1])) if rng.random() < params.epsilon else int(np.argmax(q[s]))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports
+from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed
 from rltool.context import is_parallel_env
 
 
@@ -42,14 +42,16 @@ class RandomPlugin(AlgoPlugin):
     reports_td = False
     default_budget = Budget(episodes=100)
 
-    def _play(self, ctx: RunContext, episodes: int | None, seed_offset: int) -> None:
+    def _play(self, ctx: RunContext, episodes: int | None, *, evaluation: bool) -> None:
+        """Training games are seeded apart per run seed (:func:`episode_seed`); evaluation game k from run seed +
+        1,000,000 + k, so runs of neighbouring seeds share their evaluation games (common random numbers)."""
         env = ctx.make_env(slot=0)
-        policy = RandomPolicy(env, ctx.seed + seed_offset)
+        policy = RandomPolicy(env, ctx.seed + 1_000_000 if evaluation else episode_seed(ctx.seed, 1 << 40))
         k = 0
         while (episodes is None and not ctx.should_stop()) or (episodes is not None and k < episodes):
             if ctx.should_stop() and episodes is None:
                 break
-            out = env.reset(seed=ctx.seed + seed_offset + k)
+            out = env.reset(seed=ctx.seed + 1_000_000 + k if evaluation else episode_seed(ctx.seed, k))
             del out
             done = False
             while not done:
@@ -64,7 +66,7 @@ class RandomPlugin(AlgoPlugin):
 
     def train(self, ctx: RunContext, params: Params) -> Any:
         """Play random episodes until the budget is spent."""
-        self._play(ctx, None, 0)
+        self._play(ctx, None, evaluation=False)
         return None
 
     def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
@@ -76,4 +78,4 @@ class RandomPlugin(AlgoPlugin):
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
         """Play ``episodes`` random episodes (``deterministic`` changes nothing: see :meth:`run_notes`)."""
-        self._play(ctx, episodes, 1_000_000)
+        self._play(ctx, episodes, evaluation=True)
