@@ -268,3 +268,203 @@ def test_rule_based_refuses_another_env(cli) -> None:
     res = cli("run", "ball-balance", "rule-based", "--episodes", "1")
     assert res.exit_code == 2
     assert "error: rule-based plays the passing env's roles only; use it with env 'passing'" in res.output
+
+
+# -- game length, seeds, stages, evaluation (review fixes) --------------------------------------------------------
+@pytest.mark.parametrize(("sets", "message"), [
+    (["decision_period=0.4"], "error: duration=15 s is 37.5 decisions of decision_period=0.4 s: it must be a whole "
+     "number of them; valid: duration a multiple of decision_period (e.g. 14.8 or 15.2), or a decision_period that "
+     "divides 15"),
+    (["decision_period=0.015"], "error: decision_period=0.015 s is 1.5 physics steps of dt=0.01 s: it must be a whole "
+     "number of them; valid: decision_period a multiple of dt (e.g. 0.01 or 0.02), or a dt that divides 0.015"),
+    (["decision_period=0.25", "dt=0.1"], "error: decision_period=0.25 s is 2.5 physics steps of dt=0.1 s: it must be "
+     "a whole number of them; valid: decision_period a multiple of dt (e.g. 0.2 or 0.3), or a dt that divides 0.25"),
+])  # fmt: skip
+def test_a_game_that_would_not_last_duration_is_refused(sets: list[str], message: str, cli, db_path) -> None:
+    args = [a for s in sets for a in ("--set", s)]
+    res = cli("run", "passing", "random", "--episodes", "1", *args, "--db", str(db_path))
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1] == message
+
+
+@pytest.mark.parametrize(("kw", "steps", "substeps"), [
+    ({"duration": 15.2, "decision_period": 0.4}, 38, 40),
+    ({"decision_period": 0.1, "dt": 0.001}, 150, 100),
+    ({"duration": 12.0, "decision_period": 0.3, "dt": 0.1}, 40, 3),
+])  # fmt: skip
+def test_a_game_lasts_exactly_duration(kw: dict, steps: int, substeps: int) -> None:
+    p = PassingParams(**kw)
+    p.check()
+    env = PassingEnv(p, seed=0)
+    env.reset(seed=0)
+    calls = 0
+    real = env.sim.substep
+
+    def counted(roles, events):
+        nonlocal calls
+        calls += 1
+        return real(roles, events)
+
+    env.sim.substep = counted  # type: ignore[method-assign]
+    n = 0
+    while env.agents:
+        env.step({"turtle_2": MOVE, "turtle_3": MOVE})
+        n += 1
+    assert n == steps and calls == steps * substeps
+    assert calls * p.dt == pytest.approx(p.duration, rel=1e-9)
+
+
+def test_training_games_are_seeded_by_episode_seed_and_rules_replay_them(cli, db_path) -> None:
+    """Rule-based training game k is played from ``episode_seed(seed, k)`` (seed + k replayed seed 4's games as seed
+    3's shifted by one): each game's rule firings are those of the rules on an env reset with that seed."""
+    from rltool.api import episode_seed
+    from rltool.plugins.algos.pg import play
+
+    res = cli("run", "passing", "rule-based", "--episodes", "4", "--seed", "3", "--json", "--db", str(db_path))
+    run_id = json.loads(res.output[res.output.index("{"):])["id"]
+    fir = read.rule_firings(open_store(str(db_path)), run_id, mode="train")
+    for k in range(4):
+        env = PassingEnv(PassingParams())
+        rules = RuleBasedRoles(list(env.possible_agents))
+        counts: dict[str, float] = {}
+        real_step = env.step
+
+        def step(actions, real_step=real_step, counts=counts):
+            out = real_step(actions)
+            for rule, n in out[4]["turtle_2"][INFO_RULES].items():
+                counts[rule] = counts.get(rule, 0.0) + n
+            return out
+
+        env.step = step  # type: ignore[method-assign]
+        play(env, rules.act, seed=episode_seed(3, k))
+        mine = fir[(fir["agent"] == "turtle_2") & (fir["episode"] == k + 1)]
+        assert dict(zip(mine["rule"], mine["n_fired"].astype(float), strict=True)) == counts
+
+
+def test_pg_training_resets_use_episode_seed(monkeypatch, cli, db_path) -> None:
+    from rltool.api import episode_seed
+    from rltool.plugins.algos import pg
+
+    seeds: list[int] = []
+    real = pg.play
+
+    def spy(env, act, *, seed):
+        seeds.append(seed)
+        return real(env, act, seed=seed)
+
+    monkeypatch.setattr(pg, "play", spy)
+    res = cli("run", "passing", "simple-pg", "--episodes", "3", "--seed", "5", "--set", "batch_episodes=3",
+              "--set", "eval_every=0", "--db", str(db_path))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert seeds == [episode_seed(5, k) for k in range(3)]
+
+
+@pytest.mark.parametrize("algo", ["simple-pg", "vpg"])
+def test_from_stage_stores_what_it_loaded(algo: str, cli, db_path) -> None:
+    from rltool.store.runs import sha256_of
+
+    base = ["--episodes", "2", "--set", "batch_episodes=2", "--set", "eval_every=0", "--set", "hidden_sizes=8",
+            "--json", "--db", str(db_path)]  # fmt: skip
+    res = cli("run", "passing", algo, *base)
+    parent = json.loads(res.output[res.output.index("{"):])["id"]
+    store = open_store(str(db_path))
+    path = read.artifacts(store, parent, kind="checkpoint")["path"].iloc[-1]
+    res = cli("run", "--from", str(parent), *base)
+    assert res.exit_code == 0, res.output
+    assert f"note: goes on from run {parent}'s final weights (a fresh Adam optimiser)" in res.output
+    child = json.loads(res.output[res.output.index("{"):])["id"]
+    ev = read.events(store, child, kind="loaded")
+    assert len(ev) == 1
+    assert ev["data"].iloc[0] == {"param": "--from", "ref": str(parent), "path": path, "sha256": sha256_of(path),
+                                  "fresh": False}  # fmt: skip
+    res = cli("run", "--from", str(parent), *base[:-3], "--set", "hidden_sizes=4", *base[-3:])
+    assert res.exit_code == 0, res.output
+    assert f"note: run {parent}'s final network has other layer sizes: this stage starts fresh" in res.output
+    fresh = json.loads(res.output[res.output.index("{"):])["id"]
+    assert read.events(store, fresh, kind="loaded")["data"].iloc[0]["fresh"] is True
+
+
+def test_vpg_lr_help_names_both_networks() -> None:
+    from rltool.plugins.algos.pg import VPGParams
+
+    docs = {d["name"]: d for d in VPGParams.describe()}
+    assert docs["lr"]["doc"] == "Adam learning rate of the policy network and of the value network"
+    assert list(docs)[:2] == ["lr", "hidden_sizes"]  # the override keeps its place
+    assert {d["name"]: d for d in SimplePGParams.describe()}["lr"]["doc"] == "Adam learning rate of the policy network"
+
+
+def test_vpg_update_uses_its_value_baseline_by_hand() -> None:
+    """Zero policy weights (π uniform), V ≡ 0: the batch's GAE advantages are the discounted rewards-to-go, normalised
+    over the batch. Two one-step games, (a=0, r=1) and (a=1, r=0), terminated: Â = (1, −1) after normalisation, so
+    ∂L/∂b = −mean_i Â_i (e_{a_i} − p) = (−1/2, 1/2, 0, 0); simple PG on the same batch gives (−1/8 + ..)."""
+    import torch
+
+    pol = _zero_policy(value=True)
+    with torch.no_grad():
+        for p in pol.v.parameters():
+            p.zero_()
+    o = np.ones(3, dtype=np.float32)
+    batch = [Trajectory("a", [o], [0], [1.0], last_obs=o, terminated=True),
+             Trajectory("b", [o], [1], [0.0], last_obs=o, terminated=True)]  # fmt: skip
+    extras = [td_errors(pol, t, 0.99) for t in batch]
+    assert [d.tolist() for d, _ in extras] == [[1.0], [0.0]]
+    grads = {}
+
+    class Spy(torch.optim.Adam):
+        def step(self, closure=None):  # noqa: ANN001, ANN201
+            grads.setdefault("pi", pol.pi[-1].bias.grad.clone())
+            return super().step(closure)
+
+    opt_pi = Spy(pol.pi.parameters(), lr=0.01)
+    opt_v = torch.optim.Adam(pol.v.parameters(), lr=0.01)
+    from rltool.plugins.algos.pg import VPGParams
+
+    VPG()._update(pol, opt_pi, opt_v, batch, extras, VPGParams(lr=0.01, v_iters=1))
+    assert grads["pi"].tolist() == pytest.approx([-0.5, 0.5, 0.0, 0.0])
+    # simple PG weights by R(τ) = (1, 0): ∂L/∂b = −(1/2)(e_0 − p) = (−3/8, 1/8, 1/8, 1/8): another step
+    pol2 = _zero_policy()
+    simple_pg_loss(pol2, batch).backward()
+    assert pol2.pi[-1].bias.grad.tolist() == pytest.approx([-0.375, 0.125, 0.125, 0.125])
+
+
+def test_sampled_evaluation_is_reported_and_rltool_eval_replays_the_final_one(cli, db_path) -> None:
+    """The periodic evaluation reports sampled play next to greedy; the final sampled evaluation draws from a stream
+    of the evaluation seed, so ``rltool eval`` of the run plays the same games with the same roles."""
+    res = cli("run", "passing", "simple-pg", "--episodes", "10", "--seed", "2", "--eval-episodes", "3",
+              "--eval-mode", "both", "--json", "--db", str(db_path))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    run_id = json.loads(res.output[res.output.index("{"):])["id"]
+    store = open_store(str(db_path))
+    metrics = read.metrics(store, run_id)
+    assert len(metrics[metrics["key"] == "eval/stochastic_return"]) == 2
+    assert len(metrics[metrics["key"] == "eval/deterministic_return"]) == 2
+    res = cli("eval", str(run_id), "--episodes", "3", "--mode", "both", "--json", "--db", str(db_path))
+    assert res.exit_code == 0, res.output
+    child = int(read.runs(store)["id"].max())
+    own, again = read.episodes(store, run_id), read.episodes(store, child)
+    firings = read.rule_firings(store, run_id), read.rule_firings(store, child)
+    for mode in ("deterministic", "stochastic"):
+        a, b = own[own["mode"] == mode], again[again["mode"] == mode]
+        assert len(a) == 6 and a["return"].tolist() == b["return"].tolist()
+        fa, fb = (f[f["mode"] == mode].sort_values(["episode", "agent", "rule"]) for f in firings)
+        assert fa[["episode", "agent", "rule", "n_fired"]].values.tolist() == \
+            fb[["episode", "agent", "rule", "n_fired"]].values.tolist()  # fmt: skip
+
+
+def test_rule_based_runs_can_be_evaluated_on_the_learners_games(cli, db_path) -> None:
+    res = cli("run", "passing", "rule-based", "--episodes", "2", "--seed", "1", "--json", "--db", str(db_path))
+    run_id = json.loads(res.output[res.output.index("{"):])["id"]
+    res = cli("eval", str(run_id), "--episodes", "3", "--mode", "deterministic", "--json", "--db", str(db_path))
+    assert res.exit_code == 0, res.output
+    store = open_store(str(db_path))
+    child = int(read.runs(store)["id"].max())
+    games = read.episodes(store, child)
+    # the rules on evaluation games 1..3 of seed 1: env seeds 1,000,001 ... 1,000,003, as the learners' evaluation
+    from rltool.plugins.algos.pg import play
+
+    want = []
+    for k in range(3):
+        env = PassingEnv(PassingParams())
+        want.append(play(env, RuleBasedRoles(list(env.possible_agents)).act, seed=1 + 1_000_000 + k)[0].ret)
+    t2 = games[games["agent"] == "turtle_2"].sort_values("episode")
+    assert t2["return"].tolist() == want and len(t2) == 3

@@ -13,6 +13,9 @@ by every agent of a game (each robot acts on its own observation; the data of bo
 
 ``rule-based`` is the source's Algorithm 4 for the ``passing`` env (the lowest robot id intercepts first, then
 whoever holds the ball passes and the other receives). The uniform baseline is rltool's ``random``.
+
+Training game k is played from env seed ``episode_seed(run seed, k)``, evaluation game k from ``run seed +
+1,000,000 + k`` (common random numbers across runs and algorithms, sampled roles from a stream of that seed too).
 """
 
 from __future__ import annotations
@@ -23,12 +26,25 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import INFO_SUCCESS, SINGLE_AGENT, AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.api import (
+    INFO_SUCCESS,
+    SINGLE_AGENT,
+    AlgoPlugin,
+    Budget,
+    Params,
+    RunContext,
+    Supports,
+    episode_seed,
+    param,
+)
 from rltool.context import is_parallel_env
 from rltool.errors import ParamError
 
-#: Evaluation game k is played from env seed ``run seed + EVAL_SEED_OFFSET + k`` (training game k: seed + k).
+#: Evaluation game k is played from env seed ``run seed + EVAL_SEED_OFFSET + k`` (training game k:
+#: ``episode_seed(run seed, k)``); an evaluation's sampled roles come from a stream seeded with the first of these.
 EVAL_SEED_OFFSET = 1_000_000
+#: The rule-based baseline's checkpoint: which rules it plays (no weights), so that ``rltool eval`` can replay them.
+RULES_CHECKPOINT = {"algo": "rule-based", "rules": "algorithm-4"}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,12 +152,13 @@ class PGPolicy:
             logits = self.pi(torch.as_tensor(obs, dtype=torch.float32))
             return torch.softmax(logits.double(), dim=-1).numpy()
 
-    def act(self, obs: np.ndarray, *, deterministic: bool) -> np.ndarray:
-        """One action per row: the most probable one, or a sample from this policy's own random stream."""
+    def act(self, obs: np.ndarray, *, deterministic: bool, rng: np.random.Generator | None = None) -> np.ndarray:
+        """One action per row: the most probable one, or a sample from ``rng`` (default: this policy's own stream,
+        the training one)."""
         p = self.probs(obs)
         if deterministic:
             return np.argmax(p, axis=1)
-        u = self.rng.random(len(p))
+        u = (self.rng if rng is None else rng).random(len(p))
         return np.minimum((np.cumsum(p, axis=1) < u[:, None]).sum(axis=1), p.shape[1] - 1)
 
     def values(self, obs: np.ndarray) -> np.ndarray:
@@ -217,6 +234,8 @@ class SimplePGParams(Params):
     eval_every: int = param(1, "evaluate every N updates (and before the first) on eval_games greedy games; 0: never",
                             range=(0, None))
     eval_games: int = param(5, "greedy games per periodic evaluation (the source: 5 samples of 15 s)", range=(1, None))
+    eval_sampled: bool = param(True, "the periodic evaluation also plays its eval_games with sampled roles, as in "
+                               "training (eval/stochastic_return)")
     torch_threads: int = param(1, "torch CPU threads (0: torch's default)", range=(0, None))
 
     def check(self) -> None:
@@ -230,6 +249,8 @@ class SimplePGParams(Params):
 class VPGParams(SimplePGParams):
     """The simple policy gradient's parameters, plus the value network and GAE (same lr and sizes for both nets)."""
 
+    lr: float = param(1e-3, "Adam learning rate of the policy network and of the value network", range=(0.0, 1.0),
+                      exclusive_lo=True)
     gamma: float = param(0.99, "discount γ of GAE and the rewards-to-go", range=(0.0, 1.0))
     lam: float = param(0.97, "GAE λ", range=(0.0, 1.0))
     v_iters: int = param(80, "Adam steps fitting the value network per update (Spinning Up's default)",
@@ -273,7 +294,8 @@ class _PolicyGradient(AlgoPlugin):
             batch: list[Trajectory] = []
             extras: list[tuple[np.ndarray, np.ndarray]] = []
             while len(batch) < params.batch_episodes * _n_agents(env) and not ctx.should_stop():
-                trajs = play(env, lambda _agents, obs: policy.act(obs, deterministic=False), seed=ctx.seed + game)
+                trajs = play(env, lambda _agents, obs: policy.act(obs, deterministic=False),
+                             seed=episode_seed(ctx.seed, game))  # fmt: skip
                 game += 1
                 for t in trajs:
                     if self.critic:
@@ -299,23 +321,31 @@ class _PolicyGradient(AlgoPlugin):
         return policy
 
     def _policy(self, ctx: RunContext, params: SimplePGParams, env: Any) -> PGPolicy:
-        """A new policy, or the parent run's weights in a ``--from`` stage whose network is the same."""
+        """A new policy, or the parent run's weights in a ``--from`` stage whose network is the same (stored as a
+        ``loaded`` event with the file's sha256; a stage of other layer sizes stores one with ``"fresh": true``)."""
         agent = env.possible_agents[0] if is_parallel_env(env) else None
         obs_space = env.observation_space(agent) if agent is not None else env.observation_space
         act_space = env.action_space(agent) if agent is not None else env.action_space
         policy = PGPolicy(int(obs_space.shape[0]), int(act_space.n), params.hidden_sizes, value=self.critic,
                           seed=ctx.seed)  # fmt: skip
-        path = (getattr(ctx, "lineage", None) or {}).get("checkpoint")
+        lineage = getattr(ctx, "lineage", None) or {}
+        path = lineage.get("checkpoint")
         if path:
+            from rltool.store.runs import sha256_of
+
+            parent_id = lineage.get("parent_id", ctx.parent_id)
             parent = load_policy(path, seed=ctx.seed)
-            if parent.hidden == policy.hidden and parent.obs_dim == policy.obs_dim and (parent.v is None) == (
-                    policy.v is None):  # fmt: skip
+            same = parent.hidden == policy.hidden and parent.obs_dim == policy.obs_dim and (parent.v is None) == (
+                policy.v is None)  # fmt: skip
+            if same:
                 policy.pi.load_state_dict(parent.pi.state_dict())
                 if policy.v is not None and parent.v is not None:
                     policy.v.load_state_dict(parent.v.state_dict())
-                ctx.note(f"goes on from run {ctx.parent_id}'s final weights (a fresh Adam optimiser)")
+                ctx.note(f"goes on from run {parent_id}'s final weights (a fresh Adam optimiser)")
             else:
-                ctx.note(f"run {ctx.parent_id}'s final network has other layer sizes: this stage starts fresh")
+                ctx.note(f"run {parent_id}'s final network has other layer sizes: this stage starts fresh")
+            ctx.event("loaded", {"param": "--from", "ref": str(parent_id), "path": path, "sha256": sha256_of(path),
+                                 "fresh": not same})  # fmt: skip
         return policy
 
     def _update(self, policy: PGPolicy, opt_pi: Any, opt_v: Any, batch: list[Trajectory],
@@ -327,12 +357,14 @@ class _PolicyGradient(AlgoPlugin):
         return load_policy(path, seed=ctx.seed + EVAL_SEED_OFFSET)
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
-        """Recorded games with the trained policy (argmax roles, or sampled); VPG closes each with its TD errors."""
+        """Recorded games with the trained policy (argmax roles, or sampled from a stream of the evaluation seed, so
+        ``rltool eval`` replays a run's own final evaluation); VPG closes each with its TD errors."""
         env = ctx.make_env(slot=0)
+        rng = np.random.default_rng(ctx.seed + EVAL_SEED_OFFSET)
         for k in range(episodes):
             if ctx.should_stop():
                 break
-            trajs = play(env, lambda _a, obs: policy.act(obs, deterministic=deterministic),
+            trajs = play(env, lambda _a, obs: policy.act(obs, deterministic=deterministic, rng=rng),
                          seed=ctx.seed + EVAL_SEED_OFFSET + k)  # fmt: skip
             if self.critic:
                 for t in trajs:
@@ -356,7 +388,8 @@ def _action_metrics(ctx: RunContext, batch: list[Trajectory], n: int, names: Any
 
 
 class _Evaluator:
-    """Greedy games on an unrecorded env every ``eval_every`` updates: ``eval/deterministic_return`` and success."""
+    """Greedy (and sampled) games on an unrecorded env every ``eval_every`` updates: ``eval/deterministic_return``
+    and success (``eval/stochastic_*``); the same games and, for sampled roles, the same random stream each time."""
 
     def __init__(self, ctx: RunContext, params: SimplePGParams) -> None:
         self.ctx, self.params = ctx, params
@@ -366,17 +399,19 @@ class _Evaluator:
         if not self.params.eval_every:
             return
         if self.env is None:
-            self.env = self.ctx.make_raw_env()  # type: ignore[attr-defined]
-        returns, successes = [], []
-        for k in range(self.params.eval_games):
-            trajs = play(self.env, lambda _a, obs: policy.act(obs, deterministic=True),
-                         seed=self.ctx.seed + EVAL_SEED_OFFSET + k)  # fmt: skip
-            returns.append(float(np.mean([t.ret for t in trajs])))
-            if trajs[0].success is not None:
-                successes.append(float(bool(trajs[0].success)))
-        self.ctx.metric("eval/deterministic_return", float(np.mean(returns)), step)
-        if successes:
-            self.ctx.metric("eval/deterministic_success", float(np.mean(successes)), step)
+            self.env = self.ctx.make_raw_env()
+        for mode in ("deterministic", "stochastic") if self.params.eval_sampled else ("deterministic",):
+            greedy, rng = mode == "deterministic", np.random.default_rng(self.ctx.seed + EVAL_SEED_OFFSET)
+            returns, successes = [], []
+            for k in range(self.params.eval_games):
+                trajs = play(self.env, lambda _a, obs, g=greedy, r=rng: policy.act(obs, deterministic=g, rng=r),
+                             seed=self.ctx.seed + EVAL_SEED_OFFSET + k)  # fmt: skip
+                returns.append(float(np.mean([t.ret for t in trajs])))
+                if trajs[0].success is not None:
+                    successes.append(float(bool(trajs[0].success)))
+            self.ctx.metric(f"eval/{mode}_return", float(np.mean(returns)), step)
+            if successes:
+                self.ctx.metric(f"eval/{mode}_success", float(np.mean(successes)), step)
 
     def close(self) -> None:
         if self.env is not None:
@@ -513,19 +548,38 @@ class RuleBased(AlgoPlugin):
         if not isinstance(env_params, PassingParams):
             raise ParamError("rule-based plays the passing env's roles only; use it with env 'passing'")
 
-    def _play(self, ctx: RunContext, env: Any, games: int | None, offset: int) -> None:
+    def _play(self, ctx: RunContext, env: Any, games: int | None, *, evaluation: bool) -> None:
+        """Games with the rules: training game k from ``episode_seed(seed, k)``, evaluation game k from
+        ``seed + EVAL_SEED_OFFSET + k`` (the learners' games)."""
         rules = RuleBasedRoles(list(env.possible_agents))
         k = 0
         while not ctx.should_stop() and (games is None or k < games):
             rules.reset()
-            play(env, rules.act, seed=ctx.seed + offset + k)
+            play(env, rules.act, seed=ctx.seed + EVAL_SEED_OFFSET + k if evaluation else episode_seed(ctx.seed, k))
             k += 1
 
     def train(self, ctx: RunContext, params: Params) -> Any:
-        """Play games with the rules until the budget is spent."""
-        self._play(ctx, ctx.make_env(slot=0), None, 0)
+        """Play games with the rules until the budget is spent; save a weightless checkpoint naming the rules, so
+        that ``rltool eval`` can play them on a run's evaluation games."""
+        import json
+
+        self._play(ctx, ctx.make_env(slot=0), None, evaluation=False)
+        path = ctx.artifact_path("final.json")
+        with open(path, "w") as f:
+            json.dump(RULES_CHECKPOINT, f)
+        ctx.save_artifact("checkpoint", path)
+        return None
+
+    def load(self, ctx: RunContext, params: Params, path: str) -> Any:
+        """The rules a ``final.json`` checkpoint names (there are no weights: the rules are the policy)."""
+        import json
+
+        with open(path) as f:
+            data = json.load(f)
+        if data != RULES_CHECKPOINT:
+            raise ParamError(f"{path} is not a rule-based checkpoint (it holds {data!r}, not {RULES_CHECKPOINT!r})")
         return None
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
         """Play ``episodes`` games with the rules (they are deterministic in both modes)."""
-        self._play(ctx, ctx.make_env(slot=0), episodes, EVAL_SEED_OFFSET)
+        self._play(ctx, ctx.make_env(slot=0), episodes, evaluation=True)

@@ -12,7 +12,9 @@ scripted controller executes it for that period at ``dt`` physics steps:
 A boundary condition overrides every role: robots closer than ``safety_distance`` drive apart until they are
 ``release_distance`` apart. A pass counts (reward 1 to both robots, as each one's pass counter of the source's
 Algorithm 3 goes up) when the peer gains the ball within ``pass_timeout`` of the kick. An episode is ``duration``
-seconds (15 decisions by default) and ends by truncation; it is a success with at least ``success_passes`` passes.
+seconds (15 decisions by default; ``duration`` must be a whole number of decision periods and a decision period a
+whole number of ``dt`` steps, so that a game lasts exactly ``duration``) and ends by truncation; it is a success
+with at least ``success_passes`` passes.
 
 Kinematics in plain floats (no contacts are needed): holonomic robots with a speed, acceleration and turn-rate
 limit, a point ball with rolling deceleration that bounces off the field's edges, and a ball handler that holds
@@ -85,9 +87,29 @@ class PassingParams(Params):
         if self.release_distance < self.safety_distance:
             raise ParamError(f"release_distance={self.release_distance} must be ≥ safety_distance="
                              f"{self.safety_distance}")  # fmt: skip
+        _check_whole(self.duration, "duration", self.decision_period, "decision_period", "decisions")
+        _check_whole(self.decision_period, "decision_period", self.dt, "dt", "physics steps")
         if 2 * self.start_margin >= min(self.field_length, self.field_width):
             raise ParamError(f"start_margin={self.start_margin} leaves no room on a {self.field_length} × "
                              f"{self.field_width} m field; it must be < {min(self.field_length, self.field_width) / 2}")
+
+
+def whole_steps(total: float, step: float) -> int | None:
+    """``total / step`` when it is a whole number ≥ 1 (within 1e-9 relative), else None."""
+    ratio = total / step
+    n = round(ratio)
+    return n if n >= 1 and math.isclose(ratio, n, rel_tol=1e-9) else None
+
+
+def _check_whole(total: float, total_name: str, step: float, step_name: str, what: str) -> None:
+    """Refuse a ``total`` that is not a whole number of ``step``s: a game (or a decision) would not last ``total``."""
+    if whole_steps(total, step) is not None:
+        return
+    n = max(1, math.floor(total / step))
+    near = " or ".join(f"{v:g}" for v in sorted({float(f"{n * step:.10g}"), float(f"{(n + 1) * step:.10g}")}))
+    raise ParamError(f"{total_name}={total:g} s is {total / step:.10g} {what} of {step_name}={step:g} s: it must be "
+                     f"a whole number of them; valid: {total_name} a multiple of {step_name} (e.g. {near}), or a "
+                     f"{step_name} that divides {total:g}")
 
 
 def wrap(angle: float) -> float:
@@ -305,7 +327,7 @@ class PassingSim:
         """Play one decision period with ``roles``: the passes completed and each robot's fired rules."""
         events: list[dict[str, float]] = [{f"role_{ROLES[roles[0]]}": 1.0}, {f"role_{ROLES[roles[1]]}": 1.0}]
         self.targets = [None, None]
-        n = max(1, round(self.p.decision_period / self.p.dt))
+        n = whole_steps(self.p.decision_period, self.p.dt) or 1  # a whole number: PassingParams.check
         passes = 0
         for _ in range(n):
             passes += self.substep(roles, events)
@@ -346,7 +368,7 @@ class PassingEnv:
         self.agents: list[str] = []
         self._obs_space = spaces.Box(-2.0, 2.0, (OBS_DIM,), dtype=np.float32)
         self._act_space = spaces.Discrete(len(ROLES))
-        self.max_steps = max(1, round(params.duration / params.decision_period))
+        self.max_steps = whole_steps(params.duration, params.decision_period) or 1  # whole: PassingParams.check
         self.rng = np.random.default_rng(seed)
         self.t = 0
         self.passes = 0
