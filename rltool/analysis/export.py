@@ -348,7 +348,7 @@ def table_from_store(
     name: str,
     refs: Sequence[str],
     *,
-    series: str = "td_std",
+    series: str | None = None,  # td_std, or td_mean where none is recorded
     detector: str = "pelt",
     penalty: float | None = None,
     n_changes: int | None = None,

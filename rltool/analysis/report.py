@@ -155,8 +155,11 @@ def section(
     tolerance: int,
     window: int = 100,
     detector_opts: Mapping[str, Any] | None = None,
+    fallback: bool = False,
 ) -> dict[str, Any]:
-    """The report of one (agent, mode): counts, trends, detected vs true changes, switch, rules."""
+    """The report of one (agent, mode): counts, trends, detected vs true changes, switch, rules.  With ``fallback``
+    (no series asked for), a default td_std that no episode records (one-step episodes have one TD error) gives way
+    to td_mean, with a note."""
     agent, mode = str(episodes["agent"].iloc[0]), str(episodes["mode"].iloc[0])
     ep = episodes["episode"].to_numpy(dtype=int)
     success = episodes["success"]
@@ -180,10 +183,14 @@ def section(
         "trends": trends,
     }
     # ---- change points --------------------------------------------------------------
+    notes: list[str] = []
+    if fallback and series == ["td_std"] and not episodes["td_std"].notna().any() and episodes["td_mean"].notna().any():
+        series = ["td_mean"]
+        notes.append("no episode here records td_std (it needs two TD errors in an episode): td_mean segmented "
+                     "instead (--series td_std to keep it)")
     signal = episodes[series].astype(float).to_numpy(na_value=np.nan)
     valid = np.isfinite(signal).all(axis=1)
     det = make_detector(detector, penalty=penalty, n_changes=n_changes, options=detector_opts)
-    notes: list[str] = []
     every = change_episodes(events, mode=mode, agent=agent, episodes=ep)  # the late ones still bound the others
     truth = true_changes(events, mode=mode, agent=agent, episodes=ep, detector=det, notes=notes)
     found: list[int] = []
@@ -288,15 +295,16 @@ def build_report(
     events: pd.DataFrame,
     rules: pd.DataFrame,
     *,
-    series: str = "td_std",
+    series: str | None = None,
     detector: str = "pelt",
     penalty: float | None = None,
     n_changes: int | None = None,
     tolerance: int = 50,
     detector_opts: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The whole report of one run from its read-API frames (see :func:`section` for each part)."""
-    columns = parse_series(series)
+    """The whole report of one run from its read-API frames (see :func:`section` for each part); ``series`` None:
+    td_std, or td_mean where no episode records td_std."""
+    columns = parse_series(series or "td_std")
     if tolerance < 0:
         raise UsageError(f"--tolerance {tolerance} must be >= 0")
     sections = []
@@ -315,6 +323,7 @@ def build_report(
                 n_changes=n_changes,
                 tolerance=tolerance,
                 detector_opts=detector_opts,
+                fallback=series is None,
             )
         )
     n_switch = int((events["kind"] == "switch").sum()) if not events.empty else 0
@@ -326,17 +335,17 @@ def run_report(
     store: Any,
     ref: str,
     *,
-    series: str = "td_std",
+    series: str | None = None,
     detector: str = "pelt",
     penalty: float | None = None,
     n_changes: int | None = None,
     tolerance: int = 50,
     detector_opts: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Read one run through the store's read API and build its report."""
+    """Read one run through the store's read API and build its report (``series`` as :func:`build_report`)."""
     from rltool.store import read
 
-    parse_series(series)  # fail on a bad name before reading anything
+    parse_series(series or "td_std")  # fail on a bad name before reading anything
     run_id = read.resolve_run(store, ref)
     return build_report(
         read.run(store, run_id),

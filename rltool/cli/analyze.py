@@ -32,8 +32,10 @@ def detector_settings(
 def analyze(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
     series: Annotated[
-        str, typer.Option(help="Per-episode column(s) to segment, comma-separated for a joint series.")
-    ] = "td_std",
+        str | None,
+        typer.Option(help="Per-episode column(s) to segment, comma-separated for a joint series.  [default: td_std; "
+                     "td_mean where no episode records td_std (one-step episodes)]", show_default=False),
+    ] = None,
     detector: Annotated[
         str, typer.Option(help="pelt | pelt-l2 | binseg | kernel (offline), cusum | page-hinkley | bocpd (online).")
     ] = "pelt",
@@ -58,7 +60,8 @@ def analyze(
     from rltool.analysis.report import parse_series, run_report
     from rltool.analysis.tables import jsonable
 
-    parse_series(series)
+    if series is not None:
+        parse_series(series)
     options = detector_settings(detector, penalty=penalty, n_changes=n_changes, detector_opt=detector_opt)
     report = run_report(
         open_db(db, create=False),

@@ -81,7 +81,9 @@ def export(
         str | None, typer.Option(help=f"compare: {ALIGN_HELP}  [default: episode]", show_default=False)
     ] = None,
     series: Annotated[
-        str | None, typer.Option(help="changes: the series to segment.  [default: td_std]", show_default=False)
+        str | None,
+        typer.Option(help="changes: the series to segment.  [default: td_std; td_mean where no episode records "
+                     "td_std]", show_default=False),
     ] = None,
     detector: Annotated[
         str | None, typer.Option(help="changes: the detector.  [default: pelt]", show_default=False)
@@ -156,7 +158,7 @@ def export(
     store = open_db(db, create=False)
     runs = selected_runs(store, runs or [], env=env, algo=algo, sweep=sweep, tag=tag)
     df = table_from_store(
-        store, table, runs or [], series=series or "td_std", detector=detector or "pelt", penalty=penalty,
+        store, table, runs or [], series=series, detector=detector or "pelt", penalty=penalty,
         n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,
         by=by or "algo", window=window, modes=modes, agent=agent, options=options,
         include_incomplete=include_incomplete, notes=notes, episode_range=episode_range, target=target,

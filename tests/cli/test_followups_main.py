@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 NOTE = "note: random has no deterministic policy: its deterministic evaluation plays uniform random actions"
 
 
@@ -91,3 +93,18 @@ def test_runs_of_neighbouring_seeds_train_on_independent_games(cli, db_path) -> 
     store = open_store(str(db_path))
     a, b, again = (read.episodes(store, r)["return"].tolist() for r in (1, 2, 3))
     assert again == a and b != a  # a seed repeats its games, another seed plays others
+
+
+def test_analyze_segments_td_mean_where_one_step_episodes_have_no_td_std(cli) -> None:
+    res = cli("run", "curling", "td3", "--steps", "24", "--set", "learning_starts=8", "--seed", "0", "-q")
+    assert res.exit_code == 0, res.output
+    note = "no episode here records td_std (it needs two TD errors in an episode): td_mean segmented instead"
+    res = cli("analyze", "latest", "--json")
+    (sec,) = json.loads(res.stdout)["sections"]
+    assert sec["changes"]["series"] == ["td_mean"] and sec["changes"]["n_used"] == 24
+    assert any(n.startswith(note) for n in sec["changes"]["notes"])
+    res = cli("analyze", "latest", "--series", "td_std", "--json")  # asked for: kept, and said to be empty
+    (sec,) = json.loads(res.stdout)["sections"]
+    assert sec["changes"]["series"] == ["td_std"] and sec["changes"]["n_used"] == 0
+    res = cli("export", "changes", "latest")
+    assert res.exit_code == 0 and note in " ".join(res.output.split())
