@@ -42,8 +42,36 @@ def test_own_body_params_reach_the_physics() -> None:
 
 
 def test_named_body_with_own_mass_is_refused() -> None:
-    with pytest.raises(ParamError, match=r"^body=2 sets masscart, masspole and length; drop masscart or use body=-1"):
+    with pytest.raises(ParamError, match=r"^body=2 sets masscart=6.0, masspole=1.0, length=1.0; masscart=3.0 differs: "
+                                         r"drop it or use body=-1"):  # fmt: skip
         CartPoleBodyParams.from_dict({"body": "2", "masscart": "3"})
+    # the body-0 default given beside another body is refused too (it is not body 3's 0.75 kg)
+    with pytest.raises(ParamError, match=r"^body=3 sets masscart=0.75, .*; masscart=1.0 differs: .*add --set "
+                                         r"masscart=none\)$"):  # fmt: skip
+        CartPoleBodyParams.from_dict({"body": "3", "masscart": "1.0"})
+    # the body's own values are accepted (a stored run's params hold them)
+    same = CartPoleBodyParams.from_dict({"body": 5, "masscart": 4.0, "masspole": 2.0, "length": 2.0})
+    assert same.physical() == (4.0, 2.0, 2.0)
+
+
+def test_stored_env_params_hold_the_bodys_physics(cli, db_path: Path) -> None:
+    run = _run(cli, db_path, "--episodes", "1", "--seed", "0", "--set", "body=5", "--set", "manager=trained")
+    store = open_store(str(db_path))
+    stored = read.run(store, run["id"])["env_params"]
+    assert (stored["body"], stored["masscart"], stored["masspole"], stored["length"]) == (5, 4.0, 2.0, 2.0)
+    assert CartPoleBodyParams.from_dict({}).to_dict()["masscart"] == 1.0  # body=-1: body 0's
+    child = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--json")
+    assert child.exit_code == 0, child.output
+    moved = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--set", "body=3")
+    assert moved.exit_code == 2
+    assert ("error: body=3 sets masscart=0.75, masspole=1.0, length=1.0; masscart=4.0, masspole=2.0, length=2.0 "
+            "differ: drop it or use body=-1 to give all three yourself (a --from stage that changes body inherits "
+            "its parent's values: add --set masscart=none --set masspole=none --set length=none)") in moved.output
+    moved = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--json", "--set", "body=3",
+                "--set", "masscart=none", "--set", "masspole=none", "--set", "length=none")  # fmt: skip
+    assert moved.exit_code == 0, moved.output
+    last = read.run(store, json.loads(moved.output[moved.output.index("{"):])["id"])["env_params"]
+    assert (last["body"], last["masscart"], last["masspole"], last["length"]) == (3, 0.75, 1.0, 1.0)
 
 
 def test_intrinsic_reward_by_hand() -> None:
@@ -111,3 +139,74 @@ def test_manager_transfer_with_init_from(cli, db_path: Path) -> None:
     assert ("error: init_from='stub': that run's Manager was never trained (manager=untrained); give a run with "
             "manager=learned") in res.output  # fmt: skip
     assert stub["n_episodes"] == 2
+
+
+def test_params_a_manager_mode_ignores_are_refused() -> None:
+    with pytest.raises(ParamError, match=r"^stub_w=2.0: manager=learned does not use stub_w \(it ignores goal_axis, "
+                                         r"stub_w, stub_epsilon\); drop it or choose the manager mode that uses it$"):
+        FuNParams.from_dict({"manager": "learned", "stub_w": "2"})
+    with pytest.raises(ParamError, match=r"^goal_axis=2: manager=learned does not use goal_axis "):
+        FuNParams.from_dict({"goal_axis": "2"})
+    with pytest.raises(ParamError, match=r"^stub_w=2.0, manager_gamma=0.5: manager=untrained does not use stub_w, "
+                                         r"manager_gamma \(it ignores goal_dim, dilation, stub_w, manager_gamma\)"):
+        FuNParams.from_dict({"manager": "untrained", "stub_w": "2", "manager_gamma": "0.5"})
+    with pytest.raises(ParamError, match=r"^stub_epsilon=0.1: manager=trained \(the stub\) does not use "):
+        FuNParams.from_dict({"manager": "trained", "stub_epsilon": "0.1"})
+    with pytest.raises(ParamError, match=r"^manager_gamma=0.5: manager=trained with init_from='mgr' does not use "):
+        FuNParams.from_dict({"manager": "trained", "init_from": "mgr", "manager_gamma": "0.5"})
+    # the params each mode uses, and defaults of those it ignores, pass
+    assert FuNParams.from_dict({"manager": "trained", "stub_w": "2", "goal_axis": "2"}).stub_w == 2.0
+    assert FuNParams.from_dict({"manager": "untrained", "stub_epsilon": "0.1", "stub_w": "1.0"}).stub_epsilon == 0.1
+    assert FuNParams.from_dict({"manager": "learned", "manager_gamma": "0.5", "dilation": "4"}).dilation == 4
+
+
+def test_a_step_budget_ending_mid_episode_updates_on_the_partial_batch(cli, db_path: Path) -> None:
+    # seed 3: one complete episode of 35 steps, then the budget of 60 steps ends inside the second
+    run = _run(cli, db_path, "--steps", "60", "--seed", "3", "--set", "batch_episodes=50", "--set", "manager=trained")
+    store = open_store(str(db_path))
+    assert list(read.episodes(store, run["id"])["length"]) == [35]
+    losses = read.metrics(store, run["id"], key="losses/policy")
+    assert list(losses["step"]) == [60]
+
+
+def test_training_episodes_are_seeded_by_episode_seed(cli, db_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+    from rltool.api import episode_seed
+
+    seen: list[int | None] = []
+    reset = CartPoleEnv.reset
+
+    def spy(self: CartPoleEnv, *, seed: int | None = None, options: dict | None = None) -> tuple:
+        seen.append(seed)
+        return reset(self, seed=seed, options=options)
+
+    monkeypatch.setattr(CartPoleEnv, "reset", spy)
+    _run(cli, db_path, "--episodes", "3", "--seed", "3", "--set", "manager=trained")
+    assert seen == [episode_seed(3, 0), episode_seed(3, 1), episode_seed(3, 2)]
+    assert seen[1] != episode_seed(4, 0)  # run seed 4 does not replay run seed 3's second game
+
+
+def test_from_stage_keeps_the_manager_its_parent_loaded(cli, db_path: Path) -> None:
+    first = _run(cli, db_path, "--episodes", "2", "--seed", "0", "--name", "mgr", "--set", "batch_episodes=2")
+    child = _run(cli, db_path, "--episodes", "2", "--seed", "1", "--set", "body=5", "--set", "manager=trained",
+                 "--set", "init_from=mgr", "--set", "batch_episodes=2")  # fmt: skip
+    newer = _run(cli, db_path, "--episodes", "2", "--seed", "5", "--name", "mgr", "--set", "batch_episodes=2")
+    res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path), "--json")
+    assert res.exit_code == 0, res.output
+    stage = json.loads(res.output[res.output.index("{"):])
+    store = open_store(str(db_path))
+    assert read.run(store, stage["id"])["config"]["sources"]["init_from"]["run"] == first["id"]
+    (loaded,) = read.events(store, stage["id"], kind="loaded")["data"]
+    (src,) = read.artifacts(store, first["id"], kind="checkpoint")["path"]
+    assert loaded["path"] == src
+    assert (f"note: fun does not continue a parent's weights: this --from stage starts a new Worker, with the "
+            f"Manager of run {first['id']} (its parent's init_from, the run or file the parent recorded: "
+            "init_from='mgr'), frozen") in res.output
+    # a stage that gives init_from resolves it anew: the name's newest run
+    res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path), "--json",
+              "--set", "init_from=mgr")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    again = json.loads(res.output[res.output.index("{"):])
+    assert read.run(store, again["id"])["config"]["sources"]["init_from"]["run"] == newer["id"]
+    assert f"with the Manager of run {newer['id']} (this stage's init_from: init_from='mgr'), frozen" in res.output

@@ -17,6 +17,7 @@ stub_epsilon in a random direction).
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
 from rltool.errors import ParamError, UsageError
 
 #: What a checkpoint file of this plugin holds besides the weights (and refuses to load without).
@@ -64,6 +65,31 @@ class FuNParams(Params):
     entropy_coef: float = param(0.0, "weight of the Worker's entropy bonus", range=(0.0, None))
     max_grad_norm: float = param(1.0, "gradient norm clip (0: none)", range=(0.0, None))
     torch_threads: int = param(1, "torch CPU threads (0: torch's default)", range=(0, None))
+
+    def check(self) -> None:
+        """Refuse a non-default value of a param the Manager mode does not use (it would be silently ignored)."""
+        super().check()
+        unused = _unused_params(self.manager, bool(self.init_from))
+        defaults = type(self)()
+        wrong = [k for k in unused if getattr(self, k) != getattr(defaults, k)]
+        if wrong:
+            mode = f"manager={self.manager}" + (f" with init_from={self.init_from!r}" if self.init_from else
+                                                (" (the stub)" if self.manager == "trained" else ""))
+            given = ", ".join(f"{k}={getattr(self, k)!r}" for k in wrong)
+            raise ParamError(f"{given}: {mode} does not use {', '.join(wrong)} (it ignores {', '.join(unused)}); "
+                             "drop it or choose the manager mode that uses it")  # fmt: skip
+
+
+def _unused_params(manager: str, init_from: bool) -> tuple[str, ...]:
+    """The params a Manager mode ignores: the stub's with a Manager network, the network's with the stub, and the
+    Manager's discount wherever no Manager learns."""
+    if manager == "learned":
+        return ("goal_axis", "stub_w", "stub_epsilon")
+    if manager == "trained" and init_from:
+        return ("goal_axis", "stub_w", "stub_epsilon", "manager_gamma")
+    if manager == "trained":
+        return ("goal_dim", "dilation", "stub_epsilon", "manager_gamma")
+    return ("goal_dim", "dilation", "stub_w", "manager_gamma")
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -338,8 +364,6 @@ def read_checkpoint(path: str) -> dict[str, Any]:
 
 def resolve_checkpoint(store: Any, ref: str) -> tuple[str, int | None]:
     """The final checkpoint of run ``ref`` (id, name or ``latest``) and its id; ``(ref, None)`` for a file."""
-    import os
-
     if ref.endswith(".pt") or os.path.isfile(ref):
         if not os.path.isfile(ref):
             raise ParamError(f"init_from={ref!r}: no such file")
@@ -375,8 +399,8 @@ def check_manager_source(data: Mapping[str, Any], ref: str, cfg: Mapping[str, An
                              f"{key}={cfg.get(key)}; set {key}={theirs.get(key)}")  # fmt: skip
 
 
-def _recorded_source(ctx: RunContext) -> str | None:
-    """The run id init_from resolved to when this run started (its config's ``sources``)."""
+def _recorded_source(ctx: RunContext) -> dict[str, Any] | None:
+    """What init_from resolved to when this run started (its config's ``sources``: run id or file, sha256)."""
     store, run_id = getattr(ctx, "store", None), getattr(ctx, "run_id", None)
     if store is None or run_id is None:
         return None
@@ -386,8 +410,45 @@ def _recorded_source(ctx: RunContext) -> str | None:
         config = dict(read.run(store, run_id)["config"] or {})
     except UsageError:
         return None
-    source = ((config.get("sources") or {}).get("init_from") or {}).get("run")
-    return None if source is None else str(source)
+    source = (config.get("sources") or {}).get("init_from")
+    return dict(source) if source else None
+
+
+def _stage_gives(lineage: Mapping[str, Any], key: str) -> bool:
+    """Whether a ``--from`` stage's own settings give algo param ``key`` (else it inherits its parent's)."""
+    if "given" in lineage:
+        return key in {str(k).removeprefix("algo.") for k in lineage["given"] or ()}
+    return key in ((lineage.get("changed") or {}).get("algo") or {})
+
+
+def _inherited_source(store: Any, lineage: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The init_from source a ``--from`` stage that does not give init_from keeps: the one its parent recorded
+    (run id or file, sha256), so a name taken by a newer run since does not switch the Manager; None otherwise."""
+    if not lineage or store is None or _stage_gives(lineage, "init_from"):
+        return None
+    from rltool.store import read
+
+    parent = read.run(store, int(lineage["parent_id"]))
+    source = ((parent["config"] or {}).get("sources") or {}).get("init_from")
+    return dict(source) if source else None
+
+
+def _source_path(store: Any, ref: str, source: Mapping[str, Any] | None) -> str:
+    """The checkpoint init_from loads: the recorded source's (its file unchanged) or, with none, ``ref`` resolved."""
+    if source is None:
+        return resolve_checkpoint(store, ref)[0]
+    from rltool.store.runs import sha256_of
+
+    if source.get("run") is not None:
+        path, _ = resolve_checkpoint(store, str(source["run"]))
+    else:
+        path = str(source.get("file"))
+        if not os.path.isfile(path):
+            raise ParamError(f"init_from={ref!r}: the recorded file '{path}' is missing")
+    if source.get("sha256") and sha256_of(path) != source["sha256"]:
+        raise ParamError(f"init_from={ref!r}: '{path}' changed since it was recorded (sha256 differs); set "
+                         "init_from to load it as it is now")  # fmt: skip
+    return path
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -436,12 +497,19 @@ class FuN(AlgoPlugin):
     def sources(
         self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
     ) -> dict[str, Any]:
-        """The run (or file) and sha256 init_from resolved to."""
+        """The run (or file) and sha256 init_from resolved to; a ``--from`` stage that does not give init_from
+        keeps its parent's (checked to be there, unchanged and of this stage's sizes)."""
         ref = str(getattr(params, "init_from", "") or "")
         if not ref or (store is None and not ref.endswith(".pt")):
             return {}
         from rltool.store.runs import sha256_of
 
+        inherited = _inherited_source(store, lineage)
+        if inherited is not None:
+            assert isinstance(params, FuNParams)
+            data = read_checkpoint(_source_path(store, ref, inherited))
+            check_manager_source(data, ref, {**data["cfg"], **_sizes(params)})
+            return {"init_from": inherited}
         path, run_id = resolve_checkpoint(store, ref)
         out: dict[str, Any] = {"run": run_id} if run_id is not None else {"file": path}
         out["sha256"] = sha256_of(path)
@@ -460,8 +528,7 @@ class FuN(AlgoPlugin):
         w_fixed = None
         frozen = False
         if params.init_from:
-            ref = _recorded_source(ctx) or params.init_from
-            path, _ = resolve_checkpoint(getattr(ctx, "store", None), ref)
+            path = _source_path(getattr(ctx, "store", None), params.init_from, _recorded_source(ctx))
             data = read_checkpoint(path)
             check_manager_source(data, params.init_from, cfg)
             state = {k: v for k, v in data["state"].items() if k.split(".")[0] in ("mspace", "mrnn", "mcritic")}
@@ -595,25 +662,28 @@ class FuN(AlgoPlugin):
         torch = _torch()
         env = ctx.make_env(slot=0)
         agent = self.build(ctx, params, env)
-        if (getattr(ctx, "lineage", None) or {}).get("checkpoint"):
-            ctx.note("fun does not continue a parent's weights: this --from stage starts a new Worker and Manager "
-                     "(set init_from to start from a run's Manager)")  # fmt: skip
+        lineage = getattr(ctx, "lineage", None) or {}
+        if lineage.get("checkpoint"):
+            manager = _manager_text(params, agent, _recorded_source(ctx), kept=not _stage_gives(lineage, "init_from"))
+            ctx.note(f"fun does not continue a parent's weights: this --from stage starts a new Worker, with {manager}")
         trainable = [p for p in agent.model.parameters() if p.requires_grad]
         opt = torch.optim.Adam(trainable, lr=params.lr)
         gen = torch.Generator().manual_seed(ctx.seed)
         batch: list[Episode] = []
         k = updates = 0
         while not ctx.should_stop():
-            ep = self.play(ctx, env, agent, params, ctx.seed + k, gen, greedy=False)
+            ep = self.play(ctx, env, agent, params, episode_seed(ctx.seed, k), gen, greedy=False)
             k += 1
-            if ep is None:
-                break
-            batch.append(ep)
-            if len(batch) >= params.batch_episodes or ctx.should_stop():
+            if ep is not None:
+                batch.append(ep)
+            if batch and (len(batch) >= params.batch_episodes or ep is None or ctx.should_stop()):
+                # the budget's last, partial batch is learned from too (an episode cut by the budget is left out)
                 for key, value in self.update(agent, opt, params, batch).items():
                     ctx.metric(key, value, ctx.steps_done)
                 updates += 1
                 batch = []
+            if ep is None:
+                break
         env.close()
         if updates == 0:
             ctx.note(f"the budget ended before the first update ({params.batch_episodes} episodes): nothing learned")
@@ -643,6 +713,21 @@ class FuN(AlgoPlugin):
         w = data.get("w_fixed")
         frozen = data.get("manager") == "trained" and w is None
         return FuNPolicy(Agent(model, params, w_fixed=None if w is None else np.asarray(w), frozen=frozen))
+
+
+def _manager_text(params: FuNParams, agent: Agent, source: Mapping[str, Any] | None, *, kept: bool) -> str:
+    """What Manager a ``--from`` stage starts with, for its note (``kept``: init_from inherited, not given)."""
+    if params.init_from:
+        where = (f"run {source['run']}" if source and source.get("run") is not None
+                 else f"'{source['file']}'" if source else repr(params.init_from))  # fmt: skip
+        how = "frozen" if agent.frozen else "fine-tuned"
+        whose = "its parent's init_from, the run or file the parent recorded" if kept else "this stage's init_from"
+        return f"the Manager of {where} ({whose}: init_from={params.init_from!r}), {how}"
+    if params.manager == "learned":
+        return "a new Manager (set init_from to start from a run's Manager)"
+    if params.manager == "trained":
+        return f"the stub Manager (g_t = +1 along observation {params.goal_axis}, |w_t| = {params.stub_w})"
+    return f"the untrained Manager (|w_t| = {params.stub_epsilon})"
 
 
 def _sizes(params: FuNParams) -> dict[str, int]:

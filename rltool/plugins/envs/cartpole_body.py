@@ -42,13 +42,17 @@ class CartPoleBodyParams(Params):
         -1, "a body of the thesis's Tables 1-2 (0..7 sets masscart, masspole, length); -1: the three params below",
         range=(-1, 7),
     )
-    masscart: float = param(1.0, "cart mass in kg (thesis body 0; gymnasium's default is 1.0)", range=(0.0, None),
-                            exclusive_lo=True)  # fmt: skip
-    masspole: float = param(1.0, "pole mass in kg (thesis body 0; gymnasium's default is 0.1)", range=(0.0, None),
-                            exclusive_lo=True)  # fmt: skip
-    length: float = param(
-        1.0, "gymnasium's 'length' (half the pole's length) in m, the attribute the thesis set (its body 0: 1.0; "
-        "gymnasium's default 0.5)", range=(0.0, None), exclusive_lo=True,
+    masscart: float | None = param(
+        None, "cart mass in kg (none: the body's; body=-1: 1.0, thesis body 0; gymnasium's default is 1.0)",
+        range=(0.0, None), exclusive_lo=True,
+    )
+    masspole: float | None = param(
+        None, "pole mass in kg (none: the body's; body=-1: 1.0, thesis body 0; gymnasium's default is 0.1)",
+        range=(0.0, None), exclusive_lo=True,
+    )
+    length: float | None = param(
+        None, "gymnasium's 'length' (half the pole's length) in m, the attribute the thesis set (none: the body's; "
+        "body=-1: 1.0, thesis body 0; gymnasium's default 0.5)", range=(0.0, None), exclusive_lo=True,
     )
     gravity: float = param(9.8, "gravity in m/s²", range=(0.0, None))
     force_mag: float = param(10.0, "force of a push in N", range=(0.0, None), exclusive_lo=True)
@@ -62,20 +66,37 @@ class CartPoleBodyParams(Params):
     max_steps: int = param(200, "steps before truncation (CartPole-v0's 200, the thesis's episode length)",
                            range=(1, None))  # fmt: skip
 
+    def __post_init__(self) -> None:
+        """Note which body params were given (not None), then fill every one with the physics in force, so the
+        stored params say what the run simulated."""
+        object.__setattr__(self, "_given", {k: getattr(self, k) for k in _BODY_KEYS if getattr(self, k) is not None})
+        body = BODIES[self.body] if self.body in BODIES else BODIES[0]
+        for key, value in zip(_BODY_KEYS, body, strict=True):
+            if getattr(self, key) is None:
+                setattr(self, key, value)
+
     def check(self) -> None:
-        """A named body fixes the three body params: refuse one given beside it (it would be ignored)."""
+        """A named body fixes the three body params: refuse one given beside it with another value (it would be
+        ignored); the body's own value is accepted (a stored run's params hold it)."""
         super().check()
         if self.body >= 0:
-            given = [k for k in _BODY_KEYS if getattr(self, k) != getattr(type(self)(), k)]
-            if given:
-                raise ParamError(f"body={self.body} sets masscart, masspole and length; drop {', '.join(given)} "
-                                 "or use body=-1 to give them yourself")  # fmt: skip
+            own = dict(zip(_BODY_KEYS, BODIES[self.body], strict=True))
+            given: dict[str, float] = getattr(self, "_given", {})
+            wrong = [k for k in _BODY_KEYS if k in given and given[k] != own[k]]
+            if wrong:
+                mine = ", ".join(f"{k}={own[k]}" for k in _BODY_KEYS)
+                theirs = ", ".join(f"{k}={given[k]}" for k in wrong)
+                unset = " ".join(f"--set {k}=none" for k in wrong)
+                verb = "differs" if len(wrong) == 1 else "differ"
+                raise ParamError(f"body={self.body} sets {mine}; {theirs} {verb}: drop it or use body=-1 to give all "
+                                 "three yourself (a --from stage that changes body inherits its parent's values: add "
+                                 f"{unset})")  # fmt: skip
 
     def physical(self) -> tuple[float, float, float]:
         """(masscart, masspole, length) in force: the named body's or the params'."""
         if self.body >= 0:
             return BODIES[self.body]
-        return self.masscart, self.masspole, self.length
+        return float(self.masscart), float(self.masspole), float(self.length)  # type: ignore[arg-type]
 
 
 class _Success(gym.Wrapper):
