@@ -210,3 +210,16 @@ def test_from_stage_keeps_the_manager_its_parent_loaded(cli, db_path: Path) -> N
     again = json.loads(res.output[res.output.index("{"):])
     assert read.run(store, again["id"])["config"]["sources"]["init_from"]["run"] == newer["id"]
     assert f"with the Manager of run {newer['id']} (this stage's init_from: init_from='mgr'), frozen" in res.output
+
+
+def test_untrained_w_in_one_dimension_takes_the_sign_of_the_seeds_draw() -> None:
+    from types import SimpleNamespace
+
+    from rltool.plugins.algos.fun import FuN
+
+    env = CartPoleBody().make(CartPoleBodyParams(body=0))
+    params = FuNParams.from_dict({"manager": "untrained", "embed_dim": "1"})
+    signs = [float(np.sign(np.random.default_rng(seed).normal(size=1))[0]) for seed in range(8)]
+    ws = [float(FuN().build(SimpleNamespace(seed=seed), params, env).w_fixed[0]) for seed in range(8)]
+    assert ws == pytest.approx([1e-5 * s for s in signs], abs=1e-12)
+    assert signs == [1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0]  # seeds 0..7: bodies 4 and 5 get -1e-5
