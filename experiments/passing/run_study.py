@@ -1,12 +1,13 @@
 """The passing parameter study (Table 1: 6 simple-PG and 6 VPG configurations) and its two baselines, at a budget.
 
 Runs every ``experiments/passing/*.toml`` as ``rltool run --config`` would, with ``--episodes EPISODES`` (the
-configs hold the source's 300 games: 30 updates of 10 games), in ``JOBS`` worker processes, one torch thread
-each, then writes ``docs/RESULTS-passing.md`` from the store: passes per game in training, the periodic greedy
-evaluations (5 games before training and after every update), each robot's role frequencies in the last update,
-and wall time. Usage (from the repository root):
+configs hold the source's 300 games: 30 updates of 10 games) and ``--eval-episodes EVAL_GAMES --eval-mode both``,
+in ``JOBS`` worker processes, one torch thread each, then writes ``docs/RESULTS-passing.md`` from the store: passes
+per game in training, the periodic evaluations (5 games, greedy and sampled, before training and after every
+update), the final evaluation of every configuration and baseline on the same EVAL_GAMES games (greedy and
+sampled), each robot's role frequencies in the last update, and wall time. Usage (from the repository root):
 
-    python experiments/passing/run_study.py [--episodes 150] [--jobs 2] [--db out/passing/study.db]
+    python experiments/passing/run_study.py [--episodes 150] [--eval-games 50] [--jobs 2] [--db out/passing/study.db]
     python experiments/passing/run_study.py --report-only --db out/passing/study.db
 """
 
@@ -33,8 +34,9 @@ def configs() -> list[Path]:
     return table + [HERE / "uniform.toml", HERE / "rule-based.toml"]
 
 
-def run_one(cfg: Path, episodes: int, db: str) -> int:
-    """One config as ``rltool run --config CFG --episodes EPISODES`` would run it, in this process; its run id."""
+def run_one(cfg: Path, episodes: int, db: str, eval_games: int) -> int:
+    """One config as ``rltool run --config CFG --episodes EPISODES --eval-episodes EVAL_GAMES --eval-mode both``
+    would run it, in this process; its run id."""
     from rltool.runner import RunSpec, execute
     from rltool.store.db import open_store
 
@@ -42,18 +44,19 @@ def run_one(cfg: Path, episodes: int, db: str) -> int:
     params = meta.get("params", {})
     spec = RunSpec(env=meta["env"], algo=meta["algo"], episodes=episodes, seed=meta["seed"], name=meta["name"],
                    tags=list(meta.get("tags", [])), sweep_id=meta.get("sweep"), env_base=params.get("env", {}),
-                   algo_base=params.get("algo", {}))  # fmt: skip
+                   algo_base=params.get("algo", {}), eval_episodes=eval_games, eval_mode="both")  # fmt: skip
     return int(execute(open_store(db), spec).run_id)
 
 
-def train(episodes: int, jobs: int, db: str) -> float:
+def train(episodes: int, jobs: int, db: str, eval_games: int) -> float:
     """Every config in ``jobs`` worker processes (torch is imported once per worker); returns the wall time."""
     from concurrent.futures import ProcessPoolExecutor
 
     os.environ["OMP_NUM_THREADS"] = "1"
     t0 = time.perf_counter()
+    n = len(configs())
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        ids = list(pool.map(run_one, configs(), [episodes] * len(configs()), [db] * len(configs())))
+        ids = list(pool.map(run_one, configs(), [episodes] * n, [db] * n, [eval_games] * n))
     print(f"runs {ids[0]}-{ids[-1]} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return time.perf_counter() - t0
 
@@ -76,17 +79,32 @@ def summarise(db: str) -> list[dict]:
         t2 = eps[eps["agent"] == "turtle_2"].sort_values("episode")
         metrics = read.metrics(store, int(run["id"]))
         evals = metrics[metrics["key"] == "eval/deterministic_return"].sort_values("step")["value"].to_numpy()
+        sampled = metrics[metrics["key"] == "eval/stochastic_return"].sort_values("step")["value"].to_numpy()
+        entropy = metrics[metrics["key"] == "policy/entropy"].sort_values("step")["value"].to_numpy()
+        final = {}
+        for mode in ("deterministic", "stochastic"):
+            ev = read.episodes(store, int(run["id"]), mode=mode)
+            final[mode] = ev[ev["agent"] == "turtle_2"].sort_values("episode")["return"].to_numpy(dtype=float)
+        fir = read.rule_firings(store, int(run["id"]), mode="train")
+        fir = fir[fir["rule"].astype(str).str.startswith("role_")]
+        role_counts = {(int(e), str(a)): tuple(sorted(zip(g["rule"].astype(str), g["n_fired"].astype(int),
+                                                          strict=True)))
+                       for (e, a), g in fir.groupby(["episode", "agent"])}  # fmt: skip
         last_step = metrics["step"].max() if not metrics.empty else None
         freq = {}
         for agent in ("turtle_2", "turtle_3"):
             at = metrics[(metrics["step"] == last_step) & metrics["key"].str.startswith(f"actions/{agent}/")]
             freq[agent] = {k.rsplit("/", 1)[1]: v for k, v in zip(at["key"], at["value"], strict=True)}
         params = meta.get("params", {}).get("algo", {})
+        ckpt = read.artifacts(store, int(run["id"]), kind="checkpoint")["path"]
         rows.append({
+            "seed": int(meta["seed"]), "checkpoint": str(ckpt.iloc[-1]) if len(ckpt) and meta["algo"] in (
+                "simple-pg", "vpg") else None,
             "config": cfg.stem, "algo": meta["algo"], "lr": params.get("lr"), "hidden": params.get("hidden_sizes"),
             "games": len(t2), "train_mean": float(t2["return"].mean()),
             "train_last10": float(t2["return"].tail(10).mean()), "success": float(t2["success"].astype(float).mean()),
-            "eval": evals, "freq": freq,
+            "eval": evals, "sampled": sampled, "entropy": entropy, "final": final, "role_counts": role_counts,
+            "freq": freq,
             "wall_s": (run["finished_at"] - run["started_at"]).total_seconds(),
         })  # fmt: skip
     return rows
@@ -97,9 +115,81 @@ def fmt_freq(freq: dict[str, float]) -> str:
     return "/".join(f"{100 * freq.get(r, 0.0):.0f}" for r in ROLES) if freq else "-"
 
 
-def report(rows: list[dict], episodes: int, wall: float | None, out: Path) -> str:
+def mean_se(x: np.ndarray) -> str:
+    """``mean ± standard error`` of per-game passes."""
+    if len(x) == 0:
+        return "-"
+    se = float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+    return f"{np.mean(x):.2f} ± {se:.2f}"
+
+
+def paired(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error of ``x − y`` over the same games (paired: game k has the same env seed in both)."""
+    n = min(len(x), len(y))
+    d = x[:n] - y[:n]
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+
+
+def verdict(rows: list[dict], mode: str, base: dict) -> tuple[list[str], list[str], list[str]]:
+    """Learning configurations whose final ``mode`` evaluation is above / below / within 2 paired standard errors of
+    the uniform baseline's on the same games."""
+    above, below, within = [], [], []
+    for r in rows:
+        diff, se = paired(r["final"][mode], base["final"]["stochastic"])
+        (above if diff > 2 * se else below if diff < -2 * se else within).append(r["config"])
+    return above, below, within
+
+
+def same_games(a: dict, b: dict) -> float:
+    """Share of the training games (per robot) in which two runs chose every role equally often."""
+    keys = set(a["role_counts"]) | set(b["role_counts"])
+    return sum(a["role_counts"].get(k) == b["role_counts"].get(k) for k in keys) / max(1, len(keys))
+
+
+def untrained(rows: list[dict], n_games: int) -> dict[str, dict]:
+    """Per layer sizes, the untrained network's greedy play on the evaluation games (the share of decisions where
+    both robots take the same role, the argmax role frequencies), and each learner's largest change of a role
+    probability from it over those games' states (``dp``, set on the rows)."""
+    from rltool.plugins.algos.pg import PGPolicy, load_policy, play
+    from rltool.plugins.envs.passing import PassingEnv, PassingParams
+
+    out: dict[str, dict] = {}
+    for r in rows:
+        if not r.get("checkpoint"):
+            continue
+        key = str(r["hidden"])
+        if key not in out:
+            fresh = PGPolicy(20, len(ROLES), list(r["hidden"]), value=False, seed=r["seed"])
+            seen: list[np.ndarray] = []
+            same = [0, 0]
+
+            def act(_agents: list[str], obs: np.ndarray, fresh: PGPolicy = fresh, seen: list = seen,
+                    same: list = same) -> np.ndarray:
+                a = fresh.act(obs, deterministic=True)
+                seen.append(obs)
+                same[0] += int(a[0] == a[1])
+                same[1] += 1
+                return a
+
+            for k in range(n_games):
+                play(PassingEnv(PassingParams()), act, seed=r["seed"] + 1_000_000 + k)
+            obs = np.concatenate(seen)
+            freq = np.bincount(np.argmax(fresh.probs(obs), axis=1), minlength=len(ROLES)) / len(obs)
+            out[key] = {"fresh": fresh, "obs": obs, "same": same[0] / max(1, same[1]),
+                        "freq": dict(zip(ROLES, freq.tolist(), strict=True))}  # fmt: skip
+        probe = out[key]
+        trained = load_policy(r["checkpoint"], seed=0)
+        r["dp"] = float(np.abs(trained.probs(probe["obs"]) - probe["fresh"].probs(probe["obs"])).max())
+    return out
+
+
+def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jobs: int = 2) -> str:
     """The results page as Markdown."""
     n_updates = episodes // 10
+    learners = [r for r in rows if r["algo"] in ("simple-pg", "vpg")]
+    base = {r["algo"]: r for r in rows if r["algo"] not in ("simple-pg", "vpg")}
+    n_eval = max((len(r["final"]["deterministic"]) for r in rows), default=0)
+    procs = f"{jobs} process{'es' if jobs > 1 else ''} at a time, shared CPU"
     lines = [
         "# Passing study: results at a small budget",
         "",
@@ -111,41 +201,117 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path) -> st
         f"**Budget: {episodes} games of 15 s per configuration ({n_updates} updates of 10 games), one seed (0)**, "
         f"against the source's {SOURCE_GAMES} games (30 updates; about 4·10⁵ frames at 100 Hz, 75 min of real-time "
         f"simulation per configuration). Here a configuration takes seconds"
-        + (f"; the whole study took {wall:.0f} s of wall time (2 processes at a time, shared CPU)." if wall else "."),
-        "One seed per configuration, as in the source: the numbers below are single runs, not estimates with error "
-        "bars; differences between learning configurations of a pass or so per game are within run-to-run noise.",
+        + (f"; the whole study took {wall:.0f} s of wall time ({procs})." if wall else "."),
+        "One seed per configuration, as in the source: each row is a single run, not an estimate over seeds.",
+        "",
+        "## Training and periodic evaluation",
         "",
         "Columns: *train* = mean passes per game over all training games (sampled roles) and over the last 10; "
-        "*eval* = mean passes of 5 greedy (argmax) games before training, at the end, and the best of the "
-        f"{n_updates + 1} evaluations; *roles t2 / t3* = each robot's role frequencies (%) "
+        "*greedy* / *sampled* = mean passes of the periodic evaluation's 5 games (the same 5 games each time; "
+        "argmax roles / roles sampled from the policy, as in training) before training and at the end, and the best "
+        f"greedy one of the {n_updates + 1}; *entropy* = the policy's mean entropy after the first and the last update "
+        "(uniform: log 4 = 1.39); *roles t2 / t3* = each robot's role frequencies (%) "
         "pass/receive/move/intercept in the last update's games (for a baseline: over all training games, "
         "from the rule-firing counts); *success* = share of training games with at least one pass.",
         "",
-        "| config | algo | lr | hidden | train (all) | train (last 10) | eval start | eval end | eval best | "
-        "success | roles t2 | roles t3 | wall s |",
-        "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|---|---:|",
+        "| config | algo | lr | hidden | train (all) | train (last 10) | greedy start | greedy end | greedy best | "
+        "sampled start | sampled end | entropy | success | roles t2 | roles t3 | wall s |",
+        "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|---|---:|",
     ]
     for r in rows:
-        ev = r["eval"]
+        ev, sa, en = r["eval"], r["sampled"], r["entropy"]
         e0, e1, eb = (f"{ev[0]:.1f}", f"{ev[-1]:.1f}", f"{ev.max():.1f}") if len(ev) else ("-", "-", "-")
+        s0, s1 = (f"{sa[0]:.1f}", f"{sa[-1]:.1f}") if len(sa) else ("-", "-")
+        ent = f"{en[0]:.3f} → {en[-1]:.3f}" if len(en) else "-"
         hidden = str(r["hidden"]) if r["hidden"] else "-"
         lr = f"{r['lr']:g}" if r["lr"] else "-"
         lines.append(f"| {r['config']} | {r['algo']} | {lr} | {hidden} | {r['train_mean']:.2f} | "
-                     f"{r['train_last10']:.2f} | {e0} | {e1} | {eb} | {r['success']:.2f} | "
+                     f"{r['train_last10']:.2f} | {e0} | {e1} | {eb} | {s0} | {s1} | {ent} | {r['success']:.2f} | "
                      f"{fmt_freq(r['freq']['turtle_2'])} | {fmt_freq(r['freq']['turtle_3'])} | {r['wall_s']:.0f} |")
-    learners = [r for r in rows if r["algo"] in ("simple-pg", "vpg")]
-    base = {r["algo"]: r for r in rows if r["algo"] not in ("simple-pg", "vpg")}
-    if learners and base:
-        uni = base.get("random", {}).get("train_mean", float("nan"))
-        rule = base.get("rule-based", {}).get("train_mean", float("nan"))
-        better = [r["config"] for r in learners if len(r["eval"]) and r["eval"][-1] > uni]
+    uni = base.get("random")
+    lines += [
+        "",
+        "## Final evaluation on the same games",
+        "",
+        f"Every configuration and both baselines play the same {n_eval} evaluation games after training (game k from "
+        "env seed 1,000,000 + k; `--eval-episodes` with `--eval-mode both`): *greedy* with argmax roles, *sampled* "
+        "with roles drawn from the policy (the way the learners act in training; the draws come from one stream of "
+        "the evaluation seed). The baselines play one policy in both modes (uniform roles; the deterministic rules), "
+        "so both of their columns are the same games. Passes per game, mean ± standard error over the games; "
+        "*vs uniform* = the mean difference from the uniform baseline on the same games ± its paired standard error.",
+        "",
+        "| config | greedy | sampled | greedy vs uniform | sampled vs uniform |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        cells = []
+        for mode in ("deterministic", "stochastic"):
+            if uni is None or r is uni or not len(r["final"][mode]):
+                cells.append("-")
+                continue
+            d, se = paired(r["final"][mode], uni["final"]["stochastic"])
+            cells.append(f"{d:+.2f} ± {se:.2f}")
+        lines.append(f"| {r['config']} | {mean_se(r['final']['deterministic'])} | {mean_se(r['final']['stochastic'])} "
+                     f"| {cells[0]} | {cells[1]} |")
+    if learners and uni is not None and n_eval:
+        rule = base.get("rule-based")
+        start0 = sum(1 for r in learners if len(r["eval"]) and r["eval"][0] == 0.0)
+        probes = untrained(learners, n_eval)
+        lines += ["", "Reading (only what the numbers above show):", ""]
+        seen = "; ".join(f"{h}: both robots take the same role in {100 * p['same']:.0f}% of decisions, argmax roles "
+                         f"{fmt_freq(p['freq'])} (p/r/m/i, %)" for h, p in probes.items())  # fmt: skip
+        lines.append(f"* Before any update, {start0} of {len(learners)} learners score 0 passes in the greedy periodic "
+                     f"evaluation. Played greedily on the {n_eval} evaluation games, the untrained networks use few "
+                     f"roles ({seen}); a pass needs one robot to gain the ball first (intercept, or a move across "
+                     "it) and then a pass/receive pair. A greedy 0 after training is where every learner started, "
+                     "not a measured drop.")
+        for mode, word in (("stochastic", "sampled"), ("deterministic", "greedy")):
+            above, below, within = verdict(learners, mode, uni)
+            lines.append(
+                f"* {word.capitalize()} final evaluation against uniform ({mean_se(uni['final']['stochastic'])} "
+                f"passes per game): {len(above)} of {len(learners)} learners above it by more than two paired "
+                f"standard errors{' (' + ', '.join(above) + ')' if above else ''}, {len(below)} below"
+                f"{' (' + ', '.join(below) + ')' if below else ''}, {len(within)} within.")
+        if rule is not None:
+            best = max(learners, key=lambda r: float(np.mean(r["final"]["stochastic"])))
+            lines.append(f"* Rule-based scores {mean_se(rule['final']['deterministic'])} passes per game on the same "
+                         f"games; the best learner ({best['config']}, sampled) {mean_se(best['final']['stochastic'])}.")
+        lines.append(f"* These are single runs at {episodes} of the source's {SOURCE_GAMES} games: they do not rank "
+                     "the configurations, and a difference within two standard errors is no difference here.")
+    pairs = [(r, next((q for q in learners if q["config"] == r["config"].replace("spg", "vpg")), None))
+             for r in learners if r["algo"] == "simple-pg"]  # fmt: skip
+    pairs = [(a, b) for a, b in pairs if b is not None]
+    if pairs:
         lines += [
             "",
-            f"Baselines: uniform {uni:.2f} passes per game, rule-based {rule:.2f}. "
-            f"{len(better)} of {len(learners)} learning configurations end (greedy evaluation) above the uniform "
-            f"baseline{': ' + ', '.join(better) if better else ''}; none reaches the rule-based one"
-            if not any(len(r["eval"]) and r["eval"][-1] >= rule for r in learners) else
-            f"Baselines: uniform {uni:.2f} passes per game, rule-based {rule:.2f}.",
+            "## Simple PG against VPG at the same seed",
+            "",
+            "Both algorithms build the same policy network from the same seed and sample their training roles from "
+            "the same stream, on the same training games, so they differ only through their updates. *same games* "
+            "= share of training games (per robot) in which the two runs chose every role equally often; *entropy* "
+            "after the last update; *max Δp* = the largest change of a role probability from the untrained network "
+            "over the evaluation games' states (greedy play of the untrained network).",
+            "",
+            "| configs | lr | same games | entropy spg | entropy vpg | max Δp spg | max Δp vpg |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+        ]
+        for a, b in pairs:
+            ea = f"{a['entropy'][-1]:.3f}" if len(a["entropy"]) else "-"
+            eb = f"{b['entropy'][-1]:.3f}" if len(b["entropy"]) else "-"
+            da, db = (f"{r['dp']:.4f}" if "dp" in r else "-" for r in (a, b))
+            lines.append(f"| {a['config']} / {b['config']} | {a['lr']:g} | {100 * same_games(a, b):.0f}% | {ea} | "
+                         f"{eb} | {da} | {db} |")
+        low = min(a["lr"] for a, _ in pairs)
+        at_low = [(a, b) for a, b in pairs if a["lr"] == low]
+        dp = max(r.get("dp", float("nan")) for pair in at_low for r in pair)
+        share = min(same_games(a, b) for a, b in at_low)
+        lines += [
+            "",
+            f"At lr {low:g} no role probability moved by more than {dp:.4f} in {episodes // 10} updates, so a sampled "
+            "role differs between the two runs only where a random draw falls that close to a boundary between roles: "
+            f"at least {100 * share:.0f}% of their training games are the same. That is no learning at this lr within "
+            "the budget, not the two algorithms computing the same update: VPG's step is weighted by its normalised "
+            "GAE advantages (checked by hand in tests/plugins/test_passing.py), and at higher rates the pairs part.",
         ]
     text = "\n".join(lines) + "\n"
     out.write_text(text)
@@ -170,23 +336,24 @@ def baseline_freqs(db: str, rows: list[dict]) -> None:
             total = mine["n_fired"].sum()
             r["freq"][agent] = {role: float(mine.loc[mine["rule"] == f"role_{role}", "n_fired"].sum() / total)
                                 for role in ROLES} if total else {}  # fmt: skip
-        r["eval"] = np.array([])
+        r["eval"] = r["sampled"] = r["entropy"] = np.array([])
 
 
 def main() -> None:
     """Train (unless --report-only), then write the results page."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=150, help="games per configuration (the source: 300)")
+    ap.add_argument("--eval-games", type=int, default=50, help="final evaluation games per mode and configuration")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--db", default=str(ROOT / "out" / "passing" / "study.db"))
     ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-passing.md"))
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
-    wall = None if args.report_only else train(args.episodes, args.jobs, args.db)
+    wall = None if args.report_only else train(args.episodes, args.jobs, args.db, args.eval_games)
     rows = summarise(args.db)
     baseline_freqs(args.db, rows)
-    print(report(rows, args.episodes, wall, Path(args.out)))
+    print(report(rows, args.episodes, wall, Path(args.out), jobs=args.jobs))
 
 
 if __name__ == "__main__":

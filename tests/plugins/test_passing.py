@@ -468,3 +468,16 @@ def test_rule_based_runs_can_be_evaluated_on_the_learners_games(cli, db_path) ->
         want.append(play(env, RuleBasedRoles(list(env.possible_agents)).act, seed=1 + 1_000_000 + k)[0].ret)
     t2 = games[games["agent"] == "turtle_2"].sort_values("episode")
     assert t2["return"].tolist() == want and len(t2) == 3
+
+
+def test_study_report_names_its_process_count(tmp_path) -> None:
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "experiments" / "passing" / "run_study.py"
+    spec = importlib.util.spec_from_file_location("passing_run_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    one = study.report([], 150, 12.0, tmp_path / "r.md", jobs=1)
+    assert "the whole study took 12 s of wall time (1 process at a time, shared CPU)." in one
+    assert "(3 processes at a time, shared CPU)." in study.report([], 150, 12.0, tmp_path / "r.md", jobs=3)
