@@ -64,9 +64,9 @@ def test_plot_curves_refuses_a_bad_penalty_or_detector_option_as_analyze_does(cl
 @pytest.fixture
 def two_groups(cli) -> None:
     """Four random CartPole seeds named a, four named b: two groups of four with --by name."""
-    for name, seeds in (("a", "0123"), ("b", "4567")):
+    for name, seeds in (("a", "0246"), ("b", "1357")):
         for seed in seeds:
-            assert cli("run", "CartPole-v1", "random", "--episodes", "4", "--seed", seed, "--name", name,
+            assert cli("run", "CartPole-v1", "random", "--episodes", "6", "--seed", seed, "--name", name,
                        "-q").exit_code == 0  # fmt: skip
 
 
@@ -81,14 +81,14 @@ def test_export_compare_takes_compare_statistics_options(cli, two_groups) -> Non
     assert res.exit_code == 0, res.output
     groups = _rows(res.stdout)
     assert groups == shown["groups"]
-    assert [(g["optimality_gap"], g["seeds_needed"]) for g in groups] == [(25.0625, 93), (24.5625, 93)]
+    assert [(g["optimality_gap"], g["seeds_needed"]) for g in groups] == [(pytest.approx(29.2916667), 10), (26.875, 24)]
     plain = _rows(cli("export", "compare", "--by", "name", "-f", "json").stdout)
     assert "optimality_gap" not in plain[0] and "seeds_needed" not in plain[0]
     assert [g["auc"] for g in plain] != [g["auc"] for g in groups]  # aligned on episodes, not steps
     pairs = _rows(cli("export", "compare-pairs", "--by", "name", "--power", "5", "--seed", "3", "-f", "json").stdout)
-    assert pairs == shown["pairs"] and pairs[0]["seeds_needed"] == 93
-    assert pairs[0]["p_improve_high"] == pytest.approx(0.9390625)  # the bootstrap of seed 3
-    assert _rows(cli("export", "compare-pairs", "--by", "name", "-f", "json").stdout)[0]["p_improve_high"] == 0.9375
+    assert pairs == shown["pairs"] and pairs[0]["seeds_needed"] == 17
+    assert pairs[0]["p_improve_high"] == 1.0  # the bootstrap of seed 3
+    assert _rows(cli("export", "compare-pairs", "--by", "name", "-f", "json").stdout)[0]["p_improve_high"] == 0.75
 
 
 def test_export_refuses_statistics_options_a_table_does_not_read_and_bad_values(cli, two_groups) -> None:

@@ -77,7 +77,7 @@ def test_a_read_only_store_of_a_newer_rltool_says_to_upgrade_rltool(cli, tmp_pat
                                             ("a\u2028b", "the line separator U+2028")])  # fmt: skip
 def test_a_run_name_of_more_than_one_printable_line_is_refused(cli, tmp_path, name, what) -> None:
     db = tmp_path / "names.db"
-    res = cli("run", "gridworld", "q-learning", "-e", "1", "-q", "--name", name, "--db", str(db))
+    res = cli("run", "CartPole-v1", "random", "-e", "1", "-q", "--name", name, "--db", str(db))
     assert res.exit_code == 2
     assert res.output == (f"error: --name {name!r} contains {what}; give one line of printable characters (inner "
                           "spaces are fine)\n")
@@ -86,7 +86,7 @@ def test_a_run_name_of_more_than_one_printable_line_is_refused(cli, tmp_path, na
 
 def test_a_run_name_with_inner_spaces_is_kept_and_finds_the_run_and_tag_refuses_a_newline(cli, tmp_path) -> None:
     db = str(tmp_path / "names.db")
-    assert cli("run", "gridworld", "q-learning", "-e", "1", "-q", "--seed", "0", "--name", "two words", "--db",
+    assert cli("run", "CartPole-v1", "random", "-e", "1", "-q", "--seed", "0", "--name", "two words", "--db",
                db).exit_code == 0  # fmt: skip
     res = cli("show", "two words", "--json", "--db", db)
     assert res.exit_code == 0 and json.loads(res.stdout)["name"] == "two words"
@@ -105,7 +105,7 @@ def test_a_run_name_with_inner_spaces_is_kept_and_finds_the_run_and_tag_refuses_
 ])  # fmt: skip
 def test_a_refused_config_value_is_named_by_its_key_and_file_not_by_a_flag(cli, tmp_path, line, error) -> None:
     cfg = tmp_path / "c.toml"
-    cfg.write_text(f'env = "gridworld"\nalgo = "q-learning"\n{line}\n')
+    cfg.write_text(f'env = "CartPole-v1"\nalgo = "random"\n{line}\n')
     db = tmp_path / "cfg.db"
     res = cli("run", "--config", str(cfg), "-q", "--db", str(db))
     assert res.exit_code == 2
@@ -115,7 +115,7 @@ def test_a_refused_config_value_is_named_by_its_key_and_file_not_by_a_flag(cli, 
 
 def test_a_config_value_the_command_line_replaces_is_not_blamed_and_seeds_replace_its_seed(cli, tmp_path) -> None:
     cfg = tmp_path / "c.toml"
-    cfg.write_text('env = "gridworld"\nalgo = "q-learning"\nepisodes = 1\nseed = -1\nname = "12"\n')
+    cfg.write_text('env = "CartPole-v1"\nalgo = "random"\nepisodes = 1\nseed = -1\nname = "12"\n')
     db = str(tmp_path / "cfg.db")
     res = cli("run", "--config", str(cfg), "-q", "--name", "13", "--seed", "2", "--db", db)
     assert res.exit_code == 2
@@ -125,7 +125,9 @@ def test_a_config_value_the_command_line_replaces_is_not_blamed_and_seeds_replac
     assert [r["seed"] for r in json.loads(res.stdout)["runs"]] == [0, 1]
 
 
-@pytest.mark.parametrize(("extra", "calls"), [(["--seed", "0"], 1), (["--seeds", "0-1", "--grid", "alpha=0.1,0.2"], 2)])
+@pytest.mark.parametrize(
+    ("extra", "calls"), [(["--seed", "0"], 1), (["--seeds", "0-1", "--grid", "max_episode_steps=20,30"], 2)]
+)
 def test_a_first_run_into_a_new_file_makes_prepares_checks_once(cli, tmp_path, monkeypatch, extra, calls) -> None:
     """Once before the new file is kept (a refused run removes it), not again when the run (or sweep) starts: one
     call per grid combination in this process (each seed's own process makes its run's)."""
@@ -140,7 +142,7 @@ def test_a_first_run_into_a_new_file_makes_prepares_checks_once(cli, tmp_path, m
 
     monkeypatch.setattr(runner, "prepare", counted)
     db = tmp_path / "first.db"
-    res = cli("run", "gridworld", "q-learning", "-e", "1", "-q", "--db", str(db), *extra)
+    res = cli("run", "CartPole-v1", "random", "-e", "1", "-q", "--db", str(db), *extra)
     assert res.exit_code == 0, res.output
     assert len(made) == calls
     assert len(json.loads(cli("runs", "--json", "--db", str(db)).stdout)) == (1 if calls == 1 else 4)

@@ -41,7 +41,7 @@ def test_json_summary_and_evaluation_in_both_modes(cli, db_path) -> None:
               "--eval-mode", "both", "--name", "tiny", "--tag", "smoke", *PPO_TINY)  # fmt: skip
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output)
-    assert summary["name"] == "tiny" and summary["status"] == "completed" and summary["steps"] == 128
+    assert summary["name"] == "tiny" and summary["status"] == "completed" and summary["n_steps"] == 128
     assert summary["eval_deterministic"]["episodes"] == 2 and summary["eval_stochastic"]["episodes"] == 2
     store = open_store(str(db_path))
     eps = read.episodes(store, read.resolve_run(store, "tiny"))
@@ -50,7 +50,7 @@ def test_json_summary_and_evaluation_in_both_modes(cli, db_path) -> None:
     assert "return_last100" not in summary and summary["window"] == len(train)  # the key names no fixed window
     assert summary["return_last"] == pytest.approx(train["return"].mean())
     assert summary["td_std_last"] == pytest.approx(train["td_std"].mean())
-    arts = read.artifacts(store, summary["run_id"])
+    arts = read.artifacts(store, summary["id"])
     assert arts["kind"].tolist() == ["checkpoint"] and len(arts["sha256"].iloc[0]) == 64
 
 
@@ -220,7 +220,7 @@ def test_both_budgets_stop_at_whichever_runs_out_first_and_say_which(cli) -> Non
     assert "(the step budget, 30, ran out before the episode budget, 50)" in res.output
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--steps", "100000", "--seed", "0", "--json")
     summary = json.loads(res.output)
-    assert summary["episodes"] == 2 and summary["stopped_by"] == "episodes"
+    assert summary["n_episodes"] == 2 and summary["stopped_by"] == "episodes"
     assert summary["budget"] == {"episodes": 2, "steps": 100000}
     res = cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "--json")
     assert json.loads(res.output)["budget"] == {"episodes": 2, "steps": None}  # one budget: no stopped_by
