@@ -402,8 +402,8 @@ def _check_nature_cnn_size(params: Params, policy: str, observation_space: Any) 
     h, w = shape[1:] if is_image_space_channels_first(observation_space) else shape[:2]
     if min(h, w) < NATURE_CNN_MIN:
         raise ParamError(f"CnnPolicy's NatureCNN needs images of at least {NATURE_CNN_MIN}×{NATURE_CNN_MIN} pixels; "
-                         f"this env's are {h}×{w} (a larger image, e.g. the env's resize, or a "
-                         "features_extractor_class in policy_kwargs)")
+                         f"this env's are {h}×{w} (a larger image, if an env param sets its size: see 'rltool plugins "
+                         "show ENV'; or a features_extractor_class in policy_kwargs)")
 
 
 def check_policy_space(params: Params, observation_space: Any) -> None:
