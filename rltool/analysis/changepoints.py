@@ -491,7 +491,8 @@ def _ph_first_alarm(z: np.ndarray, warmup: int, delta: float, threshold: float) 
 
 
 class Bocpd:
-    """Bayesian online change-point detection (Adams & MacKay 2007), Gaussian with unknown mean and variance.
+    """Bayesian online change-point detection (Adams & MacKay 2007): Gaussian with unknown mean and variance (Bernoulli
+    for a two-valued series).
 
     Normal-gamma prior on the series standardised by its first ``warmup`` samples (noise unit as for
     :class:`Cusum`), constant hazard ``1 / expected_run``, run lengths truncated at ``max_run``; a series longer than
