@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rltool.api import check_env
+from rltool.api import Budget, check_env
 from rltool.errors import ParamError
 from rltool.plugins.envs.curling import (
     BACK_Y,
@@ -18,6 +18,7 @@ from rltool.plugins.envs.curling import (
     RELEASE_Y,
     SLOTS,
     STONE_RADIUS,
+    TEAM_STONES,
     Curling,
     CurlingEnv,
     CurlingParams,
@@ -184,6 +185,77 @@ def test_state_and_pixel_observation_spaces() -> None:
     assert obs[55, 10].tolist() == [255, 255, 255]  # empty ice is white
     assert env.render().shape == (256, 256, 3)
     env.close()
+
+
+def _team_pixels(img: np.ndarray) -> tuple[int, int]:
+    """How many pixels are clearly red (red − blue ≥ 100) and clearly blue (blue − red ≥ 100)."""
+    d = img[..., 0].astype(int) - img[..., 2].astype(int)
+    return int((d >= 100).sum()), int((d <= -100).sum())
+
+
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_every_stone_shows_its_team_colour_at_64_px(supersample: int) -> None:
+    # a stone is 2.25 px across: before, each stone's sphere link was drawn grey over its cylinder, leaving only the
+    # rim coloured, and 47 of these 126 friendly stones (a 0.5 m × 0.6 m grid over the scoring area) had no red pixel
+    env = CurlingEnv(CurlingParams(obs="pixels", supersample=supersample), seed=0)
+    env.reset(options={"stones": []})
+    shown = {1: 0, -1: 0}
+    for x in np.linspace(-2.0, 2.0, 9):
+        for y in np.linspace(-6.0, 1.8, 14):
+            for team, colour in ((1, 0), (-1, 1)):
+                obs, _ = env.reset(options={"stones": [[x, y, team]]})
+                counts = _team_pixels(obs)
+                assert counts[1 - colour] == 0
+                shown[team] += counts[colour] >= 1
+    assert shown == {1: 126, -1: 126}
+    env.close()
+
+
+def test_supersampled_image_is_the_block_mean_of_a_k_times_larger_render() -> None:
+    env = CurlingEnv(CurlingParams(obs="pixels", supersample=2), seed=0)
+    obs, _ = env.reset(options={"stones": [[0.3, -1.0, 1], [-0.9, -3.37, -1]]})
+    big = env._image(128).astype(float)
+    assert np.array_equal(obs, np.rint(big.reshape(64, 2, 64, 2, 3).mean(axis=(1, 3))).astype(np.uint8))
+    env.close()
+
+
+def test_a_layout_has_the_asked_number_of_stones_and_fitting_teams() -> None:
+    for n in (10, 15):
+        env = CurlingEnv(CurlingParams(min_stones=n, max_stones=n), seed=0)
+        for seed in range(30):  # before, surplus stones of a team were dropped: 15 asked gave 13 to 15
+            _, info = env.reset(seed=seed)
+            assert info["stones"] == n
+            friendly = int(np.sum(env._team == 1))
+            assert friendly <= TEAM_STONES - 1 and n - friendly <= TEAM_STONES
+            if n == 15:
+                assert friendly == 7
+        env.close()
+
+
+def test_sequential_rewards_are_the_ends_score_and_a_run_note_says_so() -> None:
+    env = CurlingEnv(CurlingParams(layout="sequential", spin_noise=0.0), seed=0)
+    env.reset(options={"stones": []})
+    rewards = []
+    for _ in range(4):  # draws to the tee on an empty sheet: each one adds a counting stone
+        _, reward, *_ = env.step(np.array([0.0, 0.0]))
+        rewards.append(reward)
+        env.reset()
+    assert rewards == [1.0, 2.0, 3.0, 4.0]
+    env.close()
+    notes = Curling().run_notes(CurlingParams(layout="sequential"), Budget(steps=10))
+    assert notes[1] == (
+        "layout=sequential: only friendly stones are added (no opposing throws between) and a throw's reward is the "
+        "end's score after it (the paper's), not its gain: throws on one layout can score 1, 2, ..., 7 in a row, so "
+        "training returns are not comparable with layout=reinitialised's"
+    )
+    assert Curling().run_notes(CurlingParams(), Budget(steps=10)) == []
+
+
+def test_image_size_doc_names_the_cnn_minimum() -> None:
+    import dataclasses
+
+    doc = {f.name: f for f in dataclasses.fields(CurlingParams)}["image_size"].metadata["doc"]
+    assert doc == "pixels: side of the square image in pixels (CnnPolicy's NatureCNN needs at least 36)"
 
 
 def test_params_are_checked() -> None:

@@ -101,7 +101,14 @@ class CurlingParams(Params):
         "score the sheet shows, the stone removed)",
         choices=("zero", "score"),
     )  # fmt: skip
-    image_size: int = param(64, "pixels: side of the square image in pixels", range=(8, 512))
+    image_size: int = param(
+        64, "pixels: side of the square image in pixels (CnnPolicy's NatureCNN needs at least 36)", range=(8, 512)
+    )
+    supersample: int = param(
+        1, "pixels: render k times image_size on a side and average each k×k block, blending a stone's edge pixels "
+        "with the ice (sub-pixel positions; k² times the render cost); 1: one sample per pixel",
+        range=(1, 8),
+    )  # fmt: skip
     camera_span: float = param(
         8.23, "pixels: side of the square area the camera sees, in m (8.23: far hog line to back line)",
         range=(0.5, 60.0),
@@ -222,7 +229,9 @@ class CurlingEnv(gymnasium.Env):
         pb.createMultiBody(0, -1, end, basePosition=[0, far + 0.05, 0.1], physicsClientId=cid)
         # A stone is a cylinder that touches only the ice (its running band) with a sphere of the same radius fixed
         # at its centre that touches only other stones' spheres (its striking band): Bullet keeps the restitution of
-        # sphere contacts, while cylinder-on-cylinder contacts lose most of it at these time steps.
+        # sphere contacts, while cylinder-on-cylinder contacts lose most of it at these time steps. The sphere link is
+        # drawn as the same cylinder: a link without a visual shape is drawn as its collision sphere, in grey, which
+        # rises above the cylinder and hides the team colour from the camera.
         running = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=STONE_RADIUS, height=STONE_HEIGHT,
                                           physicsClientId=cid)  # fmt: skip
         striking = pb.createCollisionShape(pb.GEOM_SPHERE, radius=STONE_RADIUS, physicsClientId=cid)
@@ -232,7 +241,7 @@ class CurlingEnv(gymnasium.Env):
         for k in range(SLOTS):
             body = pb.createMultiBody(
                 p.stone_mass, running, vis, basePosition=self._parking(k), linkMasses=[1e-3],
-                linkCollisionShapeIndices=[striking], linkVisualShapeIndices=[-1], linkPositions=[[0, 0, 0]],
+                linkCollisionShapeIndices=[striking], linkVisualShapeIndices=[vis], linkPositions=[[0, 0, 0]],
                 linkOrientations=[[0, 0, 0, 1]], linkInertialFramePositions=[[0, 0, 0]],
                 linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0], linkJointTypes=[pb.JOINT_FIXED],
                 linkJointAxis=[[0, 0, 1]], physicsClientId=cid,
@@ -264,7 +273,8 @@ class CurlingEnv(gymnasium.Env):
             pb.resetBasePositionAndOrientation(body, pos, [0, 0, 0, 1], physicsClientId=cid)
             pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
             if colour != self._colours[k]:
-                pb.changeVisualShape(body, -1, rgbaColor=colour, physicsClientId=cid)
+                for link in (-1, 0):
+                    pb.changeVisualShape(body, link, rgbaColor=colour, physicsClientId=cid)
                 self._colours[k] = colour
 
     def _enable(self, body: int, on: bool) -> None:
@@ -420,12 +430,15 @@ class CurlingEnv(gymnasium.Env):
 
     # -- layouts and observations --------------------------------------------------------------
     def _draw_layout(self) -> tuple[np.ndarray, np.ndarray]:
-        """A random layout: min_stones to max_stones stones, each team at random (at most 7 friendly, 8 opposing),
-        uniform over the scoring area (wholly past the far hog line, up to the back line), not touching."""
+        """A random layout: min_stones to max_stones stones, each team with probability 1/2 given at most 7 friendly and
+        8 opposing (the split redrawn until it fits, so the count holds), uniform over the scoring area (wholly past
+        the far hog line, up to the back line), not touching."""
         p, rng = self.params, self.np_random
         n = int(rng.integers(p.min_stones, p.max_stones + 1))
-        friendly = min(int(rng.binomial(n, 0.5)), TEAM_STONES - 1)
-        opposing = min(n - friendly, TEAM_STONES)
+        friendly = int(rng.binomial(n, 0.5))
+        while friendly > TEAM_STONES - 1 or n - friendly > TEAM_STONES:
+            friendly = int(rng.binomial(n, 0.5))
+        opposing = n - friendly
         team = np.array([FRIENDLY] * friendly + [OPPONENT] * opposing, dtype=int)
         xy = np.zeros((len(team), 2))
         lim = SHEET_WIDTH / 2 - STONE_RADIUS - 0.01
@@ -440,21 +453,27 @@ class CurlingEnv(gymnasium.Env):
     def _observe(self) -> np.ndarray:
         """The observation of the stones now on the sheet."""
         if self.params.obs == "pixels":
-            return self._image(self.params.image_size)
+            return self._image(self.params.image_size, self.params.supersample)
         return state_vector(self._xy, self._team)
 
-    def _image(self, size: int) -> np.ndarray:
-        """A top-down RGB image (size × size, uint8) of the square the camera sees; +y (the back line) is up."""
+    def _image(self, size: int, supersample: int = 1) -> np.ndarray:
+        """A top-down RGB image (size × size, uint8) of the square the camera sees, +y (the back line) up; each pixel
+        is the mean of ``supersample``² rendered samples (TinyRenderer itself samples each pixel once, unblended)."""
         pb, cid, p = self._pb, self._client, self.params
+        k = supersample
         self._place(self._xy, self._team)
         height = 30.0
         view = pb.computeViewMatrix([0, p.camera_y, height], [0, p.camera_y, 0], [0, 1, 0], physicsClientId=cid)
         fov = 2 * math.degrees(math.atan(p.camera_span / 2 / height))
         proj = pb.computeProjectionMatrixFOV(fov, 1.0, height - 1.0, height + 1.0, physicsClientId=cid)
-        _, _, rgba, _, _ = pb.getCameraImage(size, size, view, proj, renderer=pb.ER_TINY_RENDERER, shadow=0,
+        _, _, rgba, _, _ = pb.getCameraImage(size * k, size * k, view, proj, renderer=pb.ER_TINY_RENDERER, shadow=0,
                                              lightDirection=[0, 0, 1], flags=pb.ER_NO_SEGMENTATION_MASK,
                                              physicsClientId=cid)  # fmt: skip
-        return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy()
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(size * k, size * k, 4)[:, :, :3]
+        if k == 1:
+            return rgb.copy()
+        mean = rgb.reshape(size, k, size, k, 3).mean(axis=(1, 3))
+        return np.rint(mean).astype(np.uint8)
 
     # -- gymnasium API -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -588,5 +607,8 @@ class Curling(EnvPlugin):
         assert isinstance(params, CurlingParams)
         if params.layout == "sequential":
             return ["layout=sequential: training throws go on from the stones the last throw left; evaluation games "
-                    "are seeded, so each starts from a new random layout (as in layout=reinitialised)"]
+                    "are seeded, so each starts from a new random layout (as in layout=reinitialised)",
+                    "layout=sequential: only friendly stones are added (no opposing throws between) and a throw's "
+                    "reward is the end's score after it (the paper's), not its gain: throws on one layout can score "
+                    "1, 2, ..., 7 in a row, so training returns are not comparable with layout=reinitialised's"]
         return []
