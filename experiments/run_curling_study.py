@@ -133,15 +133,27 @@ def report(args: argparse.Namespace, wall: float | None) -> str:
     end = {c: float(np.mean(d["final"])) for c, d in per_cell.items()}
     best = max(end, key=end.get)
     below = sum(end[c] < start.get(c, -np.inf) for c in end)
+    games = EVAL_GAMES * len(args.seeds)
+    above = {c: end[c] - start[c] for c in end if c in start and end[c] > start[c]}
+    refs = reference_returns(args.seeds)
+    tee = refs["draw to the tee (action [0, 0])"][0]
+    if above:
+        sd = {c: float(np.std(per_cell[c]["final"], ddof=1)) if len(args.seeds) > 1 else 0.0 for c in above}
+        gains = "; ".join(f"{c[0].upper()}, {c[1]}: +{g:.2f}, {g * games:.0f} points in {games} games, its seeds' "
+                          f"SD {sd[c]:.2f}" for c, g in above.items())  # fmt: skip
+        clear = [c for c, g in above.items() if g > sd[c]]
+        verdict = (f"{len(above)} above it ({gains}): "
+                   + ("no gain exceeds its seeds' SD, so at this budget no learner has clearly improved on its "
+                      "initial output" if not clear else f"{len(clear)} gain(s) exceed their seeds' SD"))  # fmt: skip
+    else:
+        verdict = "at this budget the learners have not yet improved on their initial output"
     reading = [
         f"At step {first}, before any update, every actor plays its initial output, which is near action 0 and so "
-        f"draws to the tee: {', '.join(f'{v:.2f}' for v in start.values())}, like the draw-to-the-tee reference. "
-        f"After {last} steps the best cell is {best[0].upper()}, {best[1]} ({end[best]:.2f}); {below} of "
-        f"{len(end)} cells end below their step-{first} score: at this budget the learners have not yet improved "
-        "on the initial draw to the tee, and the cells' order says nothing about Table 2's (one point in the "
-        f"{EVAL_GAMES * len(args.seeds)} games of a cell moves its mean by {1 / (EVAL_GAMES * len(args.seeds)):.2f}).",
+        f"draws towards the tee: {', '.join(f'{v:.2f}' for v in start.values())} (action 0 itself: {tee:.2f} on "
+        f"the same games). After {last} steps the best cell is {best[0].upper()}, {best[1]} ({end[best]:.2f}); "
+        f"{below} of {len(end)} cells end below their step-{first} score and {verdict}; the cells' order says "
+        f"nothing about Table 2's (one point in the {games} games of a cell moves its mean by {1 / games:.2f}).",
     ]
-    refs = reference_returns(args.seeds)
     ref_rows = [f"| {k} | {v[0]:.2f} | {v[1]:.2f} | {v[2]:.2f} | {v[3]:.2f} |" for k, v in refs.items()]
     rules = [f"| {a.upper()}, {lay} | {d['house']:.2f} | {d['wall']:.2f} |" for (a, lay), d in per_cell.items()]
     paper = [f"| {a.upper()}, {lay} | {PAPER[(a, lay)]} |" for a, lay in CELLS]
@@ -195,6 +207,13 @@ def report(args: argparse.Namespace, wall: float | None) -> str:
         "| algorithm, layout | paper |",
         "|---|---|",
         *paper,
+        "",
+        "The paper's reward is the end's score after the throw, not the throw's gain, and its sequential setting "
+        "keeps the stones and adds only friendly ones: repeated draws to the tee on one layout score 1, 2, ..., 7 "
+        "(an empty sheet here, tested), so sequential training returns are not comparable with reinitialised ones "
+        "(a run note says so). The evaluation games here start from fresh layouts in both settings; if the "
+        "paper's tests went on from the stones of earlier throws, that would explain why its sequential row is the "
+        "highest.",
         "",
         "## Reproduce",
         "",

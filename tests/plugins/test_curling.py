@@ -291,6 +291,9 @@ def test_cli_td3_run_with_start_steps_then_eval_analyze_export(cli, db_path: Pat
     assert played.groupby("mode").size().to_dict() == {"deterministic": 2, "stochastic": 2}  # a new run
     analyzed = cli("analyze", str(summary["id"]), "--series", "td_mean", "--db", str(db_path))
     assert analyzed.exit_code == 0 and "rules fired most" in analyzed.output
+    # one-step episodes record no td_std: analyze's default series falls back to td_mean and says so
+    analyzed = cli("analyze", str(summary["id"]), "--db", str(db_path))
+    assert analyzed.exit_code == 0 and "td_mean segmented instead (--series td_std to keep it)" in analyzed.output
     out = tmp_path / "eps.csv"
     assert cli("export", "episodes", str(summary["id"]), "-o", str(out), "--db", str(db_path)).exit_code == 0
     assert len(out.read_text().splitlines()) == 1 + 200 + 3
