@@ -324,10 +324,15 @@ class NoParams(Params):
 # ---------------------------------------------------------------------------------------
 # Records and budget
 # ---------------------------------------------------------------------------------------
+#: A final evaluation's game k is played from env seed ``run seed + EVAL_SEED_OFFSET + k``: every algorithm run with
+#: one seed plays the same evaluation games (common random numbers), apart from its training games.
+EVAL_SEED_OFFSET = 1_000_000
+
+
 def episode_seed(run_seed: int, k: int) -> int:
     """The reset seed of training episode ``k`` of a run seeded ``run_seed``: mixed (numpy's SeedSequence), so
     runs of neighbouring seeds play independent games, where ``run_seed + k`` would replay one another's shifted by
-    one.  (A final evaluation's game k is ``run_seed + 1,000,000 + k`` on purpose: common random numbers.)"""
+    one.  (A final evaluation's game k is ``run_seed + EVAL_SEED_OFFSET + k`` on purpose: common random numbers.)"""
     import numpy as np
 
     return int(np.random.SeedSequence([abs(int(run_seed)), int(k)]).generate_state(1)[0])
@@ -564,10 +569,11 @@ class AlgoPlugin:
         raise NotImplementedError
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
-        """Play ``episodes`` episodes with the trained ``policy`` on ``ctx.make_env()``; default: ``policy.predict``."""
+        """Play ``episodes`` episodes with the trained ``policy`` on ``ctx.make_env()``; default: ``policy.predict``,
+        game i from seed ``ctx.seed + EVAL_SEED_OFFSET + i`` (the same games for every algorithm of one run seed)."""
         env = ctx.make_env(slot=0)
         for i in range(episodes):
-            obs, _ = env.reset(seed=ctx.seed + 10_000 + i)
+            obs, _ = env.reset(seed=ctx.seed + EVAL_SEED_OFFSET + i)
             done = False
             while not done:
                 action, _ = policy.predict(obs, deterministic=deterministic)

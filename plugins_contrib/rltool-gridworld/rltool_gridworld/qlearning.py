@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
+from rltool.api import EVAL_SEED_OFFSET, AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
 
 
 @dataclass
@@ -70,7 +70,7 @@ class QLearning(AlgoPlugin):
         env = ctx.make_env()
         q = policy.q
         for k in range(episodes):
-            s, _ = env.reset(seed=ctx.seed + 10_000 + k)
+            s, _ = env.reset(seed=ctx.seed + EVAL_SEED_OFFSET + k)
             done = False
             while not done:
                 a, _ = policy.predict(s, deterministic=deterministic)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed
+from rltool.api import EVAL_SEED_OFFSET, AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed
 from rltool.context import is_parallel_env
 
 
@@ -46,12 +46,12 @@ class RandomPlugin(AlgoPlugin):
         """Training games are seeded apart per run seed (:func:`episode_seed`); evaluation game k from run seed +
         1,000,000 + k, so runs of neighbouring seeds share their evaluation games (common random numbers)."""
         env = ctx.make_env(slot=0)
-        policy = RandomPolicy(env, ctx.seed + 1_000_000 if evaluation else episode_seed(ctx.seed, 1 << 40))
+        policy = RandomPolicy(env, ctx.seed + EVAL_SEED_OFFSET if evaluation else episode_seed(ctx.seed, 1 << 40))
         k = 0
         while (episodes is None and not ctx.should_stop()) or (episodes is not None and k < episodes):
             if ctx.should_stop() and episodes is None:
                 break
-            out = env.reset(seed=ctx.seed + 1_000_000 + k if evaluation else episode_seed(ctx.seed, k))
+            out = env.reset(seed=ctx.seed + EVAL_SEED_OFFSET + k if evaluation else episode_seed(ctx.seed, k))
             del out
             done = False
             while not done:

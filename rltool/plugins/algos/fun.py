@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
+from rltool.api import EVAL_SEED_OFFSET, AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
 from rltool.errors import ParamError, UsageError
 
 #: What a checkpoint file of this plugin holds besides the weights (and refuses to load without).
@@ -701,7 +701,7 @@ class FuN(AlgoPlugin):
         for i in range(episodes):
             if ctx.should_stop():
                 break
-            self.play(ctx, env, policy.agent, params, ctx.seed + 10_000 + i, gen, greedy=deterministic)
+            self.play(ctx, env, policy.agent, params, ctx.seed + EVAL_SEED_OFFSET + i, gen, greedy=deterministic)
         env.close()
 
     def load(self, ctx: RunContext, params: Params, path: str) -> FuNPolicy:

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from rltool.api import (
+    EVAL_SEED_OFFSET,
     INFO_SUCCESS,
     SINGLE_AGENT,
     AlgoPlugin,
@@ -40,9 +41,8 @@ from rltool.api import (
 from rltool.context import is_parallel_env
 from rltool.errors import ParamError
 
-#: Evaluation game k is played from env seed ``run seed + EVAL_SEED_OFFSET + k`` (training game k:
-#: ``episode_seed(run seed, k)``); an evaluation's sampled roles come from a stream seeded with the first of these.
-EVAL_SEED_OFFSET = 1_000_000
+# Evaluation game k is played from env seed ``run seed + EVAL_SEED_OFFSET + k`` (training game k:
+# ``episode_seed(run seed, k)``); an evaluation's sampled roles come from a stream seeded with the first of these.
 #: The rule-based baseline's checkpoint: which rules it plays (no weights), so that ``rltool eval`` can replay them.
 RULES_CHECKPOINT = {"algo": "rule-based", "rules": "algorithm-4"}
 

@@ -18,13 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import EVENT_CHECKPOINT, Params, RunContext
+from rltool.api import EVAL_SEED_OFFSET, EVENT_CHECKPOINT, Params, RunContext
 from rltool.context import is_parallel_env
 from rltool.errors import RunFailed
 
 TEAM = "team"
-#: Game k of an evaluation is played from env seed ``run seed + EVAL_SEED_OFFSET + k``.
-EVAL_SEED_OFFSET = 1_000_000
 
 
 def is_multi_agent(ctx: RunContext) -> bool:
