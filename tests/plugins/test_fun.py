@@ -223,3 +223,17 @@ def test_untrained_w_in_one_dimension_takes_the_sign_of_the_seeds_draw() -> None
     ws = [float(FuN().build(SimpleNamespace(seed=seed), params, env).w_fixed[0]) for seed in range(8)]
     assert ws == pytest.approx([1e-5 * s for s in signs], abs=1e-12)
     assert signs == [1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0]  # seeds 0..7: bodies 4 and 5 get -1e-5
+
+
+def test_from_stage_inherits_its_source_when_the_name_now_names_a_stub_run(cli, db_path: Path) -> None:
+    first = _run(cli, db_path, "--episodes", "2", "--seed", "0", "--name", "mgr", "--set", "batch_episodes=2")
+    child = _run(cli, db_path, "--episodes", "2", "--seed", "1", "--set", "manager=trained", "--set", "init_from=mgr",
+                 "--set", "batch_episodes=2")  # fmt: skip
+    _run(cli, db_path, "--episodes", "1", "--seed", "2", "--name", "mgr", "--set", "manager=trained")  # a stub
+    res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path), "--json")
+    assert res.exit_code == 0, res.output  # the stage loads what its parent recorded, not what the name names now
+    stage = json.loads(res.output[res.output.index("{"):])
+    assert read.run(open_store(str(db_path)), stage["id"])["config"]["sources"]["init_from"]["run"] == first["id"]
+    res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path), "--set", "init_from=mgr")
+    assert res.exit_code == 2
+    assert "init_from='mgr': that run's Manager was never trained (manager=trained)" in res.output

@@ -479,9 +479,10 @@ class FuN(AlgoPlugin):
             raise ParamError(f"init_from={params.init_from!r} with manager=untrained: the untrained Manager loads "
                              "nothing; use manager=trained (frozen) or manager=learned (fine-tuned)")  # fmt: skip
         if params.init_from and (store is not None or params.init_from.endswith(".pt")):
-            path, _ = resolve_checkpoint(store, params.init_from)
-            data = read_checkpoint(path)
-            check_manager_source(data, params.init_from, {**data["cfg"], **_sizes(params)})
+            path, _ = resolve_checkpoint(store, params.init_from)  # there at all (before a new store file is kept)
+            if store is None:  # a file: checked here; a run: in sources(), which knows whether a stage inherits it
+                data = read_checkpoint(path)
+                check_manager_source(data, params.init_from, {**data["cfg"], **_sizes(params)})
 
     def check_spaces(
         self, params: Params, observation_space: Any, *, action_space: Any = None, n_agents: int = 1
@@ -511,6 +512,9 @@ class FuN(AlgoPlugin):
             check_manager_source(data, ref, {**data["cfg"], **_sizes(params)})
             return {"init_from": inherited}
         path, run_id = resolve_checkpoint(store, ref)
+        assert isinstance(params, FuNParams)
+        data = read_checkpoint(path)
+        check_manager_source(data, ref, {**data["cfg"], **_sizes(params)})
         out: dict[str, Any] = {"run": run_id} if run_id is not None else {"file": path}
         out["sha256"] = sha256_of(path)
         return {"init_from": out}
