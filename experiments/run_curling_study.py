@@ -99,6 +99,13 @@ def report(args: argparse.Namespace, wall: float | None) -> str:
 
     store = open_store(args.db)
     runs = read.runs(store)
+    runs = runs[runs["status"] == "completed"]
+    names = set(runs["name"])
+    missing = [run_name(a, lay, s) for a, lay in CELLS for s in args.seeds if run_name(a, lay, s) not in names]
+    if missing:
+        raise LookupError(f"error: {args.db} has no completed run named {', '.join(missing)} (the study stores "
+                          "curling-ALGO-LAYOUT-sSEED for every cell and seed; run it without --report-only, or pass "
+                          "the --db and --seeds it used)")  # fmt: skip
     rows, steps_seen = [], set()
     per_cell: dict[tuple[str, str], dict] = {}
     for algo, layout in CELLS:
@@ -237,11 +244,14 @@ def main() -> None:
     ap.add_argument("--eval-freq", type=int, default=500)
     ap.add_argument("--buffer-size", type=int, default=100_000)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--db", default="out/curling/study.db")
-    ap.add_argument("--out", default="docs/RESULTS-curling.md")
+    ap.add_argument("--db", default=str(ROOT / "out" / "curling" / "study.db"), help="relative to the cwd")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-curling.md"), help="relative to the cwd")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
-    args.db = str((ROOT / args.db).resolve()) if not Path(args.db).is_absolute() else args.db
+    args.db = str(Path(args.db).resolve())  # the runs are started from the repository root
+    if args.report_only and not Path(args.db).is_file():
+        ap.exit(2, f"error: --report-only needs an existing study database; {args.db} does not exist (run the study "
+                   "without --report-only first, or pass the --db it wrote)\n")  # fmt: skip
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     timing = Path(args.db).with_suffix(".wall_s")
     if args.report_only:
@@ -249,8 +259,11 @@ def main() -> None:
     else:
         wall = train(args)
         timing.write_text(f"{wall:.1f}\n")
-    text = report(args, wall)
-    out = ROOT / args.out
+    try:
+        text = report(args, wall)
+    except LookupError as exc:
+        ap.exit(2, f"{exc.args[0]}\n")
+    out = Path(args.out)
     out.write_text(text)
     print(text)
     print(f"wrote {out}")

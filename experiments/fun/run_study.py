@@ -40,18 +40,25 @@ def run(store: Any, config: str, *, seed: int, body: int | None, steps: int, nam
 
 
 def summary(store: Any, run_id: int) -> dict[str, float]:
-    """Episodes, first/last-20 mean return, best rolling-10 mean, episodes and steps to THRESHOLD, TD std."""
+    """Episodes, first/last-20 mean return, best rolling mean, episodes and steps to THRESHOLD, TD std; the rolling
+    window is min(10, episodes), so a run of fewer than 10 episodes is measured over all of them."""
     from rltool.store import read
 
     eps = read.episodes(store, run_id)
     eps = eps[eps["mode"] == "train"]
     ret = eps["return"].to_numpy(float)
-    roll = np.convolve(ret, np.ones(10) / 10, mode="valid") if len(ret) >= 10 else np.array([ret.mean()])
+    window = min(10, len(ret))
+    if not window:
+        nan = float("nan")
+        return {"episodes": 0, "window": 0, "first20": nan, "last20": nan, "best10": nan, "to_eps": nan,
+                "to_steps": nan, "td_std": nan}  # fmt: skip
+    roll = np.convolve(ret, np.ones(window) / window, mode="valid")
     hit = np.flatnonzero(roll >= THRESHOLD)
     steps = np.cumsum(eps["length"].to_numpy(int))
-    return {"episodes": len(ret), "first20": float(ret[:20].mean()), "last20": float(ret[-20:].mean()),
-            "best10": float(roll.max()), "to_eps": float(hit[0] + 10) if len(hit) else float("nan"),
-            "to_steps": float(steps[hit[0] + 9]) if len(hit) else float("nan"),
+    return {"episodes": len(ret), "window": window, "first20": float(ret[:20].mean()),
+            "last20": float(ret[-20:].mean()), "best10": float(roll.max()),
+            "to_eps": float(hit[0] + window) if len(hit) else float("nan"),
+            "to_steps": float(steps[hit[0] + window - 1]) if len(hit) else float("nan"),
             "td_std": float(eps["td_std"].to_numpy(float)[-20:].mean())}  # fmt: skip
 
 
@@ -67,6 +74,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=4000, help="env steps per run (part 2's source: twice this)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-fun.md"))
     args = ap.parse_args()
+    if args.steps < 1:
+        ap.exit(2, f"error: --steps must be at least 1 env step, got {args.steps}\n")
     from rltool.plugins.envs.cartpole_body import BODIES
     from rltool.store.db import open_store
 
@@ -104,6 +113,9 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
     p = wilcoxon(diff).pvalue if any(diff) else float("nan")
     n_eps = np.array([d[b]["episodes"] for d in (u, t) for b in BODIES], int)
     rand = np.array([u[b]["first20"] for b in BODIES])
+    window = min(d[b]["window"] for d in (u, t) for b in BODIES)
+    rolling = "10 returns" if window == 10 else (
+        f"min(10, episodes) returns (some runs here played only {window} episode{'s' if window != 1 else ''})")
     lines = [
         "# FuN on cart-pole bodies: results at a small budget",
         "",
@@ -119,7 +131,7 @@ def write(out: Path, rows: dict, transfer: dict, source: dict, args: argparse.Na
         f"steps, 200,000 steps per run: these runs are 1/{200_000 / args.steps:.0f} of that. Only the early part "
         "of training is compared.",
         "",
-        f"Convergence here: the first episode at which the rolling mean of 10 returns reaches {THRESHOLD:.0f} "
+        f"Convergence here: the first episode at which the rolling mean of {rolling} reaches {THRESHOLD:.0f} "
         "(200 is the maximum). The untrained condition plays a uniformly random policy (see Reading): its first-20 "
         f"returns, {rand.min():.0f} to {rand.max():.0f} by body, are each body's random level, so a heavy, long "
         "pole can pass the threshold without learning.",

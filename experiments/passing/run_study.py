@@ -96,12 +96,14 @@ def summarise(db: str) -> list[dict]:
             at = metrics[(metrics["step"] == last_step) & metrics["key"].str.startswith(f"actions/{agent}/")]
             freq[agent] = {k.rsplit("/", 1)[1]: v for k, v in zip(at["key"], at["value"], strict=True)}
         params = meta.get("params", {}).get("algo", {})
+        updates = int((metrics["key"] == "policy/entropy").sum()) if meta["algo"] in ("simple-pg", "vpg") else 0
         ckpt = read.artifacts(store, int(run["id"]), kind="checkpoint")["path"]
         rows.append({
             "seed": int(meta["seed"]), "checkpoint": str(ckpt.iloc[-1]) if len(ckpt) and meta["algo"] in (
                 "simple-pg", "vpg") else None,
             "config": cfg.stem, "algo": meta["algo"], "lr": params.get("lr"), "hidden": params.get("hidden_sizes"),
-            "games": len(t2), "train_mean": float(t2["return"].mean()),
+            "games": len(t2), "updates": updates, "batch": int(params.get("batch_episodes", 10)),
+            "train_mean": float(t2["return"].mean()),
             "train_last10": float(t2["return"].tail(10).mean()), "success": float(t2["success"].astype(float).mean()),
             "eval": evals, "sampled": sampled, "entropy": entropy, "final": final, "role_counts": role_counts,
             "freq": freq,
@@ -183,13 +185,52 @@ def untrained(rows: list[dict], n_games: int) -> dict[str, dict]:
     return out
 
 
+def plural(n: int, word: str) -> str:
+    """``1 update``, ``2 updates``."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def span(values: list[int]) -> str:
+    """One stored count, or its range where the runs differ."""
+    return f"{min(values)}" if min(values) == max(values) else f"{min(values)}-{max(values)}"
+
+
+def budget(learners: list[dict], rows: list[dict], episodes: int) -> tuple[str, str, int]:
+    """The stored runs' games per configuration, their updates as a phrase, and the most updates of any learner
+    (``episodes`` and 10-game batches only where no run is stored)."""
+    games = [r["games"] for r in rows] or [episodes]
+    batch = learners[0]["batch"] if learners else 10
+    updates = [r["updates"] for r in learners] or [-(-episodes // batch)]
+    full, last = divmod(min(games), batch)
+    if len(set(updates)) > 1 or min(games) != max(games) or updates[0] != full + (last > 0):
+        return span(games), f"{span(updates)} updates", max(updates)
+    if not last:
+        return span(games), f"{plural(full, 'update')} of {batch} games", full
+    if not full:
+        return span(games), f"1 update of {plural(last, 'game')}", 1
+    return span(games), f"{full + 1} updates: {full} of {batch} games, then one of {plural(last, 'game')}", full + 1
+
+
+def best_by(learners: list[dict], mode: str) -> str:
+    """The learner(s) with the highest mean final ``mode`` evaluation and that score, or that none scored a pass."""
+    means = {r["config"]: float(np.mean(r["final"][mode])) if len(r["final"][mode]) else float("nan")
+             for r in learners}  # fmt: skip
+    top = max((m for m in means.values() if np.isfinite(m)), default=float("nan"))
+    if not np.isfinite(top) or top == 0:
+        return "none (every learner scores 0)"
+    names = [c for c, m in means.items() if m == top]
+    row = next(r for r in learners if r["config"] == names[0])
+    return f"{', '.join(names)}, {mean_se(row['final'][mode])}"
+
+
 def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jobs: int = 2) -> str:
-    """The results page as Markdown."""
-    n_updates = episodes // 10
+    """The results page as Markdown; the budget is the stored runs' (``episodes`` only where there are none)."""
     learners = [r for r in rows if r["algo"] in ("simple-pg", "vpg")]
+    games, updates_text, n_updates = budget(learners, rows, episodes)
     base = {r["algo"]: r for r in rows if r["algo"] not in ("simple-pg", "vpg")}
     n_eval = max((len(r["final"]["deterministic"]) for r in rows), default=0)
     procs = f"{jobs} process{'es' if jobs > 1 else ''} at a time, shared CPU"
+    n_evals = max((len(r["eval"]) for r in learners), default=n_updates + 1)
     lines = [
         "# Passing study: results at a small budget",
         "",
@@ -198,8 +239,8 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jo
         "against the uniform-role and rule-based (Algorithm 4) baselines. Written by",
         "`python experiments/passing/run_study.py` (see `docs/PASSING.md` for the env and algorithms).",
         "",
-        f"**Budget: {episodes} games of 15 s per configuration ({n_updates} updates of 10 games), one seed (0)**, "
-        f"against the source's {SOURCE_GAMES} games (30 updates; about 4·10⁵ frames at 100 Hz, 75 min of real-time "
+        f"**Budget: {games} games of 15 s per configuration ({updates_text}), one seed (0)**, "
+        f"against the source's {SOURCE_GAMES} games (30 updates; about 4.5·10⁵ frames at 100 Hz, 75 min of real-time "
         f"simulation per configuration). Here a configuration takes seconds"
         + (f"; the whole study took {wall:.0f} s of wall time ({procs})." if wall else "."),
         "One seed per configuration, as in the source: each row is a single run, not an estimate over seeds.",
@@ -209,7 +250,7 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jo
         "Columns: *train* = mean passes per game over all training games (sampled roles) and over the last 10; "
         "*greedy* / *sampled* = mean passes of the periodic evaluation's 5 games (the same 5 games each time; "
         "argmax roles / roles sampled from the policy, as in training) before training and at the end, and the best "
-        f"greedy one of the {n_updates + 1}; *entropy* = the policy's mean entropy after the first and the last update "
+        f"greedy one of the {n_evals}; *entropy* = the policy's mean entropy after the first and the last update "
         "(uniform: log 4 = 1.39); *roles t2 / t3* = each robot's role frequencies (%) "
         "pass/receive/move/intercept in the last update's games (for a baseline: over all training games, "
         "from the rule-firing counts); *success* = share of training games with at least one pass.",
@@ -273,10 +314,10 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jo
                 f"standard errors{' (' + ', '.join(above) + ')' if above else ''}, {len(below)} below"
                 f"{' (' + ', '.join(below) + ')' if below else ''}, {len(within)} within.")
         if rule is not None:
-            best = max(learners, key=lambda r: float(np.mean(r["final"]["stochastic"])))
             lines.append(f"* Rule-based scores {mean_se(rule['final']['deterministic'])} passes per game on the same "
-                         f"games; the best learner ({best['config']}, sampled) {mean_se(best['final']['stochastic'])}.")
-        lines.append(f"* These are single runs at {episodes} of the source's {SOURCE_GAMES} games: they do not rank "
+                         f"games; the best learner greedy: {best_by(learners, 'deterministic')}; sampled: "
+                         f"{best_by(learners, 'stochastic')}.")
+        lines.append(f"* These are single runs at {games} of the source's {SOURCE_GAMES} games: they do not rank "
                      "the configurations, and a difference within two standard errors is no difference here.")
     pairs = [(r, next((q for q in learners if q["config"] == r["config"].replace("spg", "vpg")), None))
              for r in learners if r["algo"] == "simple-pg"]  # fmt: skip
@@ -305,11 +346,12 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jo
         at_low = [(a, b) for a, b in pairs if a["lr"] == low]
         dp = max(r.get("dp", float("nan")) for pair in at_low for r in pair)
         share = min(same_games(a, b) for a, b in at_low)
+        same = "all" if share == 1 else f"at least {100 * share:.0f}%"
         lines += [
             "",
-            f"At lr {low:g} no role probability moved by more than {dp:.4f} in {episodes // 10} updates, so a sampled "
-            "role differs between the two runs only where a random draw falls that close to a boundary between roles: "
-            f"at least {100 * share:.0f}% of their training games are the same. That is no learning at this lr within "
+            f"At lr {low:g} no role probability moved by more than {dp:.4f} in {plural(n_updates, 'update')}, so a "
+            "sampled role differs between the two runs only where a random draw falls that close to a boundary between "
+            f"roles: {same} of their training games are the same. That is no learning at this lr within "
             "the budget, not the two algorithms computing the same update: VPG's step is weighted by its normalised "
             "GAE advantages (checked by hand in tests/plugins/test_passing.py), and at higher rates the pairs part.",
         ]
@@ -349,9 +391,17 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-passing.md"))
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
+    if args.report_only and not Path(args.db).is_file():
+        ap.exit(2, f"error: --report-only needs an existing study database; {args.db} does not exist (run the study "
+                   "without --report-only first, or pass the --db it wrote)\n")  # fmt: skip
+    if not args.report_only and (args.episodes < 1 or args.eval_games < 1 or args.jobs < 1):
+        ap.exit(2, "error: --episodes, --eval-games and --jobs must be at least 1\n")
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     wall = None if args.report_only else train(args.episodes, args.jobs, args.db, args.eval_games)
     rows = summarise(args.db)
+    if not rows:
+        ap.exit(2, f"error: {args.db} holds no completed passing-study runs (sweep passing-study); nothing to "
+                   "report\n")  # fmt: skip
     baseline_freqs(args.db, rows)
     print(report(rows, args.episodes, wall, Path(args.out), jobs=args.jobs))
 
