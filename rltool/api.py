@@ -528,9 +528,14 @@ class AlgoPlugin:
         return []
 
     def rollout_steps(self, params: Params) -> int | None:
-        """Steps the algorithm always learns in whole multiples of (SB3 on-policy: n_steps × n_envs), so that the
-        progress bar and a note can say a --steps budget runs to the end of one; None when it stops anywhere."""
+        """Steps the algorithm always takes in whole multiples of (SB3 on-policy: n_steps × n_envs; off-policy:
+        train_freq × n_envs), so that the progress bar and a note can say a --steps budget runs to the end of one;
+        None when it stops anywhere."""
         return None
+
+    def rollout_text(self, params: Params) -> str:
+        """How :meth:`rollout_steps` is made up, for the note a step budget that is no multiple of it gets."""
+        return f"{self.rollout_steps(params)} steps"
 
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
         """Raise :class:`rltool.errors.ParamError` when ``params`` cannot run with ``env_params`` (checks that need

@@ -365,8 +365,8 @@ def start_notes(res: Any, *, algo: str, eval_modes: set[str]) -> list[str]:
     notes = []
     rollout = res.algo_plugin.rollout_steps(res.algo_params)
     if b.episodes is None and b.steps and rollout and -(-b.steps // rollout) * rollout > 1.1 * b.steps:
-        notes.append(f"{algo} learns in whole rollouts of n_steps × n_envs = {rollout} steps (× agents for a shared "
-                     f"policy), so --steps {b.steps} runs to the end of a rollout")  # fmt: skip
+        notes.append(f"{algo} learns in whole rollouts of {res.algo_plugin.rollout_text(res.algo_params)}, so "
+                     f"--steps {b.steps} runs to the end of a rollout")  # fmt: skip
     return [*notes, *res.algo_plugin.run_notes(res.algo_params, eval_modes),
             *res.env_plugin.run_notes(res.env_params, b)]
 

@@ -108,3 +108,17 @@ def test_analyze_segments_td_mean_where_one_step_episodes_have_no_td_std(cli) ->
     assert sec["changes"]["series"] == ["td_std"] and sec["changes"]["n_used"] == 0
     res = cli("export", "changes", "latest")
     assert res.exit_code == 0 and note in " ".join(res.output.split())
+
+
+def test_an_off_policy_train_freq_overrunning_a_step_budget_is_said_at_the_start_not_blamed(cli, db_path) -> None:
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    res = cli("run", "curling", "td3", "--steps", "60", "--set", "train_freq=50", "--set", "learning_starts=10",
+              "--seed", "0")  # fmt: skip
+    text = " ".join(res.output.split())
+    assert res.exit_code == 0, res.output
+    assert ("note: td3 learns in whole rollouts of train_freq × n_envs = 50 steps, so --steps 60 runs to the end of "
+            "a rollout") in text
+    assert "does not stop when ctx.should_stop() says so" not in text
+    assert read.run(open_store(str(db_path)), 1)["n_steps"] == 100  # SB3 collects train_freq steps at a time

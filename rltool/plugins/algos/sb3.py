@@ -737,11 +737,22 @@ class SB3Plugin(AlgoPlugin):
         return []
 
     def rollout_steps(self, params: Params) -> int | None:
-        """Env steps of one on-policy rollout (n_steps × n_envs; × agents for a shared policy): SB3 learns in whole
-        rollouts, so a step budget is rounded up to a multiple of it. None for off-policy algorithms."""
-        if not self.on_policy or getattr(params, "n_steps", None) is None:
+        """Env steps of one rollout: SB3 collects whole ones, so a step budget is rounded up to a multiple of it.
+        On-policy n_steps × n_envs (× agents for a shared policy); off-policy train_freq × n_envs when train_freq
+        counts steps (None when it counts episodes)."""
+        n_envs = int(getattr(params, "n_envs", 1))
+        if not self.on_policy:
+            freq = train_freq_value(getattr(params, "train_freq", 1))
+            return freq * n_envs if isinstance(freq, int) and freq * n_envs > 1 else None
+        if getattr(params, "n_steps", None) is None:
             return None
-        return int(params.n_steps) * int(getattr(params, "n_envs", 1))
+        return int(params.n_steps) * n_envs
+
+    def rollout_text(self, params: Params) -> str:
+        """``n_steps × n_envs = N steps`` (on-policy) or ``train_freq × n_envs = N steps`` (off-policy)."""
+        if self.on_policy:
+            return f"n_steps × n_envs = {self.rollout_steps(params)} steps (× agents for a shared policy)"
+        return f"train_freq × n_envs = {self.rollout_steps(params)} steps"
 
     @staticmethod
     def resolve_policy(policy: str, observation_space: Any) -> str:
