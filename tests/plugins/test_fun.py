@@ -116,7 +116,7 @@ def test_seeded_cli_run_stores_td_per_step_and_repeats(cli, db_path: Path) -> No
     assert first["n_episodes"] == 10 and list(eps["episode"]) == list(range(1, 11))
     assert (eps["td_n"] == eps["length"]).all() and eps["td_std"].notna().all()
     assert list(eps["return"]) == list(read.episodes(store, again["id"])["return"])
-    assert not read.metrics(store, first["id"], key="losses/policy").empty
+    assert not read.metrics(store, first["id"], key="train/policy_loss").empty
     (path,) = read.artifacts(store, first["id"], kind="checkpoint")["path"]
     assert path.endswith("final.pt") and read_checkpoint(path)["manager"] == "trained"
 
@@ -165,7 +165,7 @@ def test_a_step_budget_ending_mid_episode_updates_on_the_partial_batch(cli, db_p
     run = _run(cli, db_path, "--steps", "60", "--seed", "3", "--set", "batch_episodes=50", "--set", "manager=trained")
     store = open_store(str(db_path))
     assert list(read.episodes(store, run["id"])["length"]) == [35]
-    losses = read.metrics(store, run["id"], key="losses/policy")
+    losses = read.metrics(store, run["id"], key="train/policy_loss")
     assert list(losses["step"]) == [60]
 
 
@@ -237,3 +237,23 @@ def test_from_stage_inherits_its_source_when_the_name_now_names_a_stub_run(cli, 
     res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path), "--set", "init_from=mgr")
     assert res.exit_code == 2
     assert "init_from='mgr': that run's Manager was never trained (manager=trained)" in res.output
+
+
+def test_update_metrics_share_the_policy_gradient_learners_keys(cli, db_path: Path, tmp_path: Path) -> None:
+    """fun logs its update as vpg does (``train/policy_loss``, ``train/value_loss``, ``train/entropy``; the Manager's
+    under ``train/manager_*``), so ``plot metrics --key train/value_loss`` draws a fun and a vpg run together."""
+    run = _run(cli, db_path, "--episodes", "4", "--seed", "0", "--set", "batch_episodes=2")
+    store = open_store(str(db_path))
+    metrics = read.metrics(store, run["id"])
+    assert sorted(set(metrics["key"])) == ["train/entropy", "train/manager_cos", "train/manager_loss",
+                                           "train/manager_value_loss", "train/policy_loss", "train/value_loss"]
+    assert (metrics.groupby("key").size() == 2).all()  # two updates of two episodes
+    res = cli("run", "cartpole-body", "vpg", "--episodes", "2", "--set", "batch_episodes=2", "--set", "eval_every=0",
+              "--set", "hidden_sizes=8", "--json", "--db", str(db_path))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    vpg = json.loads(res.output[res.output.index("{"):])["id"]
+    out = tmp_path / "loss.png"
+    res = cli("plot", "metrics", str(run["id"]), str(vpg), "--key", "train/value_loss", "-o", str(out),
+              "--db", str(db_path))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "logged no" not in res.output and out.stat().st_size > 0

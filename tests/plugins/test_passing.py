@@ -207,7 +207,7 @@ def test_one_simple_pg_update_by_hand() -> None:
     pol = _zero_policy()
     opt = torch.optim.Adam(pol.pi.parameters(), lr=0.01)
     stats = SimplePG()._update(pol, opt, None, batch, [], SimplePGParams(lr=0.01))
-    assert stats["losses/policy_loss"] == pytest.approx(1.5 * math.log(4), rel=1e-6)
+    assert stats["train/policy_loss"] == pytest.approx(1.5 * math.log(4), rel=1e-6)
     assert stats["train/mean_return"] == 1.5
     assert pol.pi[-1].bias.tolist() == pytest.approx([-0.01, -0.01, 0.01, -0.01], abs=1e-7)
     assert all(float(p.detach().abs().sum()) == 0.0 for p in list(pol.pi.parameters())[:-1])
@@ -481,3 +481,41 @@ def test_study_report_names_its_process_count(tmp_path) -> None:
     one = study.report([], 150, 12.0, tmp_path / "r.md", jobs=1)
     assert "the whole study took 12 s of wall time (1 process at a time, shared CPU)." in one
     assert "(3 processes at a time, shared CPU)." in study.report([], 150, 12.0, tmp_path / "r.md", jobs=3)
+
+
+def test_rule_based_from_stage_says_it_plays_the_same_rules_and_stores_the_file(cli, db_path) -> None:
+    """A ``--from`` stage of a rule-based run notes, as the learners do, what it starts from (the parent's rules: there
+    are no weights) and stores a ``loaded`` event with the parent's checkpoint and its sha256."""
+    from rltool.store.runs import sha256_of
+
+    res = cli("run", "passing", "rule-based", "--episodes", "2", "--seed", "1", "--json", "--db", str(db_path))
+    parent = json.loads(res.output[res.output.index("{"):])["id"]
+    store = open_store(str(db_path))
+    (path,) = read.artifacts(store, parent, kind="checkpoint")["path"]
+    res = cli("run", "--from", str(parent), "--episodes", "2", "--json", "--db", str(db_path))
+    assert res.exit_code == 0, res.output
+    assert (f"note: rule-based has no weights to go on from: this --from stage plays the same rules (Algorithm 4) "
+            f"as run {parent}") in res.output  # fmt: skip
+    child = json.loads(res.output[res.output.index("{"):])["id"]
+    (loaded,) = read.events(store, child, kind="loaded")["data"]
+    assert loaded == {"param": "--from", "ref": str(parent), "path": path, "sha256": sha256_of(path),
+                      "rules": "algorithm-4", "fresh": False}  # fmt: skip
+    a, b = read.episodes(store, parent), read.episodes(store, child)
+    assert a["return"].tolist() == b["return"].tolist()  # the same rules on the same seed's games
+
+
+@pytest.mark.parametrize(("algo", "losses"), [("simple-pg", ["train/policy_loss"]),
+                                              ("vpg", ["train/policy_loss", "train/value_loss"])])
+def test_learners_log_the_update_metrics_under_the_keys_fun_and_sb3_use(algo: str, losses: list[str], cli,
+                                                                         db_path) -> None:
+    """Per update: SB3's ``train/...`` names (A2C's ``train/policy_loss``, ``train/value_loss``), as fun logs them,
+    so ``plot metrics --key`` carries across them; the entropy (SB3 logs its negative) as ``train/entropy``."""
+    res = cli("run", "passing", algo, "--episodes", "4", "--seed", "0", "--set", "batch_episodes=2",
+              "--set", "eval_every=0", "--set", "hidden_sizes=8", "--json", "--db", str(db_path))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    run_id = json.loads(res.output[res.output.index("{"):])["id"]
+    metrics = read.metrics(open_store(str(db_path)), run_id)
+    update_keys = sorted(k for k in set(metrics["key"]) if not k.startswith("actions/"))
+    assert update_keys == sorted([*losses, "train/entropy", "train/mean_return"])
+    entropy = metrics[metrics["key"] == "train/entropy"]
+    assert len(entropy) == 2 and ((entropy["value"] > 0) & (entropy["value"] <= math.log(4) + 1e-9)).all()

@@ -637,7 +637,8 @@ class FuN(AlgoPlugin):
             pi_loss = -(logp * torch.as_tensor(aw, dtype=torch.float32)).mean()
             v_loss = ((out["vw"][ib, it] - torch.as_tensor(np.concatenate(ret_w), dtype=torch.float32)) ** 2).mean()
             loss = pi_loss + params.vf_coef * v_loss - params.entropy_coef * entropy
-            stats.update({"losses/policy": pi_loss.item(), "losses/value": v_loss.item(), "entropy": entropy.item()})
+            stats.update({"train/policy_loss": pi_loss.item(), "train/value_loss": v_loss.item(),
+                          "train/entropy": entropy.item()})  # fmt: skip
             if agent.learns_manager():
                 am = np.concatenate(adv_m)
                 am = (am - am.mean()) / (am.std() + 1e-8)
@@ -647,8 +648,8 @@ class FuN(AlgoPlugin):
                 m_loss = -(torch.as_tensor(am, dtype=torch.float32) * cos).mean()
                 vm_loss = ((out["vm"][ib, it] - torch.as_tensor(np.concatenate(ret_m), dtype=torch.float32)) ** 2)
                 loss = loss + m_loss + params.vf_coef * vm_loss.mean()
-                stats.update({"losses/manager": m_loss.item(), "losses/manager_value": vm_loss.mean().item(),
-                              "manager/cos": cos.mean().item()})  # fmt: skip
+                stats.update({"train/manager_loss": m_loss.item(), "train/manager_value_loss": vm_loss.mean().item(),
+                              "train/manager_cos": cos.mean().item()})  # fmt: skip
             opt.zero_grad()
             loss.backward()
             if params.max_grad_norm > 0:

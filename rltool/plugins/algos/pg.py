@@ -378,7 +378,7 @@ def _n_agents(env: Any) -> int:
 
 
 def _action_metrics(ctx: RunContext, batch: list[Trajectory], n: int, names: Any, step: int) -> None:
-    """Each agent's action frequencies in the batch (``actions/AGENT/ROLE``) and the policy's mean entropy."""
+    """Each agent's action frequencies in the batch (``actions/AGENT/ROLE``)."""
     for agent in sorted({t.agent for t in batch}):
         acts = np.concatenate([t.actions for t in batch if t.agent == agent])
         freq = np.bincount(acts, minlength=n) / max(1, len(acts))
@@ -432,8 +432,8 @@ class SimplePG(_PolicyGradient):
         opt_pi.zero_grad()
         loss.backward()
         opt_pi.step()
-        return {"losses/policy_loss": float(loss.item()), "train/mean_return": _mean_return(batch),
-                "policy/entropy": _entropy(policy, batch)}  # fmt: skip
+        return {"train/policy_loss": float(loss.item()), "train/mean_return": _mean_return(batch),
+                "train/entropy": _entropy(policy, batch)}  # fmt: skip
 
 
 class VPG(_PolicyGradient):
@@ -467,8 +467,8 @@ class VPG(_PolicyGradient):
             opt_v.zero_grad()
             loss_v.backward()
             opt_v.step()
-        return {"losses/policy_loss": float(loss_pi.item()), "losses/value_loss": float(loss_v.item()),
-                "train/mean_return": _mean_return(batch), "policy/entropy": _entropy(policy, batch)}  # fmt: skip
+        return {"train/policy_loss": float(loss_pi.item()), "train/value_loss": float(loss_v.item()),
+                "train/mean_return": _mean_return(batch), "train/entropy": _entropy(policy, batch)}  # fmt: skip
 
 
 def _mean_return(batch: list[Trajectory]) -> float:
@@ -560,15 +560,32 @@ class RuleBased(AlgoPlugin):
 
     def train(self, ctx: RunContext, params: Params) -> Any:
         """Play games with the rules until the budget is spent; save a weightless checkpoint naming the rules, so
-        that ``rltool eval`` can play them on a run's evaluation games."""
+        that ``rltool eval`` can play them on a run's evaluation games. A ``--from`` stage says that it plays the
+        parent's rules (there are no weights to go on from) and stores a ``loaded`` event with the parent's file."""
         import json
 
+        self._note_stage(ctx, params)
         self._play(ctx, ctx.make_env(slot=0), None, evaluation=False)
         path = ctx.artifact_path("final.json")
         with open(path, "w") as f:
             json.dump(RULES_CHECKPOINT, f)
         ctx.save_artifact("checkpoint", path)
         return None
+
+    def _note_stage(self, ctx: RunContext, params: Params) -> None:
+        """In a ``--from`` stage: check the parent's checkpoint names these rules, note it, store a ``loaded`` event."""
+        lineage = getattr(ctx, "lineage", None) or {}
+        path = lineage.get("checkpoint")
+        if not path:
+            return
+        from rltool.store.runs import sha256_of
+
+        self.load(ctx, params, path)
+        parent_id = lineage.get("parent_id", ctx.parent_id)
+        ctx.note(f"rule-based has no weights to go on from: this --from stage plays the same rules (Algorithm 4) as "
+                 f"run {parent_id}")  # fmt: skip
+        ctx.event("loaded", {"param": "--from", "ref": str(parent_id), "path": path, "sha256": sha256_of(path),
+                             "rules": RULES_CHECKPOINT["rules"], "fresh": False})  # fmt: skip
 
     def load(self, ctx: RunContext, params: Params, path: str) -> Any:
         """The rules a ``final.json`` checkpoint names (there are no weights: the rules are the policy)."""
