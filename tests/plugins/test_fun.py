@@ -248,8 +248,9 @@ def test_update_metrics_share_the_policy_gradient_learners_keys(cli, db_path: Pa
     assert sorted(set(metrics["key"])) == ["train/entropy", "train/manager_cos", "train/manager_loss",
                                            "train/manager_value_loss", "train/policy_loss", "train/value_loss"]
     assert (metrics.groupby("key").size() == 2).all()  # two updates of two episodes
-    res = cli("run", "cartpole-body", "vpg", "--episodes", "2", "--set", "batch_episodes=2", "--set", "eval_every=0",
-              "--set", "hidden_sizes=8", "--json", "--db", str(db_path))  # fmt: skip
+    # vpg's updates (after games 2, 4, ..., 8) span fun's two (after episodes 2 and 4): the plot has a common range
+    res = cli("run", "cartpole-body", "vpg", "--episodes", "8", "--seed", "0", "--set", "batch_episodes=2",
+              "--set", "eval_every=0", "--set", "hidden_sizes=8", "--json", "--db", str(db_path))  # fmt: skip
     assert res.exit_code == 0, res.output
     vpg = json.loads(res.output[res.output.index("{"):])["id"]
     out = tmp_path / "loss.png"
