@@ -445,7 +445,7 @@ class RunContext(Protocol):
         """
 
     def metric(self, key: str, value: float, step: int) -> None:
-        """A scalar per update (namespaced keys: ``losses/value_loss``)."""
+        """A scalar per update (namespaced keys, as SB3 logs them: ``train/value_loss``)."""
 
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the current episode (``switch``, ``checkpoint``, ...)."""

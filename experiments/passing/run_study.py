@@ -80,7 +80,7 @@ def summarise(db: str) -> list[dict]:
         metrics = read.metrics(store, int(run["id"]))
         evals = metrics[metrics["key"] == "eval/deterministic_return"].sort_values("step")["value"].to_numpy()
         sampled = metrics[metrics["key"] == "eval/stochastic_return"].sort_values("step")["value"].to_numpy()
-        entropy = metrics[metrics["key"] == "policy/entropy"].sort_values("step")["value"].to_numpy()
+        entropy = metrics[metrics["key"] == "train/entropy"].sort_values("step")["value"].to_numpy()
         final = {}
         for mode in ("deterministic", "stochastic"):
             ev = read.episodes(store, int(run["id"]), mode=mode)
@@ -96,7 +96,7 @@ def summarise(db: str) -> list[dict]:
             at = metrics[(metrics["step"] == last_step) & metrics["key"].str.startswith(f"actions/{agent}/")]
             freq[agent] = {k.rsplit("/", 1)[1]: v for k, v in zip(at["key"], at["value"], strict=True)}
         params = meta.get("params", {}).get("algo", {})
-        updates = int((metrics["key"] == "policy/entropy").sum()) if meta["algo"] in ("simple-pg", "vpg") else 0
+        updates = int((metrics["key"] == "train/entropy").sum()) if meta["algo"] in ("simple-pg", "vpg") else 0
         ckpt = read.artifacts(store, int(run["id"]), kind="checkpoint")["path"]
         rows.append({
             "seed": int(meta["seed"]), "checkpoint": str(ckpt.iloc[-1]) if len(ckpt) and meta["algo"] in (
