@@ -391,8 +391,8 @@ def _note_fresh_weights(store: Any, spec: Any) -> None:
                    "scratch (a fresh stage), not from its learned state", err=True)  # fmt: skip
         return
     why = why_no_checkpoint(read.run(store, spec.parent_id))
-    typer.echo(f"note: run {spec.parent_id} kept no final checkpoint: {why}; this run repeats its config from fresh "
-               "weights", err=True)  # fmt: skip
+    typer.echo(f"note: run {spec.parent_id} kept no final checkpoint: {why}; this run repeats its config from "
+               "scratch (a fresh stage)", err=True)  # fmt: skip
 
 
 def _count(n: int, word: str) -> str:

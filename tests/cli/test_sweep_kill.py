@@ -159,4 +159,5 @@ def test_a_stage_of_an_interrupted_run_trained_without_checkpoints_says_so(store
     assert read.run(store, 1)["status"] == "interrupted" and _final(store, 1) is None
     res = cli("run", "--from", "1", "--steps", "64", "-q")
     assert res.exit_code == 0, res.output
-    assert "note: run 1 kept no final checkpoint: it was trained with save_checkpoint=false;" in res.output
+    assert ("note: run 1 kept no final checkpoint: it was trained with save_checkpoint=false; this run repeats its "
+            "config from scratch (a fresh stage)") in " ".join(res.output.split())
