@@ -29,30 +29,6 @@ class RunNote(UserWarning):
     """What the person who started a run should know about how it went (``rltool run`` prints ``note: ...``)."""
 
 
-class _WatchedEnv(RecordedEnv):
-    """A recorded env that tells its run when an episode begins (a training one past the step budget is noted)."""
-
-    begins: Any = None
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
-        """Say an episode begins, then reset and record as :class:`RecordedEnv` does."""
-        if self.begins is not None:
-            self.begins()
-        return super().reset(**kwargs)
-
-
-class _WatchedParallelEnv(RecordedParallelEnv):
-    """:class:`_WatchedEnv` for a PettingZoo ParallelEnv."""
-
-    begins: Any = None
-
-    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
-        """Say a game begins, then reset and record as :class:`RecordedParallelEnv` does."""
-        if self.begins is not None:
-            self.begins()
-        return super().reset(seed=seed, options=options)
-
-
 class Context:
     """Implements :class:`rltool.api.RunContext` for one run."""
 
@@ -103,6 +79,7 @@ class Context:
         self.rollout_steps: int | None = None
         recorder.plugin_names = self.plugin_names
         recorder.note = self.note
+        recorder.episode_begins = self._episode_begins
 
     def plugin_names(self) -> tuple[str, str]:
         """The run's env and algorithm names as the user gave them (for messages)."""
@@ -124,10 +101,9 @@ class Context:
         """A new recorded env instance (each copy gets its own ``slot`` and seed offset)."""
         env = self.env_plugin.make(self.env_params, seed=self.seed + slot)
         if is_parallel_env(env):
-            wrapped: Any = _WatchedParallelEnv(env, self.recorder, slot, team=self.team)
+            wrapped: Any = RecordedParallelEnv(env, self.recorder, slot, team=self.team)
         else:
-            wrapped = _WatchedEnv(env, self.recorder, slot)
-        wrapped.begins = self._episode_begins
+            wrapped = RecordedEnv(env, self.recorder, slot)
         self._envs.append(wrapped)
         return wrapped
 

@@ -117,6 +117,9 @@ class EpisodeRecorder:
         self.plugin_names: Callable[[], tuple[str, str]] = lambda: ("the env", "the algorithm")
         #: Tells the user something about the run (the run context sets its ``note``).
         self.note: Callable[[str], None] = lambda text: warnings.warn(text, stacklevel=3)
+        #: Called when a recorded env is reset, before it resets (the run context notes training episodes begun
+        #: past the step budget).
+        self.episode_begins: Callable[[], None] = lambda: None
         self.max_backlog = MAX_BACKLOG
         #: (mode, agent, episode) of the episodes whose TD errors held a NaN or infinity (their statistics are NULL).
         self.nonfinite_td: list[tuple[str, str, int]] = []
@@ -380,6 +383,7 @@ class RecordedEnv(gym.Wrapper):
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict]:
         """Reset; a reported change of dynamics becomes a change event."""
+        self._recorder.episode_begins()
         self._recorder.stop_if_evaluating()
         obs, info = self.env.reset(**kwargs)
         self._on_reset(info)
@@ -443,6 +447,7 @@ class RecordedParallelEnv:
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Reset the game; a change reported in any agent's info becomes one change event."""
+        self.recorder.episode_begins()
         self.recorder.stop_if_evaluating()
         obs, infos = self.env.reset(seed=seed, options=options)
         pending = None
