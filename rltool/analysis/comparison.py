@@ -934,13 +934,8 @@ def step_units_note(store: Any, run_ids: Sequence[int], how: str) -> str | None:
         return None
     env_steps = [r for r in ids if r not in agent_steps]
     verb = "counts" if len(agent_steps) == 1 else "count"
-    return (f"{_runs_of_ids(sorted(agent_steps))} {verb} a step once per acting agent (agent-steps), "
-            f"{_runs_of_ids(env_steps)} once per env step: {how} in two units (apart by the number of agents)")
-
-
-def _runs_of_ids(ids: Sequence[int]) -> str:
-    """'run 4' or 'runs 4, 5'."""
-    return ("run " if len(ids) == 1 else "runs ") + ", ".join(map(str, ids))
+    return (f"{_runs(sorted(agent_steps))} {verb} a step once per acting agent (agent-steps), "
+            f"{_runs(env_steps)} once per env step: {how} in two units (apart by the number of agents)")
 
 
 def pooled_agents_note(episodes: pd.DataFrame) -> str | None:

@@ -399,6 +399,12 @@ def check_manager_source(data: Mapping[str, Any], ref: str, cfg: Mapping[str, An
                              f"{key}={cfg.get(key)}; set {key}={theirs.get(key)}")  # fmt: skip
 
 
+def _check_source_file(path: str, ref: str, params: FuNParams) -> None:
+    """:func:`check_manager_source` of the checkpoint file at ``path`` against this run's sizes."""
+    data = read_checkpoint(path)
+    check_manager_source(data, ref, {**data["cfg"], **_sizes(params)})
+
+
 def _recorded_source(ctx: RunContext) -> dict[str, Any] | None:
     """What init_from resolved to when this run started (its config's ``sources``: run id or file, sha256)."""
     store, run_id = getattr(ctx, "store", None), getattr(ctx, "run_id", None)
@@ -481,8 +487,7 @@ class FuN(AlgoPlugin):
         if params.init_from and (store is not None or params.init_from.endswith(".pt")):
             path, _ = resolve_checkpoint(store, params.init_from)  # there at all (before a new store file is kept)
             if store is None:  # a file: checked here; a run: in sources(), which knows whether a stage inherits it
-                data = read_checkpoint(path)
-                check_manager_source(data, params.init_from, {**data["cfg"], **_sizes(params)})
+                _check_source_file(path, params.init_from, params)
 
     def check_spaces(
         self, params: Params, observation_space: Any, *, action_space: Any = None, n_agents: int = 1
@@ -506,15 +511,12 @@ class FuN(AlgoPlugin):
         from rltool.store.runs import sha256_of
 
         inherited = _inherited_source(store, lineage)
+        assert isinstance(params, FuNParams)
         if inherited is not None:
-            assert isinstance(params, FuNParams)
-            data = read_checkpoint(_source_path(store, ref, inherited))
-            check_manager_source(data, ref, {**data["cfg"], **_sizes(params)})
+            _check_source_file(_source_path(store, ref, inherited), ref, params)
             return {"init_from": inherited}
         path, run_id = resolve_checkpoint(store, ref)
-        assert isinstance(params, FuNParams)
-        data = read_checkpoint(path)
-        check_manager_source(data, ref, {**data["cfg"], **_sizes(params)})
+        _check_source_file(path, ref, params)
         out: dict[str, Any] = {"run": run_id} if run_id is not None else {"file": path}
         out["sha256"] = sha256_of(path)
         return {"init_from": out}
