@@ -40,6 +40,7 @@ EVENT_CHANGE = "change"  # data: the env parameters that took new values
 EVENT_SWITCH = "switch"  # data: {"learning": bool, ...}
 EVENT_CHECKPOINT = "checkpoint"
 EVENT_STEP_UNIT = "step_unit"  # data: {"unit": "agent-steps"}: the run counts a step once per acting agent
+EVENT_RESOLVED = "resolved"  # data: what params given as "auto" became when the model was built (shown by rltool show)
 
 #: The agent name used for single-agent (gymnasium) environments.
 SINGLE_AGENT = "agent"

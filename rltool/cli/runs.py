@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from typing import Annotated, Any
 
 import typer
@@ -241,6 +242,7 @@ def show(
 ) -> None:
     """One run: its config, status, row counts and the last episodes of each mode (train, then evaluation)."""
     from rltool.analysis.tables import jsonable
+    from rltool.api import EVENT_RESOLVED
     from rltool.errors import UsageError
     from rltool.store import read
 
@@ -251,10 +253,13 @@ def show(
     row = read.run(store, run_id)
     counts = read.counts(store, run_id)
     tail = read.last_episodes(store, run_id, last)
+    built = read.events(store, run_id, kind=EVENT_RESOLVED)["data"].tolist()  # what "auto" params became
+    built = built[-1] if built else None
     if as_json:
         payload = jsonable({k: row[k] for k in row})
         payload["parent_id"] = None if payload["parent_id"] is None else int(payload["parent_id"])
         payload["counts"] = counts
+        payload["resolved"] = built
         payload["last_episodes"] = jsonable(tail.drop(columns=["extra"]).to_dict(orient="records"))
         typer.echo(json.dumps(payload, indent=2, default=str, allow_nan=False))
         return
@@ -283,6 +288,8 @@ def show(
         con.print("sources: " + "; ".join(f"{k} " + (f"run {v['run']}" if v.get("run") is not None else str(v.get(
             "file"))) + f" (sha256 {str(v.get('sha256'))[:12]})" for k, v in sources.items()), **plain)  # fmt: skip
     con.print("versions: " + ", ".join(f"{k} {v}" for k, v in row["versions"].items() if k != "platform"), **plain)
+    if built:
+        con.print(_built_line(built), **plain)
     if row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
         overrides = json.dumps(row["config"].get("overrides", {}))
         con.print(f"parent run: {int(row['parent_id'])}; overrides: {overrides}", **plain)
@@ -323,6 +330,18 @@ def show(
             "-" if r["success"] is None or r["success"] != r["success"] else str(bool(r["success"])),
         )  # fmt: skip
     print_table(con, table)
+
+
+def _built_line(built: Mapping[str, Any]) -> str:
+    """``show``'s line on what the model was built with: ``built with: policy MlpPolicy (ActorCriticPolicy), device
+    cpu`` (a plugin's other keys as they are)."""
+    items = []
+    for key, value in built.items():
+        if key == "policy_class":
+            continue
+        cls = built.get("policy_class") if key == "policy" else None
+        items.append(f"{key} {value}" + (f" ({cls})" if cls and cls != value else ""))
+    return "built with: " + ", ".join(items)
 
 
 def _count_text(table: str, n: int, tail: Any) -> str:

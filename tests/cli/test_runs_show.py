@@ -184,6 +184,13 @@ def test_show_names_tags_sweep_and_checkpoints(cli) -> None:
     assert "tags a, b; sweep s" in lines
     (files,) = [ln for ln in lines if ln.startswith("checkpoints: ")]
     assert files.startswith("checkpoints: final (step 128); best (step ") and " stochastic return " in files
+    # policy=auto and device=auto as the model was built
+    assert "built with: policy MlpPolicy (ActorCriticPolicy), device cpu" in lines
+    assert _strict(cli("show", "latest", "--json").stdout)["resolved"] == {
+        "policy": "MlpPolicy", "policy_class": "ActorCriticPolicy", "device": "cpu"}
+    _cartpole(cli)  # an algorithm that builds no model says nothing of it
+    shown = cli("show", "latest")
+    assert "built with" not in shown.stdout and _strict(cli("show", "latest", "--json").stdout)["resolved"] is None
 
 
 def test_diff_shows_only_what_differs(cli) -> None:

@@ -802,7 +802,9 @@ class SB3Plugin(AlgoPlugin):
 
             dim = vec.action_space.shape[0]
             kw["action_noise"] = NormalActionNoise(np.zeros(dim), sigma * np.ones(dim))
-        return self.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+        model = self.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+        sb3_multi.record_resolved(ctx, policy, model)
+        return model
 
     def train(self, ctx: RunContext, params: Params) -> Any:
         """Learn until the budget is spent or a stop is requested; save the final model."""

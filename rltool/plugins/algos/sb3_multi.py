@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import EVAL_SEED_OFFSET, EVENT_CHECKPOINT, Params, RunContext
+from rltool.api import EVAL_SEED_OFFSET, EVENT_CHECKPOINT, EVENT_RESOLVED, Params, RunContext
 from rltool.context import is_parallel_env
 from rltool.errors import RunFailed
 
@@ -485,6 +485,7 @@ def build(plugin: Any, ctx: RunContext, params: Params) -> Any:
     with warnings.catch_warnings():  # SB3 says it in its own terms (its n_envs = agents × copies): said below in ours
         warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
         model = plugin.algo_class()(policy, vec, seed=ctx.seed, verbose=0, **kw)
+    record_resolved(ctx, policy, model)
     batch, n_steps = kw.get("batch_size"), kw.get("n_steps")
     if batch and n_steps and (n_steps * vec.num_envs) % batch:
         rollout = n_steps * vec.num_envs
@@ -492,6 +493,13 @@ def build(plugin: Any, ctx: RunContext, params: Params) -> Any:
                  f"{vec.num_envs // n_copies} × {n_copies} = {rollout} agent-steps, so every epoch ends on a "
                  f"mini-batch of {rollout % batch}")
     return model
+
+
+def record_resolved(ctx: RunContext, policy: str, model: Any) -> None:
+    """Store what the model was built with (``policy=auto`` and ``device=auto`` say it only at build time) as a
+    ``resolved`` event, so that ``rltool show`` names the policy class and device a stored run trained with."""
+    ctx.event(EVENT_RESOLVED, {"policy": policy, "policy_class": type(model.policy).__name__,
+                               "device": str(model.device)})  # fmt: skip
 
 
 def flush_metrics(model: Any) -> None:
