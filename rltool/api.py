@@ -101,6 +101,13 @@ class Params:
         return [f.name for f in dataclasses.fields(cls)]
 
     @classmethod
+    def inherit(cls, base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
+        """The values of a parent run's stored params ``base`` that a ``--from`` stage keeps when its own settings
+        give ``given``: all of them by default; a class whose stored values derive from another param
+        (cartpole-body's masses from ``body``) leaves out those that a given param derives anew."""
+        return dict(base)
+
+    @classmethod
     def from_dict(cls, values: Mapping[str, Any], *, owner: str = "") -> Params:
         """Build from user values (strings from ``--set`` or typed values from TOML/JSON).
 
@@ -538,10 +545,14 @@ class AlgoPlugin:
         """How :meth:`rollout_steps` is made up, for the note a step budget that is no multiple of it gets."""
         return f"{self.rollout_steps(params)} steps"
 
-    def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
+    def check_pairing(
+        self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
+    ) -> None:
         """Raise :class:`rltool.errors.ParamError` when ``params`` cannot run with ``env_params`` (checks that need
         both sides, or stored runs that params refer to, looked up in ``store``); called before the run row
-        exists, so bad input is a usage error, not a failed run."""
+        exists, so bad input is a usage error, not a failed run. ``lineage``: a ``--from`` stage's (as
+        :meth:`check_stage` gets it), None otherwise: a stage that starts from its parent's checkpoint need not
+        find again a run its inherited params name (a plugin may leave the keyword out of its signature)."""
 
     def check_spaces(
         self, params: Params, observation_space: Any, *, action_space: Any = None, n_agents: int = 1

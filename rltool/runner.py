@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import inspect
 import os
 import platform
 import random
@@ -152,8 +153,10 @@ def resolve(spec: RunSpec) -> Resolved:
     env_vals, algo_vals = split_overrides(
         spec.overrides, env_plugin.Params, algo_plugin.Params, spec.env, spec.algo
     )
-    env_params = env_plugin.Params.from_dict({**spec.env_base, **env_vals}, owner=spec.env)
-    algo_params = algo_plugin.Params.from_dict({**spec.algo_base, **algo_vals}, owner=spec.algo)
+    env_base = env_plugin.Params.inherit(spec.env_base, env_vals)
+    algo_base = algo_plugin.Params.inherit(spec.algo_base, algo_vals)
+    env_params = env_plugin.Params.from_dict({**env_base, **env_vals}, owner=spec.env)
+    algo_params = algo_plugin.Params.from_dict({**algo_base, **algo_vals}, owner=spec.algo)
     for budget_key, value in (("episodes", spec.episodes), ("steps", spec.steps)):
         if value is not None and value < 1:
             raise ParamError(f"the {budget_key} budget ({spec.given(budget_key, '--' + budget_key)}) must be >= 1, "
@@ -192,10 +195,14 @@ def check_pairing(
     algo_name: str,
     algo_params: Params | None = None,
     store: Store | None = None,
+    lineage: Mapping[str, Any] | None = None,
 ) -> None:
-    """Fail before the run starts when the algorithm cannot train on the env (or with these params)."""
+    """Fail before the run starts when the algorithm cannot train on the env (or with these params); ``lineage``:
+    a ``--from`` stage's, passed on to a plugin whose check_pairing takes it."""
     if algo_params is not None:
-        algo_plugin.check_pairing(env_params, algo_params, store=store)
+        params = inspect.signature(algo_plugin.check_pairing).parameters
+        takes = "lineage" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
+        algo_plugin.check_pairing(env_params, algo_params, store=store, **({"lineage": lineage} if takes else {}))
     from gymnasium import error as gym_error
 
     sup = algo_plugin.supports
@@ -409,9 +416,11 @@ def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
         if spec.parent_id is None:
             raise
         raise PluginNotFound(_stored_plugin_missing(store, spec, exc)) from None
-    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store)
     if stage and spec.parent_id is not None:
         res.lineage = lineage_of(store, spec, res)
+    check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store,
+                  lineage=res.lineage)  # fmt: skip
+    if res.lineage is not None:
         res.algo_plugin.check_stage(res.lineage, res.env_params, res.algo_params)
     _check_artifacts_root(store)
     return res

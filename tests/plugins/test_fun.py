@@ -46,8 +46,8 @@ def test_named_body_with_own_mass_is_refused() -> None:
                                          r"drop it or use body=-1"):  # fmt: skip
         CartPoleBodyParams.from_dict({"body": "2", "masscart": "3"})
     # the body-0 default given beside another body is refused too (it is not body 3's 0.75 kg)
-    with pytest.raises(ParamError, match=r"^body=3 sets masscart=0.75, .*; masscart=1.0 differs: .*add --set "
-                                         r"masscart=none\)$"):  # fmt: skip
+    with pytest.raises(ParamError, match=r"^body=3 sets masscart=0.75, .*; masscart=1.0 differs: drop it or use "
+                                         r"body=-1 to give all three yourself$"):  # fmt: skip
         CartPoleBodyParams.from_dict({"body": "3", "masscart": "1.0"})
     # the body's own values are accepted (a stored run's params hold them)
     same = CartPoleBodyParams.from_dict({"body": 5, "masscart": 4.0, "masspole": 2.0, "length": 2.0})
@@ -62,16 +62,20 @@ def test_stored_env_params_hold_the_bodys_physics(cli, db_path: Path) -> None:
     assert CartPoleBodyParams.from_dict({}).to_dict()["masscart"] == 1.0  # body=-1: body 0's
     child = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--json")
     assert child.exit_code == 0, child.output
-    moved = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--set", "body=3")
-    assert moved.exit_code == 2
-    assert ("error: body=3 sets masscart=0.75, masspole=1.0, length=1.0; masscart=4.0, masspole=2.0, length=2.0 "
-            "differ: drop it or use body=-1 to give all three yourself (a --from stage that changes body inherits "
-            "its parent's values: add --set masscart=none --set masspole=none --set length=none)") in moved.output
-    moved = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--json", "--set", "body=3",
-                "--set", "masscart=none", "--set", "masspole=none", "--set", "length=none")  # fmt: skip
+    # a stage that changes body derives the three anew from it (the parent's are body 5's) ...
+    moved = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--json", "--set", "body=3")
     assert moved.exit_code == 0, moved.output
     last = read.run(store, json.loads(moved.output[moved.output.index("{"):])["id"])["env_params"]
     assert (last["body"], last["masscart"], last["masspole"], last["length"]) == (3, 0.75, 1.0, 1.0)
+    # ... unless it gives them too; one that keeps body keeps the parent's (body=-1 with its own masses)
+    own = _run(cli, db_path, "--episodes", "1", "--seed", "0", "--set", "masscart=2.5", "--set", "manager=trained")
+    kept = cli("run", "--from", str(own["id"]), "--episodes", "1", "--db", str(db_path), "--json", "--set", "length=2")
+    assert kept.exit_code == 0, kept.output
+    last = read.run(store, json.loads(kept.output[kept.output.index("{"):])["id"])["env_params"]
+    assert (last["body"], last["masscart"], last["masspole"], last["length"]) == (-1, 2.5, 1.0, 2.0)
+    given = cli("run", "--from", str(run["id"]), "--episodes", "1", "--db", str(db_path), "--set", "body=3",
+                "--set", "masscart=4")  # fmt: skip
+    assert given.exit_code == 2 and "masscart=4.0 differs: drop it" in given.output
 
 
 def test_intrinsic_reward_by_hand() -> None:
@@ -237,6 +241,21 @@ def test_from_stage_inherits_its_source_when_the_name_now_names_a_stub_run(cli, 
     res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path), "--set", "init_from=mgr")
     assert res.exit_code == 2
     assert "init_from='mgr': that run's Manager was never trained (manager=trained)" in res.output
+
+
+def test_from_stage_names_its_inherited_source_when_that_run_was_deleted(cli, db_path: Path) -> None:
+    """A stage loads its parent's recorded Manager source (run 1), not whatever the name names now: once run 1 is
+    deleted it is refused, naming the inherited name and the recorded run, even if a new run took the name."""
+    _run(cli, db_path, "--episodes", "2", "--seed", "0", "--name", "mgr", "--set", "batch_episodes=2")
+    child = _run(cli, db_path, "--episodes", "2", "--seed", "1", "--set", "manager=trained", "--set", "init_from=mgr",
+                 "--set", "batch_episodes=2")  # fmt: skip
+    assert cli("rm", "1", "--yes", "--db", str(db_path)).exit_code == 0
+    _run(cli, db_path, "--episodes", "2", "--seed", "2", "--name", "mgr", "--set", "batch_episodes=2")  # name reused
+    res = cli("run", "--from", str(child["id"]), "--episodes", "1", "--db", str(db_path))
+    assert res.exit_code == 2
+    last = res.output.strip().splitlines()[-1]
+    assert last.startswith("error: init_from='mgr' (run 1, the Manager source this stage's parent recorded): run 1 "
+                           "was deleted"), res.output
 
 
 def test_update_metrics_share_the_policy_gradient_learners_keys(cli, db_path: Path, tmp_path: Path) -> None:

@@ -446,7 +446,12 @@ def _source_path(store: Any, ref: str, source: Mapping[str, Any] | None) -> str:
     from rltool.store.runs import sha256_of
 
     if source.get("run") is not None:
-        path, _ = resolve_checkpoint(store, str(source["run"]))
+        try:
+            path, _ = resolve_checkpoint(store, str(source["run"]))
+        except ParamError as exc:  # say the name the stage inherits, and that the run is the one recorded then
+            why = str(exc).split(": ", 1)[-1]
+            raise ParamError(f"init_from={ref!r} (run {source['run']}, the Manager source this stage's parent "
+                             f"recorded): {why}; set init_from to load another Manager") from None
     else:
         path = str(source.get("file"))
         if not os.path.isfile(path):
@@ -478,13 +483,17 @@ class FuN(AlgoPlugin):
     default_budget = Budget(episodes=500)
 
     # -- checks before the run --------------------------------------------------------------------------
-    def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
-        """``init_from`` only with a Manager network (learned/trained), naming a FuN run whose Manager learned."""
+    def check_pairing(
+        self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
+    ) -> None:
+        """``init_from`` only with a Manager network (learned/trained), naming a FuN run whose Manager learned (a
+        ``--from`` stage that inherits it loads the source its parent recorded: checked in :meth:`sources`)."""
         assert isinstance(params, FuNParams)
         if params.init_from and params.manager == "untrained":
             raise ParamError(f"init_from={params.init_from!r} with manager=untrained: the untrained Manager loads "
                              "nothing; use manager=trained (frozen) or manager=learned (fine-tuned)")  # fmt: skip
-        if params.init_from and (store is not None or params.init_from.endswith(".pt")):
+        if params.init_from and _inherited_source(store, lineage) is None \
+                and (store is not None or params.init_from.endswith(".pt")):
             path, _ = resolve_checkpoint(store, params.init_from)  # there at all (before a new store file is kept)
             if store is None:  # a file: checked here; a run: in sources(), which knows whether a stage inherits it
                 _check_source_file(path, params.init_from, params)

@@ -9,6 +9,7 @@ so the physics is gymnasium's own. ``length`` is gymnasium's attribute: half the
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -75,6 +76,14 @@ class CartPoleBodyParams(Params):
             if getattr(self, key) is None:
                 setattr(self, key, value)
 
+    @classmethod
+    def inherit(cls, base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
+        """A ``--from`` stage that gives ``body`` derives the three body params anew (the parent's stored ones are
+        its body's), unless it gives them too."""
+        if "body" not in given:
+            return dict(base)
+        return {k: v for k, v in base.items() if k not in _BODY_KEYS}
+
     def check(self) -> None:
         """A named body fixes the three body params: refuse one given beside it with another value (it would be
         ignored); the body's own value is accepted (a stored run's params hold it)."""
@@ -86,11 +95,9 @@ class CartPoleBodyParams(Params):
             if wrong:
                 mine = ", ".join(f"{k}={own[k]}" for k in _BODY_KEYS)
                 theirs = ", ".join(f"{k}={given[k]}" for k in wrong)
-                unset = " ".join(f"--set {k}=none" for k in wrong)
                 verb = "differs" if len(wrong) == 1 else "differ"
-                raise ParamError(f"body={self.body} sets {mine}; {theirs} {verb}: drop it or use body=-1 to give all "
-                                 "three yourself (a --from stage that changes body inherits its parent's values: add "
-                                 f"{unset})")  # fmt: skip
+                raise ParamError(f"body={self.body} sets {mine}; {theirs} {verb}: drop it or use body=-1 "
+                                 "to give all three yourself")  # fmt: skip
 
     def physical(self) -> tuple[float, float, float]:
         """(masscart, masspole, length) in force: the named body's or the params'."""

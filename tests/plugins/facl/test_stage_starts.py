@@ -118,3 +118,16 @@ def test_a_source_run_of_another_game_is_named_whatever_its_shapes(cli, store, k
         assert res.output.strip() == (f"error: {key}={ref!r}: run 1 was trained on ball-balance, this run plays "
                                       "hallway; give a run of hallway")  # fmt: skip
     assert len(read.runs(store)) == 1
+
+
+def test_a_stage_does_not_look_up_again_the_sources_it_does_not_load(cli, store, three_runs) -> None:  # noqa: ANN001
+    """Run 3 inherits init_from=pre and switch_from=sw; a stage of it starts from run 3's consequents and switch, so
+    deleting pre and sw does not stop it, while a stage that gives init_from=pre is still refused."""
+    assert cli("rm", "pre", "sw", "--yes").exit_code == 0
+    res = cli("run", "--from", "ad", "--episodes", "4", "--seed", "7")
+    assert res.exit_code == 0, res.output
+    assert _loaded(store, 4) == [("--from", "3", "run-3")]
+    assert read.run(store, 4)["config"].get("sources") is None  # it loaded none of them
+    res = cli("run", "--from", "ad", "--episodes", "4", "--seed", "7", "--set", "init_from=pre")
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1].startswith("error: init_from='pre': no run 'pre'")

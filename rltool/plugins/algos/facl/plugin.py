@@ -370,10 +370,14 @@ class FACL(AlgoPlugin):
 
         return consequents_table(run, artifacts, options)
 
-    def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
+    def check_pairing(
+        self, env_params: Params, params: Params, *, store: Any = None, lineage: Mapping[str, Any] | None = None
+    ) -> None:
         """One of the fuzzy games, ``frozen`` names its agents, and the runs or files that ``init_from`` and
         ``switch_from`` name exist, hold FACL consequents of this game and fit this configuration's FIS and
-        switches: refused now, not after the run has started."""
+        switches: refused now, not after the run has started. A ``--from`` stage that starts from its parent's
+        consequents (or switch) instead of the init_from (switch_from) it inherits does not look that up again
+        (:meth:`check_stage` checks the parent's)."""
         game = fuzzy_game(env_params)
         frozen_mask(list(getattr(params, "frozen", [])), game.dynamics.agents)
         cost = getattr(params, "switch_cost", None)
@@ -381,10 +385,13 @@ class FACL(AlgoPlugin):
         if getattr(params, "learning", None) == "switch" and len(as_costs(cost)) == 2 and source == "first":
             raise ParamError(f"switch_cost={cost!r} gives two costs, but with switch_source=first there is one "
                              "switch (for both agents); give one cost, or switch_source=own for one switch each")
+        given = _lineage_given(lineage)
         for key in ("init_from", "switch_from"):
             ref = str(getattr(params, key, "") or "")
             if not ref or (store is None and not ref.endswith(".npz")):
                 continue
+            if (_parent_switch(lineage, given) if key == "switch_from" else _parent_final(lineage, key, given)):
+                continue  # the stage starts from its parent's instead
             path, run_id = _resolve(store, key, ref)
             if run_id is not None and not ref.strip().isdigit():
                 _refuse_unfinished(store, key, ref, run_id)
