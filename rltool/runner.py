@@ -546,6 +546,8 @@ def execute(
                 status, error, failure = "failed", traceback.format_exc(), _one_line(exc)
             finally:
                 signals.phase = "closing"  # a further Ctrl-C must not cut the final write short
+                if status == "completed" and ctx._stop_requested:  # noqa: SLF001 - a second Ctrl-C cut the except
+                    status = "interrupted"  # clause short before it said so (the KeyboardInterrupt goes on after)
                 ctx.close_envs()
                 recorder.drain()
                 try:

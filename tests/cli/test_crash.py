@@ -93,7 +93,19 @@ def _interrupt_and_read(proc: subprocess.Popen, db: Path, n: int) -> tuple[bytes
         proc.kill()
         raise
     proc.send_signal(signal.SIGINT)
-    return proc.communicate(timeout=60)
+    return _ended(proc)
+
+
+def _ended(proc: subprocess.Popen, timeout: float = 60.0) -> tuple[bytes, bytes]:
+    """The process's stdout and stderr once it has ended; one still running after ``timeout`` s is made to print
+    every thread's stack (faulthandler, on SIGABRT), which the failure shows."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _out, err = proc.communicate(timeout=30)
+        raise AssertionError(f"the run had not ended {timeout} s after the signals; its stacks: "
+                             f"{err.decode()[-6000:]}") from None
 
 
 def test_ctrl_c_marks_the_run_interrupted_and_exits_130(tmp_path: Path) -> None:
@@ -189,7 +201,7 @@ def _interrupt_repeatedly(proc: subprocess.Popen, db: Path, n: int, signums: tup
         sent += 1
         time.sleep(0.01)
     assert sent >= 2, "the run ended before a second signal"
-    return proc.communicate(timeout=60)[1]
+    return _ended(proc)[1]
 
 
 def _assert_interrupted_with_final(db: Path, proc: subprocess.Popen, err: bytes, *, train_episodes: int | None = None
