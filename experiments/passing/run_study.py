@@ -5,9 +5,11 @@ configs hold the source's 300 games: 30 updates of 10 games) and ``--eval-episod
 in ``JOBS`` worker processes, one torch thread each, then writes ``docs/RESULTS-passing.md`` from the store: passes
 per game in training, the periodic evaluations (5 games, greedy and sampled, before training and after every
 update), the final evaluation of every configuration and baseline on the same EVAL_GAMES games (greedy and
-sampled), each robot's role frequencies in the last update, and wall time. Usage (from the repository root):
+sampled), each robot's role frequencies in the last update, and wall time; then the seed check: the learner that
+scored most greedily and the uniform baseline at seeds 1 .. N − 1 as well. Usage (from the repository root):
 
-    python experiments/passing/run_study.py [--episodes 150] [--eval-games 50] [--jobs 2] [--db out/passing/study.db]
+    python experiments/passing/run_study.py [--episodes 150] [--eval-games 50] [--jobs 2] [--seed-check 5]
+        [--db out/passing/study.db]
     python experiments/passing/run_study.py --report-only --db out/passing/study.db
 """
 
@@ -26,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 SOURCE_GAMES = 300
 ROLES = ("pass", "receive", "move", "intercept")
+SEED_CHECK = "passing-seed-check"
 
 
 def configs() -> list[Path]:
@@ -34,16 +37,21 @@ def configs() -> list[Path]:
     return table + [HERE / "uniform.toml", HERE / "rule-based.toml"]
 
 
-def run_one(cfg: Path, episodes: int, db: str, eval_games: int) -> int:
+def run_one(cfg: Path, episodes: int, db: str, eval_games: int, seed: int | None = None) -> int:
     """One config as ``rltool run --config CFG --episodes EPISODES --eval-episodes EVAL_GAMES --eval-mode both``
-    would run it, in this process; its run id."""
+    would run it, in this process; its run id. ``seed``: another seed than the config's, as a run of the seed check
+    (named ``NAME-sSEED``, sweep ``passing-seed-check``)."""
     from rltool.runner import RunSpec, execute
     from rltool.store.db import open_store
 
     meta = tomllib.loads(cfg.read_text())
     params = meta.get("params", {})
-    spec = RunSpec(env=meta["env"], algo=meta["algo"], episodes=episodes, seed=meta["seed"], name=meta["name"],
-                   tags=list(meta.get("tags", [])), sweep_id=meta.get("sweep"), env_base=params.get("env", {}),
+    name, sweep = meta["name"], meta.get("sweep")
+    if seed is not None:
+        name, sweep = f"{name}-s{seed}", SEED_CHECK
+    spec = RunSpec(env=meta["env"], algo=meta["algo"], episodes=episodes,
+                   seed=meta["seed"] if seed is None else seed, name=name,
+                   tags=list(meta.get("tags", [])), sweep_id=sweep, env_base=params.get("env", {}),
                    algo_base=params.get("algo", {}), eval_episodes=eval_games, eval_mode="both")  # fmt: skip
     return int(execute(open_store(db), spec).run_id)
 
@@ -59,6 +67,89 @@ def train(episodes: int, jobs: int, db: str, eval_games: int) -> float:
         ids = list(pool.map(run_one, configs(), [episodes] * n, [db] * n, [eval_games] * n))
     print(f"runs {ids[0]}-{ids[-1]} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return time.perf_counter() - t0
+
+
+def best_learner(rows: list[dict]) -> dict | None:
+    """The learner whose final greedy evaluation scored most at the study's seed (then sampled), for the seed check."""
+    learners = [r for r in rows if r["algo"] in ("simple-pg", "vpg")]
+    return max(learners, key=lambda r: (float(np.mean(r["final"]["deterministic"])) if len(r["final"]["deterministic"])
+                                        else 0.0, float(np.mean(r["final"]["stochastic"]))
+                                        if len(r["final"]["stochastic"]) else 0.0), default=None)  # fmt: skip
+
+
+def seed_check(config: str, n_seeds: int, episodes: int, jobs: int, db: str, eval_games: int) -> None:
+    """``config`` and the uniform baseline at seeds 1 .. n_seeds − 1 (seed 0 is the study's own run)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    cfgs = [HERE / f"{c}.toml" for c in (config, "uniform") for _ in range(1, n_seeds)]
+    seeds = [s for _ in (config, "uniform") for s in range(1, n_seeds)]
+    n = len(cfgs)
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        list(pool.map(run_one, cfgs, [episodes] * n, [db] * n, [eval_games] * n, seeds))
+
+
+def final_evals(db: str, names: dict[str, str]) -> dict[str, dict[int, dict[str, np.ndarray]]]:
+    """Per config (``names``: config → run name of the study) and seed, the final evaluation's passes per game
+    (turtle_2's rows) of the newest completed run of the study (seed 0) or of the seed check."""
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    store = open_store(db)
+    runs = read.runs(store)
+    runs = runs[runs["status"] == "completed"].sort_values("id")
+    out: dict[str, dict[int, dict[str, np.ndarray]]] = {}
+    for config, name in names.items():
+        for _, run in runs.iterrows():
+            seed = int(run["seed"])
+            if not (run["name"] == name and run["sweep_id"] == "passing-study"
+                    or run["name"] == f"{name}-s{seed}" and run["sweep_id"] == SEED_CHECK):
+                continue
+            modes = {}
+            for mode in ("deterministic", "stochastic"):
+                ev = read.episodes(store, int(run["id"]), mode=mode)
+                modes[mode] = ev[ev["agent"] == "turtle_2"].sort_values("episode")["return"].to_numpy(dtype=float)
+            out.setdefault(config, {})[seed] = modes
+    return out
+
+
+def seed_check_lines(db: str, config: str) -> list[str]:
+    """The seed check's section: ``config`` against uniform on the same evaluation games at every seed stored."""
+    names = {c: tomllib.loads((HERE / f"{c}.toml").read_text())["name"] for c in (config, "uniform")}
+    evals = final_evals(db, names)
+    seeds = sorted(set(evals.get(config, {})) & set(evals.get("uniform", {})))
+    if len(seeds) < 2:
+        return []
+    lines = [
+        "",
+        "## Seed check",
+        "",
+        f"The table above is one seed per configuration. {config}, the learner that scored most in the greedy final "
+        f"evaluation at seed {seeds[0]}, and the uniform baseline were run again at "
+        f"{'seed' if len(seeds) == 2 else 'seeds'} {', '.join(str(x) for x in seeds[1:])} (same budget "
+        "and evaluation games; written by the same script, `--seed-check N`). Passes per game over the final "
+        "evaluation's games, mean ± standard error; *vs uniform* = paired difference on the same games.",
+        "",
+        "| seed | greedy | sampled | uniform | greedy vs uniform | sampled vs uniform |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    diffs: dict[str, list[tuple[float, float]]] = {"deterministic": [], "stochastic": []}
+    for seed in seeds:
+        mine, uni = evals[config][seed], evals["uniform"][seed]["stochastic"]
+        cells = []
+        for mode in ("deterministic", "stochastic"):
+            d, se = paired(mine[mode], uni)
+            diffs[mode].append((d, se))
+            cells.append(f"{d:+.2f} ± {se:.2f}")
+        lines.append(f"| {seed} | {mean_se(mine['deterministic'])} | {mean_se(mine['stochastic'])} | {mean_se(uni)} "
+                     f"| {cells[0]} | {cells[1]} |")
+    lines.append("")
+    for mode, word in (("deterministic", "Greedy"), ("stochastic", "Sampled")):
+        d = np.array([x for x, _ in diffs[mode]])
+        above = sum(x > 2 * se for x, se in diffs[mode])
+        lines.append(f"* {word}: {above} of {len(seeds)} seeds above uniform by more than two paired standard errors; "
+                     f"the difference over seeds {d.mean():+.2f} ± {d.std(ddof=1):.2f} (mean ± SD of the seeds).")
+    return lines
 
 
 def summarise(db: str) -> list[dict]:
@@ -223,8 +314,10 @@ def best_by(learners: list[dict], mode: str) -> str:
     return f"{', '.join(names)}, {mean_se(row['final'][mode])}"
 
 
-def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jobs: int = 2) -> str:
-    """The results page as Markdown; the budget is the stored runs' (``episodes`` only where there are none)."""
+def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jobs: int = 2,
+           seed_lines: list[str] = ()) -> str:
+    """The results page as Markdown; the budget is the stored runs' (``episodes`` only where there are none);
+    ``seed_lines``: the seed check's section, last."""
     learners = [r for r in rows if r["algo"] in ("simple-pg", "vpg")]
     games, updates_text, n_updates = budget(learners, rows, episodes)
     base = {r["algo"]: r for r in rows if r["algo"] not in ("simple-pg", "vpg")}
@@ -243,7 +336,8 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jo
         f"against the source's {SOURCE_GAMES} games (30 updates; about 4.5·10⁵ frames at 100 Hz, 75 min of real-time "
         f"simulation per configuration). Here a configuration takes seconds"
         + (f"; the whole study took {wall:.0f} s of wall time ({procs})." if wall else "."),
-        "One seed per configuration, as in the source: each row is a single run, not an estimate over seeds.",
+        "One seed per configuration, as in the source: each row is a single run, not an estimate over seeds (see "
+        "\"Seed check\" at the end, where one was run).",
         "",
         "## Training and periodic evaluation",
         "",
@@ -355,6 +449,7 @@ def report(rows: list[dict], episodes: int, wall: float | None, out: Path, *, jo
             "the budget, not the two algorithms computing the same update: VPG's step is weighted by its normalised "
             "GAE advantages (checked by hand in tests/plugins/test_passing.py), and at higher rates the pairs part.",
         ]
+    lines += list(seed_lines)
     text = "\n".join(lines) + "\n"
     out.write_text(text)
     return text
@@ -389,6 +484,8 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--db", default=str(ROOT / "out" / "passing" / "study.db"))
     ap.add_argument("--out", default=str(ROOT / "docs" / "RESULTS-passing.md"))
+    ap.add_argument("--seed-check", type=int, default=5, metavar="N",
+                    help="then run the best learner and uniform at seeds 1..N-1 too (0 or 1: none)")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     if args.report_only and not Path(args.db).is_file():
@@ -402,8 +499,14 @@ def main() -> None:
     if not rows:
         ap.exit(2, f"error: {args.db} holds no completed passing-study runs (sweep passing-study); nothing to "
                    "report\n")  # fmt: skip
+    best = best_learner(rows)
+    if best is not None and not args.report_only and args.seed_check > 1:
+        t0 = time.perf_counter()
+        seed_check(best["config"], args.seed_check, args.episodes, args.jobs, args.db, args.eval_games)
+        print(f"seed check in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    seed_lines = seed_check_lines(args.db, best["config"]) if best is not None else []
     baseline_freqs(args.db, rows)
-    print(report(rows, args.episodes, wall, Path(args.out), jobs=args.jobs))
+    print(report(rows, args.episodes, wall, Path(args.out), jobs=args.jobs, seed_lines=seed_lines))
 
 
 if __name__ == "__main__":

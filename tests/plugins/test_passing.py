@@ -519,3 +519,33 @@ def test_learners_log_the_update_metrics_under_the_keys_fun_and_sb3_use(algo: st
     assert update_keys == sorted([*losses, "train/entropy", "train/mean_return"])
     entropy = metrics[metrics["key"] == "train/entropy"]
     assert len(entropy) == 2 and ((entropy["value"] > 0) & (entropy["value"] <= math.log(4) + 1e-9)).all()
+
+
+def test_the_study_seed_check_pairs_the_learner_with_uniform_at_each_seed(tmp_path) -> None:
+    """The seed check's rows come from the newest runs of each seed (the study's own at seed 0, the check's others),
+    each learner's final evaluation paired with uniform's on the same games."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "experiments" / "passing" / "run_study.py"
+    spec = importlib.util.spec_from_file_location("passing_run_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    db = str(tmp_path / "s.db")
+    for cfg in ("1-vpg", "uniform"):
+        study.run_one(study.HERE / f"{cfg}.toml", 2, db, 3)  # seed 0: the study's run
+        study.run_one(study.HERE / f"{cfg}.toml", 2, db, 3, seed=1)
+    runs = read.runs(open_store(db))
+    assert sorted(zip(runs["name"], runs["sweep_id"], strict=True)) == [
+        ("passing-1-vpg", "passing-study"), ("passing-1-vpg-s1", "passing-seed-check"),
+        ("passing-uniform", "passing-study"), ("passing-uniform-s1", "passing-seed-check")]
+    evals = study.final_evals(db, {"1-vpg": "passing-1-vpg", "uniform": "passing-uniform"})
+    assert {c: sorted(v) for c, v in evals.items()} == {"1-vpg": [0, 1], "uniform": [0, 1]}
+    assert all(len(evals[c][s][m]) == 3 for c in evals for s in (0, 1) for m in ("deterministic", "stochastic"))
+    lines = study.seed_check_lines(db, "1-vpg")
+    for seed in (0, 1):
+        mine, uni = evals["1-vpg"][seed], evals["uniform"][seed]["stochastic"]
+        d, se = study.paired(mine["stochastic"], uni)
+        (row,) = [line for line in lines if line.startswith(f"| {seed} |")]
+        assert row.endswith(f"| {d:+.2f} ± {se:.2f} |") and f"| {study.mean_se(uni)} |" in row
+    assert lines[1] == "## Seed check" and "were run again at seed 1 (same budget" in lines[3]
