@@ -741,8 +741,9 @@ def make_detector(
     any other keyword parameters (text from ``--detector-opt`` is converted to the parameter's type).
 
     Raises :class:`UsageError` for an unknown name (with a suggestion), an option the detector does not
-    take (with the closest one), a value out of range (naming the option that set it) or both ``penalty`` and
-    ``n_changes`` (a fixed count uses no penalty).
+    take (with the closest one), a value out of range (naming the option that set it), ``n_changes`` for a detector
+    without that keyword (online or not, as its ``online`` attribute says) or both ``penalty`` and ``n_changes`` (a
+    fixed count uses no penalty).
     """
     from rltool import registry
 
@@ -755,11 +756,12 @@ def make_detector(
             raise UsageError(f"detector '{name}' takes no penalty or threshold")
         kwargs[key] = penalty
     if n_changes is not None:
-        if "n_changes" not in params:
-            raise UsageError(
-                f"detector '{name}' is online and cannot be given a number of changes; "
-                "use an offline one (pelt, binseg, kernel)"
-            )
+        if "n_changes" not in params:  # say why from what the class declares, as the report labels it
+            if getattr(cls, "online", False):
+                raise UsageError(f"detector '{name}' is online and cannot be given a number of changes; "
+                                 "use an offline one (pelt, binseg, kernel)")  # fmt: skip
+            raise UsageError(f"detector '{name}' takes no number of changes (its class has no n_changes keyword "
+                             "parameter); drop --n-changes, or use pelt, binseg or kernel")  # fmt: skip
         if penalty is not None:  # it would be silently ignored
             raise UsageError("give --penalty or --n-changes, not both: --n-changes fixes the number of changes, "
                              "so no penalty is used")  # fmt: skip

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -33,6 +33,50 @@ def output_format(fmt: str | None, output: Path | None) -> str:
         raise UsageError(f"-f {fmt} contradicts the output file {output.name} ({implied}); "
                          f"drop -f to write {implied}, or name a {ext} file")  # fmt: skip
     return name
+
+
+def _package_of(kind: str, name: str) -> str | None:
+    """The package that provides plugin ``name`` of ``kind`` here; None when it is not installed or is disabled."""
+    from rltool import registry
+    from rltool.errors import PluginNotFound
+
+    try:
+        return registry.get(kind, name).package
+    except PluginNotFound:
+        return None
+
+
+def missing_plugin_message(store: Any, table: str, refs: list[str]) -> str | None:
+    """For a table that is not rltool's own: the first named run whose algo plugin is not installed (or disabled)
+    here, said as ``eval`` says it, with the plugin package the run was made with; None when each run's plugin is
+    available (the table is then looked up as usual), or when the name looks like a typo of one of rltool's tables."""
+    import difflib
+
+    from rltool import registry
+    from rltool.analysis.export import TABLES, plugin_tables
+    from rltool.store import read
+
+    if table in TABLES or not refs:
+        return None
+    if table not in plugin_tables() and difflib.get_close_matches(table, TABLES, n=1):
+        return None  # 'chnages': the usual error names 'changes'
+    for ref in refs:
+        run_id = read.resolve_run(store, ref)
+        row = read.run(store, run_id)
+        algo = str(row["algo"])
+        if _package_of("algo", algo) is not None:
+            continue
+        hidden = registry.disabled_message(algo, "algo")
+        if hidden:
+            return f"run {run_id}'s {hidden}"
+        stored = {k.removeprefix("plugin:"): v for k, v in (row.get("versions") or {}).items()
+                  if k.startswith("plugin:") and k != "plugin:rltool"}  # fmt: skip
+        if len(stored) > 1:  # the env's package and the algo's: leave out the env's, installed here
+            stored.pop(_package_of("env", str(row["env"])) or "", None)
+        made = f"; it was made with {', '.join(f'{k} {v}' for k, v in stored.items())}" if stored else ""
+        return (f"run {run_id}'s algo plugin '{algo}' is not installed here{made}: install its package to export "
+                f"its {table} table (rltool's own tables need no plugin: {', '.join(TABLES)})")  # fmt: skip
+    return None
 
 
 def export(
@@ -157,6 +201,9 @@ def export(
     notes: list[str] = []
     store = open_db(db, create=False)
     runs = selected_runs(store, runs or [], env=env, algo=algo, sweep=sweep, tag=tag)
+    gone = missing_plugin_message(store, table, runs or [])
+    if gone is not None:  # not "unknown table": the table may be that plugin's
+        raise UsageError(gone)
     df = table_from_store(
         store, table, runs or [], series=series, detector=detector or "pelt", penalty=penalty,
         n_changes=n_changes, tolerance=50 if tolerance is None else tolerance, detector_opts=detector_opts,
