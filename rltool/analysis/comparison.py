@@ -30,7 +30,7 @@ METHOD = (
     "stratified bootstrap 95% CI and the "
     "probability of improvement with its CI (Agarwal et al. 2021), Welch's t-test and Mann-Whitney U "
     "(two-sided; Holm-corrected when more than two groups), seeds needed for Welch at alpha=0.05, "
-    "power 0.8 (Colas et al. 2018)"
+    "power 0.8 (Colas et al. 2018) from the SD of each group's seeds within each env, pooled over its envs"
 )
 
 
@@ -77,8 +77,18 @@ def group_key(runs: pd.DataFrame, by: str) -> pd.Series:
                         else f"; keys: {', '.join(known[:20])}{more} ({len(known)} in all)")  # fmt: skip
                 raise UsageError(f"--by {by!r}: a run has no {head} key '{path}'{hint}")
             value = value[part]
-        labels.append(f"{path}={value}")
+        labels.append(f"{path}={label_value(value, head)}")
     return pd.Series(labels, index=runs.index)
+
+
+def label_value(value: Any, head: str = "config") -> str:
+    """A parameter value as a group label shows it: JSON text for a dict or list (as the mixes-configs note writes
+    it), ``None (default)`` for an algo or env parameter left unset (the plugin picks its value), else as is."""
+    if isinstance(value, dict | list):
+        return json.dumps(value, sort_keys=True, default=str)
+    if value is None and head in ("algo_params", "env_params"):
+        return "None (default)"
+    return str(value)
 
 
 #: A number inside a group label (``size=10``, ``lr=3e-4``, ``ppo/n_steps=64``).
@@ -205,11 +215,15 @@ def group_table(
     rows = []
     for (mode, group), g in per_seed.groupby(["mode", "group"], sort=True):
         row: dict[str, Any] = {"mode": mode, "group": group}
-        row.update(
-            seeds.aggregate(
-                g["mean"].to_numpy(), target=target, n_boot=n_boot, seed=seed, tasks=g["env"].tolist()
+        with np.errstate(over="ignore"):  # a target near the float limit: the gap is summed again below
+            row.update(
+                seeds.aggregate(
+                    g["mean"].to_numpy(), target=target, n_boot=n_boot, seed=seed, tasks=g["env"].tolist()
+                )
             )
-        )
+        gap = row.get("optimality_gap", math.nan)
+        if target is not None and len(g) and not math.isfinite(gap):  # the sum of shortfalls overflowed; the mean not
+            row["optimality_gap"] = float(np.sum(np.maximum(target - g["mean"].to_numpy(float), 0.0) / len(g)))
         row["success_rate"] = float(g["success_rate"].mean()) if g["success_rate"].notna().any() else math.nan
         if auc is not None:
             row["auc"], row["auc_sd"] = auc.get(group, (math.nan, math.nan))
@@ -263,9 +277,9 @@ def pair_table(
                 mwu_u=u,
                 mwu_p=p_u,
             )
-            if power_diff is not None:
-                sda = float(va.std(ddof=1)) if len(va) > 1 else math.nan
-                sdb = float(vb.std(ddof=1)) if len(vb) > 1 else math.nan
+            if power_diff is not None:  # the SD the group column uses: within each shared env, pooled
+                sda = seeds.pooled_sd([xa[i] for i in keep])
+                sdb = seeds.pooled_sd([xb[i] for i in keep])
                 row["seeds_needed"] = seeds.seeds_needed(sda, sdb, power_diff)
             mode_rows.append(row)
         if len(mode_rows) > 1:
@@ -341,12 +355,12 @@ def _params(run: pd.Series) -> dict[str, str]:
     return out
 
 
-def _shown(value: str | None) -> str:
-    """A parameter value as ``group_key`` labels it (``None``, ``64``); JSON text for dicts and lists."""
+def _shown(value: str | None, key: str = "") -> str:
+    """A parameter value of ``key`` as ``group_key`` labels it (:func:`label_value`: ``None (default)``, ``64``, JSON
+    text for dicts and lists); ``unset`` where a run lacks the key."""
     if value is None:
         return "unset"
-    loaded = json.loads(value)
-    return value if isinstance(loaded, dict | list) else str(loaded)
+    return label_value(json.loads(value), key.partition(".")[0])
 
 
 def _value_order(text: str) -> tuple[int, float, str]:
@@ -393,7 +407,7 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str,
         if differ:
             parts = []
             for k, values in list(differ.items())[:3]:
-                shown = sorted({_shown(v) for v in values}, key=_value_order)
+                shown = sorted({_shown(v, k) for v in values}, key=_value_order)
                 listed = ", ".join(shown[:6]) + (", …" if len(shown) > 6 else "")
                 parts.append(f"{k} ∈ {{{listed}}}")
             more = f" (+{len(differ) - 3} more keys)" if len(differ) > 3 else ""
@@ -422,7 +436,7 @@ def _within_env_sd_text(rows: pd.DataFrame) -> str:
         sds.append((str(mode), "none (one seed per env)" if math.isnan(sd) else f"{sd:.3f}"))
     shown = sds[0][1] if len(sds) == 1 else ", ".join(f"{mode} {sd}" for mode, sd in sds)
     return (f"; its 'seeds (same SD)' uses the SD of its seeds within each env, pooled over the envs ({shown}), "
-            "not its SD across envs")
+            "not its SD across envs, and so does 'seeds needed' between groups (over the envs both groups have)")
 
 
 def pair_notes(per_seed: pd.DataFrame) -> list[str]:
@@ -467,10 +481,11 @@ def range_note(curves: pd.DataFrame, *, x: str = "episode", y: str = "return") -
         word = "starts" if len(starts) == 1 else "start"
         limits.append(f"run{'s' if len(starts) > 1 else ''} {_ids(starts, 4)} {word} at {x} {start:g}")
     share = 100 * (stop - start) / width[longest]
+    shown = f"{share:.0f}" if share >= 1 or share == 0 else f"{share:.1g}"  # 0.47%: "0.5%", not "0%"
     lo, hi = spans.loc[longest, "min"], spans.loc[longest, "max"]
     them = "it" if len(culprits) == 1 else "them"
     return (
-        f"curves cut to the common range {start:g}–{stop:g} of '{x}', {share:.0f}% of the longest run "
+        f"curves cut to the common range {start:g}–{stop:g} of '{x}', {shown}% of the longest run "
         f"(run {longest}: {lo:g}–{hi:g}): {' and '.join(limits)}; leave {them} out for longer curves"
     )
 
@@ -666,6 +681,12 @@ def parse_episode_range(text: str) -> tuple[int, int]:
     return lo, hi
 
 
+def check_target(target: float | None) -> None:
+    """Refuse a ``--target`` that is NaN or infinite: the optimality gap it sets would be NaN or infinite."""
+    if target is not None and not math.isfinite(target):
+        raise UsageError(f"--target {target:g} must be a finite number: the score the optimality gap falls short of")
+
+
 def compare(
     runs: pd.DataFrame,
     episodes: pd.DataFrame,
@@ -691,6 +712,7 @@ def compare(
     ``evaluations`` (:func:`evaluation_runs`) names the eval runs of runs left out for lacking an evaluation mode;
     what :func:`select_agent` and :func:`drop_replays` left out, they record in the frames' ``attrs``.
     """
+    check_target(target)
     if runs.empty:
         raise UsageError("no runs match; check the ids or filters (see 'rltool runs')")
     no_agent = episodes.attrs.get(AGENT_ATTR)

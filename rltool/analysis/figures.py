@@ -26,7 +26,7 @@ from rltool.analysis.comparison import (
 )
 from rltool.analysis.curves import N_POINTS, align_curves, team_episodes
 from rltool.analysis.export import rule_kind, without_rule_log
-from rltool.analysis.report import parse_series, true_changes
+from rltool.analysis.report import change_episodes, parse_series, true_changes
 from rltool.errors import UsageError
 
 KINDS = ("curves", "rules", "profile", "metrics")
@@ -88,6 +88,9 @@ def curves_figure(
     groups = curve_groups(ret, labels)
     lower_label, binned = (lower_panel(groups, lead, ret.grid, labels, x=x, column=column, whose=whose)
                            if has_series else ("", None))  # fmt: skip
+    partial = without_series_note(lead, ret.run_ids, column) if has_series else None
+    if partial and notes is not None:
+        notes.append(partial)
     def detector_now() -> Any:
         return make_detector(detector, penalty=penalty, options=detector_opts) if detector else None
 
@@ -98,13 +101,17 @@ def curves_figure(
                 continue
             found = detector_now().fit(g[column].to_numpy(float)).predict()
             target = next(gr for gr in groups if gr.label == labels[rid])
-            at = g[x].to_numpy()[found].astype(float)
+            at = g["episode"].to_numpy()[found].astype(float)
+            if x == "step":  # at the first step of the episode the change is detected at, as true changes are drawn
+                first = episode_starts(lead[lead["run_id"] == rid])
+                at = np.array([first[int(e)] for e in at], dtype=float)
             # only where the curves are drawn: detections past the common range would float under nothing
             target.detected += [float(v) for v in at if ret.grid[0] <= v <= ret.grid[-1]]
     truth: list[float] = []
     if not events.empty:  # the changes analyze scores (none at the first episode, none too close to the end)
-        kept = true_changes(events, mode="train", episodes=lead["episode"].to_numpy(),
-                            detector=detector_now(), notes=notes)  # fmt: skip
+        played = lead["episode"].to_numpy()
+        kept = (true_changes(events, mode="train", episodes=played, detector=detector_now(), notes=notes)
+                if detector else change_episodes(events, mode="train", episodes=played))  # none: no detection to place
         ev = events[(events["kind"] == "change") & (events["mode"] == "train") & events["episode"].isin(kept)]
         if x == "episode":
             truth = [float(e) for e in kept]
@@ -142,8 +149,21 @@ def curves_figure(
         learning=learning,
         agent=whose,
         title=title,
-        note=ret.how + "".join(f"\n{n}" for n in (binned, mixed, short) if n),
+        note=ret.how + "".join(f"\n{n}" for n in (binned, partial, mixed, short) if n),
     )
+
+
+def without_series_note(lead: pd.DataFrame, run_ids: Sequence[int], column: str) -> str | None:
+    """The note naming the runs drawn that record no ``column`` (a random run has no TD), so that the lower panel is
+    of the others only; None when every run records it."""
+    bare = [int(r) for r in run_ids if not lead.loc[lead["run_id"] == r, column].notna().any()]
+    if not bare:
+        return None
+    others = [int(r) for r in run_ids if int(r) not in bare]
+    who = f"run {bare[0]} records" if len(bare) == 1 else f"runs {', '.join(map(str, bare))} record"
+    listed = ", ".join(map(str, others))
+    of = f"run {others[0]}'s" if len(others) == 1 else f"of the other {len(others)} runs ({listed})"
+    return f"{who} no {column}: the {column} panel is {of}"
 
 
 def lead_agent_note(column: str, lead: str, agents: Sequence[str], *, panel: bool, detected: bool,
@@ -174,10 +194,13 @@ def lower_panel(groups: Sequence[plots.CurveGroup], lead: pd.DataFrame, grid: np
     a bin averages several episodes, a line saying how many (None when each episode is drawn as it is)."""
     counts: list[np.ndarray] = []
     several = False
+    drawn = recording = 0  # the runs drawn, and those of them with a value of ``column``
     for group in groups:
-        rows = [binned_series(lead[lead["run_id"] == rid], grid, x=x, y=column)
-                for rid in dict.fromkeys(r for r, label in labels.items() if label == group.label)]
+        members = [r for r, label in labels.items() if label == group.label and (lead["run_id"] == r).any()]
+        rows = [binned_series(lead[lead["run_id"] == rid], grid, x=x, y=column) for rid in dict.fromkeys(members)]
+        drawn += len(rows)
         rows = [r for r in rows if r is not None]
+        recording += len(rows)
         group.series = np.mean([v for v, _ in rows], axis=0) if rows else None
         counts += [n for _, n in rows]
         several = several or len(rows) > 1
@@ -190,7 +213,8 @@ def lower_panel(groups: Sequence[plots.CurveGroup], lead: pd.DataFrame, grid: np
         how = (f"{column} below: the mean of the {lo if lo == hi else f'{lo}-{hi}'} episodes in each of {len(grid)} "
                f"bins" + (", then over each group's runs" if several else ""))  # fmt: skip
     # short, as the axis has room for little more (the note under the axes says over how many episodes and runs)
-    mean = "mean per bin" if binned else "mean over runs" if several else None
+    over = "runs" if recording == drawn else f"the {recording} runs recording it"  # a random run records no TD
+    mean = "mean per bin" if binned else f"mean over {over}" if several else None
     what = [w for w in (whose, mean) if w]
     return (f"{column} ({', '.join(what)})" if what else column), how
 
@@ -215,6 +239,14 @@ def binned_series(rows: pd.DataFrame, grid: np.ndarray, *, x: str, y: str) -> tu
     return np.where(n > 0, sums / n.clip(min=1), values[nearest]), n
 
 
+def episode_starts(rows: pd.DataFrame) -> dict[int, float]:
+    """Episode -> its first step (one past the step the episode before ended at; episode 1 starts at step 1) in one
+    run's ``rows``."""
+    rows = rows.sort_values("episode")
+    ends = dict(zip(rows["episode"].astype(int), rows["step"].astype(float), strict=True))
+    return {e: (ends.get(e - 1, 0.0) if e > 1 else 0.0) + 1 for e in ends}
+
+
 def change_steps(lead: pd.DataFrame, changes: pd.DataFrame, run_ids: Sequence[int],
                  notes: list[str] | None = None) -> list[float]:
     """The first step of each change episode (one past the step the episode before ended at) in the run the change
@@ -225,9 +257,8 @@ def change_steps(lead: pd.DataFrame, changes: pd.DataFrame, run_ids: Sequence[in
     episodes = sorted({int(e) for e in changes.loc[changes["run_id"] == rid, "episode"]})
 
     def starts(run: int) -> dict[int, float]:
-        rows = lead[lead["run_id"] == run].sort_values("episode")
-        ends = dict(zip(rows["episode"].astype(int), rows["step"].astype(float), strict=True))
-        return {e: (ends.get(e - 1, 0.0) if e > 1 else 0.0) + 1 for e in episodes if e in ends}
+        first = episode_starts(lead[lead["run_id"] == run])
+        return {e: first[e] for e in episodes if e in first}
 
     found = starts(rid)
     others = [r for r in run_ids if r != rid and starts(r) != found]

@@ -26,6 +26,8 @@ def fmt_number(value: Any, digits: int = 3) -> str:
     if isinstance(value, float):
         if value != 0 and abs(value) < 10 ** (1 - digits):
             return f"{value:.{digits}g}"
+        if abs(value) >= 1e9:  # 1e300 in fixed point is 301 digits
+            return f"{value:.{digits + 1}g}"
         return f"{value:.{digits}f}"
     return str(value)
 
@@ -38,10 +40,14 @@ SEED_HELP = "Seed of every bootstrap."
 ALIGNS = ("episode", "step")
 
 
-def check_statistics_options(*, power: float | None = None, seed: int | None = None, align: str | None = None) -> None:
-    """Refuse a ``--power`` of 0 or less, a negative ``--seed`` or an unknown ``--align`` before any run is read."""
+def check_statistics_options(*, power: float | None = None, seed: int | None = None, align: str | None = None,
+                             target: float | None = None) -> None:
+    """Refuse a ``--power`` of 0 or less, a negative ``--seed``, an unknown ``--align`` or a ``--target`` that is not
+    finite before any run is read."""
+    from rltool.analysis.comparison import check_target
     from rltool.errors import UsageError, did_you_mean
 
+    check_target(target)
     if power is not None and not power > 0:  # a difference of 0 or less needs no (or infinitely many) seeds
         raise UsageError(f"--power {power:g} must be > 0: the difference in mean return to detect")
     if seed is not None and seed < 0:
@@ -70,8 +76,8 @@ def compare(
         typer.Option("--set", help="Only runs with this parameter value (KEY=VALUE, as in run)."),
     ] = None,
     by: Annotated[
-        str, typer.Option(help="Group by algo, env, name, grid (a --grid sweep's values) or config.KEY / "
-                               "algo_params.KEY; several: algo,env.")
+        str, typer.Option(help="Group by algo, env, name, seed, sweep_id, status, grid (a --grid sweep's values) or "
+                               "config.KEY / algo_params.KEY / env_params.KEY; several: algo,env.")
     ] = "algo",
     window: Annotated[
         int | None, typer.Option(help="Last K training episodes per seed (eval modes use all).  [default: 100]",
@@ -114,7 +120,7 @@ def compare(
     from rltool.analysis.comparison import compare_from_store, scored_episodes
 
     window, episode_range = scored_episodes(window, episodes)
-    check_statistics_options(power=power, seed=seed, align=align)
+    check_statistics_options(power=power, seed=seed, align=align, target=target)
     modes = episode_modes(mode)
     result = compare_from_store(
         open_db(db, create=False),

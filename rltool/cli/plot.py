@@ -23,8 +23,9 @@ def plot(
     tag: Annotated[str | None, typer.Option(help="Only runs with this tag (all of them when none are named).")] = None,
     by: Annotated[
         str | None,
-        typer.Option(help="curves, profile, metrics: group by algo, env, name, grid or config.KEY / "
-                     "algo_params.KEY; several: algo,env.  [default: algo]", show_default=False),
+        typer.Option(help="curves, profile, metrics: group by algo, env, name, seed, sweep_id, status, grid or "
+                     "config.KEY / algo_params.KEY / env_params.KEY; several: algo,env.  [default: algo]",
+                     show_default=False),
     ] = None,
     series: Annotated[
         str | None, typer.Option(help="curves: series drawn below and segmented.  [default: td_std]",

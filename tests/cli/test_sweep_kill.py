@@ -88,9 +88,10 @@ def test_a_killed_sweeps_seeds_keep_their_final_checkpoints_and_a_stage_goes_on(
         final = _final(store, run_id)
         assert final is not None and final.stat().st_size > 0
         assert 5 <= len(read.episodes(store, run_id)) == read.run(store, run_id)["n_episodes"]
-        # The last update's losses, which SB3 logs only at the next rollout, were flushed at the stop.
+        # The last update's losses, which SB3 logs only at the next rollout, were flushed at the stop, keyed by the
+        # step that update was made at: the end of the last whole rollout of 64 steps (the stop cut the next short).
         losses = read.metrics(store, run_id, key="train/value_loss")
-        assert len(losses) >= 1 and int(losses["step"].max()) == n_steps
+        assert len(losses) >= 1 and int(losses["step"].max()) == (n_steps - 1) // 64 * 64
     # A stage of seed 1 goes on from its final weights.
     parent = int(runs["id"].iloc[1])
     res = cli("run", "--from", str(parent), "--steps", "64", "--set", "learning_rate=1e-3", "--db", str(db), "-q")

@@ -610,8 +610,12 @@ def _make_callback(ctx: RunContext, model: Any, on_policy: bool, slot_agents: Ca
     return TDCallback()
 
 
-def _metric_logger(ctx: RunContext) -> Any:
+def _metric_logger(ctx: RunContext, model: Any) -> Any:
+    """An SB3 logger sending its scalars to the run's metrics table, each keyed by the step ``model`` was at when it
+    was recorded: SB3 dumps an update's train/* values only at the end of the next rollout, one rollout late."""
     from stable_baselines3.common.logger import KVWriter, Logger
+
+    recorded_at: dict[str, int] = {}
 
     class MetricWriter(KVWriter):
         """Sends SB3's logged scalars to the run's metrics table."""
@@ -620,12 +624,27 @@ def _metric_logger(ctx: RunContext) -> Any:
             for key, value in key_values.items():
                 if isinstance(value, int | float | np.floating | np.integer) and not isinstance(value, bool):
                     if np.isfinite(value):  # SB3 logs NaN (explained variance of a constant target)
-                        ctx.metric(key, float(value), step)
+                        ctx.metric(key, float(value), recorded_at.get(key, step))
 
         def close(self) -> None:
             pass
 
-    return Logger(folder=None, output_formats=[MetricWriter()])
+    class MetricLogger(Logger):
+        """Notes the step of each value recorded since the last dump (a mean's: its last value's)."""
+
+        def record(self, key: str, value: Any, exclude: Any = None) -> None:
+            recorded_at[key] = int(model.num_timesteps)
+            super().record(key, value, exclude)
+
+        def record_mean(self, key: str, value: Any, exclude: Any = None) -> None:
+            recorded_at[key] = int(model.num_timesteps)
+            super().record_mean(key, value, exclude)
+
+        def dump(self, step: int = 0) -> None:
+            super().dump(step)
+            recorded_at.clear()
+
+    return MetricLogger(folder=None, output_formats=[MetricWriter()])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -813,7 +832,7 @@ class SB3Plugin(AlgoPlugin):
         from stable_baselines3.common.callbacks import CallbackList
 
         model = self.build(ctx, params)
-        model.set_logger(_metric_logger(ctx))
+        model.set_logger(_metric_logger(ctx, model))
         kind = sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
         replay = _continue_replay(ctx, model) if kind == "surgical" and not self.on_policy else None
         sb3_multi.note_stage(ctx, model, kind, replay=replay)

@@ -503,7 +503,8 @@ def record_resolved(ctx: RunContext, policy: str, model: Any) -> None:
 
 
 def flush_metrics(model: Any) -> None:
-    """SB3 writes a rollout's losses when the next rollout starts, so the last update's would never be stored."""
+    """SB3 writes an update's losses at the end of the next rollout, so the last update's would never be stored; the
+    logger (:func:`~rltool.plugins.algos.sb3._metric_logger`) keys them by the step that update was made at."""
     model.logger.dump(step=model.num_timesteps)
 
 
@@ -515,7 +516,7 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
 
     ctx.count_agent_steps()  # --steps is SB3's total_timesteps: agent-steps
     model = build(plugin, ctx, params)
-    model.set_logger(_metric_logger(ctx))
+    model.set_logger(_metric_logger(ctx, model))
     note_stage(ctx, model, init_from_parent(ctx, model, lambda path: plugin.load(ctx, params, path)))
     vec = model.get_env()
     inner = vec.venv if hasattr(vec, "venv") else vec
