@@ -109,6 +109,14 @@ def bin_signal(x: np.ndarray, max_points: int | None) -> tuple[np.ndarray, np.nd
     return binned, starts
 
 
+def largest_min_size(n: int, max_points: int | None, segments: int = 2) -> int:
+    """The largest ``min_size`` with which an offline detector can cut a series of ``n`` samples into ``segments``
+    (binned first to at most ``max_points``, each segment at least 2 bins); 0 when no ``min_size`` can."""
+    width = 1 if max_points is None or n <= max_points else math.ceil(n / max_points)
+    per = math.ceil(n / width) // segments  # bins a segment can have
+    return width * per if per >= 2 else 0
+
+
 # ---------------------------------------------------------------------------------------
 # Offline detectors (ruptures)
 # ---------------------------------------------------------------------------------------
@@ -139,6 +147,9 @@ class _Offline:
         self.max_points = max_points
         self.resolution_ = 1
         self.penalty_: float | None = None
+        #: The largest ``min_size`` that lets the last fitted series split at all (0: none does, it is binned into
+        #: fewer than 4 points); a larger one leaves nothing to detect.
+        self.largest_min_size_: int | None = None
         self._changes: list[int] = []
 
     def default_penalty(self, n: int, d: int) -> float:
@@ -154,17 +165,20 @@ class _Offline:
         n, d = z.shape
         min_size = max(2, math.ceil(self.min_size / self.resolution_))
         self._choose_cost(x)
+        self.largest_min_size_ = largest_min_size(len(x), self.max_points)
         if self.n_changes is not None:  # an exact count: no penalty is used, and it must fit the series
             most = max(0, n // min_size - 1)
+            fits = largest_min_size(len(x), self.max_points, self.n_changes + 1)
+            hint = f"; with min_size <= {fits} it holds {self.n_changes + 1}" if most == 0 and fits else ""
             _require(self.label, "n_changes", self.n_changes, self.n_changes <= most,
-                     f"<= {most} (a series of {len(x)} holds at most {most + 1} segments of at least "
-                     f"{min_size * self.resolution_})")  # fmt: skip
+                     f"<= {most} (a series of {len(x)} holds at most {most + 1} segment{'s' if most else ''} of at "
+                     f"least {min_size * self.resolution_}{hint})")  # fmt: skip
             self.penalty_ = None
+        else:  # the penalty in effect, also where min_size leaves no split to weigh it against (said by a note)
+            self.penalty_ = self.penalty if self.penalty is not None else self.default_penalty(n, d)
         if n < 2 * min_size or (self.n_changes == 0):
             self._changes = []
             return self
-        if self.n_changes is None:
-            self.penalty_ = self.penalty if self.penalty is not None else self.default_penalty(n, d)
         bkps = self._segment(z, min_size)
         self._changes = [int(starts[b]) for b in bkps[:-1]]
         return self

@@ -375,7 +375,7 @@ def table_from_store(
     ``tolerance`` and ``detector_opts`` are ``rltool analyze``'s settings for the changes table.
     """
     from rltool.analysis.comparison import EVAL_MODES, compare, evaluation_runs, select_agent
-    from rltool.analysis.report import NOT_RECORDED, run_report
+    from rltool.analysis.report import NO_SPLIT, NOT_RECORDED, run_report
     from rltool.store import read
 
     ids = [read.resolve_run(store, r) for r in refs] if refs else None
@@ -435,11 +435,11 @@ def table_from_store(
         report = run_report(store, str(r), series=series, detector=detector, penalty=penalty, n_changes=n_changes,
                             tolerance=tolerance, detector_opts=detector_opts)  # fmt: skip
         frames.append(changes_table(report))
-        if notes is not None:  # a true change left out of the scores (too close to the end) is said, as analyze does
+        if notes is not None:  # a true change left out (too close to the end), or no split at all, said as analyze does
             for sec in report["sections"]:
                 for note in sec["changes"].get("notes", []):
                     text = note if len(run_ids) == 1 else f"run {r}: {note}"
-                    if note.startswith(("true change", NOT_RECORDED)) and text not in notes:
+                    if note.startswith(("true change", NOT_RECORDED, NO_SPLIT)) and text not in notes:
                         notes.append(text)
     return pd.concat(frames, ignore_index=True)
 

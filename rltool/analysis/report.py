@@ -259,6 +259,9 @@ def section(
 #: How the note on a series no episode of a section holds begins (export passes it on).
 NOT_RECORDED = "no episode here records"
 
+#: How the note on a series the detector's minimum segment leaves no split of begins (export passes it on).
+NO_SPLIT = "nothing can be detected"
+
 #: An offline detector's segmentation of fewer than this many minimum segments gets a note: the cost of a
 #: segment of a few samples fits their noise (a Gaussian cost most of all: their spread looks small).
 SHORT_SEGMENTS = 20
@@ -274,11 +277,15 @@ def short_series_notes(det: Any, name: str, n_used: int, found: list[int]) -> li
     warmup = getattr(det, "warmup", None)
     if not getattr(det, "online", False) and isinstance(min_size, int):
         forced = getattr(det, "n_changes", None) is not None  # a count asked for: no penalty to raise
+        largest = getattr(det, "largest_min_size_", None)
+        if isinstance(largest, int) and min_size > largest:  # no split at all: "be stricter" would be no advice
+            return [] if getattr(det, "n_changes", None) == 0 else [no_split_note(det, name, n_used, largest)]
         if n_used < SHORT_SEGMENTS * min_size:
             stricter = "" if forced else "--penalty higher or "
+            most = f" (at most {largest}: a larger one leaves no split)" if isinstance(largest, int) else ""
             notes.append(f"{n_used} episodes are few for {name} (segments of at least {min_size}): short segments "
                          f"fit noise, so detections here are unreliable; {stricter}--detector-opt min_size=N larger "
-                         "to be stricter")  # fmt: skip
+                         f"to be stricter{most}")  # fmt: skip
         gaps = np.diff(found)
         spacing = min_size * int(getattr(det, "resolution_", 1))
         if not forced and int((gaps == spacing).sum()) >= 2 and n_used >= SHORT_SEGMENTS * min_size:
@@ -287,6 +294,17 @@ def short_series_notes(det: Any, name: str, n_used: int, found: list[int]) -> li
     elif isinstance(warmup, int) and n_used <= warmup:
         notes.append(f"{n_used} episodes are no longer than {name}'s warm-up ({warmup}): nothing can be signalled")
     return notes
+
+
+def no_split_note(det: Any, name: str, n_used: int, largest: int) -> str:
+    """Why an offline detector found nothing in a series its ``min_size`` (or ``max_points``) leaves unsplittable,
+    and what value would let it split."""
+    if largest == 0:  # binned into fewer than 4 points: no min_size helps
+        return (f"{NO_SPLIT}: {name} cannot split {n_used} episodes binned into fewer than 4 points (max_points="
+                f"{det.max_points}); --detector-opt max_points=4 or more lets it")
+    return (f"{NO_SPLIT}: {name} cannot split {n_used} episodes with min_size={det.min_size} (a change needs a "
+            f"segment of at least min_size episodes on each side); --detector-opt min_size={largest} or less lets "
+            "it split them")
 
 
 def build_report(

@@ -1,7 +1,7 @@
 """Tables to CSV, Markdown, LaTeX (booktabs), JSON and Parquet, safe to open in a spreadsheet or compile.
 
 CSV cells that a spreadsheet would run as a formula (text starting with ``=``, ``+``, ``-``,
-``@``, tab or carriage return, other than a plain number) get a leading ``'``.  LaTeX special
+``@``, tab or carriage return, other than a plain number or a lone ``-``) get a leading ``'``.  LaTeX special
 characters are escaped.  Dict and list cells become JSON text except in JSON output.
 """
 
@@ -91,9 +91,15 @@ def _is_number(text: str) -> bool:
     return True
 
 
+#: Text that starts like a formula but cannot be one: rltool's placeholder for a missing value (an unnamed run).
+_NOT_FORMULA = ("-",)
+
+
 def neutralise(value: Any) -> Any:
-    """Prefix ``'`` to text a spreadsheet would evaluate as a formula; numbers and other values pass."""
-    if isinstance(value, str) and value.startswith(_FORMULA_START) and not _is_number(value):
+    """Prefix ``'`` to text a spreadsheet would evaluate as a formula; numbers, a lone ``-`` (rltool's placeholder
+    for a missing value) and other values pass."""
+    if (isinstance(value, str) and value.startswith(_FORMULA_START) and value not in _NOT_FORMULA
+            and not _is_number(value)):  # fmt: skip
         return "'" + value
     return value
 

@@ -97,8 +97,10 @@ def export(
     ] = None,
     output: Annotated[Path | None, typer.Option("--output", "-o", help="File to write (default: stdout).")] = None,
     by: Annotated[
-        str | None, typer.Option(help="compare: group by algo, env, name, grid, config.KEY or algo_params.KEY; "
-                                      "several: algo,env.  [default: algo]", show_default=False)
+        str | None, typer.Option(help="compare, compare-seeds, compare-pairs: group by algo, env, name, seed, "
+                                      "sweep_id, status, grid (a --grid sweep's values) or config.KEY / "
+                                      "algo_params.KEY / env_params.KEY; several: algo,env.  [default: algo]",
+                                 show_default=False)
     ] = None,
     window: Annotated[
         int | None, typer.Option(help="compare, summary: last K training episodes per run.  [default: 100]",
