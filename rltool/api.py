@@ -395,7 +395,12 @@ class RunContext(Protocol):
         periodic evaluation that logs its score as a metric)."""
 
     def td(self, deltas: Iterable[float] | float, *, agent: str = SINGLE_AGENT, slot: int = 0) -> None:
-        """Report TD errors of the current episode of ``agent`` in env copy ``slot``."""
+        """Report TD errors (a number or an array of numbers) of the current episode of ``agent`` in env copy ``slot``.
+
+        ``agent`` is one of the env's agents: ``"agent"`` (the default) for a gymnasium env, ``"team"`` for a
+        ``team_reward`` env (a game is one team episode); another name stops the run at the first call (in
+        :meth:`rules`, :meth:`rule_totals` and :meth:`end_episode` too).
+        """
 
     def rules(
         self,
@@ -405,7 +410,11 @@ class RunContext(Protocol):
         agent: str = SINGLE_AGENT,
         slot: int = 0,
     ) -> None:
-        """Report one step's fired rules (fuzzy rule indices or scripted rule names) and strengths."""
+        """Report one step's fired rules (fuzzy rule indices or scripted rule names) and strengths, as many of each.
+
+        A strength is a finite number ≥ 0 (0: the rule did not fire, not stored); a negative, NaN or infinite one stops
+        the run, naming the rule and the value.
+        """
 
     def end_episode(
         self, *, agent: str = SINGLE_AGENT, slot: int = 0, learning: bool | None = None, **extra: Any
@@ -416,6 +425,12 @@ class RunContext(Protocol):
         episodes the env ended and the algorithm did not close fails the run); the row is written when both
         the env has ended the episode and the algorithm has closed it, in either order. ``learning``
         is the episode's learning-switch state (None: the algorithm has no switch).
+
+        Each call closes the oldest episode not yet closed. A call that comes before the env finished that episode
+        stops the run when nothing was reported since the previous call, or when that call came early too: it would
+        close one episode twice.
+        Closes that still do not match the env's episodes when a mode ends are noted; several episodes left unclosed
+        are then stored without TD statistics (the TD errors reported since the last close cannot be told apart).
         """
 
     def rule_totals(
@@ -427,7 +442,7 @@ class RunContext(Protocol):
         agent: str = SINGLE_AGENT,
         slot: int = 0,
     ) -> None:
-        """Report a whole episode's rule firings at once (steps fired, strength sum per rule)."""
+        """Report a whole episode's rule firings at once (steps fired, strength sum per rule; as many of each)."""
 
     def record_episode(
         self,
@@ -453,7 +468,8 @@ class RunContext(Protocol):
         """
 
     def metric(self, key: str, value: float, step: int) -> None:
-        """A scalar per update (namespaced keys, as SB3 logs them: ``train/value_loss``)."""
+        """A scalar per update (namespaced keys, as SB3 logs them: ``train/value_loss``); ``value`` a number (NaN or
+        infinite is left out and noted), ``step`` an integer; anything else stops the run."""
 
     def event(self, kind: str, data: Mapping[str, Any], *, agent: str | None = None) -> None:
         """An event at the current episode (``switch``, ``checkpoint``, ...)."""
@@ -711,7 +727,8 @@ def _field_error(owner: type, name: str, message: str) -> ParamError:
 
 
 def check_env(plugin: EnvPlugin, *, seed: int = 0, steps: int = 50) -> None:
-    """Run an env plugin's default env: same seed → same rollout, valid spaces, info keys well-formed."""
+    """Run an env plugin's default env: same seed → same rollout, valid spaces, info keys as a run takes them
+    (``INFO_RULES`` a dict of rule name → finite strength ≥ 0); a rollout that fails raises :class:`PluginBroken`."""
     check_params(plugin.Params)
     from rltool.envcheck import check_env_rollout
 

@@ -14,7 +14,7 @@ import numpy as np
 from rltool.api import EVENT_STEP_UNIT, SINGLE_AGENT, Budget, EnvPlugin, Mode, Params
 from rltool.errors import PluginBroken
 from rltool.recorder import EpisodeRecorder, RecordedEnv, RecordedParallelEnv
-from rltool.stats import TDStats
+from rltool.stats import LengthError, StrengthError, TDStats, typed_repr
 from rltool.store import runs as store_runs
 from rltool.store.db import Store
 from rltool.store.writer import StoreWriter, dumps
@@ -80,6 +80,7 @@ class Context:
         recorder.plugin_names = self.plugin_names
         recorder.note = self.note
         recorder.episode_begins = self._episode_begins
+        recorder.stopped = lambda: self._stop_requested
 
     def plugin_names(self) -> tuple[str, str]:
         """The run's env and algorithm names as the user gave them (for messages)."""
@@ -113,10 +114,16 @@ class Context:
 
     # -- reporting ------------------------------------------------------------------------------------
     def td(self, deltas: Iterable[float] | float, *, agent: str = SINGLE_AGENT, slot: int = 0) -> None:
-        """TD errors of (slot, agent)'s current episode."""
-        if not self.recorder.wait_for_algo:
+        """TD errors of (slot, agent)'s current episode; an agent the env has not, or no number, stops the run."""
+        rec = self.recorder
+        if not rec.wait_for_algo:
             self._undeclared("ctx.td")
-        self.recorder.algo_open(agent, slot).td.add(deltas)  # type: ignore[arg-type]
+        if agent not in rec.agents:
+            rec.unknown_agent(agent, "ctx.td")
+        try:
+            rec.algo_open(agent, slot).td.add(deltas)  # type: ignore[arg-type]
+        except TypeError as exc:
+            raise PluginBroken(f"ctx.td: {exc}") from None
 
     def _undeclared(self, call: str) -> None:
         """An algorithm reporting TD without ``reports_td = True`` would have each episode's last TD error (known only
@@ -129,8 +136,15 @@ class Context:
     def rules(
         self, ids: Sequence[int | str], strengths: Sequence[float], *, agent: str = SINGLE_AGENT, slot: int = 0
     ) -> None:
-        """One step's fired rules."""
-        self.recorder.algo_open(agent, slot).rules.add_step(ids, strengths)
+        """One step's fired rules; strengths that are negative, NaN, infinite or no number stop the run (0: not
+        fired), as do ids and strengths of different lengths."""
+        rec = self.recorder
+        if agent not in rec.agents:
+            rec.unknown_agent(agent, "ctx.rules")
+        try:
+            rec.algo_open(agent, slot).rules.add_step(ids, strengths)
+        except (LengthError, StrengthError) as exc:
+            raise PluginBroken(f"ctx.rules: {exc}") from None
 
     def rule_totals(
         self,
@@ -141,16 +155,26 @@ class Context:
         agent: str = SINGLE_AGENT,
         slot: int = 0,
     ) -> None:
-        """A whole episode's rule totals."""
-        self.recorder.algo_open(agent, slot).rules.add_totals(ids, n_fired, strength_sum)
+        """A whole episode's rule totals (sequences of different lengths stop the run)."""
+        rec = self.recorder
+        if agent not in rec.agents:
+            rec.unknown_agent(agent, "ctx.rule_totals")
+        try:
+            rec.algo_open(agent, slot).rules.add_totals(ids, n_fired, strength_sum)
+        except LengthError as exc:
+            raise PluginBroken(f"ctx.rule_totals: {exc}") from None
 
     def end_episode(
         self, *, agent: str = SINGLE_AGENT, slot: int = 0, learning: bool | None = None, **extra: Any
     ) -> None:
-        """Close the algorithm's side of the current episode."""
-        if not self.recorder.wait_for_algo:
+        """Close the algorithm's side of the current episode (an agent the env has not, or a second close of one
+        episode, stops the run)."""
+        rec = self.recorder
+        if not rec.wait_for_algo:
             self._undeclared("ctx.end_episode")
-        self.recorder.algo_end(agent, slot, learning, extra)
+        if agent not in rec.agents:
+            rec.unknown_agent(agent, "ctx.end_episode")
+        rec.algo_end(agent, slot, learning, extra)
 
     def record_episode(
         self,
@@ -194,16 +218,25 @@ class Context:
 
     def metric(self, key: str, value: float, step: int) -> None:
         """A scalar per update. NaN or infinite (SB3 logs a diverged loss so) is not stored: the run's end notes it,
-        once per key."""
-        v = float(value)
+        once per key; a value or step that is no number stops the run."""
+        try:
+            if isinstance(value, str | bytes):  # float('0.5') would take a string
+                raise TypeError
+            v = float(value)
+        except (TypeError, ValueError):
+            raise PluginBroken(f"ctx.metric({key!r}): the value must be a number, got {typed_repr(value)}") from None
+        try:
+            step = int(step)
+        except (TypeError, ValueError, OverflowError):
+            raise PluginBroken(f"ctx.metric({key!r}): the step must be an integer, got {typed_repr(step)}") from None
         if not math.isfinite(v):
             dropped = self._dropped_metrics.get(key)
             if dropped is None:
-                self._dropped_metrics[key] = [v, int(step), 1]
+                self._dropped_metrics[key] = [v, step, 1]
             else:
                 dropped[2] += 1
             return
-        self.writer.add("metrics", (self.run_id, int(step), key, v))
+        self.writer.add("metrics", (self.run_id, step, key, v))
 
     def note_dropped_metrics(self) -> None:
         """One note per metric key that had NaN or infinite values (not stored): the first, and how many more."""

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from rltool.api import INFO_CHANGE, INFO_RULES, EnvPlugin
 from rltool.errors import PluginBroken
+from rltool.stats import RuleCounter, StrengthError, typed_repr
 
 
 def _rollout(plugin: EnvPlugin, seed: int, steps: int) -> list[Any]:
@@ -50,10 +52,18 @@ def _rollout(plugin: EnvPlugin, seed: int, steps: int) -> list[Any]:
 
 
 def _check_infos(infos: Any, *, reset: bool) -> None:
+    """Rules a dict of rule name → strength as a run takes them (finite, ≥ 0), a change a dict in a reset info only:
+    else one :class:`PluginBroken` line."""
     for info in infos:
         rules = info.get(INFO_RULES)
-        if rules is not None and not all(isinstance(k, str) and float(v) >= 0 for k, v in rules.items()):
-            raise PluginBroken(f"info['{INFO_RULES}'] must map rule names to strengths >= 0, got {rules!r}")
+        if rules is not None:
+            if not isinstance(rules, Mapping) or not all(isinstance(k, str) for k in rules):
+                raise PluginBroken(f"info['{INFO_RULES}'] must be a dict of rule name → strength, got "
+                                   f"{typed_repr(rules)}")  # fmt: skip
+            try:
+                RuleCounter().add_step(list(rules), list(rules.values()))
+            except StrengthError as exc:
+                raise PluginBroken(f"info['{INFO_RULES}']: {exc}") from None
         change = info.get(INFO_CHANGE)
         if change is not None and not (reset and isinstance(change, dict)):
             raise PluginBroken(f"info['{INFO_CHANGE}'] must be a dict in the reset info, got {change!r}")

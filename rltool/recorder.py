@@ -22,7 +22,7 @@ import numpy as np
 
 from rltool.api import EVENT_CHANGE, INFO_CHANGE, INFO_RULES, INFO_SUCCESS, SINGLE_AGENT
 from rltool.errors import PluginBroken
-from rltool.stats import RuleCounter, TDAccumulator, TDStats
+from rltool.stats import RuleCounter, StrengthError, TDAccumulator, TDStats
 from rltool.store.writer import StoreWriter, as_list, dumps, short_repr
 
 
@@ -67,6 +67,10 @@ class AlgoSide:
     #: The call that gave ``extra``, for messages.
     origin: str = "ctx.end_episode"
 
+    def reported(self) -> bool:
+        """Whether the algorithm reported anything of this episode (TD errors or rule firings)."""
+        return bool(len(self.td) or self.td_stats is not None or self.rules.fired or self.rule_totals is not None)
+
 
 @dataclass(frozen=True)
 class EpisodeSummary:
@@ -84,6 +88,9 @@ class EpisodeSummary:
 
 #: Episodes the env may finish in one (mode, slot, agent) before the algorithm closes them (reports_td = True).
 MAX_BACKLOG = 1000
+
+#: The one recorded agent of a team-reward env (``EnvPlugin.team_reward``): a game is one ``team`` episode.
+TEAM_AGENT = "team"
 
 
 class EpisodeRecorder:
@@ -124,6 +131,17 @@ class EpisodeRecorder:
         #: (mode, agent, episode) of the episodes whose TD errors held a NaN or infinity (their statistics are NULL).
         self.nonfinite_td: list[tuple[str, str, int]] = []
         self._step_change_noted = False
+        #: Agent names the recorded envs have (``team`` alone for a team-reward env), and a team env's own agents.
+        self.agents: set[Any] = set()
+        self.team_members: list[Any] = []
+        #: Episodes the env finished and the algorithm closed, per (mode, slot, agent), since the last drain.
+        self._env_finished: dict[tuple[str, int, str], int] = {}
+        self._algo_closed: dict[tuple[str, int, str], int] = {}
+        #: True when the user stopped the run (Ctrl-C): the episodes it cut short are no unmatched closes (the run
+        #: context sets it; it reads the request without marking it seen).
+        self.stopped: Callable[[], bool] = lambda: False
+        #: True once the recorder refused a close (the run fails; what it leaves unmatched is not noted as well).
+        self._refused = False
 
     def stop_if_evaluating(self) -> None:
         """Ctrl-C during an evaluation: stop before the next episode, whatever loop the plugin runs.
@@ -168,6 +186,27 @@ class EpisodeRecorder:
         """Count ``n`` env steps in the current mode."""
         self.steps[self.mode] = self.steps.get(self.mode, 0) + n
 
+    # -- agents -------------------------------------------------------------------------------------
+    def register_agents(self, names: Sequence[Any], *, team_members: Sequence[Any] = ()) -> None:
+        """The agent names a recorded env has (what ctx.td, ctx.rules and ctx.end_episode may name)."""
+        self.agents.update(names)
+        self.team_members.extend(a for a in team_members if a not in self.team_members)
+
+    def unknown_agent(self, agent: Any, call: str) -> None:
+        """Raise :class:`PluginBroken` for ``call`` naming an agent no recorded env has (its reports would wait for an
+        episode that never ends, or be lost), listing the valid names."""
+        env = self.plugin_names()[0]
+        head = f"{call}(agent={agent!r})"
+        if not self.agents:
+            raise PluginBroken(f"{head}: no recorded env was made yet (ctx.make_env()): TD errors and rule firings "
+                               "belong to a recorded env's episodes (one played elsewhere is given whole to "
+                               "ctx.record_episode)")  # fmt: skip
+        valid = ", ".join(sorted(str(a) for a in self.agents))
+        if agent in self.team_members:
+            raise PluginBroken(f"{head}: {env} gives its agents one team reward (team_reward = True), so a game is "
+                               f"one episode of the agent '{TEAM_AGENT}' (valid: {valid})")  # fmt: skip
+        raise PluginBroken(f"{head}: {env} has no agent {agent!r} (valid: {valid})")
+
     # -- algorithm side ---------------------------------------------------------------------------
     def algo_open(self, agent: str, slot: int) -> AlgoSide:
         """The algorithm-side accumulator of the current episode of (slot, agent)."""
@@ -180,16 +219,40 @@ class EpisodeRecorder:
     def algo_end(self, agent: str, slot: int, learning: bool | None, extra: Mapping[str, Any]) -> None:
         """The algorithm closed its side of (slot, agent)'s current episode."""
         key = (self.mode, slot, agent)
+        envq = self._env_done.get(key)
+        if not envq:  # closed before the env finished the episode: fine once, with what it reported of it
+            self._check_early_close(key)
         side = self._algo_open.pop(key, None) or AlgoSide()
+        self._algo_closed[key] = self._algo_closed.get(key, 0) + 1
         side.learning = learning
         side.extra.update(extra)
-        envq = self._env_done.get(key)
         if envq:
             self._emit(agent, envq.popleft(), side)
         else:
             if side.extra:  # refuse what cannot be stored now, at the call, not when the env ends the episode
                 dumps(side.extra, what=f"{side.origin} extra")
             self._algo_done.setdefault(key, deque()).append(side)
+
+    def _check_early_close(self, key: tuple[str, int, str]) -> None:
+        """A close ahead of the env's end is fine once, after TD errors; a second one, or one with nothing reported
+        since the previous close, closes one episode twice: :class:`PluginBroken` at that call."""
+        mode, slot, agent = key
+        closed, finished = self._algo_closed.get(key, 0), self._env_finished.get(key, 0)
+        whose = (f" of agent '{agent}'" if agent != SINGLE_AGENT else "") + (f" in env copy {slot}" if slot else "")
+        what = f"{mode} episode {closed + 1}{whose}"
+        algo = self.plugin_names()[1]
+        why = ("a second close of one episode gives each later one the TD errors of the one before; call it once per "
+               "episode")  # fmt: skip
+        if self._algo_done.get(key):
+            self._refused = True
+            raise PluginBroken(f"{algo} called ctx.end_episode() for {what} while the env has not finished episode "
+                               f"{finished + 1}, closed already: {why}")  # fmt: skip
+        side = self._algo_open.get(key)
+        if side is None or not side.reported():
+            since = "since the previous call" if closed else "before it"
+            self._refused = True
+            raise PluginBroken(f"{algo} called ctx.end_episode() for {what} before the env finished it, with no "
+                               f"ctx.td {since}: {why}")  # fmt: skip
 
     # -- env side ---------------------------------------------------------------------------------
     def env_end(self, agent: str, slot: int, env_side: EnvSide) -> None:
@@ -200,6 +263,7 @@ class EpisodeRecorder:
         if not self.wait_for_algo:
             self._emit(agent, env_side, self._algo_open.pop(key, None) or AlgoSide())
             return
+        self._env_finished[key] = self._env_finished.get(key, 0) + 1
         algoq = self._algo_done.get(key)
         if algoq:
             self._emit(agent, env_side, algoq.popleft())
@@ -207,6 +271,7 @@ class EpisodeRecorder:
         envq = self._env_done.setdefault(key, deque())
         envq.append(env_side)
         if len(envq) > self.max_backlog:  # kept: drain stores them when the run ends on this error
+            self._refused = True
             algo = self.plugin_names()[1]
             raise PluginBroken(
                 f"{algo} declares reports_td = True but has not closed any of the last {len(envq)} episodes the env "
@@ -310,21 +375,75 @@ class EpisodeRecorder:
             self.on_episode(EpisodeSummary(self.mode, agent, ep, float(ret), int(length), td, success, step))
 
     def drain(self) -> None:
-        """Emit every half-closed episode (end of run, crash, Ctrl-C): nothing the env finished is lost (a failure of
-        the writer, e.g. a row the database refused, is left for its close to raise)."""
+        """Emit every half-closed episode (end of run or mode, crash, Ctrl-C): nothing the env finished is lost (a
+        failure of the writer, e.g. a row the database refused, is left for its close to raise). Closes that do not
+        match the env's episodes are noted (:meth:`_note_unmatched`)."""
+        unmatched = self._note_unmatched()
         with self.writer.held_failures():
             for key, envq in list(self._env_done.items()):
                 mode, slot, agent = key
                 saved, self.mode = self.mode, mode
+                # one episode left open gets what was reported since the last close; of several, none can be told
+                side = None if key in unmatched else self._algo_open.pop(key, None)
                 while envq:
-                    side = self._algo_open.pop(key, None) or AlgoSide()
-                    self._emit(agent, envq.popleft(), side)
+                    self._emit(agent, envq.popleft(), side or AlgoSide())
+                    side = None
                 self.mode = saved
             for change in list(self._changes):  # its episode never ended: stored at the number it would have had
                 self._store_change(change, self.finished(change.mode) + 1)
         self._env_done.clear()
         self._algo_done.clear()
         self._algo_open.clear()
+        self._env_finished.clear()
+        self._algo_closed.clear()
+
+    def _note_unmatched(self) -> set[tuple[str, int, str]]:
+        """Note, once per mode, closes that did not match the env's episodes (each close takes the oldest episode not
+        yet closed, so TD errors went to other episodes); return the keys whose unclosed episodes get no TD then."""
+        # One episode left unclosed (a run that stopped right after the env's end) keeps what was reported since the
+        # last close, unnoted; several cannot be told apart. Unnoted too: a key the algorithm reported nothing of (an
+        # evaluation without TD), a run the user stopped, a run that already fails on a refused close.
+        if self._refused or self.stopped():
+            return set()
+        fewer: dict[str, list[tuple[str, int, str]]] = {}
+        more: dict[str, list[tuple[str, int, str]]] = {}
+        for key, envq in self._env_done.items():
+            side = self._algo_open.get(key)
+            if len(envq) > 1 and (self._algo_closed.get(key, 0) or (side is not None and side.reported())):
+                fewer.setdefault(key[0], []).append(key)
+        for key, algoq in self._algo_done.items():
+            if algoq:
+                more.setdefault(key[0], []).append(key)
+        algo = self.plugin_names()[1]
+        for mode, keys in fewer.items():
+            closed, finished, agents = self._counts(keys)
+            waiting = sum(len(self._env_done[k]) for k in keys)
+            lost = sum(len(side.td) for k in keys if (side := self._algo_open.get(k)) is not None)
+            text = (f"{algo} closed {closed} of the {finished} {mode} episodes the env finished{agents}: it must call "
+                    "ctx.end_episode() once per episode")  # fmt: skip
+            if closed:
+                text += (f" (each call closed the oldest episode still open, so the TD statistics of the {closed} it "
+                         "closed may hold other episodes' TD errors)")  # fmt: skip
+            text += f"; the {waiting} it did not close are stored without TD statistics"
+            if lost:
+                text += (f", and the {lost} TD error{'s' if lost > 1 else ''} reported "
+                         f"{'since its last close' if closed else 'for them'} are not stored")  # fmt: skip
+            self.note(text)
+        for mode, keys in more.items():
+            closed, finished, agents = self._counts(keys)
+            self.note(f"{algo} closed {closed} {mode} episode{'s' if closed > 1 else ''}{agents} but the env finished "
+                      f"{finished}: it must call ctx.end_episode() once per episode (each call closes the oldest "
+                      "episode not yet closed, so after an extra call every episode's TD statistics hold the TD errors "
+                      "reported for the one before)")  # fmt: skip
+        return {k for keys in fewer.values() for k in keys}
+
+    def _counts(self, keys: Sequence[tuple[str, int, str]]) -> tuple[int, int, str]:
+        """Closes and env ends of ``keys`` together, and `` (agent a)`` / `` (agents a, b)`` for a message."""
+        closed = sum(self._algo_closed.get(k, 0) for k in keys)
+        finished = sum(self._env_finished.get(k, 0) for k in keys)
+        names = sorted({str(k[2]) for k in keys if k[2] != SINGLE_AGENT})
+        agents = f" (agent{'s' if len(names) > 1 else ''} {', '.join(names)})" if names else ""
+        return closed, finished, agents
 
 
 # ---------------------------------------------------------------------------------------------
@@ -351,6 +470,9 @@ def _add_rules(side: EnvSide, info: Mapping[str, Any], recorder: EpisodeRecorder
             if not isinstance(rules, Mapping):
                 raise TypeError
             side.rules.add_step(list(rules.keys()), list(rules.values()))
+        except StrengthError as exc:
+            raise PluginBroken(f"{recorder.plugin_names()[0]}: info['{INFO_RULES}'] at "
+                               f"{recorder.where(agent, slot, side.length)}: {exc}") from None  # fmt: skip
         except (TypeError, ValueError):
             raise ValueError(
                 f"{recorder.plugin_names()[0]}: info['{INFO_RULES}'] must be a dict of rule name → strength (a number, "
@@ -379,6 +501,7 @@ class RecordedEnv(gym.Wrapper):
         self._recorder = recorder
         self._slot = slot
         self._agent = agent
+        recorder.register_agents([agent])
         self._current: EnvSide | None = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict]:
@@ -428,6 +551,8 @@ class RecordedParallelEnv:
         self.recorder = recorder
         self.slot = slot
         self.team = team
+        agents = list(env.possible_agents)
+        recorder.register_agents([TEAM_AGENT] if team else agents, team_members=agents if team else ())
         self.sides: dict[str, EnvSide] = {}
         #: Team mode: each agent's own return this game (rows for them only if they differ).
         self.agent_returns: dict[str, float] = {}
@@ -456,7 +581,7 @@ class RecordedParallelEnv:
             if change or (change is not None and not isinstance(change, Mapping)):
                 pending = self.recorder.change_started(change, self.recorder.where(str(agent), self.slot, 0))
                 break
-        names = ["team"] if self.team else list(self.env.agents)
+        names = [TEAM_AGENT] if self.team else list(self.env.agents)
         self.sides = {a: EnvSide(change=pending) for a in names}
         self.agent_returns = dict.fromkeys(self.env.agents, 0.0) if self.team else {}
         return obs, infos
@@ -467,24 +592,24 @@ class RecordedParallelEnv:
         rec = self.recorder
         rec.add_steps(len(actions) if rec.agent_steps else 1)
         if self.team:
-            side = self.sides.get("team")
+            side = self.sides.get(TEAM_AGENT)
             if side is not None:
                 for agent, reward in rewards.items():
-                    r = _finite(reward, rec, "team", self.slot, side.length + 1)
+                    r = _finite(reward, rec, TEAM_AGENT, self.slot, side.length + 1)
                     self.agent_returns[agent] = self.agent_returns.get(agent, 0.0) + r
                 side.ret += float(np.mean(list(rewards.values()))) if rewards else 0.0
                 side.length += 1
                 for info in infos.values():
                     if INFO_RULES in info or INFO_CHANGE in info:
-                        _add_rules(side, info, rec, "team", self.slot)
+                        _add_rules(side, info, rec, TEAM_AGENT, self.slot)
                         if info.get(INFO_RULES):
                             break
                 if not self.env.agents or all(terms.get(a, False) or truncs.get(a, False) for a in rewards):
                     info = next(iter(infos.values()), {})
                     side.success = _success(info)
                     side.terminated = any(terms.values())
-                    del self.sides["team"]
-                    self.recorder.env_end("team", self.slot, side)
+                    del self.sides[TEAM_AGENT]
+                    self.recorder.env_end(TEAM_AGENT, self.slot, side)
                     self._agent_rows(side)
             return obs, rewards, terms, truncs, infos
         for agent, reward in rewards.items():

@@ -46,11 +46,22 @@ class TDAccumulator:
         self._scalars: list[float] = []
 
     def add(self, deltas: Iterable[float] | float | np.ndarray) -> None:
-        """Append TD errors."""
+        """Append TD errors; anything but a number or an array-like of numbers is a TypeError saying what it got
+        (numpy would turn ``None`` into NaN silently)."""
         if isinstance(deltas, float | int | np.floating):
             self._scalars.append(float(deltas))
-        else:
-            self._chunks.append(np.asarray(deltas, dtype=np.float64).ravel())
+            return
+        try:
+            arr = np.asarray(deltas)
+        except (TypeError, ValueError):  # ragged nested lists
+            raise TypeError(f"TD errors must be a number or an array of numbers, got {typed_repr(deltas)}") from None
+        if arr.dtype.kind not in "biuf":
+            raise TypeError(f"TD errors must be a number or an array of numbers, got {typed_repr(deltas)}")
+        self._chunks.append(arr.astype(np.float64, copy=False).ravel())
+
+    def __len__(self) -> int:
+        """How many TD errors were added."""
+        return len(self._scalars) + sum(c.size for c in self._chunks)
 
     def array(self) -> np.ndarray:
         """All TD errors so far, in report order (chunks first when both kinds were used)."""
@@ -64,6 +75,32 @@ class TDAccumulator:
         return TDStats.of(self.array())
 
 
+class StrengthError(ValueError):
+    """A rule's firing strength that is not a finite number ≥ 0 (0: the rule did not fire)."""
+
+    def __init__(self, rule: Any, value: Any) -> None:
+        self.rule, self.value = rule, value
+        what = f"{value!r}" if isinstance(value, float | int) else typed_repr(value)
+        super().__init__(f"rule {str(rule)!r} has strength {what}: a strength must be a finite number ≥ 0 "
+                         "(0: not fired)")  # fmt: skip
+
+
+class LengthError(ValueError):
+    """Parallel sequences (rule ids and their strengths or totals) of different lengths."""
+
+
+def typed_repr(value: Any) -> str:
+    """``type repr`` of a bad value (the repr cut to 60 characters), for one-line messages."""
+    text = repr(value)
+    return f"{type(value).__name__} {text if len(text) <= 60 else text[:57] + '...'}"
+
+
+def _lengths(names: Sequence[str], seqs: Sequence[Any]) -> str:
+    """``1 ids and 2 strengths`` for sequences that do not match (len() of those that have one)."""
+    parts = [f"{len(s) if hasattr(s, '__len__') else '?'} {n}" for n, s in zip(names, seqs, strict=True)]
+    return ", ".join(parts[:-1]) + " and " + parts[-1]
+
+
 @dataclass
 class RuleCounter:
     """Sparse per-rule counts of an episode: steps with strength > 0 and the strength sum."""
@@ -71,22 +108,40 @@ class RuleCounter:
     fired: dict[str, list[float]] = field(default_factory=dict)
 
     def add_step(self, ids: Sequence[Any], strengths: Sequence[float]) -> None:
-        """One step's firing strengths (zero strengths are ignored)."""
+        """One step's firing strengths (zero strengths are ignored). A strength that is negative, NaN, infinite or no
+        number is a :class:`StrengthError`; ids and strengths of different lengths are a :class:`LengthError`."""
         fired = self.fired
-        for rule, s in zip(ids, strengths, strict=True):
-            s = float(s)
-            if s > 0.0 and not math.isnan(s):
-                slot = fired.get(str(rule))
-                if slot is None:
-                    fired[str(rule)] = [1, s]
-                else:
-                    slot[0] += 1
-                    slot[1] += s
+        try:
+            for rule, s in zip(ids, strengths, strict=True):
+                try:
+                    s = float(s)
+                except (TypeError, ValueError):
+                    raise StrengthError(rule, s) from None
+                if s > 0.0:
+                    if s == math.inf:
+                        raise StrengthError(rule, s)
+                    key = str(rule)
+                    slot = fired.get(key)
+                    if slot is None:
+                        fired[key] = [1, s]
+                    else:
+                        slot[0] += 1
+                        slot[1] += s
+                elif s != 0.0:  # negative or NaN (NaN > 0 is False as well)
+                    raise StrengthError(rule, s)
+        except StrengthError:
+            raise
+        except ValueError:  # zip(strict=True): one sequence ran out first
+            raise LengthError(_lengths(("ids", "strengths"), (ids, strengths))) from None
 
     def add_totals(self, ids: Sequence[Any], n_fired: Sequence[int], strength_sum: Sequence[float]) -> None:
-        """Totals of a whole episode (or part of it)."""
+        """Totals of a whole episode (or part of it); sequences of different lengths are a :class:`LengthError`."""
         fired = self.fired
-        for rule, n, s in zip(ids, n_fired, strength_sum, strict=True):
+        try:
+            rows = list(zip(ids, n_fired, strength_sum, strict=True))
+        except ValueError:
+            raise LengthError(_lengths(("ids", "n_fired", "strength_sum"), (ids, n_fired, strength_sum))) from None
+        for rule, n, s in rows:
             if n <= 0:
                 continue
             slot = fired.get(str(rule))
