@@ -3,14 +3,17 @@
 Groups: ``rltool.envs``, ``rltool.algos``, ``rltool.detectors``.  The entry-point name is the
 plugin id.  A plugin that fails to import, or whose ``Params`` break the contract (:func:`rltool.api.check_params`),
 is kept with its error and breaks nothing else; a name that two entry points register with different targets is
-used by neither (which one won would depend on the order of ``sys.path``).  ``RLTOOL_DISABLE_PLUGINS=a,b`` skips
-named plugins.  Any registered gymnasium id works as an env without a plugin.
+used by neither (which one won would depend on the order of ``sys.path``), nor is an env plugin's name that is also a
+registered gymnasium id (a stored run's env would name two envs).  ``RLTOOL_DISABLE_PLUGINS=a,b`` skips named plugins;
+``PACKAGE:NAME`` skips only that package's registration of a name.  Any registered gymnasium id works as an env
+without a plugin.
 """
 
 from __future__ import annotations
 
 import difflib
 import os
+import re
 import traceback
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
@@ -40,12 +43,17 @@ class PluginInfo:
     error_where: str | None = None
     #: The other entry points registering this name with another target (then neither is used).
     clashes: list[PluginInfo] = field(default_factory=list, repr=False)
+    #: An env plugin whose name is also a registered gymnasium id (then neither is used); set by :func:`get` and
+    #: :func:`mark_gym_clashes`, which look the ids up (discovery imports no env library).
+    gym_clash: bool = False
 
     def load(self) -> Any:
         """The plugin class or factory; raises :class:`PluginBroken` with the import or contract error, or when
         another entry point registers the same name."""
         if self.clashes:
             raise PluginBroken(self.clash_message())
+        if self.gym_clash:
+            raise PluginBroken(self.gym_clash_message())
         if self._obj is not None:
             return self._obj
         if self.error is not None:
@@ -58,9 +66,48 @@ class PluginInfo:
             self.error_detail = traceback.format_exc()
             self.error_where = _where(exc, self.value.split(":")[0].split(".")[0])
             raise PluginBroken(self.broken_message()) from None
+        self._check_kind(obj)
         self._check_params(obj)
+        self._check_methods(obj)
         self._obj = obj
         return obj
+
+    def _contract_error(self, message: str, obj: Any = None) -> PluginBroken:
+        """Mark the plugin broken by ``message`` (where: the definition of class ``obj``, when given and found)."""
+        self.error = message
+        self.error_where = _defined_at(obj) if obj is not None else None
+        return PluginBroken(self.broken_message())
+
+    def _check_kind(self, obj: Any) -> None:
+        """An env or algo entry point must name a subclass of :class:`rltool.api.EnvPlugin` or
+        :class:`rltool.api.AlgoPlugin`: rltool calls its ``Params``, ``make``/``train`` and the base's defaults."""
+        from rltool import api
+
+        base = {"env": api.EnvPlugin, "algo": api.AlgoPlugin}.get(self.kind)
+        if base is None or (isinstance(obj, type) and issubclass(obj, base)):
+            return  # detectors are checked where they are used
+        what = _what_is(obj)
+        if self.kind == "env" and _is_gym_env_class(obj):
+            hint = "wrap it in an EnvPlugin subclass whose make() returns it"
+        else:
+            hint = f"point the entry point at a class deriving from rltool.api.{base.__name__}"
+        raise self._contract_error(f"the entry point names {what}, not a subclass of rltool.api.{base.__name__}; "
+                                   f"{hint}")  # fmt: skip
+
+    def _check_methods(self, obj: Any) -> None:
+        """An env plugin must override ``make``, an algo plugin ``train`` (the base's only raise
+        NotImplementedError), and an algo's ``supports`` must be an :class:`rltool.api.Supports`."""
+        from rltool import api
+
+        if self.kind == "env" and obj.make is api.EnvPlugin.make:
+            raise self._contract_error(f"{obj.__name__} does not implement make(params, *, seed=None, "
+                                       "render_mode=None), which builds its env", obj)  # fmt: skip
+        if self.kind == "algo":
+            if obj.train is api.AlgoPlugin.train:
+                raise self._contract_error(f"{obj.__name__} does not implement train(ctx, params)", obj)
+            if not isinstance(obj.supports, api.Supports):
+                raise self._contract_error(f"{obj.__name__}.supports is {_what_is(obj.supports)}, not an "
+                                           "rltool.api.Supports", obj)  # fmt: skip
 
     def _check_params(self, obj: Any) -> None:
         """Mark the plugin broken when its ``Params`` class breaks the contract (a default of the wrong type or out
@@ -70,7 +117,13 @@ class PluginInfo:
 
         params_cls = getattr(obj, "Params", None)
         if not (isinstance(params_cls, type) and issubclass(params_cls, Params)):
-            return  # detectors, factories; the runner names a plugin without Params itself
+            if self.kind not in ("env", "algo"):
+                return  # detectors take keyword arguments
+            plain = isinstance(params_cls, type)
+            hint = (f"derive it from rltool.api.Params (class {params_cls.__name__}(Params), with @dataclass)" if plain
+                    else "set it to a dataclass deriving from rltool.api.Params (or leave it out: no parameters)")
+            raise self._contract_error(f"{obj.__name__}.Params is {_what_is(params_cls)}, not a subclass of "
+                                       f"rltool.api.Params; {hint}", obj)  # fmt: skip
         try:
             check_params(params_cls)
         except ParamError as exc:
@@ -85,6 +138,18 @@ class PluginInfo:
     def broken_message(self) -> str:
         """One line naming the plugin, its package and the error."""
         return f"{self.kind} plugin '{self.name}' ({self.package} {self.version}) is broken: {self.error}"
+
+    def gym_clash_message(self) -> str:
+        """One line saying that this env plugin's name is also a gymnasium id, and what to do."""
+        from importlib.metadata import version
+
+        import gymnasium as gym
+
+        target = gym.spec(self.name).entry_point
+        return (f"env name '{self.name}' is both a gymnasium id (gymnasium {version('gymnasium')}: {target}) and an "
+                f"env plugin of {self.package} {self.version} ({self.value}); rltool uses neither: rename the plugin's "
+                f"entry point, or disable it (RLTOOL_DISABLE_PLUGINS={_norm(self.package)}:{self.name}) to run "
+                "gymnasium's env")  # fmt: skip
 
     def registrations(self) -> list[PluginInfo]:
         """This entry point and those registering the same name with other targets, by package and target."""
@@ -111,45 +176,65 @@ class PluginInfo:
 
 
 def disabled() -> set[str]:
-    """Plugin names listed in ``RLTOOL_DISABLE_PLUGINS``."""
+    """The entries of ``RLTOOL_DISABLE_PLUGINS`` as written: ``NAME`` (every registration of that name) or
+    ``PACKAGE:NAME`` (that package's only, e.g. to use the other side of a clash)."""
     raw = os.environ.get("RLTOOL_DISABLE_PLUGINS", "")
     return {p.strip() for p in raw.split(",") if p.strip()}
+
+
+def _norm(package: str) -> str:
+    """A distribution name as pip compares them (``My_Pkg`` is ``my-pkg``)."""
+    return re.sub(r"[-_.]+", "-", package).lower()
+
+
+def _entry_matches(entry: str, name: str, package: str) -> bool:
+    """Whether a ``RLTOOL_DISABLE_PLUGINS`` entry (``NAME`` or ``PACKAGE:NAME``) names ``package``'s ``name``."""
+    pkg, sep, bare = entry.partition(":")
+    return (bare == name and _norm(pkg) == _norm(package)) if sep else entry == name
+
+
+def is_disabled(name: str, package: str) -> bool:
+    """Whether ``RLTOOL_DISABLE_PLUGINS`` skips ``package``'s registration of ``name``."""
+    return any(_entry_matches(entry, name, package) for entry in disabled())
+
+
+def _package_of(ep: EntryPoint) -> str:
+    return ep.dist.metadata["Name"] if ep.dist is not None else "?"
 
 
 def disabled_message(name: str, kind: str | None = None) -> str | None:
     """What to say of ``name`` when ``RLTOOL_DISABLE_PLUGINS`` hides an installed plugin of that name (of ``kind``,
     or of any kind), so that it is not reported as unknown; None when it hides none."""
-    if name not in disabled():
-        return None
     for k in [kind] if kind else list(GROUPS):
-        if any(ep.name == name for ep in entry_points(group=GROUPS[k])):
+        if any(ep.name == name and is_disabled(ep.name, _package_of(ep)) for ep in entry_points(group=GROUPS[k])):
             return (f"{k} plugin '{name}' is installed but disabled by RLTOOL_DISABLE_PLUGINS="
                     f"{os.environ.get('RLTOOL_DISABLE_PLUGINS', '')} (take it out of that list to use it)")
     return None
 
 
 def disabled_unknown() -> list[tuple[str, str]]:
-    """The names in ``RLTOOL_DISABLE_PLUGINS`` that no installed plugin has, each with a did-you-mean hint."""
-    installed = {ep.name for group in GROUPS.values() for ep in entry_points(group=group)}
-    return [(name, f"; did you mean '{close[0]}'?" if (close := difflib.get_close_matches(name, installed, n=1))
-             else "") for name in sorted(disabled() - installed)]  # fmt: skip
+    """The entries of ``RLTOOL_DISABLE_PLUGINS`` that match no installed plugin, each with a did-you-mean hint."""
+    installed = [(ep.name, _package_of(ep)) for group in GROUPS.values() for ep in entry_points(group=group)]
+    spelled = {name for name, _ in installed} | {f"{_norm(pkg)}:{name}" for name, pkg in installed}
+    unknown = [e for e in disabled() if not any(_entry_matches(e, name, pkg) for name, pkg in installed)]
+    return [(entry, f"; did you mean '{close[0]}'?" if (close := difflib.get_close_matches(entry, spelled, n=1))
+             else "") for entry in sorted(unknown)]  # fmt: skip
 
 
 def discover(kind: str) -> dict[str, PluginInfo]:
     """All plugins of ``kind`` ('env', 'algo', 'detector') from entry-point metadata only."""
     group = GROUPS[kind]
-    skip = disabled()
     found: dict[str, PluginInfo] = {}
     for ep in entry_points(group=group):
-        if ep.name in skip:
+        package = _package_of(ep)
+        if is_disabled(ep.name, package):
             continue
-        dist = ep.dist
         info = PluginInfo(
             name=ep.name,
             kind=kind,
             value=ep.value,
-            package=dist.metadata["Name"] if dist is not None else "?",
-            version=dist.version if dist is not None else "?",
+            package=package,
+            version=ep.dist.version if ep.dist is not None else "?",
             entry_point=ep,
         )
         first = found.setdefault(ep.name, info)
@@ -185,6 +270,46 @@ def _where(exc: BaseException, package: str) -> str | None:
     return f"{frame.filename}:{frame.lineno} in {frame.name}: {(frame.line or '').strip()}"
 
 
+def mark_gym_clashes(infos: list[PluginInfo], ids: set[str]) -> None:
+    """Mark the env plugins whose name is one of the gymnasium ``ids`` (used by neither, as a clash is)."""
+    for info in infos:
+        if info.kind == "env" and info.name in ids:
+            info.gym_clash = True
+
+
+def _defined_at(obj: Any) -> str | None:
+    """``file:line: class X(...):`` where class ``obj`` is defined, or None (no source, not a class)."""
+    import inspect
+
+    try:
+        lines, start = inspect.getsourcelines(obj)
+        path = inspect.getsourcefile(obj)
+    except (OSError, TypeError):
+        return None
+    return f"{path}:{start}: {lines[0].strip()}" if lines else None
+
+
+def _what_is(obj: Any) -> str:
+    """How an error names what a plugin gave: ``None``, ``the class X``, ``the function f``, ``a str``."""
+    import inspect
+
+    if obj is None:
+        return "None"
+    if isinstance(obj, type):
+        return f"the class {obj.__module__}.{obj.__qualname__}"
+    if inspect.isfunction(obj) or inspect.isbuiltin(obj):
+        return f"the function {obj.__module__}.{obj.__qualname__}"
+    return f"a {type(obj).__name__}"
+
+
+def _is_gym_env_class(obj: Any) -> bool:
+    """Whether ``obj`` is a gymnasium Env or PettingZoo ParallelEnv class (imports neither unless loaded)."""
+    import sys
+
+    bases = [getattr(sys.modules.get(m), n, None) for m, n in (("gymnasium", "Env"), ("pettingzoo", "ParallelEnv"))]
+    return isinstance(obj, type) and any(isinstance(b, type) and issubclass(obj, b) for b in bases)
+
+
 def _gym_ids() -> list[str]:
     import gymnasium as gym
 
@@ -195,14 +320,17 @@ def get(kind: str, name: str) -> PluginInfo:
     """The plugin ``name`` of ``kind``; raises :class:`PluginNotFound` with the closest match."""
     plugins = discover(kind)
     if name in plugins:
-        return plugins[name]
+        info = plugins[name]
+        if kind == "env" and not info.clashes:
+            mark_gym_clashes([info], set(_gym_ids()))
+        return info
+    ids = _gym_ids() if kind == "env" else []
+    if name in ids:  # a plugin of that name disabled, or none: gymnasium's env
+        return gym_plugin_info(name)
     hidden = disabled_message(name, kind)
     if hidden:
         raise PluginNotFound(hidden, kind)
     if kind == "env":
-        ids = _gym_ids()
-        if name in ids:
-            return gym_plugin_info(name)
         candidates = list(plugins) + ids
     else:
         candidates = list(plugins)

@@ -62,6 +62,14 @@ class RunSpec:
     algo_base: dict[str, Any] = field(default_factory=dict)
     #: Where a setting given outside the command line came from (config key → its file), for messages.
     origins: dict[str, str] = field(default_factory=dict)
+    #: With ``env_base``/``algo_base`` from a stored run: its stored versions (``plugin:PACKAGE`` → version), named
+    #: when the installed plugin refuses a stored value; ``base_settable``: whether ``--set`` can replace one (not
+    #: for ``rltool eval``).
+    base_versions: dict[str, str] = field(default_factory=dict)
+    base_settable: bool = True
+    #: Stored params the installed plugin no longer has, left out of ``env_base``/``algo_base`` by
+    #: :func:`spec_from_run` (``--set`` cannot remove a stored key): group → {key: stored value}.
+    dropped: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def given(self, key: str, flag: str, value: Any = None) -> str:
         """How a message names setting ``key``: ``seed in F.toml`` when a config file gave it, else its flag
@@ -145,18 +153,15 @@ def resolve(spec: RunSpec) -> Resolved:
     """Find both plugins, validate every parameter and the pairing; nothing is stored yet."""
     env_info = registry.get("env", spec.env)
     algo_info = registry.get("algo", spec.algo)
-    env_plugin = env_info.instance()
+    env_plugin = env_info.instance()  # loading checked Params, make/train and the base class
     algo_plugin = algo_info.instance()
-    for plugin, info in ((env_plugin, env_info), (algo_plugin, algo_info)):
-        if not hasattr(plugin, "Params"):
-            raise PluginBroken(f"{info.kind} plugin '{info.name}' ({info.package}) has no Params class")
-    env_vals, algo_vals = split_overrides(
-        spec.overrides, env_plugin.Params, algo_plugin.Params, spec.env, spec.algo
-    )
-    env_base = env_plugin.Params.inherit(spec.env_base, env_vals)
-    algo_base = algo_plugin.Params.inherit(spec.algo_base, algo_vals)
-    env_params = env_plugin.Params.from_dict({**env_base, **env_vals}, owner=spec.env)
-    algo_params = algo_plugin.Params.from_dict({**algo_base, **algo_vals}, owner=spec.algo)
+    env_cls, algo_cls = env_plugin.Params, algo_plugin.Params
+    env_vals, algo_vals = split_overrides(spec.overrides, env_cls, algo_cls, spec.env, spec.algo)
+    both = set(env_cls.field_names()) & set(algo_cls.field_names())  # a --set hint needs env./algo. for these
+    env_params = _inherited_params(spec, "env", env_info, env_cls, env_cls.inherit(spec.env_base, env_vals),
+                                   env_vals, both)  # fmt: skip
+    algo_params = _inherited_params(spec, "algo", algo_info, algo_cls, algo_cls.inherit(spec.algo_base, algo_vals),
+                                    algo_vals, both)  # fmt: skip
     for budget_key, value in (("episodes", spec.episodes), ("steps", spec.steps)):
         if value is not None and value < 1:
             raise ParamError(f"the {budget_key} budget ({spec.given(budget_key, '--' + budget_key)}) must be >= 1, "
@@ -187,6 +192,47 @@ def resolve(spec: RunSpec) -> Resolved:
     )  # fmt: skip
 
 
+def _inherited_params(
+    spec: RunSpec, group: str, info: registry.PluginInfo, cls: type[Params], base: Mapping[str, Any],
+    given: Mapping[str, Any], ambiguous: set[str],
+) -> Params:
+    """``group``'s params from a stored run's ``base`` under the stage's ``given`` values. A stored value the installed
+    plugin refuses (its range narrowed, its type changed) is refused saying it comes from that run's stored config,
+    the plugin version the run was made with, and what to do (``--set`` it; for ``rltool eval``, the old version)."""
+    owner = spec.env if group == "env" else spec.algo
+    try:
+        return cls.from_dict({**base, **given}, owner=owner)
+    except ParamError as exc:
+        if spec.parent_id is None or not base:
+            raise
+        try:
+            cls.from_dict(given, owner=owner)
+        except ParamError:
+            raise exc from None  # the stage's own value is refused, whatever it inherits
+        inherited = [k for k in base if k not in given]
+        culprits = [k for k in inherited if _refused(cls, {**given, k: base[k]}, owner)] or inherited
+        stored = spec.base_versions.get(f"plugin:{info.package}")
+        made = (f", made with {info.package} {stored}" if stored else "") + (
+            f"; {info.package} {info.version} is installed" if stored and stored != info.version else "")
+        keys = ", ".join(culprits)
+        if spec.base_settable:
+            sets = " ".join(f"--set {group + '.' if k in ambiguous else ''}{k}=VALUE" for k in culprits)
+            todo = f"give a value the installed plugin accepts with {sets}"
+        else:
+            todo = f"install {info.package} {stored} to evaluate the run" if stored and stored != info.version else (
+                "the installed plugin does not accept the stored value")
+        raise ParamError(f"{exc} ({keys} from run {spec.parent_id}'s stored {group} params{made}): {todo}") from None
+
+
+def _refused(cls: type[Params], values: Mapping[str, Any], owner: str) -> bool:
+    """Whether ``cls`` refuses ``values`` (the values alone, the rest defaults)."""
+    try:
+        cls.from_dict(values, owner=owner)
+    except ParamError:
+        return True
+    return False
+
+
 def check_pairing(
     env_plugin: EnvPlugin,
     env_params: Params,
@@ -196,9 +242,11 @@ def check_pairing(
     algo_params: Params | None = None,
     store: Store | None = None,
     lineage: Mapping[str, Any] | None = None,
+    env_package: tuple[str, str] | None = None,
 ) -> None:
     """Fail before the run starts when the algorithm cannot train on the env (or with these params); ``lineage``:
-    a ``--from`` stage's, passed on to a plugin whose check_pairing takes it."""
+    a ``--from`` stage's, passed on to a plugin whose check_pairing takes it; ``env_package``: (name, version) of the
+    env's package, named when its make() fails."""
     if algo_params is not None:
         params = inspect.signature(algo_plugin.check_pairing).parameters
         takes = "lineage" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
@@ -212,6 +260,8 @@ def check_pairing(
         raise ParamError(f"{env_name} cannot be made with these parameters: {type(exc).__name__}: {exc}") from None
     except gym_error.DependencyNotInstalled as exc:  # e.g. Box2D for LunarLander
         raise ParamError(f"{env_name} needs a package that is not installed: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - a plugin's own failure (a licence, a file, a bug): one line, no file
+        raise PluginBroken(_make_failed(env_plugin, env_name, env_package, exc)) from None
     import gymnasium as gym
 
     if not (isinstance(env, gym.Env) or is_parallel_env(env)):  # a plugin's make() that forgot its return
@@ -242,6 +292,17 @@ def check_pairing(
             env.close()
         except Exception:  # noqa: BLE001, S110
             pass
+
+
+def _make_failed(env_plugin: EnvPlugin, env_name: str, package: tuple[str, str] | None, exc: Exception) -> str:
+    """One line for a make() that raised: the env, its package, the error, and the line of the plugin's own code
+    that raised it (when in its package)."""
+    pkg = f" ({package[0]} {package[1]})" if package else ""
+    if package and package[0] == "gymnasium":
+        return f"env '{env_name}'{pkg} could not be made: {_one_line(exc)}"
+    where = registry._where(exc, type(env_plugin).__module__.split(".")[0])  # noqa: SLF001 - the registry's helper
+    at = f" (at {where})" if where else ""
+    return f"env plugin '{env_name}'{pkg}: make() failed: {_one_line(exc)}{at}"
 
 
 def versions(env_package: tuple[str, str], algo_package: tuple[str, str]) -> dict[str, str]:
@@ -295,9 +356,9 @@ class _Signals:
 #: A further Ctrl-C while training interrupts at once when the algorithm has not read the first stop request for
 #: this long (its loop never checks ``should_stop()``); otherwise it is ignored until the final checkpoint is saved.
 UNHEEDED_AFTER_S = 5.0
-#: Said once when a further Ctrl-C comes while the algorithm stops and saves its final checkpoint.
-STILL_STOPPING = ("note: still stopping: the run saves its final checkpoint first; a further Ctrl-C is ignored "
-                  "(kill -9 ends it at once, as crashed)\n")
+#: Said once when a further Ctrl-C comes while the algorithm stops (and saves a final checkpoint, if it keeps one).
+STILL_STOPPING = ("note: still stopping: the algorithm ends its training first (saving its final checkpoint, if it "
+                  "keeps one); a further Ctrl-C is ignored (kill -9 ends it at once, as crashed)\n")
 
 
 class _StopOnSignal(_Signals):
@@ -419,7 +480,7 @@ def prepare(store: Store, spec: RunSpec, *, stage: bool = True) -> Resolved:
     if stage and spec.parent_id is not None:
         res.lineage = lineage_of(store, spec, res)
     check_pairing(res.env_plugin, res.env_params, res.algo_plugin, spec.env, spec.algo, res.algo_params, store,
-                  lineage=res.lineage)  # fmt: skip
+                  lineage=res.lineage, env_package=res.env_package)  # fmt: skip
     if res.lineage is not None:
         res.algo_plugin.check_stage(res.lineage, res.env_params, res.algo_params)
     _check_artifacts_root(store)
@@ -587,13 +648,44 @@ def spec_from_run(store: Store, ref: str, overrides: Mapping[str, Any]) -> RunSp
         raise UsageError(
             f"run {run_id} is an evaluation (rltool eval) of run {of}, not a training run; use --from {of}"
         )
-    return RunSpec(
+    spec = RunSpec(
         env=row["env"], algo=row["algo"], overrides=dict(overrides),
         episodes=cfg["budget"]["episodes"], steps=cfg["budget"]["steps"], seed=row["seed"],
         name=None, tags=list(row["tags"] or []), eval_episodes=cfg["eval"]["episodes"],
         eval_mode=cfg["eval"]["mode"], parent_id=run_id, env_base=dict(row["env_params"]),
-        algo_base=dict(row["algo_params"]),
+        algo_base=dict(row["algo_params"]), base_versions=dict(row.get("versions") or {}),
     )  # fmt: skip
+    for group, name in (("env", spec.env), ("algo", spec.algo)):
+        try:
+            fields = set(registry.get(group, name).instance().Params.field_names())
+        except Exception:  # noqa: BLE001 - a plugin gone, disabled or broken: resolving the spec says so
+            continue
+        base = spec.env_base if group == "env" else spec.algo_base
+        gone = {k: base.pop(k) for k in list(base) if k not in fields}
+        if gone:
+            spec.dropped[group] = gone
+    return spec
+
+
+def dropped_notes(spec: RunSpec) -> list[str]:
+    """What a ``--from`` stage says of the stored params it left out (:attr:`RunSpec.dropped`): which, and why."""
+    notes = []
+    for group, gone in spec.dropped.items():
+        name = spec.env if group == "env" else spec.algo
+        try:
+            info = registry.get(group, name)
+            now = f" in {info.package} {info.version}"
+            stored = spec.base_versions.get(f"plugin:{info.package}")
+            made = f" (the run was made with {info.package} {stored})" if stored else ""
+        except Exception:  # noqa: BLE001 - dropped only when it loaded a moment ago
+            now = made = ""
+        what = ", ".join(f"{k}={v!r}" for k, v in gone.items())
+        one = len(gone) == 1
+        notes.append(f"run {spec.parent_id}'s stored {group} param{'' if one else 's'} {what} {'is' if one else 'are'}"
+                     f" not {'a parameter' if one else 'parameters'} of {name}{now} any more{made}, so this stage "
+                     f"leaves {'it' if one else 'them'} out (renamed or dropped by the plugin: --set the new name if "
+                     "there is one)")  # fmt: skip
+    return notes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -665,6 +757,7 @@ def evaluate_run(
         env=row["env"], algo=row["algo"], seed=row["seed"] if seed is None else seed, episodes=1,
         tags=list(dict.fromkeys(list(row["tags"] or []) + ["eval"])), eval_episodes=episodes, eval_mode=mode,
         parent_id=run_id, env_base=env_base, algo_base=dict(row["algo_params"]),
+        base_versions=dict(row.get("versions") or {}), base_settable=False,
     )  # fmt: skip
     path = read.verified_file(matching.iloc[-1])  # the file is the one stored
     evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": path,

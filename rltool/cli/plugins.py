@@ -23,7 +23,8 @@ def plugins(
     as_json: JsonOption = False,
 ) -> None:
     """List plugins: name, kind, package and version (reads entry-point metadata only); a name that two entry points
-    register is listed once per package and marked 'clash' (rltool uses neither)."""
+    register is listed once per package and marked 'clash' (rltool uses neither), as ``--check`` marks an env plugin
+    named like a gymnasium id."""
     if ctx.invoked_subcommand is not None:
         return
     from rltool import registry
@@ -32,12 +33,16 @@ def plugins(
     if kind is not None and kind not in registry.GROUPS:
         raise UsageError(registry.not_found_message("kind", kind, list(registry.GROUPS)))
     infos = [i for i in registry.discover_all() if kind is None or i.kind == kind]
+    if check:  # the listing itself imports no env library, so only --check looks the gymnasium ids up
+        registry.mark_gym_clashes([i for i in infos if not i.clashes], set(registry.gym_ids()))
     rows = []
     for info in infos:
         row = {"name": info.name, "kind": info.kind, "package": info.package, "version": info.version}
         if info.clashes:
             others = ", ".join(f"{i.package} {i.version} ({i.value})" for i in info.clashes)
             row["status"], row["description"] = "clash", f"{info.value}; also registered by {others}"
+        elif info.gym_clash:
+            row["status"], row["description"] = "clash", f"{info.value}; also a registered gymnasium id"
         elif check:
             try:
                 row["status"], row["description"] = "ok", info.description()
@@ -46,11 +51,7 @@ def plugins(
         rows.append(row)
     broken = [f"{r['kind']} {r['name']}" for r in rows if r.get("status") == "broken"]
     clashes = list({(i.kind, i.name): i.clash_message() for i in infos if i.clashes}.values())
-    ids = set(registry.gym_ids()) if check else set()  # the listing itself imports no env library
-    for r in rows:  # a plugin of a gymnasium id's name is what that name runs: say so, it is easy to miss
-        if r["kind"] == "env" and r["name"] in ids:
-            typer.echo(f"note: env plugin '{r['name']}' ({r['package']}) has the name of a gymnasium id; "
-                       f"'rltool run {r['name']} ...' runs the plugin, not gymnasium's env", err=True)  # fmt: skip
+    clashes += [i.gym_clash_message() for i in infos if i.gym_clash]
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         _report(broken, clashes, check)
@@ -73,9 +74,9 @@ def plugins(
 
 
 def _report(broken: list[str], clashes: list[str], check: bool) -> None:
-    """Say which names two entry points register (a note; with ``--check`` an error) and, for ``--check``, which
-    plugins do not load; ``--check`` then fails (exit 1), so that it can gate a CI job. Which plugins
-    ``RLTOOL_DISABLE_PLUGINS`` hides, and which of its names match no plugin (a typo there hides nothing)."""
+    """Say which names two entry points (or a plugin and gymnasium) register (a note; with ``--check`` an error) and,
+    for ``--check``, which plugins do not load; ``--check`` then fails (exit 1), so that it can gate a CI job. Which
+    plugins ``RLTOOL_DISABLE_PLUGINS`` hides, and which of its entries match no plugin (a typo there hides nothing)."""
     from rltool import registry
 
     hidden = sorted(registry.disabled() - {n for n, _ in registry.disabled_unknown()})

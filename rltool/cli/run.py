@@ -160,6 +160,8 @@ def run(
         env, algo = env or cfg.get("env"), algo or cfg.get("algo")
         if env and env != spec.env or algo and algo != spec.algo:
             raise UsageError(f"--from {from_run} repeats {spec.env} {spec.algo}; leave ENV and ALGO out or match them")
+        for note in runner.dropped_notes(spec):  # once, before a sweep's seeds resolve the spec each
+            typer.echo(f"note: {note}", err=True)
         _note_fresh_weights(store, spec)
     else:
         env = env or cfg.get("env")
