@@ -4,6 +4,7 @@ installed names the run's plugin and the packages it was made with, not 'unknown
 from __future__ import annotations
 
 import sqlite3
+from importlib.metadata import version
 from pathlib import Path
 
 import pytest
@@ -132,8 +133,12 @@ def test_a_run_whose_plugin_is_gone_says_so_for_eval_and_from(tmp_path: Path) ->
     assert res.exit_code == 2 and "unknown env 'gonegone'" in res.output
 
 
-def test_an_env_plugin_with_a_gymnasium_ids_name_is_noted_by_plugins_check() -> None:
+def test_an_env_plugin_with_a_gymnasium_ids_name_is_a_clash_for_plugins_check() -> None:
     res = CliRunner().invoke(app, ["plugins", "--check"], env={"COLUMNS": "400"})
-    assert ("note: env plugin 'Acrobot-v1' (gonepkg) has the name of a gymnasium id; 'rltool run Acrobot-v1 ...' runs "
-            "the plugin, not gymnasium's env") in res.output  # fmt: skip
-    assert "note: env plugin 'gonewalk'" not in res.output
+    assert res.exit_code == 1
+    assert (f"error: env name 'Acrobot-v1' is both a gymnasium id (gymnasium {version('gymnasium')}: "
+            "gymnasium.envs.classic_control.acrobot:AcrobotEnv) and an env plugin of gonepkg 0.3 "
+            "(gonepkg.plug:WalkEnv); "
+            "rltool uses neither: rename the plugin's entry point, or disable it (RLTOOL_DISABLE_PLUGINS="
+            "gonepkg:Acrobot-v1) to run gymnasium's env") in res.output.splitlines()  # fmt: skip
+    assert "gonewalk" not in " ".join(ln for ln in res.output.splitlines() if ln.startswith("error: env name"))
