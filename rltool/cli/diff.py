@@ -18,7 +18,7 @@ def flat(row: dict[str, Any]) -> dict[str, Any]:
     out["tags"] = list(row.get("tags") or [])
     out.update({f"budget.{k}": v for k, v in (cfg.get("budget") or {}).items()})
     out.update({f"eval.{k}": v for k, v in (cfg.get("eval") or {}).items()})
-    out.update({f"grid.{k}": v for k, v in (cfg.get("grid") or {}).items()})
+    out.update({f"grid.{k}": _grid_value(row, k, v) for k, v in (cfg.get("grid") or {}).items()})
     for key, source in (cfg.get("sources") or {}).items():  # the run and file a name like init_from resolved to
         out.update({f"sources.{key}.{k}": v for k, v in source.items()} if isinstance(source, dict)
                    else {f"sources.{key}": source})  # fmt: skip
@@ -29,6 +29,19 @@ def flat(row: dict[str, Any]) -> dict[str, Any]:
             out[f"{group}.{key}"] = value
     out.update({f"versions.{k}": v for k, v in sorted((row.get("versions") or {}).items()) if k != "platform"})
     return out
+
+
+def _grid_value(row: dict[str, Any], key: str, given: Any) -> Any:
+    """A grid value as the param it set was typed (the config keeps the text given, ``--grid beta=0.1``: 0.1 as a
+    number, as ``algo.beta`` says); the text where the param is not found in either group."""
+    group, dot, bare = key.partition(".")
+    if dot and group in ("env", "algo"):
+        groups = [row.get(f"{group}_params") or {}]
+    else:
+        bare = key
+        groups = [row.get("algo_params") or {}, row.get("env_params") or {}]  # as split_overrides routes a bare key
+    found = [params[bare] for params in groups if bare in params]
+    return found[0] if found else given
 
 
 def _cell(value: Any) -> str:

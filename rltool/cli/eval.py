@@ -8,14 +8,16 @@ from typing import Annotated, Any
 
 import typer
 
-from rltool.cli.common import DbOption, JsonOption, open_db, whole_number
+from rltool.cli.common import DbOption, open_db, whole_number
 from rltool.errors import UsageError, choose
 
 CHECKPOINTS = ("final", "best")
 
 
 def eval_run(
-    run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
+    run: Annotated[
+        str, typer.Argument(help="Run id, name or 'latest' (the newest training run, not an evaluation).")
+    ] = "latest",
     checkpoint: Annotated[str, typer.Option(help="final | best | step-N (saved with save_freq)")] = "final",
     episodes: Annotated[
         int, typer.Option("--episodes", "-e", parser=whole_number, metavar="<int>", help="Games (episodes) per mode.")
@@ -33,11 +35,16 @@ def eval_run(
     quiet: Annotated[
         bool, typer.Option("--quiet", "-q", help="No table and no notes (the exit code tells the status).")
     ] = False,
-    as_json: JsonOption = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the evaluation run's summary as JSON (also when interrupted).")
+    ] = False,
     db: DbOption = None,
 ) -> None:
     """Evaluate RUN's checkpoint; the games are stored as a child run with their mode."""
+    import time
+
     from rltool import runner
+    from rltool.errors import Interrupted
     from rltool.store import read
 
     if checkpoint not in CHECKPOINTS and not re.fullmatch(r"step-\d+", checkpoint):
@@ -47,19 +54,32 @@ def eval_run(
     if mode not in runner.EVAL_MODES:
         raise choose("--mode", mode, runner.EVAL_MODES)
     store = open_db(db, create=False)  # the run to evaluate is stored in it
-    parent = read.resolve_run(store, run)  # before the child run exists ('latest' would name it)
+    parent = read.resolve_run(store, run, training=True)  # before the child run exists ('latest' would name it)
     note = regime_note(store, parent, final_regime)
-    result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode, seed=seed,
-                                 final_regime=final_regime, on_start=None if quiet else _notes(mode))  # fmt: skip
+    started: list[int] = []
+    notes = None if quiet else _notes(mode)
+
+    def on_start(run_id: int, res: Any) -> None:
+        started.append(run_id)
+        if notes:
+            notes(run_id, res)
+
+    t0 = time.perf_counter()
+    try:
+        result = runner.evaluate_run(store, str(parent), checkpoint=checkpoint, episodes=episodes, mode=mode,
+                                     seed=seed, final_regime=final_regime, on_start=on_start)  # fmt: skip
+    except Interrupted:
+        if as_json and started:  # a script still gets the summary so far (its status says interrupted)
+            typer.echo(json.dumps(summary(store, started[0], time.perf_counter() - t0), indent=2, default=str))
+        raise
     if note and not quiet:
         typer.echo(f"note: {note}", err=True)
     if quiet and not as_json:
         return
-    rows = summarise(read.episodes(store, result.run_id))
     if as_json:
-        # the evaluation run's id as `runs`/`show --json` name it, and the run evaluated
-        typer.echo(json.dumps({"id": result.run_id, "parent_id": parent, "modes": rows}, indent=2))
+        typer.echo(json.dumps(summary(store, result.run_id, time.perf_counter() - t0), indent=2, default=str))
         return
+    rows = summarise(read.episodes(store, result.run_id))
     from rich.table import Table
 
     from rltool.cli.common import console, print_table
@@ -74,6 +94,32 @@ def eval_run(
         success = "-" if r["success"] is None else f"{r['success']:.2f}"
         table.add_row(r["mode"], *((r["agent"],) if several else ()), str(r["games"]), *numbers, success)
     print_table(console(), table)
+
+
+#: The keys of ``run --json``'s summary that an evaluation's summary shares (its training keys say nothing here).
+_RUN_KEYS = ("id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "wall_s")
+
+
+def summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
+    """``eval --json``: the evaluation run as ``run --json`` names a run (``id``, ``status``, ``seed``,
+    ``n_episodes``, ``n_steps`` ..., and ``eval_deterministic``/``eval_stochastic`` in its shape), the run it
+    evaluated (``parent_id``), the checkpoint and games per mode asked for, and ``modes``, the table's rows."""
+    from rltool.cli.run import _summary
+    from rltool.store import read
+
+    row = read.run(store, run_id)
+    evaluation = (row["config"] or {}).get("evaluation") or {}
+    final_eval = (row["config"] or {}).get("eval") or {}
+    base = _summary(store, run_id, wall)
+    out = {k: base[k] for k in _RUN_KEYS}
+    parent = row["parent_id"]
+    out["parent_id"] = None if parent is None or parent != parent else int(parent)
+    out["checkpoint"] = evaluation.get("checkpoint")
+    out["episodes_per_mode"] = final_eval.get("episodes")  # asked for; the modes' games say how many were played
+    out["env_regime"] = evaluation.get("env_regime")
+    out.update({k: v for k, v in base.items() if k.startswith("eval_")})
+    out["modes"] = summarise(read.episodes(store, run_id))
+    return out
 
 
 def regime_note(store: Any, run_id: int, final_regime: bool) -> str | None:

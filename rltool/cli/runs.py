@@ -10,6 +10,9 @@ import typer
 
 from rltool.cli.common import DbOption, JsonOption, console, note_name_taken, open_db, print_table
 
+#: How many of the newest runs ``runs`` lists by default.
+LIMIT = 50
+
 
 def _ts(value: Any, short: bool = False) -> str:
     if value is None or value != value:
@@ -19,19 +22,22 @@ def _ts(value: Any, short: bool = False) -> str:
 
 
 def runs(
-    env: Annotated[str | None, typer.Option(help="Only runs of this env.")] = None,
-    algo: Annotated[str | None, typer.Option(help="Only runs of this algo.")] = None,
+    env: Annotated[list[str] | None, typer.Option(help="Only runs of this env (repeatable: any of them).")] = None,
+    algo: Annotated[list[str] | None, typer.Option(help="Only runs of this algo (repeatable: any of them).")] = None,
     status: Annotated[
-        str | None, typer.Option(help="running | completed | failed | interrupted | crashed | deleted")
+        list[str] | None,
+        typer.Option(help="running | completed | failed | interrupted | crashed | deleted (repeatable: any of them)"),
     ] = None,
-    tag: Annotated[str | None, typer.Option(help="Only runs with this tag.")] = None,
-    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep.")] = None,
-    lineage: Annotated[str | None, typer.Option(help="This run's ancestors and descendants, with stages.")] = None,
-    limit: Annotated[int, typer.Option(help="At most this many (≥ 1) of the newest matching runs.")] = 50,
+    tag: Annotated[list[str] | None, typer.Option(help="Only runs with this tag (repeatable: all of them).")] = None,
+    sweep: Annotated[list[str] | None, typer.Option(help="Only runs of this sweep (repeatable: any of them).")] = None,
+    lineage: Annotated[
+        str | None, typer.Option(help="This run's ancestors and descendants, with stages (the filters apply too).")
+    ] = None,
+    limit: Annotated[int, typer.Option(help="At most this many (≥ 1) of the newest matching runs.")] = LIMIT,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
-    """List stored runs, newest first (a run whose process died shows as crashed).
+    """List stored runs, newest first (a run whose process died shows as crashed); a lineage root first.
 
     When the table would be wider than the terminal, the env and algo that every row shares go into its title,
     then the sweeps and the parents into lines under it (each value whole); --json has every field."""
@@ -40,23 +46,27 @@ def runs(
     from rltool.store import read
     from rltool.store.models import RUN_STATUSES
 
-    if status is not None and status not in RUN_STATUSES:
-        raise UsageError(f"unknown status '{status}'; valid: {', '.join(RUN_STATUSES)}")
+    for bad in [s for s in status or [] if s not in RUN_STATUSES]:
+        raise UsageError(f"unknown status '{bad}'; valid: {', '.join(RUN_STATUSES)}")
     if limit < 1:
         raise UsageError(f"--limit must be ≥ 1, got {limit}")
     store = open_db(db, create=False)
-    lineage_id = None
+    filters = {"env": env, "algo": algo, "status": status, "tag": tag, "sweep": sweep}
+    lineage_id, family = None, 0
     if lineage is not None:
         lineage_id = read.resolve_run(store, lineage)
         chain = read.lineage(store, lineage_id)
         ids = [int(r["id"]) for r in chain] + _descendants(read.runs(store), lineage_id)
-        df = read.runs(store, ids=ids).sort_values("id")
-        total = len(df)
+        family = len(ids)
+        df = read.runs(store, ids=ids, **filters)
     else:
-        df = read.runs(store, env=env, algo=algo, status=status, tag=tag, sweep=sweep)
-        total = len(df)
-        df = df.head(limit)
-    notes = read.filter_misses(store, env=env, algo=algo, sweep=sweep, tag=tag) if lineage is None and df.empty else []
+        df = read.runs(store, **filters)
+    total = len(df)
+    df = df.head(limit)  # the newest
+    if lineage is not None:
+        df = df.sort_values("id")  # root first
+    misses = {k: v for k, v in filters.items() if k != "status"}
+    notes = read.filter_misses(store, **misses) if df.empty and lineage is None else []
     notes += _presumed_note(df)
     cols = ["id", "name", "env", "algo", "seed", "status", "n_episodes", "n_steps", "created_at", "tags", "parent_id",
             "sweep_id"]  # fmt: skip
@@ -68,15 +78,20 @@ def runs(
             for r, config in zip(records, df["config"], strict=True):
                 r["stage"] = _stage(config)
         typer.echo(json.dumps(records, indent=2, default=str, allow_nan=False))
-        for note in notes:  # stdout stays valid JSON
+        if total > len(df):  # the table's title says so; stdout stays valid JSON
+            notes.insert(0, f"note: {len(df)} of {total} runs (the newest); --limit {total} lists them all")
+        for note in notes:
             typer.echo(note, err=True)
         return
     from rich.measure import Measurement
 
     con = console()
     layouts = _compactions(df, lineage=lineage_id is not None)
+    filtered = any(filters.values())
     for layout in layouts:  # the first that fits the terminal, else the most compact at its natural width
-        table = _runs_table(df, _title(len(df), total, lineage_id, layout), layout, lineage=lineage_id is not None)
+        title = (_lineage_title(lineage_id, family, total, len(df), filtered, layout) if lineage_id is not None
+                 else _title(len(df), total, None, layout))  # fmt: skip
+        table = _runs_table(df, title, layout, lineage=lineage_id is not None)
         if Measurement.get(con, con.options.update_width(10_000), table).maximum <= con.width:
             break
     print_table(con, table)
@@ -84,6 +99,17 @@ def runs(
         typer.echo(line)
     for note in notes:
         typer.echo(note)
+
+
+def _lineage_title(run_id: int, family: int, matching: int, shown: int, filtered: bool,
+                   layout: dict[str, Any]) -> str:  # fmt: skip
+    """A lineage listing's title: whose, how many of the family the filters kept and ``--limit`` shows."""
+    title = _title(shown, shown, run_id, layout)
+    if filtered:
+        title += f"; {matching} of {family} match the filters"
+    if shown < matching:
+        title += f"; the newest {shown} of {matching} (--limit to see more)"
+    return title
 
 
 def _compactions(df: Any, lineage: bool) -> list[dict[str, Any]]:
@@ -237,6 +263,10 @@ def _presumed_note(df: Any) -> list[str]:
 def show(
     run: Annotated[str, typer.Argument(help="Run id, name or 'latest'.")] = "latest",
     last: Annotated[int, typer.Option(help="List the last N (≥ 1) episodes of each mode, with all agents.")] = 10,
+    as_config: Annotated[
+        bool, typer.Option("--config", help="Print the run's settings as a TOML file that 'rltool run --config' "
+                           "takes (a from-scratch repeat).")
+    ] = False,
     as_json: JsonOption = False,
     db: DbOption = None,
 ) -> None:
@@ -248,9 +278,14 @@ def show(
 
     if last < 1:
         raise UsageError(f"--last must be ≥ 1, got {last}")
+    if as_config and as_json:
+        raise UsageError("--config prints the run's settings as TOML, --json all of it as JSON: give one of them")
     store = open_db(db, create=False)
     run_id = read.resolve_run(store, run)
     row = read.run(store, run_id)
+    if as_config:
+        typer.echo(config_toml(row), nl=False)
+        return
     counts = read.counts(store, run_id)
     tail = read.last_episodes(store, run_id, last)
     built = read.events(store, run_id, kind=EVENT_RESOLVED)["data"].tolist()  # what "auto" params became
@@ -500,7 +535,10 @@ def tag(
 
 
 def _checkpoint_lines(store: Any, run_id: int) -> list[str]:
-    """``final`` and ``best`` with their step; the best one's periodic-evaluation score and mode."""
+    """``final`` and ``best`` with their step; the best one's periodic-evaluation score and mode; a file no longer
+    there says so (``eval`` and ``--from`` would refuse it)."""
+    from pathlib import Path
+
     from rltool.store import read
 
     arts = read.artifacts(store, run_id, kind="checkpoint")
@@ -511,11 +549,95 @@ def _checkpoint_lines(store: Any, run_id: int) -> list[str]:
     lines = []
     for _, a in arts.iterrows():
         name = read.checkpoint_name(a["path"])
-        text = f"{name} (step {int(a['step'])})"
+        about = [f"step {int(a['step'])}"]
         if name == "best" and isinstance(scored, dict) and "score" in scored:
-            text = f"{name} (step {int(scored['step'])}, {scored.get('by', '')} return {scored['score']:.3f})"
-        lines.append(text)
+            about = [f"step {int(scored['step'])}", f"{scored.get('by', '')} return {scored['score']:.3f}"]
+        if not Path(a["path"]).is_file():
+            about.append("file missing")
+        lines.append(f"{name} ({', '.join(about)})")
     return lines
+
+
+def config_toml(row: Mapping[str, Any]) -> str:
+    """A stored run's settings as a config file for ``rltool run --config``: env, algo, seed, budget, final
+    evaluation, tags and every env and algo param as stored, so that the file repeats the run from scratch.
+    TOML has no None: a None param is written ``"none"``, as ``--set`` takes it."""
+    from rltool.errors import UsageError
+
+    cfg = row["config"] or {}
+    run_id = int(row["id"])
+    of = (cfg.get("evaluation") or {}).get("of_run")
+    if of is not None:
+        raise UsageError(f"run {run_id} is an evaluation (rltool eval) of run {of}; its settings are run {of}'s: "
+                         f"rltool show {of} --config")
+    budget, final_eval = cfg.get("budget") or {}, cfg.get("eval") or {}
+    parent = row.get("parent_id")
+    stage = (f"; run {run_id} is a --from stage of run {int(parent)}, which this file does not start from"
+             if parent is not None and parent == parent else "")  # fmt: skip
+    lines = [f"# run {run_id} ({row['env']} × {row['algo']}, seed {row['seed']}): 'rltool run --config FILE' "
+             f"repeats it from scratch{stage}", '# (a None param is written "none", as --set takes it)']  # fmt: skip
+    top: dict[str, Any] = {"env": row["env"], "algo": row["algo"], "seed": int(row["seed"]),
+                           "episodes": budget.get("episodes"), "steps": budget.get("steps"),
+                           "eval_episodes": final_eval.get("episodes"), "eval_mode": final_eval.get("mode"),
+                           "tags": list(row.get("tags") or [])}  # fmt: skip
+    lines += [f"{key} = {toml_value(value)}" for key, value in top.items() if value is not None]
+    name, sweep = row.get("name"), row.get("sweep_id")
+    if isinstance(name, str) and name:
+        lines.append(f"# name = {toml_value(name)}  (run {run_id}'s name: a new run given it takes it over)")
+    if isinstance(sweep, str) and sweep:
+        lines.append(f"# sweep = {toml_value(sweep)}  (run {run_id}'s sweep: a run given it joins it)")
+    for group in ("env", "algo"):
+        lines += ["", f"[params.{group}]"]
+        for key, value in (row.get(f"{group}_params") or {}).items():
+            lines.append(f"{toml_key(key)} = {_param_toml(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _param_toml(value: Any) -> str:
+    """A param as TOML: None as ``"none"``; a list or table holding a None as its JSON text, which the param's
+    type reads back (``--set policy_kwargs='{...}'`` reads the same way)."""
+    if value is None:
+        return '"none"'
+    try:
+        return toml_value(value)
+    except ValueError:
+        return toml_value(json.dumps(value))
+
+
+def toml_value(value: Any) -> str:
+    """A str, int, float, bool, list or dict as a TOML value (tables inline); None, which TOML cannot say, is a
+    ``ValueError``."""
+    import math
+
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{toml_key(str(k))} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise ValueError(f"TOML cannot hold {value!r}")
+
+
+def toml_key(key: str) -> str:
+    """A TOML key: bare when it is letters, digits, ``_`` and ``-``, else quoted."""
+    import re
+
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_string(key)
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: quotes, backslashes and control characters escaped."""
+    named = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+    out = (named.get(c) or (f"\\u{ord(c):04X}" if ord(c) < 0x20 or ord(c) == 0x7F else c) for c in text)
+    return '"' + "".join(out) + '"'
 
 
 def _plural(n: int, word: str) -> str:

@@ -41,6 +41,7 @@ def parse_seeds(text: str) -> list[int]:
     from rltool.runner import MAX_SEED
 
     seeds: list[int] = []
+    again: list[int] = []
     for part in (p.strip() for p in text.split(",")):
         lo, dash, hi = part.partition("-")
         try:
@@ -53,8 +54,24 @@ def parse_seeds(text: str) -> list[int]:
             raise UsageError(f"--seeds {text!r}: seeds must lie in [0, {MAX_SEED}]")
         if last - first >= 10_000:
             raise UsageError(f"--seeds {text!r}: more than 10,000 seeds in {part}")
-        seeds += [s for s in range(first, last + 1) if s not in seeds]
+        new = range(first, last + 1)
+        taken = set(seeds)
+        again += [s for s in new if s in taken and s not in again]
+        seeds += [s for s in new if s not in taken]
+    if again:
+        _note(f"--seeds {text!r} gives {_seed_list(again)} more than once; each seed runs once")
     return seeds
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """``seed 1`` or ``seeds 1, 3``: the first ten, then how many in all."""
+    shown = ", ".join(map(str, seeds[:10])) + (f", … ({len(seeds)} in all)" if len(seeds) > 10 else "")
+    return f"seed{'s' if len(seeds) > 1 else ''} {shown}"
+
+
+def _note(text: str) -> None:
+    """A note on stderr (also with --quiet and --json: stdout stays the sweep's table or JSON)."""
+    print(f"note: {text}", file=sys.stderr, flush=True)
 
 
 def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
@@ -68,8 +85,21 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
             raise UsageError(f"--grid {item!r}: give KEY=V1,V2,... (values without commas)")
         if key in (k for k, _ in grid):
             raise UsageError(f"--grid {key} is given twice; list all its values in one --grid {key}=V1,V2")
+        again = list(dict.fromkeys(v for i, v in enumerate(vals) if v in vals[:i]))
+        if again:
+            _note(f"--grid {item!r} gives {key}={', '.join(again)} more than once; each value runs once")
         grid.append((key, list(dict.fromkeys(vals))))
     return grid
+
+
+def default_sweep_id(env: str, algo: str) -> str:
+    """``ENV-ALGO-YYYYmmdd-HHMMSS-xxxx``: the start time in UTC, as every stored time is, and four random hex
+    digits, so that two sweeps started in the same second (a script's ``&``) get ids of their own."""
+    import datetime
+    import secrets
+
+    now = datetime.datetime.now(datetime.UTC)
+    return f"{env}-{algo}-{now:%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +156,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     grid = grid or []
     work = jobs_of(seeds, grid)
     if not spec.sweep_id:
-        spec.sweep_id = f"{spec.env}-{spec.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+        spec.sweep_id = default_sweep_id(spec.env, spec.algo)
     if not checked:
         check_jobs(spec, seeds, grid, set_keys, lambda s: runner.prepare(store, s))
     out = console()
@@ -201,15 +231,14 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             except KeyboardInterrupt:  # another one, at once: passed on again (each seed still saves its checkpoint)
                 continue
 
+    held = _held_note(store, spec)
+    if held and held[0]:  # runs of another env or algo: said also with --quiet and --json
+        _note(held[1])
     if not quiet and not as_json:
         from rich.markup import escape
 
-        from rltool.store import read
-
-        held = len(read.runs(store, sweep=spec.sweep_id))
-        if held:
-            out.print(f"note: sweep {spec.sweep_id} already holds {held} run{'s' if held > 1 else ''}; these join "
-                      "them (compare --sweep takes all)", soft_wrap=True, markup=False)  # fmt: skip
+        if held and not held[0]:
+            out.print(f"note: {held[1]}", soft_wrap=True, markup=False)
         what = f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''}"
         if grid:
             what = " × ".join([f"{len(v)} {k}" for k, v in grid] + [what]) + f" = {len(work)} runs"
@@ -273,6 +302,25 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     if stopping.is_set() or any(r.get("code") in STOPPED for r in ordered):
         return EXIT_INTERRUPTED
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
+
+
+def _held_note(store: Any, spec: Any) -> tuple[bool, str] | None:
+    """What the sweep already holds, when it holds runs: (whether some are of another env or algo, the note)."""
+    from rltool.store import read
+
+    held = read.runs(store, sweep=spec.sweep_id)
+    if held.empty:
+        return None
+    n = len(held)
+    pairs = list(dict.fromkeys(zip(held["env"], held["algo"], strict=True)))
+    mixed = any(pair != (spec.env, spec.algo) for pair in pairs)
+    runs = f"{n} run{'s' if n > 1 else ''}"
+    if not mixed:
+        return False, f"sweep {spec.sweep_id} already holds {runs}; these join them (compare --sweep takes all)"
+    what = (f"{runs} of {pairs[0][0]} × {pairs[0][1]}" if len(pairs) == 1 else f"{runs} (" + "; ".join(
+        f"{sum((held['env'] == e) & (held['algo'] == a))} of {e} × {a}" for e, a in pairs) + ")")  # fmt: skip
+    return True, (f"sweep {spec.sweep_id} already holds {what}; these {spec.env} × {spec.algo} runs join them, and "
+                  "compare --sweep takes all (--sweep ID gives these a sweep of their own)")
 
 
 def _refuse_set_and_grid(res: Any, spec: Any, values: tuple[tuple[str, str], ...], set_keys: Iterable[str]) -> None:

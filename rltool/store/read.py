@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Select, column, func, or_, select, table
+from sqlalchemy import Select, and_, column, func, or_, select, table
 
 from rltool.errors import RunNotFound, StoreError
 from rltool.store.db import Store
@@ -43,8 +43,16 @@ def _json(value: Any) -> Any:
     return value
 
 
-def resolve_run(store: Store, ref: str | int) -> int:
-    """Run id from an id, a name or ``latest``; raises :class:`RunNotFound` with close names."""
+def is_evaluation(config: Any) -> bool:
+    """True for the config of an evaluation run (``rltool eval``'s child run), which trains nothing."""
+    config = _json(config)
+    return isinstance(config, dict) and bool(config.get("evaluation"))
+
+
+def resolve_run(store: Store, ref: str | int, *, training: bool = False) -> int:
+    """Run id from an id, a name or ``latest``; raises :class:`RunNotFound` with close names. ``training``:
+    ``latest`` is the newest training run, not an evaluation (``rltool eval``) child, for the commands that need
+    one to play or repeat."""
     ref_s = str(ref).strip()
     kept = Run.status != DELETED
     with store.engine.connect() as conn:
@@ -52,7 +60,13 @@ def resolve_run(store: Store, ref: str | int) -> int:
             rid = conn.execute(select(func.max(Run.id)).where(kept)).scalar()
             if rid is None:
                 raise RunNotFound("no runs stored yet in this database; start one with 'rltool run ENV ALGO'")
-            return int(rid)
+            if not training:
+                return int(rid)
+            for rid, config in conn.execute(select(Run.id, Run.config).where(kept).order_by(Run.id.desc())):
+                if not is_evaluation(config):
+                    return int(rid)
+            raise RunNotFound("no training run stored yet in this database, only evaluations; start one with "
+                              "'rltool run ENV ALGO'")
         if ref_s.isdigit():
             found = conn.execute(select(Run.id, Run.status).where(Run.id == int(ref_s))).first()
             if found is not None and found.status == DELETED:
@@ -72,21 +86,32 @@ def resolve_run(store: Store, ref: str | int) -> int:
     raise RunNotFound(f"no run '{ref_s}'{hint}")
 
 
+Filter = str | Sequence[str] | None
+
+
+def _values(value: Filter) -> list[str]:
+    """A filter's values: none (None or empty), one (a string) or several."""
+    if not value:
+        return []
+    return [value] if isinstance(value, str) else [v for v in value if v]
+
+
 def runs(
     store: Store,
     *,
     ids: Sequence[int] | None = None,
-    env: str | None = None,
-    algo: str | None = None,
-    status: str | None = None,
-    tag: str | None = None,
-    sweep: str | None = None,
+    env: Filter = None,
+    algo: Filter = None,
+    status: Filter = None,
+    tag: Filter = None,
+    sweep: Filter = None,
     limit: int | None = None,
 ) -> pd.DataFrame:
     """Runs matching the filters, newest first, at most ``limit`` (``None`` = all) of them.
 
-    Stale ``running`` rows are first marked ``crashed`` (in a read-only file only in what is returned, with the
-    counts of their stored episodes); a negative ``limit`` is a ``ValueError``.
+    A filter takes one value or several: a run has any of the envs, algos, statuses and sweeps given, and every
+    tag given. Stale ``running`` rows are first marked ``crashed`` (in a read-only file only in what is returned,
+    with the counts of their stored episodes); a negative ``limit`` is a ``ValueError``.
     """
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be >= 0 or None, got {limit}")
@@ -95,28 +120,31 @@ def runs(
     q: Select = select(*[getattr(Run, c) for c in RUN_COLUMNS]).order_by(Run.id.desc())
     if ids:
         q = q.where(Run.id.in_(list(ids)))
-    if env:
-        q = q.where(Run.env == env)
-    if algo:
-        q = q.where(Run.algo == algo)
-    if status == "crashed" and presumed:
-        q = q.where(or_(Run.status == status, Run.id.in_(list(presumed))))
-    elif status == "running" and presumed:
-        q = q.where(Run.status == status, Run.id.not_in(list(presumed)))
-    elif status:
-        q = q.where(Run.status == status)
+    for col, value in ((Run.env, env), (Run.algo, algo), (Run.sweep_id, sweep)):
+        if _values(value):
+            q = q.where(col.in_(_values(value)))
+    statuses = _values(status)
+    if statuses:
+        wanted = []
+        for one in dict.fromkeys(statuses):
+            if one == "crashed" and presumed:
+                wanted.append(or_(Run.status == one, Run.id.in_(list(presumed))))
+            elif one == "running" and presumed:
+                wanted.append(and_(Run.status == one, Run.id.not_in(list(presumed))))
+            else:
+                wanted.append(Run.status == one)
+        q = q.where(or_(*wanted))
     elif not ids:  # deleted runs are tombstones: listed only when asked for, or by id
         q = q.where(Run.status != DELETED)
-    if sweep:
-        q = q.where(Run.sweep_id == sweep)
     with store.engine.connect() as conn:
         rows = [dict(r._mapping) for r in conn.execute(q)]
     for r in rows:
         for key in ("config", "env_params", "algo_params", "versions", "tags"):
             r[key] = _json(r[key])
         r.update(presumed.get(r["id"], {}))
-    if tag:
-        rows = [r for r in rows if tag in (r["tags"] or [])]
+    tags = _values(tag)
+    if tags:
+        rows = [r for r in rows if all(t in (r["tags"] or []) for t in tags)]
     if limit is not None:
         rows = rows[:limit]
     return pd.DataFrame(rows, columns=list(RUN_COLUMNS))
@@ -136,28 +164,30 @@ def stored_values(store: Store, column: str) -> list[str]:
         return sorted(str(v) for (v,) in conn.execute(select(col).where(col.is_not(None)).distinct()))
 
 
-def filter_misses(store: Store, **filters: str | None) -> list[str]:
-    """One phrase per filter (env, algo, sweep, tag) whose value no stored run has, naming the stored values (the
-    first ten) and the closest one: for the error of a command whose filters matched nothing."""
+def filter_misses(store: Store, **filters: Filter) -> list[str]:
+    """One phrase per filter value (env, algo, sweep, tag; one or several each) that no stored run has, naming the
+    stored values (the first ten) and the closest one: for the error of a command whose filters matched nothing."""
     import difflib
 
     out = []
-    for field, value in filters.items():
-        if value is None:
+    for field, given in filters.items():
+        values = _values(given)
+        if not values:
             continue
         if field == "tag":
             stored = sorted({t for tags in runs(store)["tags"] for t in (tags or [])})
         else:
             stored = stored_values(store, "sweep_id" if field == "sweep" else field)
-        if value in stored:
-            continue
-        if not stored:
-            out.append(f"no run has a{'n' if field[0] in 'ae' else ''} {field}")
-            continue
-        shown = ", ".join(stored[:10]) + (f", … ({len(stored)} in all)" if len(stored) > 10 else "")
-        close = difflib.get_close_matches(value, stored, n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
-        out.append(f"no run has {field} '{value}' (stored: {shown}{hint})")
+        for value in dict.fromkeys(values):
+            if value in stored:
+                continue
+            if not stored:
+                out.append(f"no run has a{'n' if field[0] in 'ae' else ''} {field}")
+                break
+            shown = ", ".join(stored[:10]) + (f", … ({len(stored)} in all)" if len(stored) > 10 else "")
+            close = difflib.get_close_matches(value, stored, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            out.append(f"no run has {field} '{value}' (stored: {shown}{hint})")
     return out
 
 

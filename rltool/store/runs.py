@@ -168,13 +168,30 @@ def delete_run(store: Store, run_id: int) -> dict[str, Any]:
 
 
 def set_name(store: Store, run_id: int, name: str | None) -> None:
-    """Rename a run (None: no name)."""
-    _write(store, lambda conn: conn.execute(update(Run).where(Run.id == run_id).values(name=name)))
+    """Rename a run (None: no name); its stored config says the new name too."""
+    _write(store, lambda conn: _set_row_and_config(conn, run_id, "name", name))
 
 
 def set_tags(store: Store, run_id: int, tags: list[str]) -> None:
-    """Replace a run's tags."""
-    _write(store, lambda conn: conn.execute(update(Run).where(Run.id == run_id).values(tags=list(tags))))
+    """Replace a run's tags, in its row and in its stored config."""
+    _write(store, lambda conn: _set_row_and_config(conn, run_id, "tags", list(tags)))
+
+
+def _set_row_and_config(conn: Connection, run_id: int, key: str, value: Any) -> None:
+    """Set a run's ``name`` or ``tags`` column and the same key of its config (where the config has it), in one
+    transaction: ``show --json``, ``export runs`` and ``diff`` then say one value, not the one it started with."""
+    import json
+
+    config = conn.execute(select(Run.config).where(Run.id == run_id)).scalar()
+    if isinstance(config, str):  # a JSON text the column type did not decode
+        try:
+            config = json.loads(config)
+        except ValueError:
+            config = None
+    values: dict[str, Any] = {key: value}
+    if isinstance(config, dict) and key in config:
+        values["config"] = {**config, key: value}
+    conn.execute(update(Run).where(Run.id == run_id).values(**values))
 
 
 def _pid_alive(pid: int) -> bool:

@@ -75,7 +75,7 @@ def test_runs_title_says_when_the_limit_cut_the_listing(cli) -> None:
         _cartpole(cli)
     res = cli("runs", "--limit", "2")
     assert res.exit_code == 0 and "2 of 3 runs (newest first; --limit to see more)" in res.output
-    assert [r["id"] for r in _strict(cli("runs", "--limit", "2", "--json").output)] == [3, 2]
+    assert [r["id"] for r in _strict(cli("runs", "--limit", "2", "--json").stdout)] == [3, 2]  # the cut: on stderr
     assert " 3 runs " in cli("runs").output and " 3 runs " in cli("runs", "--limit", "3").output
 
 
