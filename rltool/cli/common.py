@@ -42,6 +42,9 @@ def open_db(db: str | None, *, create: bool) -> Any:
     from rltool.errors import StoreError
     from rltool.store.db import default_url, is_memory_url, normalise_url, open_store
 
+    if db is not None and not db.strip():  # --db "$DB" with DB unset: not the default database
+        raise StoreError("--db is empty: give an SQLite path or a database URL (leave --db out for $RLTOOL_DB or "
+                         "./rltool.db)")  # fmt: skip
     url = normalise_url(db or default_url())
     if not create and is_memory_url(url):  # a new, empty database: there is no run to read or change in it
         raise StoreError(f"'{url}' is an in-memory database: it holds no runs (nothing in one outlives the command "

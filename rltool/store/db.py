@@ -575,10 +575,15 @@ def _check_file_exists(url: str, *, create: bool) -> None:
     except ArgumentError:  # make_engine says what is wrong with it
         return
     db = parsed.database if parsed.get_backend_name() == "sqlite" else None
-    if not db or _is_memory_url(parsed) or "uri" in parsed.query or os.path.exists(db):
+    if not db or _is_memory_url(parsed) or "uri" in parsed.query:
         return
     # a path under the working directory is shown relative to it, as typed (from / every path is under it)
     shown = os.path.relpath(db) if Path(db).is_relative_to(Path.cwd()) and Path.cwd() != Path("/") else db
+    if os.path.exists(db):
+        if not create and os.path.isfile(db) and os.path.getsize(db) == 0:  # a read would write rltool's tables there
+            raise StoreError(f"'{shown}' is an empty file, not an rltool database (nothing recorded there yet: "
+                             "'rltool run' creates one; --db / RLTOOL_DB choose another)")  # fmt: skip
+        return
     mode = parsed.query.get("mode")
     if mode in ("ro", "rw"):
         raise StoreError(f"no database at '{shown}'; mode={mode} opens an existing file only")

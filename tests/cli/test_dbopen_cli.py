@@ -28,6 +28,30 @@ def test_commands_that_only_read_or_change_runs_refuse_a_missing_file(cli, tmp_p
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("args", [["runs"], ["show", "1"], ["analyze", "1"], ["tag", "1", "--add", "x"]])
+def test_an_empty_file_is_not_made_a_database_by_a_read(cli, tmp_path, monkeypatch, args) -> None:
+    """A 0-byte file is refused by the commands that read (they would write rltool's tables into it); run fills it."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "e.db").write_bytes(b"")
+    res = cli(*args, "--db", "e.db")
+    assert res.exit_code == 2 and res.output.splitlines() == [
+        "error: 'e.db' is an empty file, not an rltool database (nothing recorded there yet: 'rltool run' creates "
+        "one; --db / RLTOOL_DB choose another)"]
+    assert (tmp_path / "e.db").stat().st_size == 0
+    assert cli("run", "CartPole-v1", "random", "--episodes", "2", "-q", "--db", "e.db").exit_code == 0
+    assert cli("runs", "--db", "e.db").exit_code == 0
+
+
+@pytest.mark.parametrize("args", [["run", "CartPole-v1", "random", "--episodes", "2"], ["runs"], ["show", "1"]])
+def test_an_empty_db_option_is_refused_not_read_as_the_default(cli, tmp_path, monkeypatch, args) -> None:
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("RLTOOL_DB")
+    res = cli(*args, "--db", "")
+    assert res.exit_code == 2 and res.output.splitlines()[-1] == (
+        "error: --db is empty: give an SQLite path or a database URL (leave --db out for $RLTOOL_DB or ./rltool.db)")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_run_creates_the_missing_file_and_the_read_commands_then_read_it(cli, tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
     assert cli("run", "CartPole-v1", "random", "--episodes", "2", "--seed", "0", "-q", "--db", "new.db").exit_code == 0
