@@ -640,7 +640,7 @@ def execute(
 
 def spec_from_run(store: Store, ref: str, overrides: Mapping[str, Any]) -> RunSpec:
     """A spec repeating a stored run (same env, algo, params, seed, budget) with new overrides."""
-    run_id = read.resolve_run(store, ref)
+    run_id = read.resolve_run(store, ref, training=True)
     row = read.run(store, run_id)
     cfg = row["config"]
     if cfg.get("evaluation"):
@@ -741,7 +741,7 @@ def evaluate_run(
     run's stored params (a schedule restarts at the first game) unless ``final_regime``: then the values
     training ended with, and no schedule (:func:`final_env_params`).
     """
-    run_id = read.resolve_run(store, ref)
+    run_id = read.resolve_run(store, ref, training=True)
     row = read.run(store, run_id)
     of = ((row["config"] or {}).get("evaluation") or {}).get("of_run")
     if of is not None:

@@ -123,7 +123,8 @@ def run(
         str | None, typer.Option("--eval-mode", help="deterministic | stochastic | both [default: deterministic]")
     ] = None,
     from_run: Annotated[
-        str | None, typer.Option("--from", help="Repeat a stored run (id, name or latest), with --set overrides.")
+        str | None, typer.Option("--from", help="Repeat a stored run (id, name or latest: the newest training run), "
+                                              "with --set overrides.")
     ] = None,
     quiet: Annotated[
         bool, typer.Option("--quiet", "-q", help="No progress bar and no summary (the exit code tells the status).")
@@ -142,7 +143,8 @@ def run(
                           help="With --seeds/--grid: how many runs at a time.")
     ] = 1,
     sweep: Annotated[
-        str | None, typer.Option("--sweep", help="Sweep id grouping runs (default for --seeds: ENV-ALGO-TIME).")
+        str | None, typer.Option("--sweep", help="Sweep id grouping runs (default for --seeds: "
+                                              "ENV-ALGO-YYYYmmdd-HHMMSS-xxxx, UTC).")
     ] = None,
     db: DbOption = None,
 ) -> None:

@@ -170,6 +170,9 @@ def test_eval_json_names_the_run_as_run_json_does_and_latest_skips_evaluations(c
     assert (read.resolve_run(store, "latest"), read.resolve_run(store, "latest", training=True)) == (2, 1)
     again = json.loads(_ok(cli("eval", "--episodes", "1", "--mode", "deterministic", "--json")).stdout)
     assert (again["id"], again["parent_id"]) == (3, 1)
+    # and run --from latest repeats the newest training run, not the evaluation (run 3)
+    stage = json.loads(_ok(cli("run", "--from", "latest", "--steps", "64", "--json")).stdout)
+    assert (stage["id"], read.run(store, stage["id"])["parent_id"]) == (4, 1)
 
 
 def test_latest_training_run_when_there_is_none(cli, db_path) -> None:
