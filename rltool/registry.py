@@ -159,7 +159,8 @@ class PluginInfo:
         """One line naming every package that registers this name, and what to do."""
         regs = ", ".join(f"{i.package} {i.version} ({i.value})" for i in self.registrations())
         return (f"{self.kind} name '{self.name}' is registered by {len(self.clashes) + 1} entry points: {regs}; "
-                "rltool uses none of them: uninstall one of the packages or rename its entry point")
+                "rltool uses none of them: uninstall one of the packages, rename its entry point, or disable one "
+                f"registration (RLTOOL_DISABLE_PLUGINS={_norm(self.registrations()[0].package)}:{self.name})")
 
     def instance(self) -> Any:
         """A fresh instance of the plugin class (or the factory's product)."""

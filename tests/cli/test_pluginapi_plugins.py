@@ -67,7 +67,8 @@ def _rltool(site: Path, *args: str) -> subprocess.CompletedProcess:
 def _clash() -> str:
     return ("algo name 'random' is registered by 2 entry points: pluginapi-pkg 0.1 (pluginapi_pkg.algo:Other), "
             f"rltool {version('rltool')} (rltool.plugins.algos.baselines:RandomPlugin); rltool uses none of them: "
-            "uninstall one of the packages or rename its entry point")  # fmt: skip
+            "uninstall one of the packages, rename its entry point, or disable one registration "
+            "(RLTOOL_DISABLE_PLUGINS=pluginapi-pkg:random)")  # fmt: skip
 
 
 def test_a_name_two_packages_register_is_listed_for_both_and_used_by_neither(site: Path, tmp_path: Path) -> None:
