@@ -760,10 +760,13 @@ def evaluate_run(
         base_versions=dict(row.get("versions") or {}), base_settable=False,
     )  # fmt: skip
     path = read.verified_file(matching.iloc[-1])  # the file is the one stored
-    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "path": path,
+    step = matching.iloc[-1]["step"]  # the checkpoint's training step, which show and diff name
+    step = None if step is None or step != step else int(step)
+    evaluation = {"of_run": run_id, "checkpoint": checkpoint, "step": step, "path": path,
                   "env_regime": "final" if final_regime else "start"}  # fmt: skip
+    # No budget: nothing trains (the spec's one episode is a placeholder); eval says the games per mode and modes.
     return execute(
-        store, spec, on_start=on_start, load_from=path, extra_config={"evaluation": evaluation}
+        store, spec, on_start=on_start, load_from=path, extra_config={"evaluation": evaluation, "budget": None}
     )
 
 

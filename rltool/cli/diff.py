@@ -11,13 +11,18 @@ from rltool.cli.common import DbOption, JsonOption, console, open_db, print_tabl
 
 
 def flat(row: dict[str, Any]) -> dict[str, Any]:
-    """One run as ``key → value``: run fields, budget and evaluation, what its params resolved to (``sources.X``),
-    ``env.X``/``algo.X`` params, ``versions.X``."""
+    """One run as ``key → value``: run fields, budget (a training run's) and final evaluation, the checkpoint an
+    evaluation run replayed (``evaluation.X``), what its params resolved to (``sources.X``), ``env.X``/``algo.X``
+    params, ``versions.X``."""
     cfg = row.get("config") or {}
     out: dict[str, Any] = {k: row.get(k) for k in ("name", "env", "algo", "seed", "status", "n_episodes", "n_steps")}
     out["tags"] = list(row.get("tags") or [])
-    out.update({f"budget.{k}": v for k, v in (cfg.get("budget") or {}).items()})
+    evaluation = cfg.get("evaluation") or {}
+    if not evaluation:  # an evaluation trains nothing: no budget (one stored before said 1 episode), its games below
+        out.update({f"budget.{k}": v for k, v in (cfg.get("budget") or {}).items()})
     out.update({f"eval.{k}": v for k, v in (cfg.get("eval") or {}).items()})
+    out.update({f"evaluation.{k}": evaluation.get(k) for k in ("of_run", "checkpoint", "step", "env_regime")
+                if evaluation})  # which checkpoint an evaluation replayed (eval.episodes: its games per mode)
     out.update({f"grid.{k}": _grid_value(row, k, v) for k, v in (cfg.get("grid") or {}).items()})
     for key, source in (cfg.get("sources") or {}).items():  # the run and file a name like init_from resolved to
         out.update({f"sources.{key}.{k}": v for k, v in source.items()} if isinstance(source, dict)

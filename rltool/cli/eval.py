@@ -20,9 +20,12 @@ def eval_run(
     ] = "latest",
     checkpoint: Annotated[str, typer.Option(help="final | best | step-N (saved with save_freq)")] = "final",
     episodes: Annotated[
-        int, typer.Option("--episodes", "-e", parser=whole_number, metavar="<int>", help="Games (episodes) per mode.")
+        int, typer.Option("--episodes", "--eval-episodes", "-e", parser=whole_number, metavar="<int>",
+                          help="Games (episodes) per mode.")
     ] = 10,
-    mode: Annotated[str, typer.Option(help="deterministic | stochastic | both")] = "both",
+    mode: Annotated[
+        str, typer.Option("--mode", "--eval-mode", help="deterministic | stochastic | both")
+    ] = "both",
     seed: Annotated[
         int | None,
         typer.Option(parser=whole_number, metavar="<int>", help="Seed of the games (default: the run's own)."),

@@ -136,7 +136,8 @@ def run(
     ] = None,
     grid: Annotated[
         list[str] | None,
-        typer.Option("--grid", help="KEY=V1,V2: one run per value (repeatable: every combination), as one sweep."),
+        typer.Option("--grid", help="KEY=V1,V2: one run per value (repeatable: every combination), as one sweep; "
+                     "a comma inside [], {}, () or quotes stays in its value (KEY=[4,\"step\"],[1,\"episode\"])."),
     ] = None,
     jobs: Annotated[
         int, typer.Option("--jobs", "-j", parser=whole_number, metavar="<int>",
@@ -260,6 +261,11 @@ def run(
                                    set_keys=set_keys, checked=swept))  # fmt: skip
 
     holder = name_holder(store, spec.name) if spec.name else None  # said once the run passed its checks
+    held = None
+    if spec.sweep_id:  # what the sweep holds before this run joins it, said as a --seeds sweep says it
+        from rltool.cli.sweep import _held_note
+
+        held = _held_note(store, spec, single=True)
     final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
                                                          eval_modes=final_modes if spec.eval_episodes else set())
@@ -271,6 +277,8 @@ def run(
         if holder is not None:
             typer.echo(f"note: run {holder} is also named '{spec.name}'; '{spec.name}' will mean this new run (the "
                        "newest)", err=True)  # fmt: skip
+        if held and (held[0] or not (quiet or as_json)):  # another env or algo: said also with --quiet and --json
+            typer.echo(f"note: {held[1]}", err=True)
         if progress:
             progress.start(run_id, res, algo=spec.algo)
         else:  # --quiet or --json: the notes still go to stderr

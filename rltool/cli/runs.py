@@ -325,7 +325,10 @@ def show(
     con.print("versions: " + ", ".join(f"{k} {v}" for k, v in row["versions"].items() if k != "platform"), **plain)
     if built:
         con.print(_built_line(built), **plain)
-    if row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
+    evaluation = (row["config"] or {}).get("evaluation") or {}
+    if evaluation:
+        con.print(evaluation_line(row["config"]), **plain)
+    elif row["parent_id"] is not None and row["parent_id"] == row["parent_id"]:
         overrides = json.dumps(row["config"].get("overrides", {}))
         con.print(f"parent run: {int(row['parent_id'])}; overrides: {overrides}", **plain)
     extra = [f"tags {', '.join(row['tags'])}"] if row["tags"] else []
@@ -532,6 +535,21 @@ def tag(
         typer.echo(f"run {rid}{label}: tags {', '.join(tags) if tags else '(none)'}")
         if missing:
             typer.echo(f"note: run {rid} had no tag {', '.join(missing)}", err=True)
+
+
+def evaluation_line(cfg: Mapping[str, Any]) -> str:
+    """What an evaluation run (``rltool eval``) replayed: the run, the checkpoint and its step, the games per mode
+    and modes, and the env params when they were the ones training ended with (``--final-regime``)."""
+    evaluation, final_eval = cfg.get("evaluation") or {}, cfg.get("eval") or {}
+    step = evaluation.get("step")
+    n = final_eval.get("episodes")
+    text = (f"evaluation of run {evaluation.get('of_run')}: checkpoint {evaluation.get('checkpoint')}"
+            + (f" (step {step})" if step is not None else "")
+            + (f", {_plural(int(n), 'game')} per mode" if n is not None else "")
+            + (f" ({final_eval['mode']})" if final_eval.get("mode") else ""))  # fmt: skip
+    if evaluation.get("env_regime") == "final":
+        text += "; env params as training ended (--final-regime)"
+    return text
 
 
 def _checkpoint_lines(store: Any, run_id: int) -> list[str]:

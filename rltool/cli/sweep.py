@@ -80,7 +80,7 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
     for item in items:
         key, eq, values = item.partition("=")
         key = key.strip()
-        vals = [v.strip() for v in values.split(",")]
+        vals = [v.strip() for v in split_top(values)]
         if not eq or not key or not all(vals):
             raise UsageError(f"--grid {item!r}: give KEY=V1,V2,... (values without commas)")
         if key in (k for k, _ in grid):
@@ -90,6 +90,26 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
             _note(f"--grid {item!r} gives {key}={', '.join(again)} more than once; each value runs once")
         grid.append((key, list(dict.fromkeys(vals))))
     return grid
+
+
+def split_top(text: str) -> list[str]:
+    """``text`` cut at its top-level commas only: one inside ``[]``, ``{}``, ``()`` or quotes belongs to its value,
+    so that JSON values (``{"net_arch":[64,64]}``) and tuples (``[4,"step"]``) can be grid values."""
+    parts: list[str] = []
+    depth, quote, start, escaped = 0, "", 0, False
+    for i, c in enumerate(text):
+        if quote:
+            escaped, quote = (not escaped and c == "\\"), ("" if c == quote and not escaped else quote)
+        elif c in "\"'":
+            quote = c
+        elif c in "[{(":
+            depth += 1
+        elif c in "]})":
+            depth = max(depth - 1, 0)
+        elif c == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    return [*parts, text[start:]]
 
 
 def default_sweep_id(env: str, algo: str) -> str:
@@ -304,8 +324,9 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
 
 
-def _held_note(store: Any, spec: Any) -> tuple[bool, str] | None:
-    """What the sweep already holds, when it holds runs: (whether some are of another env or algo, the note)."""
+def _held_note(store: Any, spec: Any, *, single: bool = False) -> tuple[bool, str] | None:
+    """What the sweep already holds, when it holds runs: (whether some are of another env or algo, the note);
+    ``single``: said of one run joining it (``rltool run --sweep ID`` without --seeds or --grid)."""
     from rltool.store import read
 
     held = read.runs(store, sweep=spec.sweep_id)
@@ -315,12 +336,15 @@ def _held_note(store: Any, spec: Any) -> tuple[bool, str] | None:
     pairs = list(dict.fromkeys(zip(held["env"], held["algo"], strict=True)))
     mixed = any(pair != (spec.env, spec.algo) for pair in pairs)
     runs = f"{n} run{'s' if n > 1 else ''}"
+    these, it = ("this", "it") if single else ("these", "these")
     if not mixed:
-        return False, f"sweep {spec.sweep_id} already holds {runs}; these join them (compare --sweep takes all)"
+        return False, (f"sweep {spec.sweep_id} already holds {runs}; {'this run joins' if single else 'these join'} "
+                       "them (compare --sweep takes all)")
     what = (f"{runs} of {pairs[0][0]} × {pairs[0][1]}" if len(pairs) == 1 else f"{runs} (" + "; ".join(
         f"{sum((held['env'] == e) & (held['algo'] == a))} of {e} × {a}" for e, a in pairs) + ")")  # fmt: skip
-    return True, (f"sweep {spec.sweep_id} already holds {what}; these {spec.env} × {spec.algo} runs join them, and "
-                  "compare --sweep takes all (--sweep ID gives these a sweep of their own)")
+    return True, (f"sweep {spec.sweep_id} already holds {what}; {these} {spec.env} × {spec.algo} "
+                  f"run{'' if single else 's'} join{'s' if single else ''} them, and compare --sweep takes all "
+                  f"(--sweep ID gives {it} a sweep of {'its' if single else 'their'} own)")
 
 
 def _refuse_set_and_grid(res: Any, spec: Any, values: tuple[tuple[str, str], ...], set_keys: Iterable[str]) -> None:
