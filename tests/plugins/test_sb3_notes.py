@@ -87,7 +87,7 @@ def test_a_from_stage_says_what_it_continues_from_and_whether_its_warm_up_comes_
         assert res.exit_code == 0 and _notes(res.output) == [note], (change, res.output)
     ppo = ["CartPole-v1", "ppo", "--steps", "64", "--seed", "0", "-q", "--set", "n_steps=64", "--set", "batch_size=32"]
     assert cli("run", *ppo).exit_code == 0
-    res = cli("run", "--from", "7", "--set", "n_epochs=2", "-q")
+    res = cli("run", "--from", "7", "--set", "n_steps=32", "-q")
     assert res.exit_code == 0 and _notes(res.output) == [
-        "note: this run continues from run 7's final weights, a rebuild stage (n_epochs changed): the weights only, "
+        "note: this run continues from run 7's final weights, a rebuild stage (n_steps changed): the weights only, "
         "with a new optimiser state"], res.output

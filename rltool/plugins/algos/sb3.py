@@ -13,6 +13,7 @@ hyperparameter and SB3's default is exposed and recorded exactly.  TD errors:
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import inspect
 import json
@@ -35,7 +36,7 @@ _SKIP = {
 
 
 def _param_docs(cls: type) -> dict[str, str]:
-    """``:param name: text`` lines of an SB3 docstring, joined to one line each."""
+    """``:param name: text`` lines of an SB3 docstring, joined to one line each, as plain text."""
     docs: dict[str, str] = {}
     current = None
     for line in (cls.__doc__ or "").splitlines():
@@ -47,7 +48,58 @@ def _param_docs(cls: type) -> dict[str, str]:
             docs[current] += " " + line.strip()
         else:
             current = None
-    return docs
+    return {name: plain_doc(text) for name, text in docs.items()}
+
+
+def plain_doc(text: str) -> str:
+    """SB3's reStructuredText as a terminal shows it: ``:ref:`ppo_policies``` → "ppo policies in SB3's docs",
+    ``:class:`~a.B``` → "B", ````x```` → "x"."""
+    text = re.sub(r":ref:`([^`<]+?)\s*<[^`>]*>`", r"\1 in SB3's docs", text)
+    text = re.sub(r":ref:`([^`]+)`", lambda m: m.group(1).replace("_", " ") + " in SB3's docs", text)
+    text = re.sub(r":\w+:`~([^`]+)`", lambda m: m.group(1).rsplit(".", 1)[-1], text)
+    text = re.sub(r":\w+:`([^`]+)`", r"\1", text)
+    return re.sub(r"``([^`]+)``", r"\1", text)
+
+
+class ScheduleText(str):
+    """The type of an SB3 parameter that also takes a schedule, given as the Zoo's ``lin_X`` text: linear from X at
+    the start to 0 at the end of training (its name is what ``rltool plugins show`` lists beside float)."""
+
+
+ScheduleText.__name__ = ScheduleText.__qualname__ = "lin_X"
+_LIN = re.compile(r"lin_(.+)")
+
+
+def schedule_start(text: str) -> float | None:
+    """X of a ``lin_X`` text, or None when the text is no such schedule."""
+    m = _LIN.fullmatch(text.strip())
+    if m is None:
+        return None
+    try:
+        x = float(m.group(1))
+    except ValueError:
+        return None
+    return x if np.isfinite(x) else None
+
+
+def schedule_value(value: Any) -> Any:
+    """A schedule param as SB3 takes it: ``lin_X`` → SB3's own LinearSchedule from X to 0 (a class, so that a saved
+    model pickles and loads it); a number passes through."""
+    if not isinstance(value, str):
+        return value
+    from stable_baselines3.common.utils import LinearSchedule
+
+    start = schedule_start(value)
+    assert start is not None, value  # Params.check refused any other text
+    return LinearSchedule(start, 0.0, 1.0)
+
+
+class JSONObject(dict):
+    """The type of a dict param (``policy_kwargs``, the buffer kwargs): a JSON object, which the check parses, so
+    that a Python ``dict(...)`` text (the Zoo's form) gets an answer in JSON (listed as dict)."""
+
+
+JSONObject.__name__ = JSONObject.__qualname__ = "dict"
 
 
 def _simplify(tp: Any) -> Any:
@@ -58,17 +110,20 @@ def _simplify(tp: Any) -> Any:
         optional = type(None) in args
         plain = [a for a in args if a in (int, float, str, bool)]
         dicts = [a for a in args if typing.get_origin(a) is dict or a is dict]
+        schedule = any(typing.get_origin(a) is collections.abc.Callable for a in args)
         if dicts:
-            base: Any = dict
+            base: Any = JSONObject
         elif float in plain and str in plain:
             base = float | str
+        elif plain == [float] and schedule:  # float | Schedule: a number or lin_X
+            base = float | ScheduleText
         elif plain:
             base = plain[0]
         else:
             base = Any
         return base | None if optional else base
-    if origin is dict:
-        return dict
+    if origin is dict or tp is dict:
+        return JSONObject
     return tp
 
 
@@ -129,7 +184,14 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
         if pname == "train_freq":
             meta["doc"] = (f"{doc} On the command line: --set train_freq=4, or --set 'train_freq=[2, \"episode\"]' "
                            "for the tuple").strip()
-        if pname in SB3_RANGES and _numeric(tp):
+        schedule = ScheduleText in (typing.get_args(tp) or (tp,))
+        if schedule:
+            meta["schedule"] = True
+            meta["doc"] = _sentences(doc, "On the command line: a number, or lin_X for the Zoo's linear schedule from "
+                                          f"X to 0 over the run's --steps, e.g. lin_{_example(default)}")
+        if pname == "policy_kwargs":
+            meta["doc"] = _sentences(doc, f"On the command line: a JSON object, e.g. '{_NET_ARCH_EXAMPLE}'")
+        if pname in SB3_RANGES and (_numeric(tp) or schedule):  # a schedule's X is checked against it too
             meta["range"] = SB3_RANGES[pname]
             if pname in _EXCLUSIVE_LO:
                 meta["exclusive_lo"] = True
@@ -137,8 +199,7 @@ def sb3_params(algo_cls: type, name: str, extra: list[tuple[str, Any, Any, str]]
     for fname, tp, default, doc in extra:
         limits = {"range": _EXTRA_RANGES[fname]} if fname in _EXTRA_RANGES else {}
         fields.append((fname, tp, param(default, doc, **limits)))
-    namespace = {"check": _check_train_freq} if "train_freq" in sig.parameters else {}
-    cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,), namespace=namespace)
+    cls = dataclasses.make_dataclass(f"{name}Params", fields, bases=(Params,), namespace={"check": _check_sb3})
     cls.__doc__ = f"Hyperparameters of Stable-Baselines3 {algo_cls.__name__} (SB3 defaults)."
     cls.__module__ = __name__
     return cls
@@ -171,10 +232,75 @@ def train_freq_value(value: Any) -> int | list:
     return n if unit == "step" else [n, unit]
 
 
-def _check_train_freq(self: Params) -> None:
-    """Params.check, then ``train_freq`` validated and stored in its one form (N, or [N, "episode"])."""
-    Params.check(self)
-    self.train_freq = train_freq_value(self.train_freq)  # type: ignore[attr-defined]
+_NET_ARCH_EXAMPLE = '{"net_arch": [64, 64]}'
+
+
+def _sentences(doc: str, more: str) -> str:
+    """SB3's doc of a param, then rltool's sentence on how to give it."""
+    doc = doc.strip()
+    return f"{doc}{'' if not doc or doc.endswith('.') else '.'} {more}".strip()
+
+
+def _check_sb3(self: Params) -> None:
+    """Params.check, with what it cannot check itself: a dict param's JSON text parsed (a ``dict(...)`` text told
+    the JSON form), a ``lin_X`` schedule's form and X's range, ``train_freq`` stored in its one form (N, or
+    [N, "episode"])."""
+    texts: dict[str, str] = {}
+    for f in dataclasses.fields(self):
+        value = getattr(self, f.name)
+        if f.type is JSONObject or JSONObject in typing.get_args(f.type):
+            setattr(self, f.name, _json_object(self, f.name, value))
+        elif f.metadata.get("schedule") and isinstance(value, str):
+            _check_schedule(self, f, value)
+            texts[f.name] = value
+            setattr(self, f.name, None)  # the range is checked on X above; Params.check skips None
+    try:
+        Params.check(self)
+    finally:
+        for name, value in texts.items():
+            setattr(self, name, value)
+    if hasattr(self, "train_freq"):
+        self.train_freq = train_freq_value(self.train_freq)  # type: ignore[attr-defined]
+
+
+def _json_object(params: Params, name: str, value: Any) -> dict | None:
+    """A dict param's value: a mapping, None, or a JSON object's text; anything else is refused in one line that
+    shows the JSON form."""
+    if value is None or isinstance(value, Mapping):
+        return None if value is None else dict(value)
+    example = _NET_ARCH_EXAMPLE if name == "policy_kwargs" else '{"key": value}'
+    if isinstance(value, str):
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = None
+        if isinstance(parsed, dict):
+            return parsed
+        if value.strip().startswith("dict("):
+            raise ParamError(f"{params.value_text(name, value)}: expected a JSON object, not Python's dict(...) "
+                             f"(the Zoo's form), e.g. {name}='{example}'")
+    raise ParamError(f"{params.value_text(name, value)}: expected a JSON object, e.g. {name}='{example}', or None")
+
+
+def _example(default: Any) -> float:
+    """A schedule param's example value: its default (clip_range_vf, off by default: PPO's clip_range)."""
+    return default if isinstance(default, int | float) else 0.2
+
+
+def _check_schedule(params: Params, f: dataclasses.Field, text: str) -> None:
+    """A schedule param given as text must be ``lin_X`` with X in the param's range."""
+    from rltool.api import out_of_range, range_text
+
+    example = _example(f.default)
+    start = schedule_start(text)
+    if start is None:
+        raise ParamError(f"{params.value_text(f.name, text)}: expected a number (e.g. {example}) or lin_X, a linear "
+                         f"schedule from X to 0 over training (e.g. lin_{example})")
+    rng = f.metadata.get("range")
+    open_lo = bool(f.metadata.get("exclusive_lo", False))
+    if rng is not None and out_of_range(start, rng, exclusive_lo=open_lo):
+        raise ParamError(f"{params.value_text(f.name, text)}: its start X={start:g} is out of range; it must be "
+                         f"{range_text(rng, exclusive_lo=open_lo)}")
 
 
 def _policy_kwargs(raw: dict | None) -> dict | None:
@@ -652,7 +778,7 @@ def _metric_logger(ctx: RunContext, model: Any) -> Any:
 # ---------------------------------------------------------------------------------------------
 #: Ranges of the params rltool adds to SB3's (inclusive; None: unbounded).
 _EXTRA_RANGES = {"n_envs": (1, None), "save_freq": (0, None), "torch_threads": (0, None), "eval_freq": (0, None),
-                 "eval_games": (1, None), "action_noise_sigma": (0.0, None)}  # fmt: skip
+                 "eval_games": (1, None), "action_noise_sigma": (0.0, None), "log_interval": (1, None)}  # fmt: skip
 _EXTRA = [
     ("n_envs", int, 1, "number of env copies in the DummyVecEnv"),
     ("save_checkpoint", bool, True, "save the final model as a checkpoint artifact"),
@@ -667,16 +793,32 @@ _EVAL = [
     ("best_by", Literal["stochastic", "deterministic"], "stochastic",
      "the mode whose mean return picks the best checkpoint"),
 ]
+#: SB3's ``learn(log_interval=...)``, which counts rollouts (one update each) on-policy and episodes off-policy (SB3's
+#: defaults: 1 for PPO, 100 for A2C, 4 episodes off-policy); 1 here, so that every on-policy update's train/* values
+#: are stored, and off-policy the latest at each episode's end.
+_LOG_ON_POLICY = [("log_interval", int, 1,
+                   "store SB3's logged scalars as metrics every N rollouts: train/* of the update before (1: every "
+                   "update), rollout/*, time/* (SB3's default: 1 for PPO, 100 for A2C)")]
+_LOG_OFF_POLICY = [("log_interval", int, 1,
+                    "store SB3's logged scalars as metrics every N episodes: train/* of the latest update (those of "
+                    "the updates in between are not kept), rollout/*, time/* (SB3's default: 4)")]
 #: The off-policy algorithms are judged by their greedy policy (DQN's argmax, SAC's mean action, TD3/DDPG's actor).
 _EVAL_GREEDY = [(k, t, "deterministic" if k in ("eval_modes", "best_by") else d, h) for k, t, d, h in _EVAL]
 _NOISE = [("action_noise_sigma", float, 0.0, "std of Gaussian action noise (0: SB3's default, no noise)")]
 _REPLAY = [("save_replay_buffer", bool, False,
             "save the replay buffer at the end, so that a surgical --from stage continues from it")]
-#: Off-policy params a ``--from`` stage may change and still continue the parent's replay buffer and optimisers.
+#: On-policy params a ``--from`` stage may change and still keep the optimiser state: they leave the rollout buffer's
+#: shape (n_steps × n_envs), the network and the optimiser's own settings (A2C's RMSprop and its eps) as they were.
+_ON_POLICY_SURGICAL = frozenset(
+    {"gamma", "gae_lambda", "n_epochs", "batch_size", "normalize_advantage", "sde_sample_freq"}
+)  # fmt: skip
+#: Off-policy params a ``--from`` stage may change and still continue the parent's replay buffer and optimisers
+#: (not buffer_size, the buffer kwargs, optimize_memory_usage or n_steps: the buffer is another).
 _OFF_POLICY_SURGICAL = frozenset(
     {"learning_starts", "batch_size", "tau", "gamma", "train_freq", "gradient_steps", "target_update_interval",
      "target_policy_noise", "target_noise_clip", "policy_delay", "exploration_fraction", "exploration_initial_eps",
-     "exploration_final_eps", "action_noise_sigma", "save_replay_buffer", "target_entropy"}
+     "exploration_final_eps", "action_noise_sigma", "save_replay_buffer", "target_entropy", "sde_sample_freq",
+     "use_sde_at_warmup"}
 )  # fmt: skip
 
 
@@ -690,7 +832,8 @@ class SB3Plugin(AlgoPlugin):
     #: Params a ``--from`` stage may change while keeping the optimiser state ("surgical").
     surgical_params: ClassVar[frozenset[str]] = frozenset(
         {"learning_rate", "ent_coef", "vf_coef", "max_grad_norm", "clip_range", "clip_range_vf", "target_kl",
-         "eval_freq", "eval_games", "eval_modes", "best_by", "save_checkpoint", "save_freq", "device"}
+         "eval_freq", "eval_games", "eval_modes", "best_by", "save_checkpoint", "save_freq", "device",
+         "stats_window_size", "torch_threads", "log_interval"}
     )  # fmt: skip
 
     def check_pairing(self, env_params: Params, params: Params, *, store: Any = None) -> None:
@@ -707,6 +850,9 @@ class SB3Plugin(AlgoPlugin):
             except RuntimeError:
                 raise ParamError(f"device={device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
             _check_device_here(device, dev)
+
+    #: Agents sharing the policy, as :meth:`check_spaces` found the env (None before): a rollout holds n_steps of each.
+    n_agents: int | None = None
 
     #: Params that shape the network: a stage that goes on from its parent's weights cannot change them.
     network_params: ClassVar[frozenset[str]] = frozenset({"policy", "policy_kwargs", "use_sde"})
@@ -733,6 +879,7 @@ class SB3Plugin(AlgoPlugin):
         """Checks that need the env's (one agent's) spaces, made by the runner before the run row: the policy class,
         the nested optimizer and features extractor kwargs against the classes this space's policy would use, a
         rollout of at least 2 steps (× agents for a shared policy), gSDE only for continuous actions."""
+        self.n_agents = n_agents
         check_policy_space(params, observation_space)
         check_nested_kwargs(self.algo_class(), params, observation_space)
         n_steps, n_envs = getattr(params, "n_steps", None), int(getattr(params, "n_envs", 1))
@@ -746,31 +893,55 @@ class SB3Plugin(AlgoPlugin):
                              f"{type(action_space).__name__} (set use_sde=false)")
 
     def run_notes(self, params: Params, eval_modes: set[str]) -> list[str]:
-        """What the user should know before the run starts: a deterministic actor's stochastic evaluation."""
+        """What the user should know before the run starts: a deterministic actor's stochastic evaluation, a
+        best_by mode the periodic evaluation plays besides eval_modes, n-step returns against one-step TD errors."""
+        notes = []
+        algo = self.algo_name.lower()
         modes = set(eval_modes)
-        if int(getattr(params, "eval_freq", 0)) > 0:
+        periodic = int(getattr(params, "eval_freq", 0)) > 0
+        if periodic:
             modes.update(sb3_multi.periodic_modes(params))
         if self.algo_name in ("TD3", "DDPG") and "stochastic" in modes and not getattr(params, "action_noise_sigma", 0):
-            return [f"{self.algo_name.lower()}'s actor is deterministic and action_noise_sigma is 0, so its "
-                    "stochastic evaluation (the actor plus the training noise) plays the deterministic one's actions"]
-        return []
+            notes.append(f"{algo}'s actor is deterministic and action_noise_sigma is 0, so its stochastic evaluation "
+                         "(the actor plus the training noise) plays the deterministic one's actions")
+        best_by, given = str(getattr(params, "best_by", "")), str(getattr(params, "eval_modes", ""))
+        if periodic and best_by not in (("deterministic", "stochastic") if given == "both" else (given,)):
+            notes.append(f"best_by={best_by} is not among eval_modes={given}, so each periodic evaluation also plays "
+                         f"{int(getattr(params, 'eval_games', 0))} {best_by} games to pick the best checkpoint (stored "
+                         f"as eval/{best_by}_* metrics)")
+        n = int(getattr(params, "n_steps", 1) or 1)
+        if not self.on_policy and n > 1:
+            notes.append(f"{algo} learns from {n}-step returns (n_steps={n}); the TD errors stored per episode are "
+                         "one-step (r + γ × the target's value of the next state), not that n-step target")
+        return notes
 
     def rollout_steps(self, params: Params) -> int | None:
         """Env steps of one rollout: SB3 collects whole ones, so a step budget is rounded up to a multiple of it.
-        On-policy n_steps × n_envs (× agents for a shared policy); off-policy train_freq × n_envs when train_freq
-        counts steps (None when it counts episodes)."""
+        On-policy n_steps × n_envs (× agents for a shared policy: agent-steps); off-policy train_freq × n_envs when
+        train_freq counts steps; 1 when it counts episodes (a rollout of whole episodes has no fixed length: the
+        budget stays the bar's total, and the run's end says how far the last rollout took it)."""
         n_envs = int(getattr(params, "n_envs", 1))
         if not self.on_policy:
             freq = train_freq_value(getattr(params, "train_freq", 1))
-            return freq * n_envs if isinstance(freq, int) and freq * n_envs > 1 else None
+            if isinstance(freq, list):
+                return 1
+            return freq * n_envs if freq * n_envs > 1 else None
         if getattr(params, "n_steps", None) is None:
             return None
-        return int(params.n_steps) * n_envs
+        return int(params.n_steps) * n_envs * (self.n_agents or 1)
 
     def rollout_text(self, params: Params) -> str:
-        """``n_steps × n_envs = N steps`` (on-policy) or ``train_freq × n_envs = N steps`` (off-policy)."""
+        """``n_steps × n_envs = N steps`` (on-policy; with the agents of a shared policy), ``train_freq × n_envs = N
+        steps`` or ``train_freq = N episodes`` (off-policy)."""
         if self.on_policy:
-            return f"n_steps × n_envs = {self.rollout_steps(params)} steps (× agents for a shared policy)"
+            if self.n_agents and self.n_agents > 1:
+                return (f"n_steps × agents × n_envs = {int(params.n_steps)} × {self.n_agents} × "
+                        f"{int(getattr(params, 'n_envs', 1))} = {self.rollout_steps(params)} agent-steps")
+            shared = " (× agents for a shared policy)" if self.n_agents is None else ""
+            return f"n_steps × n_envs = {self.rollout_steps(params)} steps{shared}"
+        freq = train_freq_value(getattr(params, "train_freq", 1))
+        if isinstance(freq, list):
+            return f"train_freq = {freq[0]} episode{'s' * (freq[0] != 1)}"
         return f"train_freq × n_envs = {self.rollout_steps(params)} steps"
 
     @staticmethod
@@ -796,8 +967,11 @@ class SB3Plugin(AlgoPlugin):
     def sb3_kwargs(self, params: Params) -> dict[str, Any]:
         """SB3 constructor keywords from the params (rltool-only fields removed)."""
         kw = params.to_dict()
-        for key, *_ in _EXTRA + _NOISE + _EVAL + _REPLAY:
+        for key, *_ in _EXTRA + _LOG_ON_POLICY + _NOISE + _EVAL + _REPLAY:
             kw.pop(key, None)
+        for f in dataclasses.fields(params):
+            if f.metadata.get("schedule") and f.name in kw:
+                kw[f.name] = schedule_value(kw[f.name])
         kw["policy_kwargs"] = _policy_kwargs(kw.get("policy_kwargs"))
         if kw.get("train_freq") is not None and isinstance(kw["train_freq"], list):
             kw["train_freq"] = tuple(kw["train_freq"])
@@ -836,14 +1010,17 @@ class SB3Plugin(AlgoPlugin):
         kind = sb3_multi.init_from_parent(ctx, model, lambda path: self.load(ctx, params, path))
         replay = _continue_replay(ctx, model) if kind == "surgical" and not self.on_policy else None
         sb3_multi.note_stage(ctx, model, kind, replay=replay)
-        total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
+        sb3_multi.note_settings(ctx, params)
+        total = ctx.budget.steps if ctx.budget.steps is not None else sb3_multi.NO_STEP_BUDGET
         evaluator = sb3_multi.Evaluator(ctx, params, play=play_episode)
         callback = CallbackList([_make_callback(ctx, model, self.on_policy, lambda i: (SINGLE_AGENT, i)),
                                  evaluator.callback(), sb3_multi.periodic_save(ctx, params)])  # fmt: skip
-        model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+        model.learn(total_timesteps=total, callback=callback, progress_bar=False,
+                    log_interval=int(getattr(params, "log_interval", 1)))
         sb3_multi.flush_metrics(model)
         sb3_multi.note_no_update(ctx, params, model)
         sb3_multi.note_budget_overrun(ctx, params)
+        self._note_episode_rollouts(ctx, params)
         if getattr(params, "save_checkpoint", True):
             path = ctx.artifact_path("final.zip")
             model.save(path)
@@ -855,10 +1032,32 @@ class SB3Plugin(AlgoPlugin):
         evaluator.close(model)
         return model
 
+    def _note_episode_rollouts(self, ctx: RunContext, params: Params) -> None:
+        """An episode-unit train_freq collects whole rollouts of N episodes, so a step budget ends with the rollout
+        that reaches it, some episodes later: said at the end, when it did (its length is not known before)."""
+        if self.on_policy or not isinstance(train_freq_value(getattr(params, "train_freq", 1)), list):
+            return
+        steps, done = ctx.budget.steps, ctx.steps_done
+        if steps is None or done <= steps or getattr(ctx, "stop_requested", False):
+            return
+        names = getattr(ctx, "plugin_names", None)
+        algo = names()[1] if callable(names) else self.algo_name.lower()
+        ctx.note(f"{algo} learns in whole rollouts of {self.rollout_text(params)}, so --steps {steps} ran to the end "
+                 f"of the rollout that reached it: {done} steps")
+
     def load(self, ctx: RunContext, params: Params, path: str) -> Any:
-        """Load a saved model."""
+        """Load a saved model (SB3's warning that n_steps is ignored, which its own load of an n-step model gives
+        falsely, is left out when the model has the n-step buffer)."""
+        import warnings
+
         _set_threads(params)
-        return self.algo_class().load(path, device=getattr(params, "device", "auto"))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model = self.algo_class().load(path, device=getattr(params, "device", "auto"))
+        for w in caught:
+            if not _false_n_step_warning(str(w.message), model):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return model
 
     def evaluate(self, ctx: RunContext, params: Params, policy: Any, *, episodes: int, deterministic: bool) -> None:
         """Play ``episodes`` episodes; TD errors from the same critics as in training."""
@@ -906,6 +1105,15 @@ def _check_device_here(name: str, dev: Any) -> None:
         raise ParamError(f"device {name!r}: SB3 trains on cpu or cuda; valid: {', '.join(valid)}")
 
 
+def _false_n_step_warning(text: str, model: Any) -> bool:
+    """SB3's "`n_steps=N` is ignored because a custom `replay_buffer_class` (`NStepReplayBuffer`) was passed" comes
+    from its load of a model it built with n-step returns itself: false when the loaded buffer is that one."""
+    if "is ignored because a custom `replay_buffer_class` (`NStepReplayBuffer`)" not in text:
+        return False
+    buffer = getattr(model, "replay_buffer", None)
+    return type(buffer).__name__ == "NStepReplayBuffer" and getattr(buffer, "n_steps", None) == model.n_steps
+
+
 def _continue_replay(ctx: RunContext, model: Any) -> int | None:
     """A surgical off-policy stage goes on from its parent's replay buffer (when the parent saved one), so it
     trains from its first step: SB3's warm-up of ``learning_starts`` random steps counts the loaded transitions.
@@ -914,6 +1122,8 @@ def _continue_replay(ctx: RunContext, model: Any) -> int | None:
     if path is None:
         return None
     model.load_replay_buffer(path)
+    if type(model.replay_buffer).__name__ == "NStepReplayBuffer":  # its n-step returns discount with the stage's γ
+        model.replay_buffer.gamma = float(model.gamma)
     loaded = int(model.replay_buffer.size())
     model.learning_starts = max(0, int(model.learning_starts) - loaded)
     return loaded
@@ -1012,7 +1222,7 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
             "algo_name": algo,
             "on_policy": on_policy,
             "supports": Supports(action_spaces=actions, single_agent=True, multi_agent=on_policy),
-            "surgical_params": SB3Plugin.surgical_params | (frozenset() if on_policy else _OFF_POLICY_SURGICAL),
+            "surgical_params": SB3Plugin.surgical_params | (_ON_POLICY_SURGICAL if on_policy else _OFF_POLICY_SURGICAL),
             "description": f"Stable-Baselines3 {algo} ({kind}), per-episode TD errors from its own critic",
             "__module__": __name__,
             "__doc__": f"Stable-Baselines3 {algo} as an rltool algorithm.",
@@ -1021,11 +1231,13 @@ def _plugin(algo: str, on_policy: bool, actions: tuple[str, ...], extra: list) -
 
 
 _ALL = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
-PPOPlugin = _plugin("PPO", True, _ALL, _EXTRA + _EVAL)
-A2CPlugin = _plugin("A2C", True, _ALL, _EXTRA + _EVAL)
-DQNPlugin = _plugin("DQN", False, ("Discrete",), _EXTRA + _EVAL_GREEDY + _REPLAY)
-SACPlugin = _plugin("SAC", False, ("Box",), _EXTRA + _NOISE + _EVAL_GREEDY + _REPLAY)
-TD3Plugin = _plugin("TD3", False, ("Box",), _EXTRA + _NOISE + _EVAL_GREEDY + _REPLAY)
-DDPGPlugin = _plugin("DDPG", False, ("Box",), _EXTRA + _NOISE + _EVAL_GREEDY + _REPLAY)
+_ON = _EXTRA + _LOG_ON_POLICY + _EVAL
+_OFF = _EXTRA + _LOG_OFF_POLICY
+PPOPlugin = _plugin("PPO", True, _ALL, _ON)
+A2CPlugin = _plugin("A2C", True, _ALL, _ON)
+DQNPlugin = _plugin("DQN", False, ("Discrete",), _OFF + _EVAL_GREEDY + _REPLAY)
+SACPlugin = _plugin("SAC", False, ("Box",), _OFF + _NOISE + _EVAL_GREEDY + _REPLAY)
+TD3Plugin = _plugin("TD3", False, ("Box",), _OFF + _NOISE + _EVAL_GREEDY + _REPLAY)
+DDPGPlugin = _plugin("DDPG", False, ("Box",), _OFF + _NOISE + _EVAL_GREEDY + _REPLAY)
 
 __all__ = ["PPOPlugin", "A2CPlugin", "DQNPlugin", "SACPlugin", "TD3Plugin", "DDPGPlugin", "SB3Plugin"]

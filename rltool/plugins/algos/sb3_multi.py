@@ -418,10 +418,12 @@ def note_stage(ctx: RunContext, model: Any, kind: str | None, *, replay: int | N
     if kind not in ("surgical", "rebuild"):
         return
     parent = lineage.get("parent_id")
-    changed = ", ".join(sorted({k for group in (lineage.get("changed") or {}).values() for k in group})) or "nothing"
+    changed = [*sorted({k for group in (lineage.get("changed") or {}).values() for k in group}),
+               *_seed_and_budget_changes(ctx, parent)]  # fmt: skip
+    what = f"{', '.join(changed)} changed" if changed else "no param, seed or budget changed"
     how = ("its optimiser state is kept too" if kind == "surgical"
            else "the weights only, with a new optimiser state")  # fmt: skip
-    text = f"this run continues from run {parent}'s final weights, a {kind} stage ({changed} changed): {how}"
+    text = f"this run continues from run {parent}'s final weights, a {kind} stage ({what}): {how}"
     starts = getattr(model, "learning_starts", None)
     if starts is not None:  # off-policy
         starts = int(starts)
@@ -435,6 +437,66 @@ def note_stage(ctx: RunContext, model: Any, kind: str | None, *, replay: int | N
             text += (f"; its replay buffer starts empty ({why}), so its first learning_starts={starts} steps act at "
                      f"random to refill it (--set learning_starts=0 to update from the start{hint})")
     note(text)
+
+
+def _budget_text(episodes: int | None, steps: int | None) -> str:
+    """A budget as ``N episodes``, ``N steps`` or both."""
+    parts = ([f"{episodes} episodes"] if episodes is not None else []) + ([f"{steps} steps"] if steps is not None
+                                                                          else [])  # fmt: skip
+    return " or ".join(parts) or "none"
+
+
+def _seed_and_budget_changes(ctx: RunContext, parent: Any) -> list[str]:
+    """``seed 0 → 5`` and ``budget 1024 → 512 steps`` when the stage's differ from its parent's (they are no
+    params, so the lineage's ``changed`` leaves them out, and neither makes a stage rebuild)."""
+    store = getattr(ctx, "store", None)
+    if store is None or parent is None:
+        return []
+    from rltool.store import read
+
+    try:
+        row = read.run(store, int(parent))
+    except Exception:  # noqa: BLE001 - the parent row is only read for the note
+        return []
+    out = []
+    if row.get("seed") is not None and int(row["seed"]) != int(ctx.seed):
+        out.append(f"seed {int(row['seed'])} → {int(ctx.seed)}")
+    old = ((row.get("config") or {}).get("budget")) or {}
+    b = ctx.budget
+    if old and (old.get("episodes"), old.get("steps")) != (b.episodes, b.steps):
+        before, after = _budget_text(old.get("episodes"), old.get("steps")), _budget_text(b.episodes, b.steps)
+        unit = before.rsplit(" ", 1)[-1]
+        if " or " not in before + after and after.endswith(f" {unit}"):  # budget 512 → 256 steps
+            before = before[: -len(unit) - 1]
+        out.append(f"budget {before} → {after}")
+    return out
+
+
+#: SB3's total_timesteps of a run with an episode budget (the callback stops it at the budget).
+NO_STEP_BUDGET = 10**12
+
+
+def note_settings(ctx: RunContext, params: Params) -> None:
+    """Say what a setting will not do in this run: periodic-evaluation settings without eval_freq (the evaluation is
+    off), a lin_X schedule under an episode budget (SB3 decays it over total_timesteps, which that leaves unset)."""
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(params)}
+    if "eval_freq" in fields and int(getattr(params, "eval_freq", 0)) <= 0:
+        idle = [k for k in ("eval_games", "eval_modes", "best_by") if k in fields
+                and getattr(params, k) != fields[k].default]  # fmt: skip
+        if idle:
+            given = ", ".join(f"{k}={getattr(params, k)}" for k in idle)
+            ctx.note(f"{given} {'does' if len(idle) == 1 else 'do'} nothing without eval_freq > 0: the periodic "
+                     "evaluation is off (--set eval_freq=N evaluates every N steps; --eval-episodes and --eval-mode "
+                     "set the final evaluation)")
+    if ctx.budget.steps is None:
+        lin = [f"{k}={getattr(params, k)}" for k, f in fields.items()
+               if f.metadata.get("schedule") and isinstance(getattr(params, k), str)]  # fmt: skip
+        if lin:
+            ctx.note(f"{', '.join(lin)}: SB3 runs a schedule over the --steps budget, and an episode budget gives "
+                     f"none ({NO_STEP_BUDGET:.0e} steps are assumed), so it stays at its start in effect; give --steps "
+                     "for it to reach 0 at the run's end")
 
 
 def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) -> str | None:
@@ -518,13 +580,15 @@ def train(plugin: Any, ctx: RunContext, params: Params) -> Any:
     model = build(plugin, ctx, params)
     model.set_logger(_metric_logger(ctx, model))
     note_stage(ctx, model, init_from_parent(ctx, model, lambda path: plugin.load(ctx, params, path)))
+    note_settings(ctx, params)
     vec = model.get_env()
     inner = vec.venv if hasattr(vec, "venv") else vec
     evaluator = Evaluator(ctx, params)
     callback = CallbackList([_make_callback(ctx, model, True, inner.slot_agent), evaluator.callback(),
                              periodic_save(ctx, params)])  # fmt: skip
-    total = ctx.budget.steps if ctx.budget.steps is not None else 10**12
-    model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+    total = ctx.budget.steps if ctx.budget.steps is not None else NO_STEP_BUDGET
+    model.learn(total_timesteps=total, callback=callback, progress_bar=False,
+                log_interval=int(getattr(params, "log_interval", 1)))
     flush_metrics(model)
     note_no_update(ctx, params, model, unit="agent-steps")
     note_budget_overrun(ctx, params, unit="game")
