@@ -101,6 +101,18 @@ class Resolved:
 MAX_SEED = 2**32 - 1  # numpy's and SB3's seeds are unsigned 32-bit
 
 
+#: Keys of RL Baselines3 Zoo's hyperparameter files that are no rltool param: what to do instead.
+ZOO_KEYS = {
+    "normalize": "rltool has no VecNormalize (the Zoo's normalize): SB3 trains on the env's own observations and "
+                 "rewards; normalise in the env plugin's make() (a gymnasium wrapper), or for images see "
+                 "policy_kwargs normalize_images",
+    "frame_stack": "rltool has no VecFrameStack (the Zoo's frame_stack): stack frames in the env plugin (pistonball's "
+                   "preprocessing does)",
+    "env_wrapper": "rltool applies no Zoo env_wrapper: wrap the env in an env plugin's make()",
+    "n_timesteps": "the budget is --steps N (the Zoo's n_timesteps), or --episodes N",
+}  # fmt: skip
+
+
 def split_overrides(
     overrides: Mapping[str, Any], env_cls: type[Params], algo_cls: type[Params], env: str, algo: str
 ) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -122,7 +134,7 @@ def split_overrides(
         else:
             valid = sorted(algo_keys | env_keys)
             close = difflib.get_close_matches(key, valid, n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
+            hint = f"; {ZOO_KEYS[key]}" if key in ZOO_KEYS else f"; did you mean '{close[0]}'?" if close else ""
             raise ParamError(
                 f"unknown parameter '{key}'{hint} (valid keys for {algo}: {', '.join(sorted(algo_keys)) or 'none'}; "
                 f"for {env}: {', '.join(sorted(env_keys)) or 'none'})"

@@ -310,3 +310,14 @@ def test_a_first_run_refused_by_a_check_that_needs_the_store_leaves_no_database(
     assert CliRunner().invoke(app, ["run", "CartPole-v1", "random", "-e", "1", "-q", "--db", str(db)]).exit_code == 0
     res = CliRunner().invoke(app, ["run", *args, "--db", str(db)])  # into an existing file: refused, the file stays
     assert res.exit_code == 2 and db.exists()
+
+
+@pytest.mark.parametrize(("key", "hint"), [
+    ("normalize", "rltool has no VecNormalize (the Zoo's normalize)"),
+    ("n_timesteps", "the budget is --steps N (the Zoo's n_timesteps), or --episodes N"),
+])  # fmt: skip
+def test_a_zoo_key_says_what_to_do_instead_of_a_near_name(cli, key: str, hint: str) -> None:
+    res = cli("run", "CartPole-v1", "ppo", "--set", f"{key}=1")
+    assert res.exit_code == 2
+    assert res.output.startswith(f"error: unknown parameter '{key}'; {hint}"), res.output
+    assert "did you mean" not in res.output
