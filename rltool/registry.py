@@ -64,7 +64,7 @@ class PluginInfo:
         except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the CLI
             self.error = f"{type(exc).__name__}: {exc}"
             self.error_detail = traceback.format_exc()
-            self.error_where = _where(exc, self.value.split(":")[0].split(".")[0])
+            self.error_where = where_raised(exc, self.value.split(":")[0].split(".")[0])
             raise PluginBroken(self.broken_message()) from None
         self._check_kind(obj)
         self._check_params(obj)
@@ -132,7 +132,7 @@ class PluginInfo:
         except Exception as exc:  # noqa: BLE001 - an annotation that does not resolve, a default that raises
             self.error = f"{type(exc).__name__} in {params_cls.__name__}: {exc}"
             self.error_detail = traceback.format_exc()
-            self.error_where = _where(exc, self.value.split(":")[0].split(".")[0])
+            self.error_where = where_raised(exc, self.value.split(":")[0].split(".")[0])
             raise PluginBroken(self.broken_message()) from None
 
     def broken_message(self) -> str:
@@ -253,7 +253,7 @@ def discover_all() -> list[PluginInfo]:
     return [reg for kind in GROUPS for info in discover(kind).values() for reg in info.registrations()]
 
 
-def _where(exc: BaseException, package: str) -> str | None:
+def where_raised(exc: BaseException, package: str) -> str | None:
     """``file:line in function: source`` of the innermost traceback frame in ``package`` (the plugin's top-level
     module), or the offending line of a syntax error; None when the error arose outside it (a wrong entry point)."""
     if isinstance(exc, SyntaxError) and exc.filename:

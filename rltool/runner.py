@@ -312,7 +312,7 @@ def _make_failed(env_plugin: EnvPlugin, env_name: str, package: tuple[str, str] 
     pkg = f" ({package[0]} {package[1]})" if package else ""
     if package and package[0] == "gymnasium":
         return f"env '{env_name}'{pkg} could not be made: {_one_line(exc)}"
-    where = registry._where(exc, type(env_plugin).__module__.split(".")[0])  # noqa: SLF001 - the registry's helper
+    where = registry.where_raised(exc, type(env_plugin).__module__.split(".")[0])
     at = f" (at {where})" if where else ""
     return f"env plugin '{env_name}'{pkg}: make() failed: {_one_line(exc)}{at}"
 

@@ -180,14 +180,9 @@ def set_tags(store: Store, run_id: int, tags: list[str]) -> None:
 def _set_row_and_config(conn: Connection, run_id: int, key: str, value: Any) -> None:
     """Set a run's ``name`` or ``tags`` column and the same key of its config (where the config has it), in one
     transaction: ``show --json``, ``export runs`` and ``diff`` then say one value, not the one it started with."""
-    import json
+    from rltool.store.read import _json  # read imports this module
 
-    config = conn.execute(select(Run.config).where(Run.id == run_id)).scalar()
-    if isinstance(config, str):  # a JSON text the column type did not decode
-        try:
-            config = json.loads(config)
-        except ValueError:
-            config = None
+    config = _json(conn.execute(select(Run.config).where(Run.id == run_id)).scalar())  # a JSON text: decoded
     values: dict[str, Any] = {key: value}
     if isinstance(config, dict) and key in config:
         values["config"] = {**config, key: value}
