@@ -107,13 +107,13 @@ def summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     """``eval --json``: the evaluation run as ``run --json`` names a run (``id``, ``status``, ``seed``,
     ``n_episodes``, ``n_steps`` ..., and ``eval_deterministic``/``eval_stochastic`` in its shape), the run it
     evaluated (``parent_id``), the checkpoint and games per mode asked for, and ``modes``, the table's rows."""
-    from rltool.cli.run import _summary
+    from rltool.cli.run import run_summary
     from rltool.store import read
 
     row = read.run(store, run_id)
     evaluation = (row["config"] or {}).get("evaluation") or {}
     final_eval = (row["config"] or {}).get("eval") or {}
-    base = _summary(store, run_id, wall)
+    base = run_summary(store, run_id, wall)
     out = {k: base[k] for k in _RUN_KEYS}
     parent = row["parent_id"]
     out["parent_id"] = None if parent is None or parent != parent else int(parent)

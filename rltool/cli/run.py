@@ -263,9 +263,9 @@ def run(
     holder = name_holder(store, spec.name) if spec.name else None  # said once the run passed its checks
     held = None
     if spec.sweep_id:  # what the sweep holds before this run joins it, said as a --seeds sweep says it
-        from rltool.cli.sweep import _held_note
+        from rltool.cli.sweep import held_note
 
-        held = _held_note(store, spec, single=True)
+        held = held_note(store, spec, single=True)
     final_modes = set(MODES.get(spec.eval_mode, (spec.eval_mode,)))
     progress = None if (quiet or as_json) else _Progress(eval_total=spec.eval_episodes or None,
                                                          eval_modes=final_modes if spec.eval_episodes else set())
@@ -303,13 +303,13 @@ def run(
                 pass
         if as_json and started and isinstance(exc, Interrupted):  # a script still gets the summary (status etc.)
             with contextlib.suppress(Exception):
-                typer.echo(json.dumps(_summary(store, started[0], time.perf_counter() - t0), indent=2, default=str))
+                typer.echo(json.dumps(run_summary(store, started[0], time.perf_counter() - t0), indent=2, default=str))
         raise
     finally:
         if progress:
             progress.stop()
     wall = time.perf_counter() - t0
-    summary = _summary(store, result.run_id, wall)
+    summary = run_summary(store, result.run_id, wall)
     if as_json:
         typer.echo(json.dumps(summary, indent=2, default=str))
     elif not quiet:
@@ -415,7 +415,7 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
 
-def _summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
+def run_summary(store: Any, run_id: int, wall: float) -> dict[str, Any]:
     from rltool.store import read
 
     row = read.run(store, run_id)

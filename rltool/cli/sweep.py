@@ -218,9 +218,9 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
         summary, run_id = _read_child(stdout)
         error = (stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
         if summary is None and run_id is not None:  # killed before it could say how it ended: ask the store
-            from rltool.cli.run import _summary
+            from rltool.cli.run import run_summary
 
-            summary = {k: v for k, v in _summary(store, run_id, 0.0).items() if k != "wall_s"}
+            summary = {k: v for k, v in run_summary(store, run_id, 0.0).items() if k != "wall_s"}
         if summary is None and (job in told or proc.returncode in STOPPED):
             # Stopped before its run existed: still importing (a KeyboardInterrupt traceback, exit 1 when it
             # came during the interpreter's own start) or not yet past the checks. Nothing ran, nothing failed.
@@ -251,7 +251,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
             except KeyboardInterrupt:  # another one, at once: passed on again (each seed still saves its checkpoint)
                 continue
 
-    held = _held_note(store, spec)
+    held = held_note(store, spec)
     if held and held[0]:  # runs of another env or algo: said also with --quiet and --json
         _note(held[1])
     if not quiet and not as_json:
@@ -324,7 +324,7 @@ def run_sweep(store: Any, spec: Any, seeds: list[int], *, jobs: int, quiet: bool
     return 0 if all(r.get("status") == "completed" for r in ordered) else 1
 
 
-def _held_note(store: Any, spec: Any, *, single: bool = False) -> tuple[bool, str] | None:
+def held_note(store: Any, spec: Any, *, single: bool = False) -> tuple[bool, str] | None:
     """What the sweep already holds, when it holds runs: (whether some are of another env or algo, the note);
     ``single``: said of one run joining it (``rltool run --sweep ID`` without --seeds or --grid)."""
     from rltool.store import read
@@ -505,7 +505,7 @@ def _child() -> int:
     told = _signal_on_parent_death()
     try:
         from rltool.cli.common import MODES
-        from rltool.cli.run import _notes_printed, _summary, start_notes
+        from rltool.cli.run import _notes_printed, run_summary, start_notes
         from rltool.errors import RltoolError
         from rltool.runner import RunSpec, execute
         from rltool.store.db import open_store
@@ -540,7 +540,7 @@ def _child() -> int:
     except KeyboardInterrupt:  # before the run's own handler was in place
         code = EXIT_INTERRUPTED
     if started and store is not None:
-        _say(json.dumps(_summary(store, started[0], time.perf_counter() - t0), default=str))
+        _say(json.dumps(run_summary(store, started[0], time.perf_counter() - t0), default=str))
     return code
 
 
