@@ -273,23 +273,32 @@ def pelt(cost: SegmentCost, n: int, penalty: float, min_size: int) -> list[int]:
     """Segment ends (exclusive, the last is ``n``) minimising ``cost`` + ``penalty`` per change.
 
     Every segment holds at least ``min_size`` samples; ``cost(starts, t)`` as from :func:`segment_cost`.
+    A start beaten at ``t`` is pruned only from ``t + min_size`` on: before that ``t`` cannot end a segment, so
+    the start may still be the best one (pruning it at once, as ruptures' Pelt does, loses the exact optimum).
     """
     best = np.full(n + 1, np.inf)
     best[0] = -penalty
     last = np.zeros(n + 1, dtype=int)
     starts = np.array([0])
+    doomed: dict[int, np.ndarray] = {}
+    marked = np.zeros(n + 1, dtype=bool)  # starts already doomed
     for t in range(min_size, n + 1):
-        mature = t - starts >= min_size
-        ok, young = starts[mature], starts[~mature]
+        if t in doomed:
+            starts = np.setdiff1d(starts, doomed.pop(t), assume_unique=True)
+        ok = starts[t - starts >= min_size]
         if ok.size == 0:
             continue
         c = cost(ok, t)
         total = best[ok] + c + penalty
         k = int(np.argmin(total))
         best[t], last[t] = total[k], ok[k]
-        # Prune starts that can never be optimal again (Killick et al. 2012, eq. 4.1).
-        kept = ok[best[ok] + c <= best[t]]
-        starts = np.concatenate([kept, young, [t]] if t <= n - min_size else [kept, young])
+        # Starts that can never be optimal once t may end a segment (Killick et al. 2012, eq. 4.1).
+        beaten = ok[(best[ok] + c > best[t]) & ~marked[ok]]
+        if beaten.size and t + min_size <= n:
+            doomed[t + min_size] = beaten
+            marked[beaten] = True
+        if t <= n - min_size:
+            starts = np.concatenate([starts, [t]])
     ends = [n]
     while ends[-1] > 0:
         ends.append(int(last[ends[-1]]))

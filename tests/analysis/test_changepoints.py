@@ -197,6 +197,24 @@ def test_pelt_pruning_and_the_fixed_count_program_are_exact(kind: str) -> None:
         assert optimal_partition(c, 30, 2, 3) == [*brute[1], 30]
 
 
+def test_pelt_prunes_a_beaten_start_only_once_its_rival_may_end_a_segment() -> None:
+    """A start beaten at t stays a candidate until t + min_size: ruptures' Pelt, pruning at once, misses the optimum."""
+    import ruptures as rpt
+
+    from rltool.analysis.changepoints import pelt, segment_cost
+
+    z = np.array([-0.6, 1.1, 2.3, -1.6, -3.5, 2.4, 0.0, 1.4, -2.7, 3.5, 1.5])[:, None]
+    cost = segment_cost(z, "l2")
+    assert rpt.Pelt(model="l2", min_size=3, jump=1).fit(z).predict(pen=1.67) == [3, 7, 11]
+    assert pelt(cost, 11, 1.67, 3) == _optimal_partitioning(cost, 11, 1.67, 3) == [5, 11]
+    rng = np.random.default_rng(0)
+    for trial in range(300):  # short noisy series, low penalties: where early pruning went wrong (1 in 20)
+        n, min_size, kind = int(rng.integers(12, 50)), int(rng.integers(2, 6)), ("l2", "normal")[trial % 2]
+        z = (rng.normal(size=n) * rng.choice([1, 3], size=n) + np.repeat(rng.normal(size=4) * 3, -(-n // 4))[:n])
+        cost, pen = segment_cost(z[:, None], kind), float(rng.uniform(0.5, 10))
+        assert pelt(cost, n, pen, min_size) == _optimal_partitioning(cost, n, pen, min_size), (trial, n, min_size)
+
+
 def test_a_two_valued_series_is_segmented_by_its_mean() -> None:
     """Success flags: runs of one value have no spread, so pelt falls back to the l2 cost for them."""
     from rltool.analysis.changepoints import pelt, segment_cost
