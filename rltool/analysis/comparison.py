@@ -29,7 +29,8 @@ METHOD = (
     "(ddof=1), median, IQM (scipy trim_mean 0.25, which trims nothing below 4 seeds: the mean there) with a "
     "stratified bootstrap 95% CI and the "
     "probability of improvement with its CI (Agarwal et al. 2021), Welch's t-test and Mann-Whitney U "
-    "(two-sided; Holm-corrected when more than two groups), seeds needed for Welch at alpha=0.05, "
+    "(two-sided; Holm-corrected when more than two groups; over several envs within each env and balanced over "
+    "them), seeds needed for Welch at alpha=0.05, "
     "power 0.8 (Colas et al. 2018) from the SD of each group's seeds within each env, pooled over its envs"
 )
 
@@ -244,7 +245,8 @@ def pair_table(
 ) -> pd.DataFrame:
     """One row per (mode, a, b): P(a > b) with CI, Welch and Mann-Whitney p (Holm-corrected if > 1 pair).
 
-    Only the seeds of the envs both groups have enter a pair; groups sharing no env get no row.
+    Only the seeds of the envs both groups have enter a pair; groups sharing no env get no row. Over several envs
+    the difference, both tests and P(a > b) are taken within each env and balanced over them (stratified).
     """
     rows = []
     for mode, m in per_seed.groupby("mode", sort=True):
@@ -262,16 +264,14 @@ def pair_table(
             p, lo, hi = seeds.probability_of_improvement(
                 [xa[i] for i in keep], [xb[i] for i in keep], n_boot=n_boot, seed=seed
             )
-            shared = [envs[i] for i in keep]
-            va = ga.loc[ga["env"].isin(shared), "mean"].to_numpy()
-            vb = gb.loc[gb["env"].isin(shared), "mean"].to_numpy()
-            t, p_t = seeds.welch(va, vb)
-            u, p_u = seeds.mann_whitney(va, vb)
+            # Within each shared env, then balanced over them: an uneven mix of envs must not decide the pair.
+            diff, t, p_t = seeds.stratified_welch([xa[i] for i in keep], [xb[i] for i in keep])
+            u, p_u = seeds.stratified_mann_whitney([xa[i] for i in keep], [xb[i] for i in keep])
             row.update(
                 p_improve=p,
                 p_improve_low=lo,
                 p_improve_high=hi,
-                diff=float(va.mean() - vb.mean()),
+                diff=diff,
                 welch_t=t,
                 welch_p=p_t,
                 mwu_u=u,

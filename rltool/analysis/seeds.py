@@ -195,6 +195,70 @@ def mann_whitney(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(res.statistic), float(res.pvalue)
 
 
+def stratified_welch(x: Sequence[np.ndarray], y: Sequence[np.ndarray]) -> tuple[float, float, float]:
+    """Welch's test of the task-balanced difference ``D = mean over tasks of (mean x − mean y)``: (D, t, p).
+
+    Each group's variance is pooled within tasks (the gap between task means is no seed noise), Satterthwaite's
+    degrees of freedom; so an uneven mix of tasks between the groups tests the groups, not the mix. One task: exactly
+    :func:`welch`. NaN t and p when a group has no task with 2 scores, or neither group has any spread."""
+    xs, ys = _strata(x), _strata(y)
+    if len(xs) != len(ys) or not xs or any(len(a) == 0 or len(b) == 0 for a, b in zip(xs, ys, strict=True)):
+        raise ValueError("x and y must cover the same tasks, each with at least one score")
+    diff = float(np.mean([a.mean() - b.mean() for a, b in zip(xs, ys, strict=True)]))
+    if len(xs) == 1:
+        return diff, *welch(xs[0], ys[0])
+    sx, sy = pooled_sd(xs), pooled_sd(ys)
+    if not (math.isfinite(sx) and math.isfinite(sy)) or (sx == 0 and sy == 0):
+        return diff, math.nan, math.nan
+    k = len(xs)
+    vx = sx**2 * sum(1 / len(a) for a in xs) / k**2
+    vy = sy**2 * sum(1 / len(b) for b in ys) / k**2
+    dfx, dfy = sum(len(a) - 1 for a in xs), sum(len(b) - 1 for b in ys)
+    df = (vx + vy) ** 2 / (vx**2 / dfx + vy**2 / dfy)
+    t = diff / math.sqrt(vx + vy)
+    return diff, float(t), float(2 * stats.t.sf(abs(t), df))
+
+
+def _u_null(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """U of x (pairs x > y, ties half) over every split of the pooled midranks into len(x) and len(y)."""
+    ranks = stats.rankdata(np.concatenate([x, y]))
+    picks = np.array(list(combinations(range(len(ranks)), len(x))), dtype=int)
+    return ranks[picks].sum(axis=1) - len(x) * (len(x) + 1) / 2
+
+
+def stratified_mann_whitney(x: Sequence[np.ndarray], y: Sequence[np.ndarray]) -> tuple[float, float]:
+    """Rank test within tasks (two-sided): (the sum of the tasks' U of x, p). The statistic is the task-averaged
+    P(x > y) (ties half) that :func:`probability_of_improvement` reports, its null the rank splits within each task
+    (exact when at most ``EXACT_MWU_MAX`` combinations, else normal, ties corrected). One task: :func:`mann_whitney`."""
+    xs = [np.asarray(a, dtype=float) for a in _strata(x)]
+    ys = [np.asarray(b, dtype=float) for b in _strata(y)]
+    if len(xs) != len(ys) or not xs or any(len(a) == 0 or len(b) == 0 for a, b in zip(xs, ys, strict=True)):
+        raise ValueError("x and y must cover the same tasks, each with at least one score")
+    if len(xs) == 1:
+        return mann_whitney(xs[0], ys[0])
+    us = [float(stats.rankdata(np.concatenate([a, b]))[: len(a)].sum() - len(a) * (len(a) + 1) / 2)
+          for a, b in zip(xs, ys, strict=True)]  # fmt: skip
+    pairs = [len(a) * len(b) for a, b in zip(xs, ys, strict=True)]
+    point = float(np.mean([u / m for u, m in zip(us, pairs, strict=True)]))
+    if math.prod(math.comb(len(a) + len(b), len(a)) for a, b in zip(xs, ys, strict=True)) <= EXACT_MWU_MAX:
+        null = np.zeros(1)
+        for a, b, m in zip(xs, ys, pairs, strict=True):
+            null = (null[:, None] + _u_null(a, b)[None, :] / m).ravel()
+        null /= len(xs)
+        gamma = np.finfo(float).eps * 100 * len(xs)  # sums of ratios in another order
+        low, high = np.mean(null <= point + gamma), np.mean(null >= point - gamma)
+        return float(sum(us)), float(min(1.0, 2 * min(low, high)))
+    var = 0.0
+    for a, b, m in zip(xs, ys, pairs, strict=True):
+        n = len(a) + len(b)
+        _, ties = np.unique(np.concatenate([a, b]), return_counts=True)
+        var += m / 12 * ((n + 1) - float((ties**3 - ties).sum()) / (n * (n - 1))) / m**2
+    sd = math.sqrt(var) / len(xs)
+    if sd == 0:
+        return float(sum(us)), 1.0
+    return float(sum(us)), float(min(1.0, 2 * stats.norm.sf(abs(point - 0.5) / sd)))
+
+
 def holm(pvalues: Sequence[float]) -> list[float]:
     """Holm-Bonferroni adjusted p-values (step-down, monotone, capped at 1); NaN stays NaN."""
     p = np.asarray(pvalues, dtype=float)
@@ -223,8 +287,9 @@ def welch_power(sd_x: float, sd_y: float, diff: float, n: int, *, alpha: float =
 def seeds_needed(
     sd_x: float, sd_y: float, diff: float, *, alpha: float = 0.05, power: float = 0.8, most: int = 10_000
 ) -> int | None:
-    """Fewest seeds per group for Welch's test to detect ``diff`` (Colas et al. 2018); None past ``most``."""
-    if diff == 0 or not (math.isfinite(sd_x) and math.isfinite(sd_y)):
+    """Fewest seeds per group for Welch's test to detect ``diff`` (Colas et al. 2018); None past ``most``, and
+    when neither group has any spread (no Welch test then: :func:`welch` gives NaN)."""
+    if diff == 0 or not (math.isfinite(sd_x) and math.isfinite(sd_y)) or (sd_x == 0 and sd_y == 0):
         return None
     lo, hi = 2, 2
     while welch_power(sd_x, sd_y, diff, hi, alpha=alpha) < power:

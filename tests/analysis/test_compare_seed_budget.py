@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from rltool.analysis import seeds
@@ -101,3 +102,20 @@ def test_the_help_lists_every_key_by_groups_on(cli, command: str) -> None:  # no
     text = " ".join(res.output.replace("│", " ").split())
     keys = ", ".join(BY_COLUMNS)
     assert f"{keys}, grid" in text and "config.KEY / algo_params.KEY / env_params.KEY" in text
+
+
+def test_an_uneven_mix_of_envs_does_not_decide_the_pair(cli, store) -> None:  # noqa: ANN001
+    """Two groups with the same seed means in each env, but ppo has 5 CartPole seeds and 1 Pendulum one, random the
+    reverse: pooled across envs Welch's p would be 0.018 (the mix, 90 apart), within envs the difference is 0, t 0,
+    p 1, U (5 + 0 of 5 + 5 pairs) has p 1, and P(a > b) is 0.5."""
+    for algo, cart, pend in (("ppo", (9.0, 10.0, 11.0, 10.5, 9.5), (100.0,)),
+                             ("random", (10.0,), (99.0, 100.0, 101.0, 100.5, 99.5))):  # fmt: skip
+        for seed, (env, mean) in enumerate([("CartPole-v1", m) for m in cart] + [("Pendulum-v1", m) for m in pend]):
+            _run(store, seed=seed, env=env, algo=algo, mean=mean)
+    ((pair),) = _json(cli)["pairs"]
+    assert (pair["a"], pair["b"]) == ("ppo", "random")
+    assert pair["diff"] == 0.0 and pair["welch_t"] == 0.0 and pair["welch_p"] == 1.0
+    assert pair["mwu_u"] == 5.0 and pair["mwu_p"] == 1.0 and pair["p_improve"] == 0.5
+    pooled = seeds.welch(np.array([9.0, 10.0, 11.0, 10.5, 9.5, 100.0]),
+                         np.array([10.0, 99.0, 100.0, 101.0, 100.5, 99.5]))
+    assert pooled[1] == pytest.approx(0.0179162, abs=1e-6)

@@ -245,3 +245,73 @@ def test_pooled_sd_takes_the_spread_within_tasks() -> None:
     assert seeds.pooled_sd(np.array([1.0, 2, 3, 10])) == pytest.approx(np.std([1.0, 2, 3, 10], ddof=1))  # one task
     assert seeds.pooled_sd([np.array([1.0]), np.array([2.0, 4.0])]) == pytest.approx(math.sqrt(2))  # one-seed task
     assert math.isnan(seeds.pooled_sd([np.array([1.0]), np.array([5.0])]))
+
+
+def test_stratified_tests_reduce_to_welch_and_mann_whitney_on_one_task() -> None:
+    """One task: the stratified Welch is scipy's Welch (t -0.9116, p 0.4119 on these numbers), the rank test is U."""
+    a, b = np.array([0.13, -0.13, 0.64, 0.1, -0.54]), np.array([0.36, 1.3, 0.95, -0.7])
+    diff, t, p = seeds.stratified_welch([a], [b])
+    ref = stats.ttest_ind(a, b, equal_var=False)
+    assert diff == pytest.approx(a.mean() - b.mean()) and (t, p) == pytest.approx((ref.statistic, ref.pvalue))
+    assert seeds.stratified_mann_whitney([a], [b]) == seeds.mann_whitney(a, b)
+
+
+def test_stratified_rank_test_is_exact_over_the_splits_within_tasks() -> None:
+    """Two tasks, 3 v 2 and 3 v 3: 10 x 20 equally likely splits of the ranks within the tasks; p = 0.16, as the brute
+    force over the 200 splits below counts it."""
+    from itertools import combinations, product
+
+    a = [np.array([1.0, 2.0, 3.0]), np.array([10.0, 11.0, 12.5])]
+    b = [np.array([0.5, 1.5]), np.array([9.0, 10.0, 11.0])]
+    u, p = seeds.stratified_mann_whitney(a, b)
+    assert (u, p) == (12.0, pytest.approx(0.16))
+
+    def split(x: np.ndarray, y: np.ndarray) -> list[float]:
+        pool = np.concatenate([x, y])
+        out = []
+        for pick in combinations(range(len(pool)), len(x)):
+            m = np.zeros(len(pool), dtype=bool)
+            m[list(pick)] = True
+            out.append(float(seeds._poi(pool[m], pool[~m])))
+        return out
+
+    observed = np.mean([seeds._poi(x, y) for x, y in zip(a, b, strict=True)])
+    null = np.array([np.mean(c) for c in product(*(split(x, y) for x, y in zip(a, b, strict=True)))])
+    assert len(null) == 200
+    brute = 2 * min(np.mean(null <= observed + 1e-12), np.mean(null >= observed - 1e-12))
+    assert brute == pytest.approx(p)
+
+
+def test_stratified_rank_test_past_the_exact_limit_is_normal_with_ties() -> None:
+    """Two tasks of 8 v 8 and 8 v 7 (12,870 x 6,435 splits): the normal approximation's p 0.8631 is within 0.01 of a
+    20,000-split Monte Carlo of the exact null (0.8696, seeded)."""
+    rng = np.random.default_rng(3)
+    a = [rng.normal(0.5, 1, 8).round(1), rng.normal(10.5, 1, 8).round(1)]
+    b = [rng.normal(0, 1, 8).round(1), rng.normal(10, 1, 7).round(1)]
+    u, p = seeds.stratified_mann_whitney(a, b)
+    assert p == pytest.approx(0.86307, abs=1e-4)
+    observed = np.mean([seeds._poi(x, y) for x, y in zip(a, b, strict=True)])
+    null = np.zeros(20_000)
+    for x, y in zip(a, b, strict=True):
+        pool = np.concatenate([x, y])
+        perm = rng.permuted(np.tile(pool, (20_000, 1)), axis=1)
+        null += seeds._poi(perm[:, : len(x)], perm[:, len(x):])
+    null /= 2
+    mc = 2 * min(np.mean(null <= observed + 1e-12), np.mean(null >= observed - 1e-12))
+    assert abs(mc - p) < 0.01
+
+
+def test_stratified_welch_pools_each_groups_variance_within_tasks() -> None:
+    """Uneven mixes (5 + 1 seeds against 1 + 5) of two tasks 90 apart with the same means: D = 0, p = 1, where the
+    pooled Welch gives p = 0.018; a group with one seed per task has no variance: NaN."""
+    a = [np.array([9.0, 10.0, 11.0, 10.5, 9.5]), np.array([100.0])]
+    b = [np.array([10.0]), np.array([99.0, 100.0, 101.0, 100.5, 99.5])]
+    assert seeds.stratified_welch(a, b) == (0.0, 0.0, 1.0)
+    # b one lower in both tasks: D = 1; each group's variance within tasks 2.5 / 4 = 0.625, so
+    # var(D) = (0.625 (1/5 + 1) + 0.625 (1 + 1/5)) / 2^2 = 0.375, df = 0.375^2 / (2 * 0.1875^2 / 4) = 8
+    diff, t, p = seeds.stratified_welch(a, [b[0] - 1.0, b[1] - 1.0])
+    assert diff == 1.0 and t == pytest.approx(1 / math.sqrt(0.375))
+    assert p == pytest.approx(2 * stats.t.sf(1 / math.sqrt(0.375), 8.0))
+    d, t1, p1 = seeds.stratified_welch([np.array([1.0]), np.array([2.0])], [np.array([0.0, 1.0]), np.array([3.0])])
+    assert d == -0.25 and math.isnan(t1) and math.isnan(p1)
+    assert seeds.seeds_needed(0.0, 0.0, 1.0) is None  # no spread: no Welch test to power
