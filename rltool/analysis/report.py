@@ -213,6 +213,7 @@ def section(
     early = 0 if online else max(3, resolution)
     if segmented:  # a section left unsegmented has no detections to doubt
         notes += short_series_notes(det, detector, n_used, found)
+    late = [c for c in every if c not in truth]
     out["changes"] = {
         "series": series,
         "detector": detector,
@@ -224,7 +225,7 @@ def section(
         "n_used": n_used,
         "detected": found,
         "true": truth,
-        "score": score_changes(truth, found, tolerance=tolerance, early=early) if truth else None,
+        "score": score_changes(truth, found, tolerance=tolerance, early=early, left_out=late) if truth else None,
         "notes": notes,
     }
     # ---- learning switch ------------------------------------------------------------

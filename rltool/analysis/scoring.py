@@ -26,17 +26,25 @@ class ChangeMatch:
 
 
 def match_changes(
-    true_changes: Sequence[int], detected: Sequence[int], *, tolerance: int = 50, early: int = 0
+    true_changes: Sequence[int],
+    detected: Sequence[int],
+    *,
+    tolerance: int = 50,
+    early: int = 0,
+    left_out: Sequence[int] = (),
 ) -> list[ChangeMatch]:
-    """Match each true change to the earliest unmatched detection in ``[t - early, t + tolerance]``."""
+    """Match each true change to the earliest unmatched detection in ``[t - early, t + tolerance]``, before the next
+    change (a ``left_out`` one, not scored, still ends the window of the change before it)."""
     truth = sorted(int(t) for t in true_changes)
     found = sorted(int(d) for d in detected)
+    bounds = sorted({*truth, *(int(c) for c in left_out)})
     used = [False] * len(found)
     out: list[ChangeMatch] = []
-    for i, t in enumerate(truth):
+    for t in truth:
         upper = t + tolerance
-        if i + 1 < len(truth):
-            upper = min(upper, truth[i + 1] - 1)
+        after = [b for b in bounds if b > t]
+        if after:
+            upper = min(upper, after[0] - 1)
         hit = None
         for j, d in enumerate(found):
             if not used[j] and t - early <= d <= upper:
@@ -52,26 +60,40 @@ def _ratio(num: int, den: int) -> float:
 
 
 def score_changes(
-    true_changes: Sequence[int], detected: Sequence[int], *, tolerance: int = 50, early: int = 0
+    true_changes: Sequence[int],
+    detected: Sequence[int],
+    *,
+    tolerance: int = 50,
+    early: int = 0,
+    left_out: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Precision, recall, F1 and detection delays (episodes) of ``detected`` against ``true_changes``.
 
-    Precision is NaN without detections and recall NaN without true changes.
+    ``left_out``: true changes not scored (too close to the run's end); each ends the window of the change before it,
+    and an unmatched detection from ``early`` episodes before the first of them on is set aside (``set_aside``), no
+    false alarm. Precision is NaN without detections, recall NaN without true changes; F1 is 0 when recall is 0.
     """
-    matches = match_changes(true_changes, detected, tolerance=tolerance, early=early)
+    matches = match_changes(true_changes, detected, tolerance=tolerance, early=early, left_out=left_out)
     delays = [m.delay for m in matches if m.delay is not None]
     n_matched = len(delays)
-    precision = _ratio(n_matched, len(detected))
+    hits = {m.detected for m in matches if m.detected is not None}
+    start = min((int(c) for c in left_out), default=None)
+    aside = [] if start is None else sorted(int(d) for d in detected if int(d) >= start - early and d not in hits)
+    n_scored = len(detected) - len(aside)
+    precision = _ratio(n_matched, n_scored)
     recall = _ratio(n_matched, len(matches))
-    if math.isnan(precision) or math.isnan(recall):
+    if math.isnan(recall):
         f1 = math.nan
+    elif n_matched == 0:  # nothing found (or only false alarms): the worst score, not an undefined one
+        f1 = 0.0
     else:
-        f1 = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+        f1 = 2 * precision * recall / (precision + recall)
     return {
         "tolerance": tolerance,
         "early": early,
         "n_true": len(matches),
-        "n_detected": len(detected),
+        "n_detected": n_scored,
+        "set_aside": aside,
         "n_matched": n_matched,
         "precision": precision,
         "recall": recall,

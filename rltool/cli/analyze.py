@@ -156,6 +156,10 @@ def _render_changes(out: Any, ch: dict[str, Any]) -> None:
         f"mean delay {fmt_number(score['mean_delay'], 1)} episodes  (tolerance {score['tolerance']}"
         f"{', early ' + str(score['early']) if score['early'] else ''})"
     )
+    if score.get("set_aside"):
+        aside = score["set_aside"]
+        out.print(f"  not scored: detection{'s' if len(aside) > 1 else ''} {', '.join(map(str, aside))}, at a true "
+                  "change left out (see the note)")  # fmt: skip
 
 
 def _render_switch(out: Any, sw: dict[str, Any]) -> None:

@@ -110,3 +110,23 @@ def test_a_success_rate_over_a_short_section_names_the_episodes_it_covers(cli) -
     _late_run(cli)
     text = " ".join(cli("analyze", "late").output.split())
     assert "success (rolling over all 40) " in text and "rolling 100" not in text
+
+
+def test_a_detection_of_a_left_out_change_is_not_credited_to_the_change_before() -> None:
+    """Changes at 980 and 998 of 1,000 episodes, the series changing at 998 only: cusum finds 998; 998 is left out,
+    so 980 is missed (recall 0, F1 0) and the detection is set aside, not 980's with a delay of 18."""
+    from rltool.analysis.report import section
+
+    n, rng = 1000, np.random.default_rng(0)
+    td = rng.normal(1, 0.1, n)
+    td[997:] += 5
+    none = pd.array([pd.NA] * n, dtype="boolean")
+    episodes = pd.DataFrame({"agent": "a", "mode": "train", "episode": np.arange(1, n + 1), "success": none,
+                             "learning": none, "td_std": td, "td_mean": td, "return": np.zeros(n)})  # fmt: skip
+    events = pd.DataFrame({"kind": "change", "mode": "train", "episode": [980, 998], "agent": [None, None]})
+    ch = section(episodes, events, pd.DataFrame(), series=["td_std"], detector="cusum", penalty=None, n_changes=None,
+                 tolerance=50)["changes"]  # fmt: skip
+    assert (ch["detected"], ch["true"]) == ([998], [980])
+    score = ch["score"]
+    assert score["matches"] == [{"true": 980, "detected": None, "delay": None}]
+    assert (score["set_aside"], score["recall"], score["f1"]) == ([998], 0.0, 0.0)

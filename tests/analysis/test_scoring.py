@@ -45,10 +45,26 @@ def test_matching_is_one_to_one_and_stops_at_the_next_change() -> None:
 
 
 def test_empty_sides_give_nan_not_a_crash() -> None:
+    """No detection of a true change: precision undefined, recall and F1 0 (the worst, as with only false alarms)."""
     s = score_changes([100], [])
-    assert math.isnan(s["precision"]) and s["recall"] == 0.0 and math.isnan(s["f1"])
+    assert math.isnan(s["precision"]) and s["recall"] == 0.0 and s["f1"] == 0.0
+    assert score_changes([100], [300])["f1"] == 0.0
     s = score_changes([], [5])
-    assert s["precision"] == 0.0 and math.isnan(s["recall"])
+    assert s["precision"] == 0.0 and math.isnan(s["recall"]) and math.isnan(s["f1"])
+
+
+def test_a_left_out_change_ends_the_window_of_the_one_before() -> None:
+    """True changes at 980 and 998, the latter left out (too late): a detection at 998 is not 980's (delay 18), and it
+    is set aside rather than counted a false alarm; one at 990 is still 980's, one at 994 (early 4) set aside."""
+    s = score_changes([980], [998], tolerance=50, left_out=[998])
+    assert s["matches"] == [{"true": 980, "detected": None, "delay": None}]
+    assert (s["set_aside"], s["n_detected"], s["recall"], s["f1"]) == ([998], 0, 0.0, 0.0)
+    assert math.isnan(s["precision"])
+    assert score_changes([980], [998], tolerance=50)["matches"][0]["detected"] == 998  # without it: matched
+    s = score_changes([980], [990, 995], tolerance=50, early=4, left_out=[998])
+    assert s["matches"][0]["detected"] == 990 and s["set_aside"] == [995] and s["precision"] == 1.0
+    s = score_changes([980], [985, 993], tolerance=50, early=4, left_out=[998])
+    assert s["set_aside"] == [] and s["precision"] == 0.5  # 993 is before 998 - 4: a false alarm
 
 
 def test_rolling_rate_uses_fewer_episodes_at_the_start() -> None:
