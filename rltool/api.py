@@ -41,6 +41,7 @@ EVENT_SWITCH = "switch"  # data: {"learning": bool, ...}
 EVENT_CHECKPOINT = "checkpoint"
 EVENT_STEP_UNIT = "step_unit"  # data: {"unit": "agent-steps"}: the run counts a step once per acting agent
 EVENT_RESOLVED = "resolved"  # data: what params given as "auto" became when the model was built (shown by rltool show)
+EVENT_LOADED = "loaded"  # data: {"param", "ref", "path", "sha256"}: a file a run started from (init_from, --from)
 
 #: The agent name used for single-agent (gymnasium) environments.
 SINGLE_AGENT = "agent"

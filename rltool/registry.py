@@ -338,6 +338,10 @@ def get(kind: str, name: str) -> PluginInfo:
     raise PluginNotFound(not_found_message(kind, name, candidates), kind)
 
 
+#: Packages that register well-known gymnasium id namespaces, for the message when none of their ids is registered.
+NAMESPACE_PACKAGES = {"ALE": "ale-py", "MiniGrid": "minigrid", "BabyAI": "minigrid", "MetaWorld": "metaworld"}
+
+
 def not_found_message(kind: str, name: str, candidates: list[str]) -> str:
     """'unknown env X; did you mean Y?' with the valid names when there are few."""
     close = difflib.get_close_matches(name, candidates, n=1, cutoff=0.6)
@@ -350,6 +354,12 @@ def not_found_message(kind: str, name: str, candidates: list[str]) -> str:
         msg += f"; did you mean '{close[0]}'?"
     if kind == "env":
         msg += " (rltool env plugins, or any registered gymnasium id; see 'rltool plugins')"
+        namespace = name.partition("/")[0] if "/" in name else ""
+        if namespace and not any(c.startswith(namespace + "/") for c in candidates):
+            provider = NAMESPACE_PACKAGES.get(namespace)
+            msg += (f"; no gymnasium id under '{namespace}/' is registered here: they are registered when the package "
+                    f"that provides them{f' ({provider})' if provider else ''} is imported, so install it and run "
+                    "them through an env plugin that imports it (docs/PLUGINS.md)")  # fmt: skip
     else:
         msg += f" (valid: {', '.join(candidates)})"
     return msg

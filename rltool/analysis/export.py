@@ -11,7 +11,7 @@ from typing import Any
 
 import pandas as pd
 
-from rltool.api import EVENT_CHANGE, EVENT_CHECKPOINT, EVENT_SWITCH
+from rltool.api import EVENT_CHANGE, EVENT_CHECKPOINT, EVENT_LOADED, EVENT_RESOLVED, EVENT_STEP_UNIT, EVENT_SWITCH
 from rltool.errors import UsageError
 
 TABLES = ("runs", "episodes", "summary", "compare", "compare-seeds", "compare-pairs", "changes", "rules", "metrics",
@@ -32,7 +32,7 @@ TABLE_OPTIONS: dict[str, tuple[str, ...]] = {
 TABLE_OPTS: dict[str, tuple[str, ...]] = {"events": ("kind",)}
 #: The event kinds rltool and its built-in plugins store (``RunContext.event``); a plugin's own kinds are valid
 #: ``--opt kind=`` values too, once a run named stored them.
-EVENT_KINDS = (EVENT_CHANGE, EVENT_SWITCH, "loaded", EVENT_CHECKPOINT)
+EVENT_KINDS = (EVENT_CHANGE, EVENT_SWITCH, EVENT_LOADED, EVENT_CHECKPOINT, EVENT_RESOLVED, EVENT_STEP_UNIT)
 #: Why a table can be empty, said on stderr beside its header (default: the table has no rows for these runs).
 EMPTY_NOTES = {
     "rules": "no rule firings stored for these runs; only fuzzy or rule-reporting runs have them",

@@ -43,10 +43,15 @@ def group_colors(labels: Sequence[str]) -> dict[str, str]:
     return {label: colors[i % len(colors)] for i, label in enumerate(sorted(set(labels)))}
 
 
+#: The figure formats a plot is written in, by the file's suffix (PDF and SVG are vector: for papers).
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
 def _save(fig: Any, path: str | Path) -> Path:
     target = Path(path)
-    if target.suffix.lower() != ".png":
-        raise UsageError(f"plots are written as PNG: give a file ending in .png, not '{target.name}'")
+    if target.suffix.lower() not in FIGURE_SUFFIXES:
+        raise UsageError(f"cannot tell the figure format of '{target.name}': give a file ending in "
+                         f"{', '.join(FIGURE_SUFFIXES[:-1])} or {FIGURE_SUFFIXES[-1]}")  # fmt: skip
     if not target.parent.exists():
         raise UsageError(f"cannot write {target}: folder {target.parent} does not exist")
     fig.savefig(target, dpi=120, bbox_inches="tight")

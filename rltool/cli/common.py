@@ -82,15 +82,18 @@ def episode_modes(mode: str) -> tuple[str, ...]:
 
 
 def parse_sets(values: list[str] | None) -> dict[str, str]:
-    """``key=value`` pairs from repeated ``--set``; a malformed one is a usage error."""
+    """``key=value`` pairs from repeated ``--set``; a malformed one is a usage error, and a key given twice with
+    different values takes the last, with a note (so that an appended override wins, but not unseen)."""
     from rltool.errors import UsageError
 
     out: dict[str, str] = {}
     for item in values or []:
         if "=" not in item:
             raise UsageError(f"--set expects key=value, got '{item}'")
-        key, value = item.split("=", 1)
-        out[key.strip()] = value.strip()
+        key, value = (part.strip() for part in item.split("=", 1))
+        if key in out and out[key] != value:
+            typer.echo(f"note: --set {key} is given twice ({out[key]}, then {value}): {key}={value} is used", err=True)
+        out[key] = value
     return out
 
 

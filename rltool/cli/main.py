@@ -131,8 +131,16 @@ def _root(
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
     ),
+    db: str | None = typer.Option(
+        None, "--db", metavar="<str>",
+        help="Database URL or SQLite path for every command (as RLTOOL_DB; a command's own --db wins).",
+    ),  # fmt: skip
 ) -> None:
     """Run reinforcement-learning experiments from plugins and analyse them from the experiment database."""
+    if db is not None:  # the environment variable, so that a sweep's run processes use it too
+        import os
+
+        os.environ["RLTOOL_DB"] = db
 
 
 def _register() -> None:

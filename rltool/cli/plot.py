@@ -1,4 +1,4 @@
-"""``rltool plot KIND RUN... -o FILE.png``: learning curves, rule heatmap, performance profile."""
+"""``rltool plot KIND RUN... -o FILE.png|.pdf|.svg``: learning curves, rule heatmap, performance profile, metrics."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def plot(
     runs: Annotated[
         list[str] | None, typer.Argument(help="Run ids or names (or select them with --env/--algo/--sweep/--tag).")
     ] = None,
-    output: Annotated[Path | None, typer.Option("--output", "-o", help="PNG file to write.")] = None,
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="File to write: .png, .pdf or .svg.")] = None,
     env: Annotated[str | None, typer.Option(help="Only runs of this env (all of them when none are named).")] = None,
     algo: Annotated[str | None, typer.Option(help="Only runs of this algo (all of them when none are named).")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (all of it when none are named).")] = None,
@@ -63,7 +63,7 @@ def plot(
     ] = None,
     db: DbOption = None,
 ) -> None:
-    """Draw a PNG: curves, rules, profile or metrics.
+    """Draw a figure (PNG, or PDF/SVG by the file's suffix): curves, rules, profile or metrics.
 
     curves: mean over seeds with a ±1 SD band (one run: its smoothed curve), true changes dashed, detections
     as markers, learning-on shaded; rules: firing heatmap (rules x episode bins); profile: fraction of seeds
@@ -93,7 +93,7 @@ def plot(
 
         scored_episodes(window, None)  # a window below 1 is refused as compare refuses it
     if output is None:
-        raise UsageError("say where to write the figure: -o FILE.png")
+        raise UsageError("say where to write the figure: -o FILE.png (or .pdf, .svg)")
     modes = episode_modes("train" if mode is None else mode)
     notes: list[str] = []
     store = open_db(db, create=False)

@@ -1,4 +1,4 @@
-"""Figures are written as readable PNGs (opened and looked at while developing)."""
+"""Figures are written as readable PNGs (opened and looked at while developing), or PDF/SVG by the suffix."""
 
 from __future__ import annotations
 
@@ -93,10 +93,14 @@ def test_rule_heatmap_and_profile_png(tmp_path: Path) -> None:
     assert profile_figure(runs, episodes, tmp_path / "p.png").read_bytes().startswith(PNG)
 
 
-def test_plot_refuses_other_suffixes_and_empty_rules(tmp_path: Path) -> None:
+def test_plot_writes_pdf_and_svg_and_refuses_other_suffixes_and_empty_rules(tmp_path: Path) -> None:
     runs, episodes, events = runs_and_episodes(1)
-    with pytest.raises(UsageError, match="PNG"):
-        curves_figure(runs, episodes, events, tmp_path / "c.pdf")
+    assert curves_figure(runs, episodes, events, tmp_path / "c.pdf").read_bytes()[:5] == b"%PDF-"
+    svg = curves_figure(runs, episodes, events, tmp_path / "c.SVG").read_text(encoding="utf-8")
+    assert "<svg" in svg[:1000] and "</svg>" in svg[-100:]
+    with pytest.raises(UsageError, match=r"cannot tell the figure format of 'c\.jpg': give a file ending in \.png, "
+                                         r"\.pdf or \.svg"):  # fmt: skip
+        curves_figure(runs, episodes, events, tmp_path / "c.jpg")
     with pytest.raises(UsageError, match="no rule firings"):
         rules_figure(
             pd.DataFrame(columns=["mode", "agent", "episode", "rule", "n_fired"]),

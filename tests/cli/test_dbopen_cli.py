@@ -151,3 +151,13 @@ def test_runs_of_a_read_only_file_names_a_run_shown_crashed(cli, tmp_path, db_pa
                           "episodes), though this read-only file still says running\n")  # fmt: skip
     with open_store(f"sqlite:///{db_path}?mode=ro").engine.connect() as conn:
         assert conn.execute(text("SELECT status, n_episodes FROM runs")).one() == ("running", 1)
+
+
+def test_a_db_before_the_command_serves_every_command_and_a_commands_own_wins(cli, tmp_path, db_path) -> None:  # noqa: ANN001
+    other, own = tmp_path / "other.db", tmp_path / "own.db"
+    assert cli("--db", str(other), "run", "hallway", "facl", "--episodes", "2", "-q").exit_code == 0
+    assert other.exists() and not db_path.exists()  # not the default (RLTOOL_DB)
+    assert "1 run " in cli("--db", str(other), "runs").output
+    res = cli("--db", str(other), "run", "hallway", "facl", "--episodes", "2", "-q", "--db", str(own))
+    assert res.exit_code == 0 and own.exists()
+    assert "1 run " in cli("runs", "--db", str(own)).output and "1 run " in cli("--db", str(other), "runs").output

@@ -14,6 +14,8 @@ from rltool.cli.main import app
     ("args", "expected"),
     [
         (["run", "CartPoel-v1", "ppo"], "did you mean 'CartPole-v1'?"),
+        (["run", "ALE/Pong-v5", "ppo"], "no gymnasium id under 'ALE/' is registered here: they are registered when "
+         "the package that provides them (ale-py) is imported"),
         (["run", "CartPole-v1", "ppo", "--set", "learning_rat=1e-3"], "valid keys for ppo: batch_size"),
         (["run", "CartPole-v1", "ppo", "--set", "learning_rate=abc"], "learning_rate='abc' for ppo: expected a number"),
         (["run", "CartPole-v1", "ppo", "--set", "nokey"], "--set expects key=value"),
@@ -321,3 +323,15 @@ def test_a_zoo_key_says_what_to_do_instead_of_a_near_name(cli, key: str, hint: s
     assert res.exit_code == 2
     assert res.output.startswith(f"error: unknown parameter '{key}'; {hint}"), res.output
     assert "did you mean" not in res.output
+
+
+def test_a_key_set_twice_takes_the_last_value_with_a_note(cli) -> None:  # noqa: ANN001
+    res = cli("run", "hallway", "facl", "--episodes", "2", "--seed", "0", "-q", "--set", "alpha=0.5",
+              "--set", "alpha=0.6", "--set", "beta=0.2", "--set", "beta=0.2", "--json")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert res.stderr.splitlines() == ["note: --set alpha is given twice (0.5, then 0.6): alpha=0.6 is used"]
+    from rltool.store import read
+    from rltool.store.db import open_store
+
+    run = read.run(open_store(None, create=False), 1)
+    assert (run["algo_params"]["alpha"], run["algo_params"]["beta"]) == (0.6, 0.2)  # the same value twice: no note

@@ -204,15 +204,18 @@ def test_an_unknown_event_kind_is_refused_with_the_valid_ones(cli) -> None:
     assert cli("run", "hallway", "facl", "--episodes", "2", "--seed", "1", "-q").exit_code == 0
     res = cli("export", "events", "1", "--opt", "kind=bogus")
     assert res.exit_code == 2 and res.output.strip() == (
-        "error: --opt kind=bogus: unknown event kind 'bogus' (valid: change, switch, loaded, checkpoint)"
+        "error: --opt kind=bogus: unknown event kind 'bogus' (valid: change, switch, loaded, checkpoint, resolved, "
+        "step_unit)"
     )
+    res = cli("export", "events", "1", "--opt", "kind=resolved")  # every kind rltool stores is valid, here empty
+    assert res.exit_code == 0 and res.stderr.strip() == "note: no events stored for these runs (of the kinds asked for)"
     res = cli("export", "events", "1", "--opt", "kind=change,chnage")
     assert res.exit_code == 2 and "unknown event kind 'chnage'; did you mean 'change'?" in res.output
     res = cli("export", "events", "1", "--opt", "kind=checkpoint")  # a kind this run has none of: empty, said so
     assert res.exit_code == 0 and res.stderr.strip() == "note: no events stored for these runs (of the kinds asked for)"
     check_event_kinds(["reset_seed"], stored=["reset_seed"])  # a plugin's own kind, once stored, is valid
     with pytest.raises(UsageError, match=r"did you mean 'reset_seed'\? \(valid: change, switch, loaded, checkpoint, "
-                                         r"reset_seed\)"):  # fmt: skip
+                                         r"resolved, step_unit, reset_seed\)"):  # fmt: skip
         check_event_kinds(["reset_sed"], stored=["reset_seed"])
 
 

@@ -8,6 +8,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -48,6 +49,11 @@ def test_the_snippets_are_the_gridworld_plugin_and_a_detector(module) -> None:  
     assert (env.size, env.max_steps, env.observation_space.n) == (3, 7, 9)
     det = make_detector("doc-split", penalty=5.0, options={"min_size": "3"})
     assert det.fit([0.0] * 12 + [4.0] * 8).predict() == [12]  # 0-based: the first index of the new segment
+    # in noise units: a TD std of about 0.01 that doubles is found at the penalty a return's step is found at
+    rng = np.random.default_rng(0)
+    small = np.r_[rng.normal(0.01, 0.001, 60), rng.normal(0.02, 0.001, 40)]
+    for scale in (1.0, 1e4):
+        assert make_detector("doc-split", penalty=50.0, options={"min_size": "20"}).fit(small * scale).predict() == [60]
     with pytest.raises(UsageError) as refused:
         make_detector("doc-split", n_changes=1)
     assert str(refused.value).startswith("detector 'doc-split' takes no number of changes")

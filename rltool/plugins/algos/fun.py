@@ -29,7 +29,17 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import EVAL_SEED_OFFSET, AlgoPlugin, Budget, Params, RunContext, Supports, episode_seed, param
+from rltool.api import (
+    EVAL_SEED_OFFSET,
+    EVENT_LOADED,
+    AlgoPlugin,
+    Budget,
+    Params,
+    RunContext,
+    Supports,
+    episode_seed,
+    param,
+)
 from rltool.errors import ParamError, UsageError
 
 #: What a checkpoint file of this plugin holds besides the weights (and refuses to load without).
@@ -564,7 +574,7 @@ class FuN(AlgoPlugin):
             frozen = params.manager == "trained"
             from rltool.store.runs import sha256_of
 
-            ctx.event("loaded", {"param": "init_from", "ref": params.init_from, "path": path,
+            ctx.event(EVENT_LOADED, {"param": "init_from", "ref": params.init_from, "path": path,
                                  "sha256": sha256_of(path), "frozen": frozen})  # fmt: skip
         elif params.manager == "random":
             frozen = True  # the Manager network as torch.manual_seed(seed) initialised it: never updated

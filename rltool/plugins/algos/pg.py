@@ -28,6 +28,7 @@ import numpy as np
 
 from rltool.api import (
     EVAL_SEED_OFFSET,
+    EVENT_LOADED,
     INFO_SUCCESS,
     SINGLE_AGENT,
     AlgoPlugin,
@@ -344,7 +345,7 @@ class _PolicyGradient(AlgoPlugin):
                 ctx.note(f"goes on from run {parent_id}'s final weights (a fresh Adam optimiser)")
             else:
                 ctx.note(f"run {parent_id}'s final network has other layer sizes: this stage starts fresh")
-            ctx.event("loaded", {"param": "--from", "ref": str(parent_id), "path": path, "sha256": sha256_of(path),
+            ctx.event(EVENT_LOADED, {"param": "--from", "ref": str(parent_id), "path": path, "sha256": sha256_of(path),
                                  "fresh": not same})  # fmt: skip
         return policy
 
@@ -584,7 +585,7 @@ class RuleBased(AlgoPlugin):
         parent_id = lineage.get("parent_id", ctx.parent_id)
         ctx.note(f"rule-based has no weights to go on from: this --from stage plays the same rules (Algorithm 4) as "
                  f"run {parent_id}")  # fmt: skip
-        ctx.event("loaded", {"param": "--from", "ref": str(parent_id), "path": path, "sha256": sha256_of(path),
+        ctx.event(EVENT_LOADED, {"param": "--from", "ref": str(parent_id), "path": path, "sha256": sha256_of(path),
                              "rules": RULES_CHECKPOINT["rules"], "fresh": False})  # fmt: skip
 
     def load(self, ctx: RunContext, params: Params, path: str) -> Any:

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from rltool.api import EVAL_SEED_OFFSET, EVENT_CHECKPOINT, EVENT_RESOLVED, Params, RunContext, copy_seed
+from rltool.api import EVAL_SEED_OFFSET, EVENT_CHECKPOINT, EVENT_LOADED, EVENT_RESOLVED, Params, RunContext, copy_seed
 from rltool.context import is_parallel_env
 from rltool.errors import RunFailed
 
@@ -524,7 +524,7 @@ def init_from_parent(ctx: RunContext, model: Any, load: Callable[[str], Any]) ->
         from rltool.store.runs import sha256_of
 
         sha256 = sha256_of(path)
-    ctx.event("loaded", {"param": "--from", "ref": str(lineage.get("parent_id")), "path": path,
+    ctx.event(EVENT_LOADED, {"param": "--from", "ref": str(lineage.get("parent_id")), "path": path,
                          "sha256": sha256, "checkpoint": lineage.get("checkpoint_name") or "final",
                          "kind": lineage.get("kind")})  # fmt: skip
     if lineage.get("kind") == "surgical":

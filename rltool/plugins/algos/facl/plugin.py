@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rltool.api import AlgoPlugin, Budget, Params, RunContext, Supports, param
+from rltool.api import EVENT_LOADED, AlgoPlugin, Budget, Params, RunContext, Supports, param
 from rltool.errors import ParamError, UsageError
 from rltool.plugins.algos.facl.facl import Hyper
 from rltool.plugins.algos.facl.games import BALL, DEFAULTS, HALLWAY, TERRITORY, FuzzyGame, fuzzy_game, game_fis
@@ -50,7 +50,7 @@ def _record_loaded(ctx: RunContext, key: str, ref: str, path: str) -> None:
     """Which file a name resolved to, with its checksum: a ``loaded`` event, so the run says what it started from."""
     from rltool.store.runs import sha256_of
 
-    ctx.event("loaded", {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
+    ctx.event(EVENT_LOADED, {"param": key, "ref": ref, "path": path, "sha256": sha256_of(path)})
 
 
 def _parent_final(lineage: Mapping[str, Any] | None, key: str, given: frozenset[str] | None = None) -> str | None:
