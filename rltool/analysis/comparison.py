@@ -29,8 +29,8 @@ METHOD = (
     "(ddof=1), median, IQM (scipy trim_mean 0.25, which trims nothing below 4 seeds: the mean there) with a "
     "stratified bootstrap 95% CI and the "
     "probability of improvement with its CI (Agarwal et al. 2021), Welch's t-test and Mann-Whitney U "
-    "(two-sided; Holm-corrected when more than two groups; over several envs within each env and balanced over "
-    "them), seeds needed for Welch at alpha=0.05, "
+    "(two-sided; Holm-corrected when more than two groups; over several envs these, and mean a - b, are taken "
+    "within each env and balanced over them), seeds needed for Welch at alpha=0.05, "
     "power 0.8 (Colas et al. 2018) from the SD of each group's seeds within each env, pooled over its envs"
 )
 
@@ -392,7 +392,9 @@ def mixing_notes(runs: pd.DataFrame, per_seed: pd.DataFrame, *, by: str,
             power = _within_env_sd_text(per_seed[per_seed["group"] == group]) if power_diff is not None else ""
             notes.append(
                 f"group {group} spans {len(envs)} envs ({', '.join(envs)}); raw returns of different envs "
-                f"are pooled in its statistics and AUC — select one env with --env or group by {by},env{power}"
+                f"are pooled in its statistics and AUC (not between groups: 'mean a - b', the tests and P(a > b) "
+                f"are taken within each shared env and balanced over them) — select one env with --env or group "
+                f"by {by},env{power}"
             )
         g = g[~g["id"].astype(int).isin(list(stages.replays))]  # an eval run's config is its parent's, replayed
         params = [_params(r) for _, r in g.iterrows()]

@@ -54,8 +54,13 @@ def _save(fig: Any, path: str | Path) -> Path:
                          f"{', '.join(FIGURE_SUFFIXES[:-1])} or {FIGURE_SUFFIXES[-1]}")  # fmt: skip
     if not target.parent.exists():
         raise UsageError(f"cannot write {target}: folder {target.parent} does not exist")
-    fig.savefig(target, dpi=120, bbox_inches="tight")
-    _pyplot().close(fig)
+    from rltool.analysis.tables import replace_atomically
+
+    try:
+        replace_atomically(target, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight",
+                                                           format=target.suffix[1:].lower()))  # fmt: skip
+    finally:
+        _pyplot().close(fig)
     return target
 
 

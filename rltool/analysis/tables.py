@@ -8,8 +8,12 @@ characters are escaped.  Dict and list cells become JSON text except in JSON out
 from __future__ import annotations
 
 import difflib
+import errno
 import json
 import math
+import os
+import shutil
+from collections.abc import Callable
 from datetime import UTC, date, datetime
 from pathlib import Path
 from typing import Any
@@ -195,8 +199,37 @@ def render(df: pd.DataFrame, fmt: str) -> str:
     return {"csv": to_csv, "md": to_markdown, "latex": to_latex, "json": to_json}[fmt](df)
 
 
+def replace_atomically(target: Path, make: Callable[[Path], None]) -> None:
+    """``make(tmp)`` writes a file beside ``target`` (same suffix), which then replaces ``target`` in one step: a
+    Ctrl-C or an error while writing leaves whatever ``target`` held before, never an empty or cut file. A symlink's
+    file is replaced (the link kept), with its mode; what is no regular file (a device such as /dev/stdout, a FIFO,
+    a shell's ``>(...)``), or a file in a folder this process may not write, is written in place, as given."""
+    if target.is_dir():
+        raise UsageError(f"cannot write {target}: it is a folder; give a file name")
+    if target.exists() and not target.is_file():
+        make(target)
+        return
+    real = Path(os.path.realpath(target)) if target.is_symlink() else target
+    if real.exists() and not os.access(real, os.W_OK):  # a read-only file is not replaced behind its back
+        raise OSError(errno.EACCES, os.strerror(errno.EACCES), str(target))
+    if real.exists() and not os.access(real.parent, os.W_OK):
+        make(real)  # no file can be made beside it: in place, as open(target, "w") would
+        return
+    tmp = real.with_name(f".{real.stem}.{os.getpid()}.tmp{real.suffix}")
+    try:
+        make(tmp)
+        if real.exists():
+            shutil.copymode(real, tmp)
+        os.replace(tmp, real)
+    except OSError as exc:  # name the file the user gave, not the temporary one
+        raise OSError(exc.errno, exc.strerror, str(target)) from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def write(df: pd.DataFrame, fmt: str, path: str | Path | None) -> str | None:
-    """Write ``df`` to ``path`` in ``fmt``; without a path return the text (for stdout)."""
+    """Write ``df`` to ``path`` in ``fmt`` (replacing the file only once it is whole); without a path return the
+    text (for stdout)."""
     fmt = check_format(fmt)
     if path is None:
         return render(df, fmt)
@@ -204,8 +237,8 @@ def write(df: pd.DataFrame, fmt: str, path: str | Path | None) -> str | None:
     if not target.parent.exists():
         raise UsageError(f"cannot write {target}: folder {target.parent} does not exist")
     if fmt == "parquet":
-        write_parquet(df, target)
+        replace_atomically(target, lambda tmp: write_parquet(df, tmp))
     else:
-        with open(target, "w", encoding="utf-8", newline="") as fh:
-            fh.write(render(df, fmt))
+        text = render(df, fmt)
+        replace_atomically(target, lambda tmp: tmp.write_text(text, encoding="utf-8", newline=""))
     return None

@@ -111,8 +111,8 @@ def compare(
     Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice"), optimality gap,
     normalised area under the aligned training curve.  Between groups: probability of
     improvement with its bootstrap CI, Welch's t-test and Mann-Whitney U (two-sided; Holm
-    correction with more than two groups; over several envs taken within each env and balanced
-    over them); --power gives the seeds needed for Welch's test at
+    correction with more than two groups; over several envs these and the difference of means
+    are taken within each env and balanced over them); --power gives the seeds needed for Welch's test at
     alpha 0.05 and power 0.8 (Colas et al. 2018, "How many random seeds?").
 
     Only completed runs count unless --include-incomplete; pairs of groups sharing no env are not

@@ -24,7 +24,11 @@ def load_config(path: str) -> dict[str, Any]:
     if not p.is_file():
         raise UsageError(f"config file '{path}' does not exist")
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))  # TOML is UTF-8 by definition, whatever the locale
+    except UnicodeDecodeError as exc:
+        line = p.read_bytes()[: exc.start].count(b"\n") + 1
+        raise UsageError(f"config file '{path}' is not UTF-8 text (TOML is UTF-8): byte 0x{exc.object[exc.start]:02x} "
+                         f"on line {line} cannot be read; save it as UTF-8") from None  # fmt: skip
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"config file '{path}' is not valid TOML: {exc}") from None
     unknown = sorted(set(data) - set(CONFIG_KEYS))
@@ -163,7 +167,8 @@ def run(
     overrides: dict[str, Any] = {}
     cfg: dict[str, Any] = load_config(config) if config else {}
     overrides.update(config_to_overrides(cfg))
-    overrides.update(parse_sets(set_))
+    sets = parse_sets(set_)  # once: a key given twice is noted once
+    overrides.update(sets)
     if from_run:
         store = open_db(db, create=False)  # the run to repeat is stored in it
         spec = runner.spec_from_run(store, from_run, overrides)
@@ -241,7 +246,7 @@ def run(
         # A grid without --seeds: every combination plays the same seed (--seed, or one drawn for all).
         chosen = parse_seeds(seeds) if seeds is not None else [
             spec.seed if spec.seed is not None else random.SystemRandom().randrange(2**31)]
-        sweep_args = (chosen, parse_grid(grid or []), parse_sets(set_))
+        sweep_args = (chosen, parse_grid(grid or []), sets)
         if store is None:
             check_jobs(spec, chosen, sweep_args[1], sweep_args[2], runner.resolve)
     elif jobs != 1:

@@ -387,12 +387,40 @@ def migrate(engine: Engine) -> None:
         )
     from alembic import command
 
-    command.upgrade(_alembic_config(engine), "head")
+    if engine.dialect.name == "sqlite" and not _is_memory_url(engine.url):  # a second engine on memory: another DB
+        atomic = _atomic_sqlite_engine(engine)
+        try:
+            command.upgrade(_alembic_config(atomic), "head")
+        finally:
+            atomic.dispose()
+    else:  # PostgreSQL's DDL is transactional already; an in-memory database outlives no interruption
+        command.upgrade(_alembic_config(engine), "head")
     if rev is not None and engine.dialect.name == "sqlite":
         # a migration that moved data (0002 packs rule firings) leaves the old pages free: give them back
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
             conn.exec_driver_sql("VACUUM")
             conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+
+
+def _atomic_sqlite_engine(engine: Engine) -> Engine:
+    """An engine on ``engine``'s SQLite file whose transactions are SQLite's own, ``BEGIN IMMEDIATE`` ... ``COMMIT``:
+    pysqlite commits each ``CREATE TABLE`` by itself, so a first migration cut short (Ctrl-C, a crash) left tables
+    without a revision, a file no command could open; in one transaction it is all or nothing. The write lock taken
+    at the start also makes a second process creating the same file wait, then find the schema made."""
+    from sqlalchemy.pool import NullPool
+
+    atomic = create_engine(engine.url, connect_args={"timeout": BUSY_TIMEOUT_MS / 1000}, poolclass=NullPool)
+    event.listen(atomic, "connect", _sqlite_pragmas)
+
+    def driver_autocommit(dbapi_conn, _record) -> None:  # noqa: ANN001 - SQLAlchemy event signature
+        dbapi_conn.isolation_level = None  # the driver opens no transaction of its own; BEGIN below opens ours
+
+    def begin(conn) -> None:  # noqa: ANN001
+        conn.exec_driver_sql("BEGIN IMMEDIATE")
+
+    event.listen(atomic, "connect", driver_autocommit)
+    event.listen(atomic, "begin", begin)
+    return atomic
 
 
 def _foreign_tables(engine: Engine) -> list[str]:
@@ -529,9 +557,28 @@ def _migrate_racing(engine: Engine, attempts: int = 6) -> None:
             migrate(engine)
             return
         except DatabaseError as exc:
-            if "already exists" not in str(exc.orig) or attempt == attempts - 1:
+            if "already exists" not in str(exc.orig):
                 raise
+            half = _half_made(engine)
+            if half or attempt == attempts - 1:
+                raise StoreError(half or f"cannot open database '{_display(str(engine.url))}': "
+                                 f"{one_line(exc.orig)}") from None  # fmt: skip
             time.sleep(0.2 * (attempt + 1))
+
+
+def _half_made(engine: Engine) -> str | None:
+    """The message for a file holding rltool's tables, no schema revision and no run: a first migration an older
+    rltool committed table by table was cut short there (no command could open it); None otherwise."""
+    try:
+        with engine.connect() as conn:
+            if conn.execute(text("SELECT count(*) FROM alembic_version")).scalar() or conn.execute(
+                text("SELECT count(*) FROM runs")
+            ).scalar():
+                return None
+    except DatabaseError:
+        return None
+    return (f"cannot open database '{_display(str(engine.url))}': it holds rltool's tables but no schema revision "
+            "and no run, what a first migration cut short leaves: delete the file and run again")  # fmt: skip
 
 
 _OPEN: dict[str, Store] = {}
@@ -541,6 +588,7 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True, c
     """Open (and migrate) the store at ``url_or_path`` (default :func:`default_url`). A missing SQLite file is
     created only with ``create`` (commands that record runs) and never for ``mode=ro``/``mode=rw``."""
     url = normalise_url(url_or_path or default_url())
+    _check_dialect(url)
     _check_file_exists(url, create=create)
     if url in _OPEN:
         return _OPEN[url]
@@ -565,6 +613,19 @@ def open_store(url_or_path: str | None = None, *, migrate_schema: bool = True, c
     store = Store(engine=engine, url=url, read_only=read_only, revision=revision)
     _OPEN[url] = store
     return store
+
+
+def _check_dialect(url: str) -> None:
+    """Refuse a URL whose dialect or driver name SQLAlchemy does not know (``sqlite+nodriver://``) before anything
+    else is said of it (a missing file, say); a known driver that is not installed is named by :func:`make_engine`."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:  # make_engine says what is wrong with it
+        return
+    try:
+        parsed.get_dialect()
+    except (ArgumentError, ImportError) as exc:
+        raise StoreError(f"cannot use database URL '{_display(url)}': {one_line(exc)}") from None
 
 
 def _check_file_exists(url: str, *, create: bool) -> None:

@@ -140,8 +140,9 @@ def test_power_of_a_group_spanning_envs_uses_the_sd_within_its_envs(cli, store) 
     assert groups["ppo"]["seeds_needed"] == seeds.seeds_needed(1.0, 1.0, 2.0) == 6  # one env: its SD
     assert data["notes"][0] == (
         "group random spans 2 envs (CartPole-v1, Pendulum-v1); raw returns of different envs are pooled in its "
-        "statistics and AUC — select one env with --env or group by algo,env; its 'seeds (same SD)' uses the SD "
-        "of its seeds within each env, pooled over the envs (1.581), not its SD across envs, and so does 'seeds "
+        "statistics and AUC (not between groups: 'mean a - b', the tests and P(a > b) are taken within each shared "
+        "env and balanced over them) — select one env with --env or group by algo,env; its 'seeds (same SD)' uses "
+        "the SD of its seeds within each env, pooled over the envs (1.581), not its SD across envs, and so does 'seeds "
         "needed' between groups (over the envs both groups have)"
     )
     plain = _json(cli)["notes"][0]  # without --power the note says nothing of it

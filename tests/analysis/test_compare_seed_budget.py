@@ -107,7 +107,7 @@ def test_the_help_lists_every_key_by_groups_on(cli, command: str) -> None:  # no
 def test_an_uneven_mix_of_envs_does_not_decide_the_pair(cli, store) -> None:  # noqa: ANN001
     """Two groups with the same seed means in each env, but ppo has 5 CartPole seeds and 1 Pendulum one, random the
     reverse: pooled across envs Welch's p would be 0.018 (the mix, 90 apart), within envs the difference is 0, t 0,
-    p 1, U (5 + 0 of 5 + 5 pairs) has p 1, and P(a > b) is 0.5."""
+    p 1, U (2.5 + 2.5 of 5 + 5 pairs) has p 1, and P(a > b) is 0.5."""
     for algo, cart, pend in (("ppo", (9.0, 10.0, 11.0, 10.5, 9.5), (100.0,)),
                              ("random", (10.0,), (99.0, 100.0, 101.0, 100.5, 99.5))):  # fmt: skip
         for seed, (env, mean) in enumerate([("CartPole-v1", m) for m in cart] + [("Pendulum-v1", m) for m in pend]):

@@ -123,7 +123,8 @@ def test_groups_spanning_envs_get_a_note_and_only_shared_envs_are_tested(cli, en
     data = _compare(cli)
     assert data["notes"] == [
         "group ppo spans 2 envs (CartPole-v1, Pendulum-v1); raw returns of different envs are pooled in its "
-        "statistics and AUC — select one env with --env or group by algo,env",
+        "statistics and AUC (not between groups: 'mean a - b', the tests and P(a > b) are taken within each shared "
+        "env and balanced over them) — select one env with --env or group by algo,env",
         "no tests between groups that share no env: a2c vs facl, facl vs ppo",
         "tests use only the seeds of the envs both groups have: a2c vs ppo (CartPole-v1)",
     ]

@@ -136,3 +136,53 @@ def test_parquet_keeps_the_stores_naive_times_as_utc(tmp_path: Path) -> None:
     assert back["created_at"][0] == pd.Timestamp("2026-12-15T08:01:13.500000+00:00")
     assert pd.isna(back["created_at"][1])
     assert df["created_at"].dt.tz is None  # the caller's frame is left as it was
+
+
+def test_an_export_cut_short_leaves_the_file_it_was_to_replace(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C while the new file is written (here half a Parquet file, then the interrupt) leaves the old file
+    whole and no temporary file beside it; a whole write replaces it."""
+    target = tmp_path / "eps.parquet"
+    target.write_bytes(b"OLD")
+    df = pd.DataFrame({"episode": [1, 2], "return": [0.5, 1.5]})
+
+    def half_then_interrupt(self, path, **_kw) -> None:  # noqa: ANN001
+        Path(path).write_bytes(b"PAR1 half")
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(pd.DataFrame, "to_parquet", half_then_interrupt)
+        with pytest.raises(KeyboardInterrupt):
+            tables.write(df, "parquet", target)
+    assert target.read_bytes() == b"OLD" and sorted(p.name for p in tmp_path.iterdir()) == ["eps.parquet"]
+    tables.write(df, "parquet", target)
+    assert pd.read_parquet(target)["return"].tolist() == [0.5, 1.5]
+    csv = tmp_path / "eps.csv"
+    tables.write(df, "csv", csv)
+    assert csv.read_text(encoding="utf-8").splitlines() == ["episode,return", "1,0.5", "2,1.5"]
+    with pytest.raises(UsageError, match="it is a folder"):
+        tables.write(df, "csv", tmp_path)
+
+
+def test_an_export_through_a_symlink_or_into_a_fifo_writes_what_they_name(tmp_path: Path) -> None:
+    """A symlink stays a link and its file (mode kept) gets the table; a FIFO stays a FIFO and its reader gets it."""
+    import os
+    import stat
+    import threading
+
+    df = pd.DataFrame({"episode": [1], "return": [2.5]})
+    real, link = tmp_path / "real.csv", tmp_path / "link.csv"
+    real.write_text("old\n")
+    real.chmod(0o640)
+    link.symlink_to(real)
+    tables.write(df, "csv", link)
+    assert link.is_symlink() and real.read_text().splitlines() == ["episode,return", "1,2.5"]
+    assert stat.S_IMODE(real.stat().st_mode) == 0o640
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    got: list[str] = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()))
+    reader.start()
+    tables.write(df, "csv", fifo)
+    reader.join(timeout=10)
+    assert got == ["episode,return\n1,2.5\n"] and stat.S_ISFIFO(fifo.stat().st_mode)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.csv", "pipe.csv", "real.csv"]

@@ -161,3 +161,12 @@ def test_a_db_before_the_command_serves_every_command_and_a_commands_own_wins(cl
     res = cli("--db", str(other), "run", "hallway", "facl", "--episodes", "2", "-q", "--db", str(own))
     assert res.exit_code == 0 and own.exists()
     assert "1 run " in cli("runs", "--db", str(own)).output and "1 run " in cli("--db", str(other), "runs").output
+
+
+@pytest.mark.parametrize("args", [["runs"], ["run", "hallway", "facl", "--episodes", "2"]])
+def test_an_unknown_sqlite_driver_is_named_before_a_missing_file(cli, tmp_path, args) -> None:  # noqa: ANN001
+    url = f"sqlite+nodriver:///{tmp_path / 'nd.db'}"
+    res = cli(*args, "--db", url)
+    assert res.exit_code == 2 and not (tmp_path / "nd.db").exists()
+    assert res.output.strip() == (f"error: cannot use database URL '{url}': Can't load plugin: "
+                                  "sqlalchemy.dialects:sqlite.nodriver")

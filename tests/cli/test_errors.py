@@ -335,3 +335,19 @@ def test_a_key_set_twice_takes_the_last_value_with_a_note(cli) -> None:  # noqa:
 
     run = read.run(open_store(None, create=False), 1)
     assert (run["algo_params"]["alpha"], run["algo_params"]["beta"]) == (0.6, 0.2)  # the same value twice: no note
+    res = cli("run", "hallway", "facl", "--episodes", "2", "--seeds", "0,1", "-q", "--set", "alpha=0.5",
+              "--set", "alpha=0.6")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert [ln for ln in res.stderr.splitlines() if "given twice" in ln] == [
+        "note: --set alpha is given twice (0.5, then 0.6): alpha=0.6 is used"]  # once for the sweep, not per seed
+
+
+def test_a_config_file_not_in_utf8_is_one_line(cli, tmp_path) -> None:  # noqa: ANN001
+    cfg = tmp_path / "latin1.toml"
+    cfg.write_bytes('env = "hallway"\nalgo = "facl"\nepisodes = 5\nname = "café"\n'.encode("latin-1"))
+    res = cli("run", "--config", str(cfg))
+    assert res.exit_code == 2
+    assert res.output.strip() == (f"error: config file '{cfg}' is not UTF-8 text (TOML is UTF-8): byte 0xe9 on line 4 "
+                                  "cannot be read; save it as UTF-8")  # fmt: skip
+    cfg.write_text('env = "hallway"\nalgo = "facl"\nepisodes = 2\nname = "café"\n', encoding="utf-8")
+    assert cli("run", "--config", str(cfg), "-q").exit_code == 0  # the same in UTF-8 runs

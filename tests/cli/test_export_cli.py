@@ -29,7 +29,9 @@ def test_export_compare_notes_suggest_only_options_it_has(cli) -> None:
     for table, power in (("compare", "--power DIFF"), ("compare-seeds", "rltool compare --power DIFF")):
         res = cli("export", table, "--by", "seed", "-f", "csv")
         assert res.exit_code == 0, res.output
-        assert "are pooled in its statistics and AUC — select one env with --env or group by seed,env\n" in res.stderr
+        assert ("are pooled in its statistics and AUC (not between groups: 'mean a - b', the tests and P(a > b) are "
+                "taken within each shared env and balanced over them) — select one env with --env or group by "
+                "seed,env\n") in res.stderr
         assert f"run more seeds ('{power}' says how many)" in res.stderr
     assert cli("export", "compare-seeds", "--power", "1").exit_code == 2  # what the notes do not suggest
     assert cli("export", "compare", "--power", "1").exit_code == 0
