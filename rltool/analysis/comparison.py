@@ -578,7 +578,8 @@ def left_out_notes(
     agentless = [r for r in missing if r in lacking]
     if agentless:
         notes.append(no_agent_note({r: lacking[r] for r in agentless}, (no_agent or {}).get("agent")))
-    have = {int(r): tuple(sorted(set(map(str, m)))) for r, m in episodes.groupby("run_id")["mode"]}
+    # unique() first: a Python loop over every episode row cost about a second for 500,000 rows
+    have = {int(r): tuple(sorted(set(map(str, m.unique())))) for r, m in episodes.groupby("run_id")["mode"]}
     rest = [r for r in missing if r not in lacking]
     empty = [r for r in rest if r not in have]
     if empty:
@@ -967,7 +968,7 @@ def pooled_agents_note(episodes: pd.DataFrame) -> str | None:
     those runs only, and which runs they are when some of the others are single-agent."""
     if not len(episodes):
         return None
-    per_run = episodes.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a))))
+    per_run = episodes.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a.unique()))))
     multi = per_run[per_run.map(len) > 1]
     if multi.empty:
         return None
@@ -989,7 +990,7 @@ def select_agent(episodes: pd.DataFrame, agent: str | None) -> pd.DataFrame:
         close = difflib.get_close_matches(agent, stored, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise UsageError(f"--agent {agent!r}: the selected runs have agents {', '.join(stored) or 'none'}{hint}")
-    agents = episodes.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a))))
+    agents = episodes.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a.unique()))))
     out = episodes[episodes["agent"] == agent]
     out.attrs[AGENT_ATTR] = {"agent": agent, "runs": {int(r): a for r, a in agents.items() if agent not in a}}
     return out

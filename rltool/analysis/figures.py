@@ -75,7 +75,7 @@ def curves_figure(
     # learning switch reads one agent's TD; the legend names it when there is a choice.
     # Each run's own first agent: a single-agent run beside a two-agent one keeps its series.
     agents = sorted(map(str, train["agent"].unique()))
-    own = train.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a)))[0])
+    own = train.groupby("run_id")["agent"].agg(lambda a: sorted(set(map(str, a.unique())))[0])
     leads = {int(r): agent if agent is not None and agent in agents else str(a) for r, a in own.items()}
     lead = train[train["agent"].astype(str).to_numpy() == train["run_id"].astype(int).map(leads).to_numpy()]
     lead_agents = sorted(set(leads.values()))
