@@ -626,6 +626,11 @@ def _check_dialect(url: str) -> None:
         parsed.get_dialect()
     except (ArgumentError, ImportError) as exc:
         raise StoreError(f"cannot use database URL '{_display(url)}': {one_line(exc)}") from None
+    mode = parsed.query.get("mode")
+    if parsed.get_backend_name() == "sqlite" and "uri" not in parsed.query and mode is not None \
+            and mode not in FILE_MODES:  # the driver would ignore it with a warning, opening the file read-write
+        valid = ", ".join(f"mode={m} ({what})" for m, what in FILE_MODES.items())
+        raise StoreError(f"'{_display(url)}': mode={mode!r} is not valid; valid: {valid}")
 
 
 def _check_file_exists(url: str, *, create: bool) -> None:

@@ -170,3 +170,14 @@ def test_an_unknown_sqlite_driver_is_named_before_a_missing_file(cli, tmp_path, 
     assert res.exit_code == 2 and not (tmp_path / "nd.db").exists()
     assert res.output.strip() == (f"error: cannot use database URL '{url}': Can't load plugin: "
                                   "sqlalchemy.dialects:sqlite.nodriver")
+
+
+def test_an_unknown_sqlite_mode_is_refused_not_ignored(cli, db_path) -> None:  # noqa: ANN001
+    """The driver ignored ``?mode=bogus`` with a warning and opened the file read-write; rltool names the valid ones."""
+    assert cli("run", "hallway", "facl", "--episodes", "2", "-q").exit_code == 0
+    url = f"sqlite:///{db_path}?mode=bogus"
+    res = cli("runs", "--db", url)
+    assert res.exit_code == 2 and res.output.strip() == (
+        f"error: '{url}': mode='bogus' is not valid; valid: mode=ro (read-only), mode=rw (an existing file only), "
+        "mode=rwc (created when missing, the default)")  # fmt: skip
+    assert cli("runs", "--db", f"sqlite:///{db_path}?mode=ro").exit_code == 0
