@@ -170,12 +170,31 @@ def welch(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 EXACT_MWU_MAX = 50_000  # rank splits enumerated for an exact p (9 seeds against 9: 48,620)
 
 
+def _u(x: np.ndarray, y: np.ndarray) -> float:
+    """Mann-Whitney U of x: pairs with x above y, ties half (its midranks' sum less its smallest possible)."""
+    return float(stats.rankdata(np.concatenate([x, y]))[: len(x)].sum() - len(x) * (len(x) + 1) / 2)
+
+
+def _u_null(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """U of x (pairs x > y, ties half) over every split of the pooled midranks into len(x) and len(y)."""
+    ranks = stats.rankdata(np.concatenate([x, y]))
+    picks = np.array(list(combinations(range(len(ranks)), len(x))), dtype=int)
+    return ranks[picks].sum(axis=1) - len(x) * (len(x) + 1) / 2
+
+
+def _same_tasks(x: Sequence[np.ndarray], y: Sequence[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per-task float arrays of both groups, refused unless they cover the same tasks with a score each."""
+    xs = [np.asarray(a, dtype=float) for a in _strata(x)]
+    ys = [np.asarray(b, dtype=float) for b in _strata(y)]
+    if len(xs) != len(ys) or not xs or any(len(a) == 0 or len(b) == 0 for a, b in zip(xs, ys, strict=True)):
+        raise ValueError("x and y must cover the same tasks, each with at least one score")
+    return xs, ys
+
+
 def _exact_mwu_p(x: np.ndarray, y: np.ndarray, u: float) -> float:
     """Two-sided p of ``u`` over every split of the pooled midranks into ``len(x)`` and ``len(y)`` (ties kept):
     twice the smaller tail, capped at 1, as ``scipy.stats.permutation_test`` takes it, for any sizes >= 1."""
-    ranks = stats.rankdata(np.concatenate([x, y]))
-    picks = np.array(list(combinations(range(len(ranks)), len(x))), dtype=int)
-    null = ranks[picks].sum(axis=1) - len(x) * (len(x) + 1) / 2
+    null = _u_null(x, y)
     gamma = abs(u) * np.finfo(float).eps * 100  # scipy's tolerance: sums of midranks in another order
     low, high = np.mean(null <= u + gamma), np.mean(null >= u - gamma)
     return float(min(1.0, 2 * min(low, high)))
@@ -189,7 +208,7 @@ def mann_whitney(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
         return math.nan, math.nan
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     if math.comb(len(x) + len(y), len(x)) <= EXACT_MWU_MAX:
-        u = float(stats.rankdata(np.concatenate([x, y]))[: len(x)].sum() - len(x) * (len(x) + 1) / 2)
+        u = _u(x, y)
         return u, _exact_mwu_p(x, y, u)
     res = stats.mannwhitneyu(x, y, alternative="two-sided", method="auto")
     return float(res.statistic), float(res.pvalue)
@@ -201,9 +220,7 @@ def stratified_welch(x: Sequence[np.ndarray], y: Sequence[np.ndarray]) -> tuple[
     Each group's variance is pooled within tasks (the gap between task means is no seed noise), Satterthwaite's
     degrees of freedom; so an uneven mix of tasks between the groups tests the groups, not the mix. One task: exactly
     :func:`welch`. NaN t and p when a group has no task with 2 scores, or neither group has any spread."""
-    xs, ys = _strata(x), _strata(y)
-    if len(xs) != len(ys) or not xs or any(len(a) == 0 or len(b) == 0 for a, b in zip(xs, ys, strict=True)):
-        raise ValueError("x and y must cover the same tasks, each with at least one score")
+    xs, ys = _same_tasks(x, y)
     diff = float(np.mean([a.mean() - b.mean() for a, b in zip(xs, ys, strict=True)]))
     if len(xs) == 1:
         return diff, *welch(xs[0], ys[0])
@@ -219,25 +236,14 @@ def stratified_welch(x: Sequence[np.ndarray], y: Sequence[np.ndarray]) -> tuple[
     return diff, float(t), float(2 * stats.t.sf(abs(t), df))
 
 
-def _u_null(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """U of x (pairs x > y, ties half) over every split of the pooled midranks into len(x) and len(y)."""
-    ranks = stats.rankdata(np.concatenate([x, y]))
-    picks = np.array(list(combinations(range(len(ranks)), len(x))), dtype=int)
-    return ranks[picks].sum(axis=1) - len(x) * (len(x) + 1) / 2
-
-
 def stratified_mann_whitney(x: Sequence[np.ndarray], y: Sequence[np.ndarray]) -> tuple[float, float]:
     """Rank test within tasks (two-sided): (the sum of the tasks' U of x, p). The statistic is the task-averaged
     P(x > y) (ties half) that :func:`probability_of_improvement` reports, its null the rank splits within each task
     (exact when at most ``EXACT_MWU_MAX`` combinations, else normal, ties corrected). One task: :func:`mann_whitney`."""
-    xs = [np.asarray(a, dtype=float) for a in _strata(x)]
-    ys = [np.asarray(b, dtype=float) for b in _strata(y)]
-    if len(xs) != len(ys) or not xs or any(len(a) == 0 or len(b) == 0 for a, b in zip(xs, ys, strict=True)):
-        raise ValueError("x and y must cover the same tasks, each with at least one score")
+    xs, ys = _same_tasks(x, y)
     if len(xs) == 1:
         return mann_whitney(xs[0], ys[0])
-    us = [float(stats.rankdata(np.concatenate([a, b]))[: len(a)].sum() - len(a) * (len(a) + 1) / 2)
-          for a, b in zip(xs, ys, strict=True)]  # fmt: skip
+    us = [_u(a, b) for a, b in zip(xs, ys, strict=True)]
     pairs = [len(a) * len(b) for a, b in zip(xs, ys, strict=True)]
     point = float(np.mean([u / m for u, m in zip(us, pairs, strict=True)]))
     if math.prod(math.comb(len(a) + len(b), len(a)) for a, b in zip(xs, ys, strict=True)) <= EXACT_MWU_MAX:
